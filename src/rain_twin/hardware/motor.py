@@ -1,0 +1,146 @@
+"""The wheel drive: DC gearmotor, L298 H-bridge, and the wheel encoder.
+
+The motor itself is MuJoCo's ``general`` actuator in models/rain2.xml, which expresses
+the DC motor exactly: wheel torque = (G k_t / R) * V - (G^2 k_t k_e / R) * omega with
+V = duty * 7.2 V. ``ctrl`` is the signed duty fraction in [-1, 1]; the back-EMF term is
+the actuator's affine velocity bias. What the XML cannot say -- the H-bridge's coast,
+where the open winding carries no current and so no back-EMF torque -- is done here by
+switching that bias off.
+
+These are the only classes that write a robot's MuJoCo actuators or read its wheels.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import mujoco
+
+from rain_twin import units
+from rain_twin import names
+
+# DC gearmotor constants (chosen; models/rain2.xml holds the same numbers, test_model checks it)
+BATTERY_V = 7.2            # eq. 4.4
+MOTOR_KT = 0.0045          # N m / A
+MOTOR_KE = 0.0045          # V s / rad
+MOTOR_R = 3.0              # ohm
+GEAR_RATIO = 75.0
+PWM_LEVELS = 255           # 8-bit PWM8: duty 0..255
+MOTOR_GAIN = GEAR_RATIO * MOTOR_KT / MOTOR_R * BATTERY_V             # N m per unit duty
+MOTOR_BACK_EMF = GEAR_RATIO ** 2 * MOTOR_KT * MOTOR_KE / MOTOR_R     # N m s / rad
+NO_LOAD_SPEED_MPS = BATTERY_V / (MOTOR_KE * GEAR_RATIO) * units.WHEEL_RADIUS_M
+
+
+class Bridge(enum.Enum):
+    """L298 half-bridge pair states, from the direction pins (A, B)."""
+
+    COAST = (False, False)
+    FORWARD = (True, False)
+    REVERSE = (False, True)
+    BRAKE = (True, True)
+
+
+@dataclass
+class HBridge:
+    """One L298 channel driving one wheel's motor actuator.
+
+    Pins (A, B): (1,0) forward, (0,1) reverse, (0,0) coast (winding open, no torque),
+    (1,1) brake (winding shorted: only the back-EMF torque). ``duty`` is the PWM8 pulse
+    width 0..255 on the enable line.
+    """
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    actuator_id: int
+    state: Bridge = Bridge.COAST
+    duty: int = 0
+
+    def __post_init__(self) -> None:
+        self._apply()
+
+    def write_pins(self, a: bool, b: bool) -> None:
+        self.state = Bridge((bool(a), bool(b)))
+        self._apply()
+
+    def write_pulse_width(self, duty: int) -> None:
+        self.duty = max(0, min(PWM_LEVELS, int(duty)))
+        self._apply()
+
+    @property
+    def voltage(self) -> float:
+        """Mean voltage across the winding while driven (0 in coast and brake)."""
+        frac = self.duty / PWM_LEVELS
+        if self.state is Bridge.FORWARD:
+            return frac * BATTERY_V
+        if self.state is Bridge.REVERSE:
+            return -frac * BATTERY_V
+        return 0.0
+
+    def _apply(self) -> None:
+        self.data.ctrl[self.actuator_id] = self.voltage / BATTERY_V
+        coast = self.state is Bridge.COAST
+        self.model.actuator_biasprm[self.actuator_id, 2] = 0.0 if coast else -MOTOR_BACK_EMF
+
+
+@dataclass
+class Encoder:
+    """Wheel encoder: integer edges from the wheel angle, 4800 per revolution.
+
+    ``count`` is the signed quadrature position, floor(angle * ticks/rad); ``read()`` is
+    what PSoC_MOTOR's event-based counter gives at each timer interrupt: the edges seen
+    since the last read (a magnitude -- the thesis counts edges of one channel through a
+    digital inverter, with no direction). Edges are counted from the angle at the read,
+    so a direction reversal inside one 100 ms sample is not counted twice.
+    """
+
+    data: mujoco.MjData
+    qpos_adr: int
+    _last: int = 0
+
+    def __post_init__(self) -> None:
+        self._last = self.count
+
+    @property
+    def angle(self) -> float:
+        return float(self.data.qpos[self.qpos_adr])
+
+    @property
+    def count(self) -> int:
+        return math.floor(self.angle * units.TICKS_PER_RAD)
+
+    def read(self) -> int:
+        now = self.count
+        edges = abs(now - self._last)
+        self._last = now
+        return edges
+
+
+@dataclass
+class WheelDrive:
+    """Both wheels of one robot: H-bridges and encoders by side ("DX" right, "SX" left)."""
+
+    bridges: dict[str, HBridge]
+    encoders: dict[str, Encoder]
+
+    @classmethod
+    def attach(cls, model: mujoco.MjModel, data: mujoco.MjData, robot_id: int) -> "WheelDrive":
+        sides = {"DX": "right", "SX": "left"}
+        bridges = {s: HBridge(model, data, model.actuator(names.robot(robot_id, names.MOTORS[w])).id)
+                   for s, w in sides.items()}
+        encoders = {}
+        for s, w in sides.items():
+            jid = model.joint(names.robot(robot_id, names.WHEEL_JOINTS[w])).id
+            encoders[s] = Encoder(data, int(model.jnt_qposadr[jid]))
+        return cls(bridges, encoders)
+
+    # the PSoC_MOTOR register face (firmware/psoc_motor.py's MotorRegisters protocol)
+    def read_encoder(self, side: str) -> int:
+        return self.encoders[side].read()
+
+    def write_pins(self, side: str, a: bool, b: bool) -> None:
+        self.bridges[side].write_pins(a, b)
+
+    def write_pulse_width(self, side: str, duty: int) -> None:
+        self.bridges[side].write_pulse_width(duty)

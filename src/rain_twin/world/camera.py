@@ -1,0 +1,87 @@
+"""Offscreen rendering of the ``overhead`` webcam (and free cameras) through EGL.
+
+Rendering is a consumer of states: it never steps the physics. On a headless machine
+MuJoCo renders with ``MUJOCO_GL=egl`` (Mesa llvmpipe without a GPU); when EGL cannot
+start, :class:`RenderUnavailable` says which Debian packages bring it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import mujoco
+import numpy as np
+
+from rain_twin import names, units
+from rain_twin.errors import EGL_HELP, UserError
+
+
+class RenderUnavailable(UserError):
+    """EGL (or the configured MUJOCO_GL backend) could not create a context."""
+
+
+def make_renderer(model: mujoco.MjModel, height: int = units.RESOLUTION_Y,
+                  width: int = units.RESOLUTION_X) -> mujoco.Renderer:
+    """A ``mujoco.Renderer``; a failing GL backend becomes :class:`RenderUnavailable`."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    if model.vis.global_.offwidth < width or model.vis.global_.offheight < height:
+        model.vis.global_.offwidth = max(width, model.vis.global_.offwidth)
+        model.vis.global_.offheight = max(height, model.vis.global_.offheight)
+    try:
+        return mujoco.Renderer(model, height=height, width=width)
+    except Exception as exc:  # the GL backends raise a variety of types
+        raise RenderUnavailable(f"{EGL_HELP}; the renderer said: {exc}") from exc
+
+
+def pinhole_intrinsics(model: mujoco.MjModel, camera: str = names.OVERHEAD_CAMERA,
+                       width: int = units.RESOLUTION_X, height: int = units.RESOLUTION_Y) -> np.ndarray:
+    """The ideal K of a MuJoCo camera (square pixels, principal point at the image centre).
+
+    This is ground truth for tests; the visual server never uses it -- it calibrates.
+    Pixel (0, 0) is the *centre* of the top-left pixel, so the principal point is at
+    ((W - 1) / 2, (H - 1) / 2).
+    """
+    fovy = math.radians(float(model.cam_fovy[model.camera(camera).id]))
+    f = (height / 2.0) / math.tan(fovy / 2.0)
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def project_world(model: mujoco.MjModel, data: mujoco.MjData, point: np.ndarray,
+                  camera: str = names.OVERHEAD_CAMERA, width: int = units.RESOLUTION_X,
+                  height: int = units.RESOLUTION_Y) -> np.ndarray:
+    """Project a world point to pixel coordinates with the camera's true pose and K (tests)."""
+    cid = model.camera(camera).id
+    pos = data.cam_xpos[cid]
+    rot = data.cam_xmat[cid].reshape(3, 3)        # columns: camera x, y, z in world
+    p_cam = rot.T @ (np.asarray(point, float) - pos)  # MuJoCo camera looks along -z, y up
+    x, y, z = p_cam[0], -p_cam[1], -p_cam[2]          # -> OpenCV convention: y down, z forward
+    k = pinhole_intrinsics(model, camera, width, height)
+    return np.array([k[0, 0] * x / z + k[0, 2], k[1, 1] * y / z + k[1, 2]])
+
+
+class OverheadCamera:
+    """Renders RGB frames of the arena's ``overhead`` camera (or any named camera)."""
+
+    def __init__(self, model: mujoco.MjModel, camera: str = names.OVERHEAD_CAMERA,
+                 width: int = units.RESOLUTION_X, height: int = units.RESOLUTION_Y) -> None:
+        self.model = model
+        self.camera = camera
+        self.renderer = make_renderer(model, height, width)
+        self.option = mujoco.MjvOption()
+        # the IR rays are not something the webcam sees
+        self.option.flags[mujoco.mjtVisFlag.mjVIS_RANGEFINDER] = 0
+
+    def render(self, data: mujoco.MjData) -> np.ndarray:
+        """An HxWx3 uint8 RGB frame of the current state (``data`` is not modified)."""
+        self.renderer.update_scene(data, camera=self.camera, scene_option=self.option)
+        return self.renderer.render()
+
+    def close(self) -> None:
+        self.renderer.close()
+
+    def __enter__(self) -> "OverheadCamera":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,139 @@
+"""Simulated-time scheduler: firmware loops at their real rates, one-shot events, batched stepping.
+
+Time is counted in physics steps (integers), never wall-clock time. A periodic task's
+period must be an integer number of physics steps -- a non-integer ratio raises
+:class:`RateError` at construction (dm_control's control/physics timestep check).
+Between due tasks the scheduler advances MuJoCo with one ``mj_step(nstep=k)`` call, so
+there is no Python per physics step when nothing is due.
+
+Order is deterministic: tasks due on the same step run in (priority, creation order).
+A callback runs *after* the physics has reached its step, and sees ``scheduler.now``.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import itertools
+from dataclasses import dataclass, field
+from typing import Callable
+
+import mujoco
+
+RATIO_TOLERANCE = 1e-9
+
+
+class RateError(ValueError):
+    """A period or time that is not an integer number of physics steps."""
+
+
+@dataclass(order=True)
+class _Entry:
+    step: int
+    priority: int
+    seq: int
+    task: "Task" = field(compare=False)
+
+
+@dataclass(eq=False)
+class Task:
+    """A scheduled callback; ``period_steps`` is 0 for a one-shot event."""
+
+    name: str
+    callback: Callable[[], None]
+    period_steps: int
+    priority: int
+    next_step: int
+    cancelled: bool = False
+    runs: int = 0
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+
+def steps_for(seconds: float, timestep: float, what: str) -> int:
+    """``seconds / timestep`` as an exact integer, or :class:`RateError` naming ``what``."""
+    ratio = seconds / timestep
+    n = round(ratio)
+    if abs(ratio - n) > RATIO_TOLERANCE * max(1.0, abs(ratio)):
+        raise RateError(f"{what}: {seconds} s is not an integer multiple of the physics "
+                        f"timestep {timestep} s (ratio {ratio:.6f})")
+    return n
+
+
+class Scheduler:
+    """Runs periodic tasks and one-shot events on simulated time, stepping MuJoCo between them."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model = model
+        self.data = data
+        self.timestep = float(model.opt.timestep)
+        self.step = 0
+        self._heap: list[_Entry] = []
+        self._seq = itertools.count()
+
+    @property
+    def now(self) -> float:
+        """Simulated time in seconds (step count x timestep, so it never drifts)."""
+        return self.step * self.timestep
+
+    @property
+    def now_ns(self) -> int:
+        """Simulated time in integer nanoseconds (MCAP log time)."""
+        return round(self.step * self.timestep * 1e9)
+
+    def _push(self, task: Task) -> Task:
+        heapq.heappush(self._heap, _Entry(task.next_step, task.priority, next(self._seq), task))
+        return task
+
+    def every(self, period_s: float, callback: Callable[[], None], *, name: str,
+              phase_s: float | None = None, priority: int = 0) -> Task:
+        """Run ``callback`` every ``period_s``; first at ``now + phase_s`` (default one period)."""
+        period = steps_for(period_s, self.timestep, f"period of task {name!r}")
+        if period <= 0:
+            raise RateError(f"period of task {name!r} must be positive, got {period_s} s")
+        phase = period if phase_s is None else steps_for(phase_s, self.timestep, f"phase of task {name!r}")
+        return self._push(Task(name, callback, period, priority, self.step + phase))
+
+    def at(self, t_s: float, callback: Callable[[], None], *, name: str, priority: int = 0) -> Task:
+        """Run ``callback`` once at simulated time ``t_s`` (not in the past)."""
+        step = steps_for(t_s, self.timestep, f"time of event {name!r}")
+        if step < self.step:
+            raise RateError(f"event {name!r} at {t_s} s is in the past (now {self.now} s)")
+        return self._push(Task(name, callback, 0, priority, step))
+
+    def after(self, delay_s: float, callback: Callable[[], None], *, name: str,
+              priority: int = 0) -> Task:
+        """Run ``callback`` once, ``delay_s`` from now, rounded up to a whole physics step."""
+        steps = max(0, math.ceil(delay_s / self.timestep - RATIO_TOLERANCE))
+        return self._push(Task(name, callback, 0, priority, self.step + steps))
+
+    def run_until(self, t_s: float, should_stop: Callable[[], bool] | None = None) -> None:
+        """Advance to simulated time ``t_s``, running due tasks in order.
+
+        ``should_stop`` is polled after each batch of due tasks; when it returns True the
+        run ends early (at a task boundary) -- used for Ctrl-C and goal-reached stops.
+        """
+        end = steps_for(t_s, self.timestep, "run_until time") if t_s >= 0 else 0
+        while True:
+            while self._heap and self._heap[0].task.cancelled:
+                heapq.heappop(self._heap)
+            nxt = self._heap[0].step if self._heap else end
+            target = min(nxt, end)
+            if target > self.step:
+                mujoco.mj_step(self.model, self.data, nstep=target - self.step)
+                self.step = target
+            if not self._heap or self._heap[0].step > end:
+                return
+            while self._heap and self._heap[0].step == self.step:
+                entry = heapq.heappop(self._heap)
+                task = entry.task
+                if task.cancelled:
+                    continue
+                task.runs += 1
+                task.callback()
+                if task.period_steps and not task.cancelled:
+                    task.next_step = self.step + task.period_steps
+                    self._push(task)
+            if should_stop is not None and should_stop():
+                return
