@@ -11,7 +11,7 @@
 -->
 <mujoco model="rain2_arena">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.001" integrator="implicitfast" cone="elliptic"/>
+  <option timestep="0.001" integrator="implicitfast" cone="pyramidal"/>
   <visual>
     <global offwidth="640" offheight="480"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.45 0.45 0.45" specular="0 0 0"/>

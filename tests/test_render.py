@@ -1,0 +1,51 @@
+"""The overhead camera renders 640x480 through EGL, and the image obeys the pinhole model."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rain_twin import names, units
+from rain_twin.world.assembly import RobotSpec, compile_world
+from rain_twin.world.camera import OverheadCamera, project_world
+
+POSES = [(0.0, 0.0, 0.0), (0.45, 0.3, 1.0), (-0.6, -0.35, -2.0), (0.7, -0.4, 0.3)]
+
+
+def _marker_centroid(frame: np.ndarray) -> np.ndarray:
+    r, g, b = (frame[..., i].astype(int) for i in range(3))
+    mask = (r > 120) & (b > 120) & (g < 60)
+    assert mask.sum() > 300, "the marker plate is not visible"
+    vs, us = np.nonzero(mask)
+    return np.array([us.mean(), vs.mean()])
+
+
+@pytest.mark.render
+def test_overhead_renders_640x480_and_matches_the_pinhole_model():
+    world = compile_world([RobotSpec(1, 0.0, 0.0)])
+    m = world.model
+    gid = m.geom(names.robot(1, names.MARKER_GEOM)).id
+    m.geom_matid[gid] = -1                       # paint the marker plate plain magenta
+    m.geom_rgba[gid] = (1.0, 0.0, 1.0, 1.0)
+    with OverheadCamera(m) as cam:
+        for x, y, th in POSES:
+            world.place(1, x, y, th)
+            frame = cam.render(world.data)
+            assert frame.shape == (units.RESOLUTION_Y, units.RESOLUTION_X, 3) and frame.dtype == np.uint8
+            predicted = project_world(m, world.data, [x, y, names.MARKER_TOP_Z_M])
+            np.testing.assert_allclose(_marker_centroid(frame), predicted, atol=2.0)
+            # and the floor-plane map used by the datagrams agrees to within perspective
+            u, v = units.world_to_px(x, y)
+            assert abs(u - predicted[0]) < 12 and abs(v - predicted[1]) < 12
+
+
+def test_missing_gl_backend_is_a_clear_error_not_a_traceback():
+    env = dict(os.environ, MUJOCO_GL="nonsense")
+    proc = subprocess.run([sys.executable, "-m", "rain_twin.cli", "drive", "--out", os.devnull],
+                          capture_output=True, text=True, env=env, timeout=120)
+    assert proc.returncode == 2
+    assert "MUJOCO_GL" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,0 +1,66 @@
+"""The simulated-time scheduler: integer rates, events, batched stepping, determinism."""
+
+from __future__ import annotations
+
+import mujoco
+import pytest
+
+from rain_twin.world.assembly import RobotSpec, compile_world
+from rain_twin.world.scheduler import RateError, Scheduler
+
+
+@pytest.fixture
+def sched():
+    world = compile_world([RobotSpec(1, 0.0, 0.0)])
+    return Scheduler(world.model, world.data)
+
+
+def test_firmware_rates_are_integer_step_multiples(sched):
+    log = []
+    sched.every(0.100, lambda: log.append(("pid", sched.step)), name="pid")
+    sched.every(0.067, lambda: log.append(("ir", sched.step)), name="ir")
+    sched.run_until(0.7)
+    assert [s for k, s in log if k == "pid"] == [100, 200, 300, 400, 500, 600, 700]
+    assert [s for k, s in log if k == "ir"] == [67 * k for k in range(1, 11)]
+    assert sched.step == 700 and sched.now == pytest.approx(0.7)
+    assert sched.data.time == pytest.approx(0.7)
+
+
+def test_non_integer_ratio_is_an_error(sched):
+    with pytest.raises(RateError, match="0.0675 s is not an integer multiple"):
+        sched.every(0.0675, lambda: None, name="bad")
+    with pytest.raises(RateError):
+        sched.at(0.0005, lambda: None, name="bad")
+
+
+def test_one_shot_events_and_order(sched):
+    log = []
+    sched.at(0.2, lambda: log.append("a"), name="a", priority=1)
+    sched.at(0.2, lambda: log.append("b"), name="b", priority=0)
+    sched.at(0.1, lambda: log.append("c"), name="c")
+    ev = sched.at(0.15, lambda: log.append("never"), name="d")
+    ev.cancel()
+    sched.run_until(1.0)
+    assert log == ["c", "b", "a"]
+
+
+def test_steps_in_batches_between_due_tasks(sched, monkeypatch):
+    calls = []
+    real = mujoco.mj_step
+    monkeypatch.setattr(mujoco, "mj_step", lambda m, d, nstep=1: (calls.append(nstep), real(m, d, nstep=nstep)))
+    sched.every(0.1, lambda: None, name="pid")
+    sched.run_until(1.0)
+    assert calls == [100] * 10     # ten Python calls for 1000 physics steps
+
+
+def test_should_stop_ends_early(sched):
+    sched.every(0.1, lambda: None, name="pid")
+    sched.run_until(5.0, should_stop=lambda: sched.now >= 0.3)
+    assert sched.step == 300
+
+
+def test_after_rounds_up_to_a_whole_step(sched):
+    seen = []
+    sched.after(0.0023, lambda: seen.append(sched.step), name="late")
+    sched.run_until(0.01)
+    assert seen == [3]
