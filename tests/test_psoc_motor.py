@@ -1,0 +1,298 @@
+"""PSoC_MOTOR (A.2.3): command handling, the PID against hand sums, a static-plant step."""
+
+from __future__ import annotations
+
+import pytest
+
+from rain_twin.firmware import psoc_motor as pm
+from rain_twin.firmware.psoc_motor import PsocMotor
+from rain_twin.protocol import MotorCommand, MsgType
+
+FWD, REV, COAST, BRAKE = (True, False), (False, True), (False, False), (True, True)
+
+
+class FakeRegs:
+    """MotorRegisters fake: settable encoder counts (read-and-clear), last pins and duties."""
+
+    def __init__(self):
+        self.counts = {"DX": 0, "SX": 0}
+        self.pins = {"DX": None, "SX": None}
+        self.duty = {"DX": None, "SX": None}
+        self.pin_log: list[tuple[str, tuple[bool, bool]]] = []
+        self.signed: dict[str, list[float]] = {"DX": [], "SX": []}   # plant only: signed ticks
+
+    def read_encoder(self, side):
+        n, self.counts[side] = self.counts[side], 0
+        return n
+
+    def write_pins(self, side, a, b):
+        self.pins[side] = (a, b)
+        self.pin_log.append((side, (a, b)))
+
+    def write_pulse_width(self, side, duty):
+        assert isinstance(duty, int) and 0 <= duty <= 255
+        self.duty[side] = duty
+
+
+class FakeTimer:
+    def __init__(self):
+        self.running = False
+        self.starts = 0
+        self.stops = 0
+
+    def start(self):
+        self.running = True
+        self.starts += 1
+
+    def stop(self):
+        self.running = False
+        self.stops += 1
+
+
+def make(**kw):
+    regs, timer = FakeRegs(), FakeTimer()
+    return PsocMotor(regs, timer, **kw), regs, timer
+
+
+def remote(dxv, sxv) -> bytes:
+    return MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
+
+
+STOP = MotorCommand(MsgType.STOP).encode()
+GO = MotorCommand(MsgType.GO).encode()
+
+
+# --- main() and the I2C commands ------------------------------------------------------
+def test_power_on_state():
+    m, regs, timer = make()
+    assert regs.pins == {"DX": COAST, "SX": COAST}
+    assert regs.duty == {"DX": 0, "SX": 0}
+    assert m.engine_on == 0 and not timer.running
+    assert m.DX.MisuraEncoder == 2 and m.SX.MisuraEncoderOld == 2    # as main() sets them
+    assert m.on_read(3) == bytes((0x05, 0x06, 0x07))
+    assert m.on_read(4) == bytes((0x05, 0x06, 0x07, 0xFF))
+
+
+def test_remote_nonzero_starts_both_zero_stops():
+    m, regs, timer = make()
+    m.on_write(remote(80, 40))
+    assert (m.DX.RifVel, m.SX.RifVel) == (800, 400)
+    assert timer.running and timer.starts == 1 and m.engine_on == 1
+    regs.counts = {"DX": 500, "SX": 300}
+    m.Timer_interrupt()
+    assert regs.duty["DX"] > 0
+    regs.counts = {"DX": 37, "SX": 11}                  # edges counted since the last sample
+    m.on_write(remote(0, 0))
+    assert not timer.running and m.engine_on == 0
+    assert regs.pins == {"DX": COAST, "SX": COAST}
+    assert regs.duty == {"DX": 0, "SX": 0}
+    assert m.DX.IntegraleErrore == 0 and m.DX.u == 0 and m.DX.MisuraEncoder == 2
+    assert regs.counts == {"DX": 0, "SX": 0}            # MisuraEncoder1 = MisuraEncoder2 = 0
+
+
+def test_remote_while_running_only_changes_the_reference():
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    regs.counts = {"DX": 400, "SX": 400}
+    m.Timer_interrupt()
+    integral = m.DX.IntegraleErrore
+    m.on_write(remote(30, 0))                           # one wheel zero: still running
+    assert timer.starts == 1 and timer.running
+    assert (m.DX.RifVel, m.SX.RifVel) == (300, 0)
+    assert m.DX.IntegraleErrore == integral
+
+
+def test_remote_zero_while_stopped_does_nothing():
+    m, regs, timer = make()
+    m.on_write(remote(0, 0))
+    assert timer.starts == 0 and timer.stops == 0 and m.engine_on == 0
+
+
+def test_stop_resets_and_stops():
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    regs.counts = {"DX": 300, "SX": 200}
+    m.Timer_interrupt()
+    regs.counts = {"DX": 5, "SX": 5}
+    m.on_write(STOP)
+    assert not timer.running
+    assert regs.pins == {"DX": COAST, "SX": COAST}
+    assert regs.duty == {"DX": 0, "SX": 0}
+    for w in (m.DX, m.SX):
+        assert w.IntegraleErrore == 0 and w.u == 0 and w.tmp == 0
+        assert w.MisuraEncoder == 2 and w.MisuraEncoderOld == 2
+    assert regs.counts == {"DX": 0, "SX": 0}
+    # As the C: STOP leaves engine_on (and the references) alone.
+    assert m.engine_on == 1 and m.DX.RifVel == 800
+    m.on_write(remote(80, 80))
+    assert not timer.running                            # the C's latent bug, kept
+    m.on_write(remote(0, 0))
+    m.on_write(remote(80, 80))
+    assert timer.running
+
+
+def test_go_resets_everything_and_starts():
+    m, regs, timer = make()
+    m.on_write(remote(50, 50))
+    regs.counts = {"DX": 100, "SX": 900}
+    m.Timer_interrupt()
+    m.on_write(GO)
+    assert timer.running and timer.starts == 2
+    for w in (m.DX, m.SX):
+        assert (w.Errore, w.ErroreOld, w.ProporzionaleErrore, w.DerivataErrore, w.IntegraleErrore) == (0, 0, 0, 0, 0)
+        assert w.u == 0 and w.MisuraEncoder == 2
+    assert m.DX.RifVel == 500                           # GO keeps the reference
+
+
+def test_unknown_type_brakes_and_stops_timer():
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    m.on_write(bytes((0x7D, 0x55, 0x7E)))
+    assert regs.pins == {"DX": BRAKE, "SX": BRAKE}
+    assert not timer.running
+
+
+def test_frames_are_switched_on_byte_1_without_checking_start_byte():
+    m, regs, timer = make()
+    m.on_write(bytes((0x00, MsgType.REMOTE, 20, 30, 0x00)))
+    assert (m.DX.RifVel, m.SX.RifVel) == (200, 300) and timer.running
+    assert m.nonconforming == 1 and m.rejected == 0
+
+
+def test_short_remote_uses_stale_abbuffer_bytes():
+    m, regs, timer = make()
+    m.on_write(remote(20, 30))
+    m.on_write(bytes((0x7D, MsgType.REMOTE)))           # no speed bytes: abBuffer[2:4] still 20, 30
+    assert (m.DX.RifVel, m.SX.RifVel) == (200, 300)
+    assert m.nonconforming == 1
+
+
+@pytest.mark.parametrize("frame", [b"", b"\x7d", None, 7])
+def test_frames_without_type_byte_are_counted_and_ignored(frame):
+    m, regs, timer = make()
+    m.on_write(frame)
+    assert m.rejected == 1
+    assert timer.starts == 0 and timer.stops == 0
+
+
+# --- Integra ----------------------------------------------------------------------------
+def test_pid_two_samples_by_hand():
+    m, regs, timer = make(kp=0.05, ki=0.1, kd=0.02)
+    m.on_write(remote(80, 50))                          # refs 800, 500
+    # sample 1: DX e = 800: P = 40, I = 0.1*(800+0)/2 = 40, D = 0.02*800 = 16 -> u = 96
+    #           SX e = 500-100 = 400: P = 20, I = 20, D = 8 -> u = 48
+    regs.counts = {"DX": 0, "SX": 100}
+    m.Timer_interrupt()
+    assert m.DX.u == pytest.approx(96) and regs.duty["DX"] == 96
+    assert m.SX.u == pytest.approx(48) and regs.duty["SX"] == 48
+    assert regs.pins == {"DX": FWD, "SX": FWD}
+    # sample 2: DX e = 200: P = 10, I = 40 + 0.1*(200+800)/2 = 90, D = 0.02*(200-800) = -12 -> 88
+    #           SX e = -53: P = -2.65, I = 20 + 0.1*(-53+400)/2 = 37.35, D = 0.02*(-453) = -9.06
+    #           u = 25.64 -> (BYTE) 25
+    regs.counts = {"DX": 600, "SX": 553}
+    m.Timer_interrupt()
+    assert m.DX.IntegraleErrore == pytest.approx(90)
+    assert m.DX.DerivataErrore == pytest.approx(-12)
+    assert regs.duty["DX"] == 88
+    assert m.SX.ProporzionaleErrore == pytest.approx(-2.65)
+    assert m.SX.IntegraleErrore == pytest.approx(37.35)
+    assert m.SX.u == pytest.approx(25.64)
+    assert regs.duty["SX"] == 25
+    assert m.SX.ErroreOld == -53 and m.SX.MisuraEncoderOld == 553
+
+
+def test_positive_saturation_at_255():
+    m, regs, timer = make(kp=1.0, ki=0.0, kd=0.0)
+    m.on_write(remote(100, 100))
+    m.Timer_interrupt()                                 # u = 1000
+    assert m.DX.u == 255 and regs.duty["DX"] == 255 and regs.pins["DX"] == FWD
+
+
+def test_anti_windup_bound_under_long_saturated_error():
+    m, regs, timer = make()
+    m.on_write(remote(80, 0))
+    for _ in range(200):                                # wheel blocked: 0 ticks for 20 s
+        regs.counts = {"DX": 0, "SX": 0}
+        m.Timer_interrupt()
+        assert abs(m.DX.IntegraleErrore) <= pm.INTEGRAL_LIMIT
+    assert m.DX.IntegraleErrore == pm.INTEGRAL_LIMIT
+    assert regs.duty["DX"] == 255
+    # and the negative side
+    m2, regs2, _ = make()
+    m2.on_write(remote(1, 0))
+    for _ in range(200):
+        regs2.counts = {"DX": 2000, "SX": 0}
+        m2.Timer_interrupt()
+    assert m2.DX.IntegraleErrore == -pm.INTEGRAL_LIMIT
+
+
+def test_negative_u_sets_reverse_pins():
+    m, regs, timer = make()
+    m.on_write(remote(10, 0))
+    regs.counts = {"DX": 100, "SX": 100}
+    # DX: e = 0 -> u = 0 -> coast; SX: e = -100: P = -5, I = -5 -> u = -10
+    m.Timer_interrupt()
+    assert regs.pins["SX"] == REV and regs.duty["SX"] == 10
+    assert m.SX.u == pytest.approx(10) and m.SX.u_raw == pytest.approx(-10)
+
+
+def test_u_zero_coasts():
+    m, regs, timer = make()
+    m.on_write(GO)
+    m.Timer_interrupt()                                 # refs 0, ticks 0: e = 0, u == 0
+    assert regs.pins == {"DX": COAST, "SX": COAST}
+    assert regs.duty == {"DX": 0, "SX": 0}
+
+
+def test_negative_saturation_is_the_twins_deviation():
+    m, regs, timer = make(kp=1.0, ki=0.0, kd=0.0)
+    m.on_write(remote(1, 1))
+    regs.counts = {"DX": 1000, "SX": 0}
+    m.Timer_interrupt()                                 # u = -990: the C would store (BYTE)990 = 222
+    assert regs.pins["DX"] == REV and regs.duty["DX"] == 255
+
+
+# --- a static plant: ticks[k+1] = G*duty[k] - f, encoder counts the magnitude --------
+def run_plant(m, regs, samples, gain=6.2, friction=6.0):
+    """Drive both wheels for ``samples`` timer periods; return the DX tick counts seen."""
+    seen = []
+    for _ in range(samples):
+        for side in ("DX", "SX"):
+            duty = regs.duty[side]
+            pins = regs.pins[side]
+            sign = {FWD: 1, REV: -1}.get(pins, 0)
+            ticks = sign * max(0.0, gain * duty - friction)
+            regs.counts[side] += round(abs(ticks))      # one DigInv channel: no direction
+            regs.signed[side].append(ticks)
+        seen.append(regs.counts["DX"])
+        m.Timer_interrupt()
+    return seen
+
+
+@pytest.mark.parametrize("gain", [4.3, 6.2, 8.0])       # nominal and +-30 %
+def test_step_to_800_settles_in_1s_without_overshoot(gain):
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    ticks = run_plant(m, regs, 40, gain=gain)
+    target = 800
+    assert max(ticks) < 1.15 * target                                   # overshoot < 15 %
+    assert all(abs(t - target) <= 0.02 * target for t in ticks[10:])    # settled by 1 s
+    tail = ticks[20:]
+    assert abs(sum(tail) / len(tail) - target) <= gain                  # within one duty step
+    if gain == 6.2:
+        assert tail == [target] * len(tail)      # 6.2*130 - 6 = 800 exactly: no steady-state error
+
+
+def test_reference_to_zero_decays_without_reversing():
+    # Magnitude-only encoders make a sign crossing a runaway (reverse drive reads as
+    # positive speed, so the error keeps pushing backwards). The chosen gains give one
+    # real positive pole (0.38): a wheel told to stop decays from one side.
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    run_plant(m, regs, 30)
+    regs.pin_log.clear()
+    m.on_write(remote(80, 0))                            # HOLD: left wheel to zero
+    run_plant(m, regs, 40)
+    assert ("SX", REV) not in regs.pin_log
+    assert regs.duty["SX"] <= 1
+    assert all(t >= 0 for t in regs.signed["SX"])
