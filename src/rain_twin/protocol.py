@@ -26,6 +26,7 @@ I2C addresses) are chosen here; docs/firmware-notes.md lists them.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 # --- framing (§4.1.3: "Per il byte di start è stato scelto il valore 0x7D e come
@@ -143,6 +144,22 @@ class Localization:
             + _u16("SX", self.sx) + _u16("SY", self.sy) + _u16("OR", self.orientation)
             + _u16("CX", self.cx) + _u16("CY", self.cy)
         )
+
+    @classmethod
+    def from_world_pose(cls, robot_id: int, x_m: float, y_m: float, theta_rad: float,
+                        mt: MsgType = MsgType.STATUS) -> "Localization":
+        """The datagram the visual server sends for a robot at a world pose (m, rad CCW).
+
+        Floor-plane pixels for SX/SY, the firmware heading in degrees for OR, and the
+        reserved-disc centre computed in the firmware frame (SPEC §3.4, §7), rounded to
+        the integers the wire carries. The one place a pose becomes a datagram.
+        """
+        from rain_twin import units
+
+        u, v = units.world_to_px(x_m, y_m)
+        th_deg = units.heading_world_to_fw_deg(theta_rad)
+        cu, cv = units.reserved_disc_centre(u, v, math.radians(th_deg), units.R_C_CM * units.PX_PER_CM)
+        return cls(robot_id, mt, round(u), round(v), round(th_deg) % 360, round(cu), round(cv))
 
     @classmethod
     def decode(cls, buf: bytes) -> "Localization":
