@@ -1,0 +1,325 @@
+"""Scenario files: TOML data, validated on load.
+
+A scenario sets the arena and its obstacles, the robots (id, start pose, goal), the
+policy (which COAC component), localisation (vision or truth, camera rate, recogniser),
+lighting, faults, the duration, the seed and timed events (e.g. a COAC rebind). Every
+problem raises :class:`~rain_twin.errors.UserError` naming the file, the key, the value
+and what was expected. Built-in scenarios live in ``rain_twin/scenarios/*.toml``.
+
+Coordinates are world-frame: metres, x east, y north, headings in degrees
+counter-clockwise from east (units.py has the frames).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from rain_twin.errors import UserError
+from rain_twin.protocol import MAX_ROBOTS
+
+ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls and the camera's view
+    "lab": (0.80, 0.55),      # walls at +-0.90 x +-0.65 m, minus a chassis' reach
+    "open_floor": (0.87, 0.62),   # the camera's floor view (+-0.97 x +-0.73 m) minus a margin
+}
+COAC_CHOICES = ("grp_apf", "apf_only")
+LOCALIZATION_MODES = ("vision", "truth")
+RECOGNIZERS = ("sift", "aruco")
+LIGHTING_MODES = ("uniform", "shadows")
+EVENT_KINDS = ("rebind",)
+MAX_DURATION_S = 3600.0
+MAX_CAMERA_HZ = 30.0
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    robot_id: int
+    start: tuple[float, float, float]   # x m, y m, theta deg
+    goal: tuple[float, float]           # x m, y m
+
+
+@dataclass(frozen=True)
+class ObstacleConfig:
+    name: str
+    center: tuple[float, float]
+    size: tuple[float, float]
+    yaw_deg: float = 0.0
+
+
+@dataclass(frozen=True)
+class ShadowPatch:
+    """A region of the floor where the light level drops (SPEC §6.1's light/shadow areas)."""
+
+    center: tuple[float, float]
+    radius: float
+    level: float        # 0 = black, 1 = unchanged
+
+
+@dataclass(frozen=True)
+class EventConfig:
+    at_s: float
+    kind: str
+    robot_id: int
+    coac: str
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    seed: int
+    duration_s: float
+    arena: str
+    robots: tuple[RobotConfig, ...]
+    obstacles: tuple[ObstacleConfig, ...] = ()
+    coac: str = "grp_apf"
+    localization: str = "vision"
+    camera_hz: float = 10.0
+    recognizer: str = "sift"
+    lighting: str = "uniform"
+    shadows: tuple[ShadowPatch, ...] = ()
+    localization_dropout: float = 0.0
+    events: tuple[EventConfig, ...] = ()
+    roundabout_radius_m: float | None = None
+    source: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved scenario as plain data (the MCAP ``scenario`` metadata)."""
+        return asdict(self)
+
+    def with_robots(self, n: int) -> "Scenario":
+        """The roundabout with ``n`` robots (``--robots N``)."""
+        if self.roundabout_radius_m is None:
+            raise UserError(f"{self.source}: --robots applies only to roundabout scenarios "
+                            f"(this one has no [roundabout] table)")
+        if not 2 <= n <= MAX_ROBOTS:
+            raise UserError(f"--robots {n}: expected 2..{MAX_ROBOTS} (the firmware's bit masks hold 8 robots)")
+        return replace(self, robots=roundabout_robots(n, self.roundabout_radius_m))
+
+
+def roundabout_robots(n: int, radius: float) -> tuple[RobotConfig, ...]:
+    """N robots evenly on a circle, each facing the centre, each going to the antipodal point."""
+    robots = []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        x, y = radius * math.cos(a), radius * math.sin(a)
+        robots.append(RobotConfig(k + 1, (round(x, 4), round(y, 4), round(math.degrees(a) + 180.0, 3) % 360),
+                                  (round(-x, 4), round(-y, 4))))
+    return tuple(robots)
+
+
+# --- validation helpers --------------------------------------------------------------
+class _Ctx:
+    def __init__(self, source: str) -> None:
+        self.source = source
+
+    def fail(self, key: str, value: Any, expected: str) -> UserError:
+        return UserError(f"{self.source}: key '{key}' = {value!r}: expected {expected}")
+
+    def get(self, table: dict, key: str, path: str, kind: type | tuple, *, default: Any = ...,
+            expected: str | None = None) -> Any:
+        full = f"{path}{key}"
+        if key not in table:
+            if default is ...:
+                raise UserError(f"{self.source}: missing key '{full}'"
+                                f"{f' ({expected})' if expected else ''}")
+            return default
+        value = table[key]
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
+            names = " or ".join(k.__name__ for k in kinds)
+            raise self.fail(full, value, expected or f"a {names}")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise self.fail(full, value, "a finite number")
+        return value
+
+    def number(self, table: dict, key: str, path: str, lo: float, hi: float, *, default: Any = ...,
+               open_lo: bool = False) -> float:
+        v = self.get(table, key, path, float, default=default)
+        if v is default and default is not ...:
+            return v
+        if v < lo or v > hi or (open_lo and v == lo):
+            lo_s = f"> {lo}" if open_lo else f">= {lo}"
+            raise self.fail(f"{path}{key}", v, f"a number {lo_s} and <= {hi}")
+        return v
+
+    def choice(self, table: dict, key: str, path: str, choices: tuple[str, ...], *, default: Any = ...) -> str:
+        v = self.get(table, key, path, str, default=default)
+        if v not in choices:
+            raise self.fail(f"{path}{key}", v, f"one of {', '.join(choices)}")
+        return v
+
+    def vector(self, table: dict, key: str, path: str, n: int, what: str) -> tuple[float, ...]:
+        v = self.get(table, key, path, list, expected=f"a list of {n} numbers ({what})")
+        if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+            raise self.fail(f"{path}{key}", v, f"a list of {n} numbers ({what})")
+        if not all(math.isfinite(x) for x in v):
+            raise self.fail(f"{path}{key}", v, "finite numbers")
+        return tuple(float(x) for x in v)
+
+    def unknown(self, table: dict, path: str, known: set[str]) -> None:
+        extra = sorted(set(table) - known)
+        if extra:
+            raise UserError(f"{self.source}: unknown key '{path}{extra[0]}' (known here: "
+                            f"{', '.join(sorted(known))})")
+
+
+def _inside(ctx: _Ctx, key: str, xy: tuple[float, ...], arena: str) -> None:
+    lx, ly = ARENA_LIMITS_M[arena]
+    if abs(xy[0]) > lx or abs(xy[1]) > ly:
+        raise ctx.fail(key, list(xy), f"a position within |x| <= {lx} m and |y| <= {ly} m "
+                                      f"(inside the '{arena}' arena and the camera's view)")
+
+
+def parse(data: dict[str, Any], source: str) -> Scenario:
+    """Validate parsed TOML data into a :class:`Scenario`."""
+    c = _Ctx(source)
+    c.unknown(data, "", {"name", "description", "seed", "duration_s", "arena", "policy", "localization",
+                         "lighting", "faults", "robots", "obstacles", "events", "roundabout"})
+    name = c.get(data, "name", "", str)
+    description = c.get(data, "description", "", str, default="")
+    seed = c.get(data, "seed", "", int, expected="a non-negative integer")
+    if seed < 0 or seed >= 2 ** 63:
+        raise c.fail("seed", seed, "a non-negative integer below 2**63")
+    duration = c.number(data, "duration_s", "", 0.0, MAX_DURATION_S, open_lo=True)
+    arena = c.choice(data, "arena", "", tuple(ARENA_LIMITS_M), default="lab")
+
+    policy = c.get(data, "policy", "", dict, default={})
+    c.unknown(policy, "policy.", {"coac"})
+    coac = c.choice(policy, "coac", "policy.", COAC_CHOICES, default="grp_apf")
+
+    loc = c.get(data, "localization", "", dict, default={})
+    c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer"})
+    mode = c.choice(loc, "mode", "localization.", LOCALIZATION_MODES, default="vision")
+    camera_hz = c.number(loc, "camera_hz", "localization.", 0.0, MAX_CAMERA_HZ, default=10.0, open_lo=True)
+    recognizer = c.choice(loc, "recognizer", "localization.", RECOGNIZERS, default="sift")
+
+    light = c.get(data, "lighting", "", dict, default={})
+    c.unknown(light, "lighting.", {"mode", "shadows"})
+    lighting = c.choice(light, "mode", "lighting.", LIGHTING_MODES, default="uniform")
+    shadows = []
+    for i, patch in enumerate(c.get(light, "shadows", "lighting.", list, default=[])):
+        p = f"lighting.shadows[{i}]."
+        if not isinstance(patch, dict):
+            raise c.fail(p[:-1], patch, "a table {center, radius, level}")
+        c.unknown(patch, p, {"center", "radius", "level"})
+        shadows.append(ShadowPatch(c.vector(patch, "center", p, 2, "x, y in m"),  # type: ignore[arg-type]
+                                   c.number(patch, "radius", p, 0.0, 2.0, open_lo=True),
+                                   c.number(patch, "level", p, 0.0, 1.0)))
+    if lighting == "shadows" and not shadows:
+        raise c.fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
+
+    faults = c.get(data, "faults", "", dict, default={})
+    c.unknown(faults, "faults.", {"localization_dropout"})
+    dropout = c.number(faults, "localization_dropout", "faults.", 0.0, 1.0, default=0.0)
+
+    obstacles = []
+    for i, ob in enumerate(c.get(data, "obstacles", "", list, default=[])):
+        p = f"obstacles[{i}]."
+        if not isinstance(ob, dict):
+            raise c.fail(p[:-1], ob, "a table {name, center, size, yaw_deg}")
+        c.unknown(ob, p, {"name", "center", "size", "yaw_deg"})
+        size = c.vector(ob, "size", p, 2, "x, y lengths in m")
+        if min(size) <= 0 or max(size) > 2.0:
+            raise c.fail(f"{p}size", list(size), "lengths > 0 and <= 2 m")
+        center = c.vector(ob, "center", p, 2, "x, y in m")
+        _inside(c, f"{p}center", center, arena)
+        obstacles.append(ObstacleConfig(c.get(ob, "name", p, str), center, size,  # type: ignore[arg-type]
+                                        c.number(ob, "yaw_deg", p, -360.0, 360.0, default=0.0)))
+    names_ = [o.name for o in obstacles]
+    if len(set(names_)) != len(names_):
+        raise c.fail("obstacles[].name", names_, "unique obstacle names")
+
+    roundabout = c.get(data, "roundabout", "", dict, default=None)
+    radius = None
+    robots: list[RobotConfig] = []
+    if roundabout is not None:
+        c.unknown(roundabout, "roundabout.", {"radius_m", "robots"})
+        radius = c.number(roundabout, "radius_m", "roundabout.", 0.0, min(ARENA_LIMITS_M[arena]), open_lo=True)
+        n = c.get(roundabout, "robots", "roundabout.", int, expected=f"an integer 2..{MAX_ROBOTS}")
+        if not 2 <= n <= MAX_ROBOTS:
+            raise c.fail("roundabout.robots", n, f"an integer 2..{MAX_ROBOTS}")
+        if "robots" in data:
+            raise UserError(f"{source}: give either [roundabout] or [[robots]], not both")
+        robots = list(roundabout_robots(n, radius))
+    else:
+        raw = c.get(data, "robots", "", list, expected="at least one [[robots]] table")
+        if not 1 <= len(raw) <= MAX_ROBOTS:
+            raise c.fail("robots", f"{len(raw)} robots", f"1..{MAX_ROBOTS} robots (the firmware's bit masks)")
+        for i, rb in enumerate(raw):
+            p = f"robots[{i}]."
+            if not isinstance(rb, dict):
+                raise c.fail(p[:-1], rb, "a table {id, start, goal}")
+            c.unknown(rb, p, {"id", "start", "goal"})
+            rid = c.get(rb, "id", p, int, expected=f"an integer 1..{MAX_ROBOTS}")
+            if not 1 <= rid <= MAX_ROBOTS:
+                raise c.fail(f"{p}id", rid, f"an integer 1..{MAX_ROBOTS}")
+            start = c.vector(rb, "start", p, 3, "x m, y m, heading deg")
+            goal = c.vector(rb, "goal", p, 2, "x m, y m")
+            _inside(c, f"{p}start", start[:2], arena)
+            _inside(c, f"{p}goal", goal, arena)
+            robots.append(RobotConfig(rid, start, goal))  # type: ignore[arg-type]
+        ids = [r.robot_id for r in robots]
+        if len(set(ids)) != len(ids):
+            raise c.fail("robots[].id", ids, "unique robot ids")
+
+    events = []
+    ids = {r.robot_id for r in robots}
+    for i, ev in enumerate(c.get(data, "events", "", list, default=[])):
+        p = f"events[{i}]."
+        if not isinstance(ev, dict):
+            raise c.fail(p[:-1], ev, "a table {at_s, kind, robot, coac}")
+        c.unknown(ev, p, {"at_s", "kind", "robot", "coac"})
+        at = c.number(ev, "at_s", p, 0.0, duration)
+        kind = c.choice(ev, "kind", p, EVENT_KINDS)
+        rid = c.get(ev, "robot", p, int)
+        if rid not in ids:
+            raise c.fail(f"{p}robot", rid, f"the id of a robot in this scenario ({sorted(ids)})")
+        events.append(EventConfig(at, kind, rid, c.choice(ev, "coac", p, COAC_CHOICES)))
+
+    return Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
+                    robots=tuple(robots), obstacles=tuple(obstacles), coac=coac, localization=mode,
+                    camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
+                    localization_dropout=dropout, events=tuple(events), roundabout_radius_m=radius,
+                    source=source)
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in scenarios, sorted."""
+    return sorted(p.name[:-5] for p in resources.files("rain_twin.scenarios").iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def load(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path."""
+    path = Path(name_or_path)
+    if name_or_path in builtin_names():
+        res = resources.files("rain_twin.scenarios").joinpath(f"{name_or_path}.toml")
+        text, source = res.read_text(encoding="utf-8"), f"scenario '{name_or_path}'"
+    elif path.suffix == ".toml" or path.exists():
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise UserError(f"{path}: no such scenario file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise UserError(f"{path}: cannot read the scenario file ({exc})") from None
+        source = str(path)
+    else:
+        raise UserError(f"unknown scenario '{name_or_path}': expected one of {', '.join(builtin_names())} "
+                        f"or a path to a .toml file")
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserError(f"{source}: not valid TOML ({exc})") from None
+    return parse(data, source)
+
+
+def describe(name: str) -> str:
+    """The one-line description of a built-in scenario."""
+    return load(name).description
