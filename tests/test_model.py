@@ -42,7 +42,7 @@ def lab_world():
 
 
 def test_compiles_drives_5s_without_warnings_or_nan(lab_world):
-    m, d = lab_world.model, lab_world.data
+    d = lab_world.data
     drive(lab_world, 0.8, 0.6, 5.0)
     assert all(int(w.number) == 0 for w in d.warning), [
         (mujoco.mjtWarning(i).name, int(w.number)) for i, w in enumerate(d.warning) if w.number]

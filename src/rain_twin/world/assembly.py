@@ -15,7 +15,6 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from rain_twin.protocol import MAX_ROBOTS
 from rain_twin import names
 
 MAX_ROBOT_ID = 16   # the firmware's bit masks stop at 8; the twin also runs 16 for scaling
