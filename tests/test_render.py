@@ -49,3 +49,25 @@ def test_missing_gl_backend_is_a_clear_error_not_a_traceback():
                           capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 2
     assert "MUJOCO_GL" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.render
+def test_marker_texture_is_set_per_robot(tmp_path):
+    import cv2
+
+    pngs = []
+    for rid, colour in ((1, (0, 0, 255)), (2, (0, 255, 0))):   # BGR: red marker, green marker
+        img = np.zeros((64, 64, 3), np.uint8)
+        img[:] = colour
+        path = tmp_path / f"m{rid}.png"
+        cv2.imwrite(str(path), img)
+        pngs.append(path)
+    world = compile_world([RobotSpec(1, -0.3, 0.0, 0.0, marker_png=pngs[0]),
+                           RobotSpec(2, 0.3, 0.0, 0.0, marker_png=pngs[1])])
+    with OverheadCamera(world.model) as cam:
+        frame = cam.render(world.data).astype(int)
+    for rid, channel in ((1, 0), (2, 1)):
+        u, v = project_world(world.model, world.data, [*world.pose(rid)[:2], names.MARKER_TOP_Z_M])
+        patch = frame[int(v) - 5:int(v) + 5, int(u) - 5:int(u) + 5]
+        means = patch.reshape(-1, 3).mean(axis=0)
+        assert means[channel] > 2 * max(means[(channel + 1) % 3], means[(channel + 2) % 3]), (rid, means)

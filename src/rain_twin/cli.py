@@ -71,13 +71,57 @@ def cmd_drive(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_calibrate(args: argparse.Namespace) -> int:
+    """Render a checkerboard at many poses, calibrate the overhead camera, write FileStorage YAML."""
+    from rain_twin.world.calib_scene import calibrate
+
+    try:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {args.out}: cannot create its folder ({exc.strerror})") from None
+    result = calibrate(args.out, n_poses=args.poses, seed=args.seed)
+    print(result.summary())
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _poses(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 12 <= n <= 200:
+        raise argparse.ArgumentTypeError(f"expected 12..200 board poses, got {n}")
+    return n
+
+
+def _seed(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rain-twin", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="rain-twin", description="rain-twin: the RAiN2 multi-robot lab (Pisa, 2007) as a MuJoCo twin")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("drive", help="a short open-loop drive with one rendered overhead frame")
     p.add_argument("--duration", type=_positive_float, default=3.0, help="simulated seconds (default 3)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-drive)")
     p.set_defaults(func=cmd_drive)
+    p = sub.add_parser("calibrate", help="calibrate the overhead camera from rendered checkerboard views")
+    p.add_argument("--out", type=Path, default=RUNS_DIR / "calibration.yaml",
+                   help="FileStorage YAML to write (default runs/calibration.yaml)")
+    p.add_argument("--poses", type=_poses, default=20, help="board poses to render (12..200, default 20)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of the board poses (default 0)")
+    p.set_defaults(func=cmd_calibrate)
+    from rain_twin.vision_cli import add_vision_commands
+
+    add_vision_commands(sub)
     return parser
 
 

@@ -146,20 +146,30 @@ class Localization:
         )
 
     @classmethod
-    def from_world_pose(cls, robot_id: int, x_m: float, y_m: float, theta_rad: float,
-                        mt: MsgType = MsgType.STATUS) -> "Localization":
-        """The datagram the visual server sends for a robot at a world pose (m, rad CCW).
+    def from_px_pose(cls, robot_id: int, sx: float, sy: float, heading_deg: float,
+                     mt: MsgType = MsgType.STATUS) -> "Localization":
+        """The datagram for a pose in floor pixels with a firmware heading in degrees.
 
-        Floor-plane pixels for SX/SY, the firmware heading in degrees for OR, and the
-        reserved-disc centre computed in the firmware frame (SPEC §3.4, §7), rounded to
-        the integers the wire carries. The one place a pose becomes a datagram.
+        The reserved-disc centre is computed in the firmware frame (SPEC §3.4, §7); every
+        field is rounded half up and clamped into 0..65535 (a disc centre off the image
+        edge would wrap in the C's unsigned short). The one place a pose becomes a datagram.
         """
         from rain_twin import units
 
+        def field(v: float) -> int:
+            return min(max(math.floor(v + 0.5), 0), 0xFFFF)
+
+        cu, cv = units.reserved_disc_centre(sx, sy, math.radians(heading_deg), units.R_C_CM * units.PX_PER_CM)
+        return cls(robot_id, mt, field(sx), field(sy), math.floor(heading_deg + 0.5) % 360, field(cu), field(cv))
+
+    @classmethod
+    def from_world_pose(cls, robot_id: int, x_m: float, y_m: float, theta_rad: float,
+                        mt: MsgType = MsgType.STATUS) -> "Localization":
+        """The datagram the visual server sends for a robot at a world pose (m, rad CCW)."""
+        from rain_twin import units
+
         u, v = units.world_to_px(x_m, y_m)
-        th_deg = units.heading_world_to_fw_deg(theta_rad)
-        cu, cv = units.reserved_disc_centre(u, v, math.radians(th_deg), units.R_C_CM * units.PX_PER_CM)
-        return cls(robot_id, mt, round(u), round(v), round(th_deg) % 360, round(cu), round(cv))
+        return cls.from_px_pose(robot_id, u, v, units.heading_world_to_fw_deg(theta_rad), mt)
 
     @classmethod
     def decode(cls, buf: bytes) -> "Localization":

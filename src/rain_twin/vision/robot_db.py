@@ -1,0 +1,252 @@
+"""The visual server's robot database (§5.3): one SQLite file, per robot its id, its IP
+address and the images of its marker at several orientations.
+
+The thesis keeps exactly these three things ("l'identificativo, l'indirizzo IP e le
+immagini del marker", §5.3, GUI of Fig. 5.7) in an SQLite database managed through Qt;
+the twin uses the standard library's :mod:`sqlite3`. Marker images are stored as PNG
+(lossless, so an image decodes byte-exact) with their orientation in degrees. What the
+orientation is measured against is the marker generator's and the recogniser's business;
+the database only keeps the number beside the picture.
+
+Layout (``PRAGMA user_version`` = :data:`SCHEMA_VERSION`, ``PRAGMA application_id`` =
+:data:`APPLICATION_ID` marks the file as a robot database)::
+
+    robot(id INTEGER PRIMARY KEY 1..16, ip TEXT UNIQUE)
+    marker(robot_id -> robot.id ON DELETE CASCADE, orientation_deg REAL, png BLOB,
+           PRIMARY KEY (robot_id, orientation_deg))
+
+Ids run 1..:data:`MAX_DB_ROBOT_ID` (16) as the brief for the database asks, but the
+firmware's bit masks hold one byte (``CAC_initParam``: ``numRobot < 9``), so only ids
+1..8 can be streamed; :class:`rain_twin.vision.server.VisualServer` refuses the others.
+
+Every mistake a user can make (bad id, bad IP, duplicate, unknown robot, a file that is
+not a robot database) raises :class:`rain_twin.errors.UserError` naming the path.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import sqlite3
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rain_twin.errors import UserError
+
+SCHEMA_VERSION = 1
+APPLICATION_ID = 0x5241494E        # "RAIN" in ASCII: tells a robot DB from any other SQLite file
+MIN_ROBOT_ID = 1
+MAX_DB_ROBOT_ID = 16               # the DB's range; the firmware's masks stop at 8 (protocol.MAX_ROBOTS)
+
+_SCHEMA = """
+CREATE TABLE robot (
+    id INTEGER PRIMARY KEY CHECK (id BETWEEN 1 AND 16),
+    ip TEXT NOT NULL UNIQUE
+);
+CREATE TABLE marker (
+    robot_id INTEGER NOT NULL REFERENCES robot(id) ON DELETE CASCADE,
+    orientation_deg REAL NOT NULL CHECK (orientation_deg >= 0 AND orientation_deg < 360),
+    png BLOB NOT NULL,
+    PRIMARY KEY (robot_id, orientation_deg)
+);
+"""
+
+Marker = tuple[float, np.ndarray]   # (orientation in degrees, 8-bit image: HxW, HxWx3 or HxWx4)
+
+
+@dataclass(frozen=True)
+class RobotRecord:
+    """One row of the robot table, as the GUI of Fig. 5.7(a) lists it."""
+
+    robot_id: int
+    ip: str
+    n_markers: int
+
+
+def _encode_png(img: np.ndarray, where: str) -> bytes:
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        raise UserError(f"{where}: marker image has dtype {img.dtype}, expected 8-bit (uint8)")
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (1, 3, 4))) or img.size == 0:
+        raise UserError(f"{where}: marker image has shape {img.shape}, expected HxW, HxWx3 or HxWx4")
+    ok, buf = cv2.imencode(".png", img)
+    if not ok:  # pragma: no cover - OpenCV always encodes a valid uint8 image
+        raise UserError(f"{where}: OpenCV could not encode the marker image as PNG")
+    return buf.tobytes()
+
+
+def _decode_png(blob: bytes) -> np.ndarray:
+    img = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise UserError("a marker PNG in the robot database does not decode")
+    return img
+
+
+class RobotDB:
+    """The robot database at ``path`` (SQLite). Use as a context manager, or call :meth:`close`.
+
+    ``create=True`` makes the file (and its schema) when it does not exist or is empty;
+    ``create=False`` requires an existing robot database.
+    """
+
+    def __init__(self, path: str | Path, *, create: bool = True) -> None:
+        self.path = Path(path)
+        if self.path.is_dir():
+            raise UserError(f"robot database {self.path}: is a directory, expected an SQLite file")
+        exists = self.path.exists() and self.path.stat().st_size > 0
+        if not exists and not create:
+            raise UserError(f"robot database {self.path}: no such file (create it with `rain-twin robots add`)")
+        if not self.path.parent.is_dir():
+            raise UserError(f"robot database {self.path}: folder {self.path.parent} does not exist")
+        try:
+            self._conn = sqlite3.connect(self.path)
+        except sqlite3.Error as exc:
+            raise UserError(f"robot database {self.path}: cannot open ({exc})") from None
+        try:
+            self._conn.execute("PRAGMA foreign_keys = ON")
+            self._check_or_init()
+        except sqlite3.DatabaseError as exc:
+            self._conn.close()
+            raise UserError(f"robot database {self.path}: not an SQLite robot database ({exc})") from None
+        except UserError:
+            self._conn.close()
+            raise
+
+    def _check_or_init(self) -> None:
+        app_id = self._conn.execute("PRAGMA application_id").fetchone()[0]
+        version = self._conn.execute("PRAGMA user_version").fetchone()[0]
+        n_tables = self._conn.execute("SELECT count(*) FROM sqlite_master").fetchone()[0]
+        if app_id == 0 and version == 0 and n_tables == 0:
+            with self._conn:
+                self._conn.executescript(_SCHEMA)
+                self._conn.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+                self._conn.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+            return
+        if app_id != APPLICATION_ID:
+            raise UserError(f"robot database {self.path}: an SQLite file but not a rain-twin robot "
+                            f"database (application_id {app_id:#x}, expected {APPLICATION_ID:#x})")
+        if version != SCHEMA_VERSION:
+            raise UserError(f"robot database {self.path}: schema version {version}, this rain-twin "
+                            f"reads version {SCHEMA_VERSION}")
+
+    # --- context manager ------------------------------------------------------------
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> RobotDB:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- validation -----------------------------------------------------------------
+    def _check_id(self, robot_id: int) -> int:
+        if isinstance(robot_id, bool) or not isinstance(robot_id, (int, np.integer)):
+            raise UserError(f"robot database {self.path}: robot id {robot_id!r} is not an integer")
+        robot_id = int(robot_id)
+        if not MIN_ROBOT_ID <= robot_id <= MAX_DB_ROBOT_ID:
+            raise UserError(f"robot database {self.path}: robot id {robot_id} outside "
+                            f"{MIN_ROBOT_ID}..{MAX_DB_ROBOT_ID}")
+        return robot_id
+
+    def _check_ip(self, ip: str) -> str:
+        try:
+            return str(ipaddress.IPv4Address(str(ip).strip()))
+        except ValueError:
+            raise UserError(f"robot database {self.path}: IP address {ip!r} is not a dotted IPv4 "
+                            f"address (expected e.g. 172.16.1.1; the motes run uIP over IPv4)") from None
+
+    def _check_markers(self, robot_id: int, markers: Iterable[Marker]) -> list[tuple[float, bytes]]:
+        rows: list[tuple[float, bytes]] = []
+        seen: set[float] = set()
+        for k, item in enumerate(markers):
+            where = f"robot database {self.path}: robot {robot_id} marker #{k}"
+            try:
+                orientation, img = item
+                orientation = float(orientation)
+            except (TypeError, ValueError):
+                raise UserError(f"{where}: expected (orientation_deg, image)") from None
+            if not math.isfinite(orientation) or not 0.0 <= orientation < 360.0:
+                raise UserError(f"{where}: orientation {orientation} deg outside [0, 360)")
+            if orientation in seen:
+                raise UserError(f"{where}: orientation {orientation} deg given twice")
+            seen.add(orientation)
+            rows.append((orientation, _encode_png(img, where)))
+        if not rows:
+            raise UserError(f"robot database {self.path}: robot {robot_id} needs at least one marker "
+                            f"image (the recogniser has nothing to match otherwise)")
+        return rows
+
+    def _exists(self, robot_id: int) -> bool:
+        return self._conn.execute("SELECT 1 FROM robot WHERE id = ?", (robot_id,)).fetchone() is not None
+
+    def _check_ip_free(self, ip: str, robot_id: int) -> None:
+        row = self._conn.execute("SELECT id FROM robot WHERE ip = ? AND id != ?", (ip, robot_id)).fetchone()
+        if row is not None:
+            raise UserError(f"robot database {self.path}: IP address {ip} already belongs to robot {row[0]}")
+
+    # --- the Add/Modify/Delete buttons of Fig. 5.7 ----------------------------------------
+    def add_robot(self, robot_id: int, ip: str, markers: list[Marker]) -> None:
+        """Add a robot with its IP address and its marker images (orientation in degrees, image)."""
+        robot_id = self._check_id(robot_id)
+        ip = self._check_ip(ip)
+        rows = self._check_markers(robot_id, markers)
+        if self._exists(robot_id):
+            raise UserError(f"robot database {self.path}: robot {robot_id} already exists "
+                            f"(remove it first, or modify it)")
+        self._check_ip_free(ip, robot_id)
+        with self._conn:
+            self._conn.execute("INSERT INTO robot (id, ip) VALUES (?, ?)", (robot_id, ip))
+            self._conn.executemany("INSERT INTO marker (robot_id, orientation_deg, png) VALUES (?, ?, ?)",
+                                   [(robot_id, o, png) for o, png in rows])
+
+    def update_robot(self, robot_id: int, ip: str | None = None, markers: list[Marker] | None = None) -> None:
+        """Change a robot's IP address and/or replace its whole set of marker images."""
+        robot_id = self._require(robot_id)
+        ip = None if ip is None else self._check_ip(ip)
+        rows = None if markers is None else self._check_markers(robot_id, markers)
+        if ip is not None:
+            self._check_ip_free(ip, robot_id)
+        with self._conn:
+            if ip is not None:
+                self._conn.execute("UPDATE robot SET ip = ? WHERE id = ?", (ip, robot_id))
+            if rows is not None:
+                self._conn.execute("DELETE FROM marker WHERE robot_id = ?", (robot_id,))
+                self._conn.executemany("INSERT INTO marker (robot_id, orientation_deg, png) VALUES (?, ?, ?)",
+                                       [(robot_id, o, png) for o, png in rows])
+
+    def remove_robot(self, robot_id: int) -> None:
+        """Delete a robot and its marker images."""
+        robot_id = self._require(robot_id)
+        with self._conn:
+            self._conn.execute("DELETE FROM robot WHERE id = ?", (robot_id,))
+
+    def _require(self, robot_id: int) -> int:
+        robot_id = self._check_id(robot_id)
+        if not self._exists(robot_id):
+            known = ", ".join(str(r.robot_id) for r in self.robots()) or "none"
+            raise UserError(f"robot database {self.path}: no robot {robot_id} (robots in it: {known})")
+        return robot_id
+
+    # --- queries ----------------------------------------------------------------------
+    def robots(self) -> list[RobotRecord]:
+        """All robots, by id."""
+        rows = self._conn.execute(
+            "SELECT r.id, r.ip, count(m.robot_id) FROM robot r LEFT JOIN marker m ON m.robot_id = r.id "
+            "GROUP BY r.id ORDER BY r.id").fetchall()
+        return [RobotRecord(int(i), str(ip), int(n)) for i, ip, n in rows]
+
+    def markers(self, robot_id: int) -> list[Marker]:
+        """A robot's marker images, by orientation, decoded from PNG."""
+        robot_id = self._require(robot_id)
+        rows = self._conn.execute("SELECT orientation_deg, png FROM marker WHERE robot_id = ? "
+                                  "ORDER BY orientation_deg", (robot_id,)).fetchall()
+        return [(float(o), _decode_png(png)) for o, png in rows]
+
+    def markers_by_id(self) -> dict[int, list[Marker]]:
+        """``{robot_id: markers}`` for every robot: what ``SiftRecognizer`` is built from."""
+        return {r.robot_id: self.markers(r.robot_id) for r in self.robots()}

@@ -1,0 +1,73 @@
+"""Lighting of the arena: the uniform lab light, and a light/shadow pattern.
+
+The thesis's lab lost recognitions where light and shadow fell across the arena
+(§6.1, Fig. 6.2). The arena's default light (a dim headlight plus one overhead
+directional ``key`` light, models/arena/arena.xml) is uniform. :func:`add_shadow_pattern`
+turns that down to a dim ambient and lays pools of strong spot light on the floor,
+as sun through windows or desk lamps would: markers in the dark between pools lose
+contrast, markers in a pool burn out towards white, and markers on a pool's edge are
+half lit -- all three cost SIFT features. The pattern is drawn from a seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from rain_twin import names
+from rain_twin.world import assembly
+from rain_twin.world.assembly import Obstacle, RobotSpec, World
+
+
+@dataclass(frozen=True)
+class ShadowPattern:
+    """Pools of spot light on a dim floor (values chosen; docs/notes/vision.md shows a frame).
+
+    ``n_spots`` spotlights hang ``height_m`` above random floor points of the camera's
+    view, pointing straight down, each with a cone of ``cutoff_deg`` and a soft edge
+    (``exponent``); ``ambient`` and ``dim`` scale the arena's headlight and key light.
+    """
+
+    seed: int = 0
+    n_spots: int = 6
+    height_m: float = 2.6
+    cutoff_deg: float = 9.0
+    exponent: float = 3.0
+    spot_diffuse: float = 1.1
+    dim: float = 0.25            # factor on the headlight and the key light
+    half_extent_m: tuple[float, float] = (0.9, 0.65)   # where the pools may fall
+
+
+def add_shadow_pattern(root: mjcf.RootElement, pattern: ShadowPattern = ShadowPattern()) -> mjcf.RootElement:
+    """Dim the arena's uniform light and add ``pattern``'s spotlights to ``root`` (in place)."""
+    rng = np.random.default_rng(pattern.seed)
+    head = root.visual.headlight
+    head.ambient = [0.35 * pattern.dim] * 3
+    head.diffuse = [0.45 * pattern.dim] * 3
+    key = root.worldbody.find("light", names.KEY_LIGHT)
+    if key is not None:
+        key.diffuse = [0.35 * pattern.dim] * 3
+    hx, hy = pattern.half_extent_m
+    for k in range(pattern.n_spots):
+        x, y = rng.uniform(-hx, hx), rng.uniform(-hy, hy)
+        root.worldbody.add("light", name=f"shadow_spot_{k}", pos=[x, y, pattern.height_m], dir=[0, 0, -1],
+                           directional=False, castshadow=True, cutoff=pattern.cutoff_deg,
+                           exponent=pattern.exponent, diffuse=[pattern.spot_diffuse] * 3, specular=[0, 0, 0],
+                           attenuation=[1, 0, 0])
+    return root
+
+
+def compile_lit_world(robots: tuple[RobotSpec, ...] | list[RobotSpec],
+                      obstacles: tuple[Obstacle, ...] | list[Obstacle] = (),
+                      arena: str = "lab", pattern: ShadowPattern | None = None) -> World:
+    """As :func:`rain_twin.world.assembly.compile_world`, with the shadow pattern if given."""
+    root = assembly.build_mjcf(robots, obstacles, arena)
+    if pattern is not None:
+        add_shadow_pattern(root, pattern)
+    model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    return World(model, data, tuple(robots), tuple(obstacles), root, arena)
