@@ -1,0 +1,254 @@
+"""Reading a log back and its metrics, on a synthetic run whose answers are known by hand.
+
+Robot 1 drives east along y = -0.30 at 0.3 m/s for 4 s from x = -0.60; robot 2 drives
+west along y = +0.40 from x = 0.60 and stops at x = -0.10 (t = 7/3 s). Obstacles: an
+axis-aligned box at (0.30, 0.00) of 0.10 x 0.20 m and a 0.10 m square turned 45 deg at
+(-0.30, 0.40). Goals are 0.10 m thresholds, poses at 50 Hz.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rain_twin import analysis, units
+from rain_twin.analysis import read_log, rect_rect_distance, summarize
+from rain_twin.errors import UserError
+from rain_twin.protocol import Localization, MsgType
+from rain_twin.runlog import RESERVED_RADIUS_M, RunLog, localization_payload
+
+NS = 1_000_000_000
+HZ = 50
+DURATION = 4.0
+SCENARIO = {
+    "name": "known_answers", "seed": 11, "arena": "lab",
+    "robots": [{"robot_id": 1, "start": [-0.6, -0.3, 0.0], "goal": [0.3, -0.3]},
+               {"robot_id": 2, "start": [0.6, 0.4, 180.0], "goal": [-0.1, 0.4]}],
+    "obstacles": [{"name": "box_a", "center": [0.3, 0.0], "size": [0.1, 0.2], "yaw_deg": 0.0},
+                  {"name": "diamond", "center": [-0.3, 0.4], "size": [0.1, 0.1], "yaw_deg": 45.0}],
+}
+STATE_CHANGES_1 = [(0.0, "STRAIGHT"), (1.0, "HOLD"), (2.5, "ROLL"), (3.0, "GOAL_REACHED")]
+CONTACTS_1 = [(1.00, "box_a", 2.0), (1.05, "box_a", 2.0), (1.10, "box_a", 1.0), (1.15, "box_a", 0.0),
+              (1.20, "box_a", 1.0), (3.00, "rain2/chassis_collision", 3.0), (3.50, "box_a", 1.0),
+              (0.50, "floor", 6.0), (2.0, "rain1/wheel_left_geom", 1.0)]
+
+
+def truth(rid: int, t: float) -> tuple[float, float, float]:
+    if rid == 1:
+        return -0.6 + 0.3 * t, -0.3, 0.0
+    return max(0.6 - 0.3 * t, -0.1), 0.4, math.pi
+
+
+def write_known_run(path: Path, finish: bool = True, chunk_size: int = 64 * 1024) -> None:
+    rng = np.random.default_rng(3)
+    log = RunLog(path, SCENARIO, chunk_size=chunk_size)
+    try:
+        changes = list(STATE_CHANGES_1)
+        contacts = sorted(CONTACTS_1)
+        for k in range(int(DURATION * HZ) + 1):
+            t, t_ns = k / HZ, k * NS // HZ
+            for rid in (1, 2):
+                log.pose(t_ns, rid, *truth(rid, t))
+            while changes and changes[0][0] <= t + 1e-9:
+                log.json("/rain1/coac/state", t_ns, {"state": changes.pop(0)[1], "apf_state": None,
+                                                      "grp_state": None, "halted": False})
+            while contacts and contacts[0][0] <= t + 1e-9:
+                _, other, f = contacts.pop(0)
+                log.json("/rain1/contacts", t_ns, {"other": other, "force_n": f})
+            if k % 5 == 0:
+                for rid in (1, 2):
+                    raw = Localization.from_world_pose(rid, *truth(rid, t)).encode()
+                    log.json(f"/rain{rid}/localization", t_ns, localization_payload(raw, received=k % 20 != 0))
+                    log.json(f"/rain{rid}/ir", t_ns, {"bytes": [255, 255, max(0, 255 - 3 * k), 255, 255]})
+                    log.json(f"/rain{rid}/wheels", t_ns, {"ref_dx": 800, "ref_sx": 800, "ticks_dx": 800 - 50 * math.exp(-t),
+                                                           "ticks_sx": 800 - 80 * math.exp(-t), "duty_dx": 100,
+                                                           "duty_sx": 110})
+                log.image(t_ns, rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
+        # a FINAL_STATUS (the goal) is not a localisation of the pose: it must not count as an error
+        goal = Localization.from_world_pose(1, 0.3, -0.3, 0.0, mt=MsgType.FINAL_STATUS).encode()
+        log.json("/rain1/localization", 0, localization_payload(goal))
+        if finish:
+            log.finish({"wall_time_s": 2.0, "sim_time_s": DURATION, "interrupted": False, "seed": 11, "rtf": 2.0})
+    finally:
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def known(tmp_path_factory) -> Path:
+    p = tmp_path_factory.mktemp("analysis") / "known.mcap"
+    write_known_run(p)
+    return p
+
+
+# --- geometry --------------------------------------------------------------------------------
+def test_rectangle_distances_by_hand():
+    # side by side, 0.05 apart in x
+    assert rect_rect_distance((0, 0, 0.2, 0.1, 0), (0.2, 0.02, 0.1, 0.1, 0)) == pytest.approx(0.05)
+    # corner to corner: gaps 0.03 in x and 0.04 in y -> 0.05
+    assert rect_rect_distance((0, 0, 0.2, 0.2, 0), (0.16, 0.18, 0.06, 0.08, 0)) == pytest.approx(0.05)
+    # overlapping, and touching
+    assert rect_rect_distance((0, 0, 0.2, 0.2, 0), (0.15, 0.0, 0.2, 0.2, 0.3)) == 0.0
+    assert rect_rect_distance((0, 0, 0.2, 0.2, 0), (0.2, 0.0, 0.2, 0.2, 0)) == pytest.approx(0.0, abs=1e-12)
+    # a square turned 45 deg points a vertex at a face: 0.3 - 0.05*sqrt(2) - 0.07
+    d = rect_rect_distance((0, 0, 0.14, 0.13, 0), (0.3, 0.01, 0.1, 0.1, math.pi / 4))
+    assert d == pytest.approx(0.3 - 0.05 * math.sqrt(2) - 0.07)
+    # two squares turned 45 deg, offset along their common face normal: a*sqrt(2) - s
+    assert rect_rect_distance((0, 0, 0.1, 0.1, math.pi / 4), (0.1, 0.1, 0.1, 0.1, math.pi / 4)) == \
+        pytest.approx(0.1 * math.sqrt(2) - 0.1)
+    # the chassis turned 90 deg: its 0.13 m side now faces +x
+    assert rect_rect_distance((0, 0, 0.14, 0.13, math.pi / 2), (0.2, 0, 0.1, 0.1, 0)) == pytest.approx(0.2 - 0.065 - 0.05)
+    # a chassis turned 30 deg, nearest a box below it: its lowest corner is at y = -(0.07 sin30 + 0.065 cos30)
+    low = 0.07 * math.sin(math.pi / 6) + 0.065 * math.cos(math.pi / 6)
+    assert rect_rect_distance((0, 0, 0.14, 0.13, math.pi / 6), (0.0, -0.3, 0.5, 0.1, 0)) == pytest.approx(0.25 - low)
+
+
+def test_vectorised_distance_agrees_with_scalar():
+    rng = np.random.default_rng(5)
+    a = rng.uniform([-1, -1, 0.05, 0.05, -3], [1, 1, 0.5, 0.5, 3], (200, 5))
+    b = rng.uniform([-1, -1, 0.05, 0.05, -3], [1, 1, 0.5, 0.5, 3], (200, 5))
+    vec = analysis.convex_quad_distance(analysis.rect_corners(*a.T), analysis.rect_corners(*b.T))
+    for i in range(0, 200, 23):
+        assert vec[i] == pytest.approx(rect_rect_distance(tuple(a[i]), tuple(b[i])))
+        # distance is symmetric and, when positive, no sample point pair is closer
+        assert vec[i] == pytest.approx(rect_rect_distance(tuple(b[i]), tuple(a[i])))
+    assert (vec == 0).any() and (vec > 0).any()
+
+
+# --- the known run ------------------------------------------------------------------------------
+def test_read_log_holds_everything(known):
+    lg = read_log(known)
+    assert not lg.truncated and lg.problem is None
+    assert lg.scenario == SCENARIO and lg.run["seed"] == 11
+    assert lg.robot_ids == [1, 2]
+    assert len(lg.poses[1]) == 201 and lg.poses[1].t[-1] == pytest.approx(4.0)
+    assert np.allclose(lg.poses[2].theta, math.pi)
+    assert [r["state"] for r in lg.states(1).rows] == [s for _, s in STATE_CHANGES_1]
+    _, ir = lg.ir(1)
+    assert ir.shape == (41, 5) and ir[0, 2] == 255 and ir[1, 2] == 240
+    assert lg.wheels(2).column("ref_dx")[0] == 800
+    assert len(lg.image_t) == 41 and lg.images is None
+    assert len(read_log(known, images=True).images[0]) > 100
+
+
+def test_summary_by_hand(known):
+    s = summarize(read_log(known))
+    json.dumps(s, allow_nan=False)                                 # summary.json is strict JSON
+    r1, r2 = s["robots"]["1"], s["robots"]["2"]
+    # goals: robot 1 enters the 10 cm disc round (0.3, -0.3) at x = 0.2 -> t = 0.8/0.3 s
+    assert r1["goal_reached"] and r1["time_to_goal_s"] == pytest.approx(0.8 / 0.3, abs=1e-9)
+    assert r2["goal_reached"] and r2["time_to_goal_s"] == pytest.approx(0.6 / 0.3, abs=1e-9)
+    assert r1["final_distance_to_goal_m"] == pytest.approx(0.3)
+    assert r1["path_length_m"] == pytest.approx(1.2) and r2["path_length_m"] == pytest.approx(0.7)
+    # clearance: robot 1's top edge (y = -0.235) under box_a's bottom (y = -0.1)
+    assert r1["min_obstacle_clearance_m"] == pytest.approx(0.135) and r1["closest_obstacle"] == "box_a"
+    # robot 2 stops with its front face (x = -0.17) facing the diamond's east vertex (x = -0.3 + 0.05 sqrt 2)
+    assert r2["min_obstacle_clearance_m"] == pytest.approx(0.13 - 0.05 * math.sqrt(2))
+    assert r2["closest_obstacle"] == "diamond"
+    # contacts: box_a 1.00-1.10 (one), release 1.15, 1.20 (two), 3.50 after a gap (three); the other robot once
+    assert r1["collisions"] == 4 and r1["collisions_by_geom"] == {"box_a": 3, "rain2/chassis_collision": 1}
+    assert r2["collisions"] == 0
+    # localisations: 41 STATUS per robot, every 4th (k % 20 == 0) dropped; the goal datagram counts as logged
+    assert r2["localizations_logged"] == 41 and r2["localizations_received"] == 41 - 11
+    assert r1["localizations_logged"] == 42
+    assert r1["localization_error_mean_m"] < 0.004                  # integer pixels: < 1 px = 0.3 cm
+    # states as a step function to the run's 4 s
+    assert r1["state_share"] == pytest.approx({"STRAIGHT": 0.25, "HOLD": 0.375, "ROLL": 0.125, "GOAL_REACHED": 0.25})
+    assert r2["state_share"] == {}
+    # reserved discs: centres (x1, -0.15) and (x2, 0.25) cross at t = 2 s, 0.40 m apart
+    assert s["min_reserved_disc_distance_m"] == pytest.approx(0.4)
+    assert s["min_reserved_disc_gap_m"] == pytest.approx(0.4 - 2 * RESERVED_RADIUS_M)
+    assert s["min_reserved_disc_time_s"] == pytest.approx(2.0) and s["min_reserved_disc_pair"] == [1, 2]
+    assert s["sim_time_s"] == 4.0 and s["wall_time_s"] == 2.0 and s["real_time_factor"] == 2.0
+    assert s["seed"] == 11 and s["interrupted"] is False and s["truncated"] is False
+
+
+def test_one_robot_has_no_disc_distance(tmp_path):
+    p = tmp_path / "one.mcap"
+    with RunLog(p, {"robots": [{"robot_id": 1, "goal": [1.0, 1.0]}]}) as log:
+        for k in range(10):
+            log.pose(k * NS // 10, 1, 0.1 * k, 0.0, 0.0)
+    s = summarize(read_log(p))
+    assert s["min_reserved_disc_distance_m"] is None and s["min_reserved_disc_gap_m"] is None
+    assert s["robots"]["1"]["goal_reached"] is False and s["robots"]["1"]["time_to_goal_s"] is None
+    assert s["robots"]["1"]["min_obstacle_clearance_m"] is None
+    assert s["interrupted"] is True                                # closed without finish(): no run record
+    assert s["robots"]["1"]["path_length_m"] == pytest.approx(0.9)
+
+
+def test_truncated_copy_gives_poses_up_to_the_cut(known, tmp_path):
+    full = read_log(known)
+    data = known.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(0.6 * len(data))])
+    lg = read_log(cut)
+    assert lg.truncated and lg.problem and lg.run is None
+    assert lg.scenario == SCENARIO
+    n = len(lg.poses[1])
+    assert 0 < n < len(full.poses[1])
+    np.testing.assert_array_equal(lg.poses[1].x, full.poses[1].x[:n])     # a prefix, value for value
+    assert lg.poses[1].t[-1] < 4.0
+    s = summarize(lg)
+    assert s["truncated"] is True and s["interrupted"] is True
+    assert s["robots"]["1"]["path_length_m"] == pytest.approx(0.3 * lg.poses[1].t[-1])
+
+
+def test_every_cut_of_a_file_reads_or_fails_cleanly(known, tmp_path):
+    data = known.read_bytes()
+    cut = tmp_path / "c.mcap"
+    last = -1
+    for frac in np.linspace(0.0, 1.0, 23):
+        cut.write_bytes(data[: int(frac * len(data))])
+        try:
+            lg = read_log(cut)
+        except UserError as exc:
+            assert str(cut) in str(exc) and frac < 0.1
+            continue
+        n = len(lg.poses.get(1, ()))
+        assert n >= last                                                  # more file, never fewer poses
+        last = n
+    assert last == 201
+
+
+def test_garbage_and_empty_files_are_user_errors(tmp_path):
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    with pytest.raises(UserError, match="junk.mcap"):
+        read_log(junk)
+    empty = tmp_path / "empty.mcap"
+    empty.write_bytes(b"")
+    with pytest.raises(UserError, match="empty.mcap"):
+        read_log(empty)
+    magic_then_junk = tmp_path / "mj.mcap"
+    magic_then_junk.write_bytes(b"\x89MCAP0\r\n" + b"\xff" * 300)
+    with pytest.raises(UserError, match="mj.mcap: not a readable"):
+        read_log(magic_then_junk)
+    with pytest.raises(UserError, match="no such run log"):
+        read_log(tmp_path / "nope.mcap")
+
+
+def test_localization_errors_decode_pixels_back_to_the_world(known):
+    lg = read_log(known)
+    t, dp, dth, rec = analysis.localization_errors(lg, 2)
+    assert len(t) == 41 and (~rec).sum() == 11
+    assert dp.max() < 0.5 / units.PX_PER_CM / 100 * 1.5                 # half a pixel in each axis
+    assert np.abs(dth).max() < math.radians(0.51)                       # OR is whole degrees
+
+
+def test_plots_are_written(known, tmp_path):
+    out = analysis.plots(read_log(known), tmp_path / "plots")
+    assert {p.name for p in out} == {"trajectory.png", "states.png", "ir.png", "wheels.png", "localization_error.png"}
+    for p in out:
+        assert p.stat().st_size > 10_000
+
+
+def test_scenario_helpers_read_scenario_files_conventions():
+    obs = analysis.scenario_obstacles(SCENARIO)
+    assert obs[1]["yaw"] == pytest.approx(math.pi / 4) and obs[0]["size_x"] == 0.1
+    assert analysis.scenario_starts(SCENARIO)[2] == pytest.approx((0.6, 0.4, math.pi))
+    alt = {"obstacles": [{"name": "o", "cx": 1, "cy": 2, "size_x": 0.1, "size_y": 0.2, "yaw": 0.5}]}
+    assert analysis.scenario_obstacles(alt)[0] == {"name": "o", "cx": 1.0, "cy": 2.0, "size_x": 0.1,
+                                                   "size_y": 0.2, "yaw": 0.5}
