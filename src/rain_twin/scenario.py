@@ -52,11 +52,10 @@ class ObstacleConfig:
 
 @dataclass(frozen=True)
 class ShadowPatch:
-    """A region of the floor where the light level drops (SPEC §6.1's light/shadow areas)."""
+    """A disc of floor in shadow (SPEC §6.1's light/shadow areas); its light is ``shadow_level``."""
 
     center: tuple[float, float]
     radius: float
-    level: float        # 0 = black, 1 = unchanged
 
 
 @dataclass(frozen=True)
@@ -82,6 +81,7 @@ class Scenario:
     recognizer: str = "sift"
     lighting: str = "uniform"
     shadows: tuple[ShadowPatch, ...] = ()
+    shadow_level: float = 0.15
     localization_dropout: float = 0.0
     events: tuple[EventConfig, ...] = ()
     roundabout_radius_m: float | None = None
@@ -201,17 +201,17 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     recognizer = c.choice(loc, "recognizer", "localization.", RECOGNIZERS, default="sift")
 
     light = c.get(data, "lighting", "", dict, default={})
-    c.unknown(light, "lighting.", {"mode", "shadows"})
+    c.unknown(light, "lighting.", {"mode", "shadows", "shadow_level"})
     lighting = c.choice(light, "mode", "lighting.", LIGHTING_MODES, default="uniform")
     shadows = []
     for i, patch in enumerate(c.get(light, "shadows", "lighting.", list, default=[])):
         p = f"lighting.shadows[{i}]."
         if not isinstance(patch, dict):
-            raise c.fail(p[:-1], patch, "a table {center, radius, level}")
-        c.unknown(patch, p, {"center", "radius", "level"})
+            raise c.fail(p[:-1], patch, "a table {center, radius}")
+        c.unknown(patch, p, {"center", "radius"})
         shadows.append(ShadowPatch(c.vector(patch, "center", p, 2, "x, y in m"),  # type: ignore[arg-type]
-                                   c.number(patch, "radius", p, 0.0, 2.0, open_lo=True),
-                                   c.number(patch, "level", p, 0.0, 1.0)))
+                                   c.number(patch, "radius", p, 0.0, 2.0, open_lo=True)))
+    shadow_level = c.number(light, "shadow_level", "lighting.", 0.0, 1.0, default=0.15)
     if lighting == "shadows" and not shadows:
         raise c.fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
 
@@ -286,6 +286,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     return Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
                     robots=tuple(robots), obstacles=tuple(obstacles), coac=coac, localization=mode,
                     camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
+                    shadow_level=shadow_level,
                     localization_dropout=dropout, events=tuple(events), roundabout_radius_m=radius,
                     source=source)
 

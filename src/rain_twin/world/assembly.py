@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import mujoco
 import numpy as np
@@ -135,9 +136,15 @@ def build_mjcf(robots: tuple[RobotSpec, ...] | list[RobotSpec],
 
 def compile_world(robots: tuple[RobotSpec, ...] | list[RobotSpec],
                   obstacles: tuple[Obstacle, ...] | list[Obstacle] = (),
-                  arena: str = "lab") -> World:
-    """Build and compile; the returned World is at its initial state (mj_forward done)."""
+                  arena: str = "lab",
+                  decorate: Callable[[mjcf.RootElement], object] | None = None) -> World:
+    """Build and compile; the returned World is at its initial state (mj_forward done).
+
+    ``decorate`` may edit the MJCF before compiling (lighting, calibration boards).
+    """
     root = build_mjcf(robots, obstacles, arena)
+    if decorate is not None:
+        decorate(root)
     model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)

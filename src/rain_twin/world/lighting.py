@@ -1,4 +1,4 @@
-"""Lighting of the arena: the uniform lab light, and a light/shadow pattern.
+"""Lighting of the arena: the uniform lab light, shadow patches, and a light/shadow pattern.
 
 The thesis's lab lost recognitions where light and shadow fell across the arena
 (§6.1, Fig. 6.2). The arena's default light (a dim headlight plus one overhead
@@ -7,13 +7,17 @@ turns that down to a dim ambient and lays pools of strong spot light on the floo
 as sun through windows or desk lamps would: markers in the dark between pools lose
 contrast, markers in a pool burn out towards white, and markers on a pool's edge are
 half lit -- all three cost SIFT features. The pattern is drawn from a seed.
+
+:func:`add_shadow_patches` is the scenario's explicit form: discs of floor where the
+light drops to a given level, made by occluders hung above the camera (so the camera
+never sees them) that shadow the overhead key light, with the headlight lowered so the
+shadowed floor keeps ``level`` of the light the rest of the arena gets.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 from dm_control import mjcf
 
@@ -60,14 +64,30 @@ def add_shadow_pattern(root: mjcf.RootElement, pattern: ShadowPattern = ShadowPa
     return root
 
 
+OCCLUDER_HEIGHT_M = 2.5       # above the 2 m camera: behind it, so never in its view
+UNIFORM_LIGHT = 1.15          # headlight ambient 0.35 + diffuse 0.45 + key 0.35 (arena.xml)
+
+
+def add_shadow_patches(root: mjcf.RootElement, patches: list[tuple[tuple[float, float], float]],
+                       level: float) -> mjcf.RootElement:
+    """Shadow discs ``(centre_xy, radius)`` on the floor at ``level`` (0..1) of the full light (in place)."""
+    shade = UNIFORM_LIGHT * level
+    head = root.visual.headlight
+    head.ambient = [0.6 * shade] * 3
+    head.diffuse = [0.4 * shade] * 3
+    key = root.worldbody.find("light", names.KEY_LIGHT)
+    key.castshadow = True
+    key.diffuse = [UNIFORM_LIGHT - shade] * 3
+    for k, ((x, y), r) in enumerate(patches):
+        root.worldbody.add("geom", name=f"shadow_occluder_{k}", type="cylinder", size=[r, 0.002],
+                           pos=[x, y, OCCLUDER_HEIGHT_M], contype=0, conaffinity=0, group=1,
+                           rgba=[0, 0, 0, 1], density=0)
+    return root
+
+
 def compile_lit_world(robots: tuple[RobotSpec, ...] | list[RobotSpec],
                       obstacles: tuple[Obstacle, ...] | list[Obstacle] = (),
                       arena: str = "lab", pattern: ShadowPattern | None = None) -> World:
     """As :func:`rain_twin.world.assembly.compile_world`, with the shadow pattern if given."""
-    root = assembly.build_mjcf(robots, obstacles, arena)
-    if pattern is not None:
-        add_shadow_pattern(root, pattern)
-    model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    return World(model, data, tuple(robots), tuple(obstacles), root, arena)
+    return assembly.compile_world(robots, obstacles, arena,
+                                  decorate=None if pattern is None else lambda r: add_shadow_pattern(r, pattern))
