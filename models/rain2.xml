@@ -76,12 +76,13 @@
       <geom name="caster_visual" class="visual" type="sphere" size="0.01" pos="-0.055 0 0.01"
         material="tyre"/>
       <site name="centre" pos="0 0 0.045" size="0.005" group="4"/>
-      <!-- IR rangefinders; MuJoCo's rangefinder looks along the site's +z axis -->
-      <site name="ir_s1_right" class="ir" pos="0 -0.065 0.045" zaxis="0 -1 0"/>
-      <site name="ir_s2_front_right" class="ir" pos="0.07 -0.045 0.045" zaxis="0.70710678 -0.70710678 0"/>
-      <site name="ir_s3_front" class="ir" pos="0.07 0 0.045" zaxis="1 0 0"/>
-      <site name="ir_s4_front_left" class="ir" pos="0.07 0.045 0.045" zaxis="0.70710678 0.70710678 0"/>
-      <site name="ir_s5_left" class="ir" pos="0 0.065 0.045" zaxis="0 1 0"/>
+      <!-- IR rangefinders, 6.8 cm up: above the tyres (top at 5.7 cm), so the side sensors
+           never see their own wheel. MuJoCo's rangefinder looks along the site's +z axis. -->
+      <site name="ir_s1_right" class="ir" pos="0 -0.065 0.068" zaxis="0 -1 0"/>
+      <site name="ir_s2_front_right" class="ir" pos="0.07 -0.045 0.068" zaxis="0.70710678 -0.70710678 0"/>
+      <site name="ir_s3_front" class="ir" pos="0.07 0 0.068" zaxis="1 0 0"/>
+      <site name="ir_s4_front_left" class="ir" pos="0.07 0.045 0.068" zaxis="0.70710678 0.70710678 0"/>
+      <site name="ir_s5_left" class="ir" pos="0 0.065 0.068" zaxis="0 1 0"/>
 
       <body name="wheel_left" pos="0 0.0575 0.02847">
         <joint name="wheel_left" class="wheel"/>

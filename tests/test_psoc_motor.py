@@ -227,7 +227,7 @@ def test_anti_windup_bound_under_long_saturated_error():
 
 
 def test_negative_u_sets_reverse_pins():
-    m, regs, timer = make()
+    m, regs, timer = make(zero_reference_brake=False)   # the C exactly
     m.on_write(remote(10, 0))
     regs.counts = {"DX": 100, "SX": 100}
     # DX: e = 0 -> u = 0 -> coast; SX: e = -100: P = -5, I = -5 -> u = -10
@@ -237,7 +237,7 @@ def test_negative_u_sets_reverse_pins():
 
 
 def test_u_zero_coasts():
-    m, regs, timer = make()
+    m, regs, timer = make(zero_reference_brake=False)   # the C exactly
     m.on_write(GO)
     m.Timer_interrupt()                                 # refs 0, ticks 0: e = 0, u == 0
     assert regs.pins == {"DX": COAST, "SX": COAST}
@@ -287,7 +287,7 @@ def test_reference_to_zero_decays_without_reversing():
     # Magnitude-only encoders make a sign crossing a runaway (reverse drive reads as
     # positive speed, so the error keeps pushing backwards). The chosen gains give one
     # real positive pole (0.38): a wheel told to stop decays from one side.
-    m, regs, timer = make()
+    m, regs, timer = make(zero_reference_brake=False)   # the C exactly
     m.on_write(remote(80, 80))
     run_plant(m, regs, 30)
     regs.pin_log.clear()
@@ -296,3 +296,16 @@ def test_reference_to_zero_decays_without_reversing():
     assert ("SX", REV) not in regs.pin_log
     assert regs.duty["SX"] <= 1
     assert all(t >= 0 for t in regs.signed["SX"])
+
+
+def test_zero_reference_wheel_is_braked_in_the_twin():
+    """The listed deviation: with a direction-less encoder a zero reference is held by braking."""
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    run_plant(m, regs, 30)
+    regs.pin_log.clear()
+    m.on_write(remote(80, 0))                            # HOLD: left wheel to zero
+    run_plant(m, regs, 40)
+    assert ("SX", REV) not in regs.pin_log
+    assert regs.pin_log[-1] == ("SX", (True, True)) or ("SX", (True, True)) in regs.pin_log
+    assert m.SX.IntegraleErrore == 0.0 and m.SX.tmp == 0

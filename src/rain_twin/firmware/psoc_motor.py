@@ -41,6 +41,7 @@ KD = 0.0
 # integrale"; the listing does not print it): the integral alone may ask for at most
 # full duty, either way. Steady state at cruise needs I ~= 130.
 INTEGRAL_LIMIT = 255.0
+ZERO_REFERENCE_BRAKE = True   # see Integra: a zero-reference wheel is braked (a listed deviation)
 U_MAX = 255                 # PWM8: 8-bit pulse width
 ENCODER_RESET_VALUE = 2     # main(), STOP, GO: MisuraEncoderDX = 2 (kept; no effect here)
 
@@ -129,8 +130,10 @@ class PsocMotor:
     """
 
     def __init__(self, regs: MotorRegisters, timer: IntegrationTimer, kp: float = KP,
-                 ki: float = KI, kd: float = KD, integral_limit: float = INTEGRAL_LIMIT) -> None:
+                 ki: float = KI, kd: float = KD, integral_limit: float = INTEGRAL_LIMIT,
+                 zero_reference_brake: bool = ZERO_REFERENCE_BRAKE) -> None:
         self._regs = regs
+        self.zero_reference_brake = bool(zero_reference_brake)   # False: exactly the C
         self._timer = timer
         self.Kp = float(kp)
         self.Ki = float(ki)
@@ -187,6 +190,17 @@ class PsocMotor:
                 # Deviation: the C saturates only the positive side; -u > 255 would then
                 # wrap in (BYTE)uDX. The twin saturates both.
                 w.u = -float(U_MAX)
+            if w.RifVel == 0 and self.zero_reference_brake:
+                # DEVIATION (docs/firmware-notes.md): the encoders count edges without a
+                # direction, so around a zero reference the loop has no sign to work with:
+                # any motion reads as positive speed, u goes negative, the wheel is driven
+                # backwards, reads faster, and runs away to full reverse. HOLD and ROLL2
+                # need the stopped wheel to be a pivot, so the twin brakes it (pins 1,1,
+                # duty 0) and clears its integral.
+                w.IntegraleErrore = 0.0
+                w.u = 0.0
+                self._write_pins(side, True, True)
+                continue
             # Pins as the C leaves them after "forward; if u==0 coast; if u<0 reverse"
             # (the twin writes the final pair once instead of the sequence).
             self._write_pins(side, *pins_for(w.u))

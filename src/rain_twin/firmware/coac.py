@@ -1,0 +1,500 @@
+"""The Collision-Obstacle Avoidance Component stub on the TMote (listing A.1.1, ``coac.c``).
+
+The COAC of §2.2 (Fig. 2.9) fuses the two policies: with no reserved disc touching
+ours the APF drives; otherwise the GRP does, vetoed (HALT) by the IR sensors on the
+side it turns to. On the TMote it is a *stub* (§4.1.2): it keeps the localisation
+tables, talks to PSoC_APF and PSoC_GRP over I2C and combines their answers.
+
+========================  ====================================================
+C (A.1.1)                 here
+========================  ====================================================
+``robot_information``...  :class:`CoacMemory` (the component's statics)
+``CAC_initParam``         :meth:`CoacBase.COAC_initParam`
+``CAC_resetParam``        :meth:`CoacBase.COAC_resetParam` (internal)
+``add_to_buff``           :func:`add_to_buff` (MSP430 little-endian -> wire order)
+``i2cSend``/``i2cReceive``  the bus's ``write``/``read`` processes
+``CAC_robPositionInt``    :meth:`CoacBase.COAC_robPositionInt`
+``CAC_setGoalInt``        :meth:`CoacBase.COAC_setGoalInt` (process)
+``CAC_start``             :meth:`CoacStub.COAC_start` (process)
+the final ``switch``      :func:`decide`
+========================  ====================================================
+
+Operations that touch the bus are processes (:mod:`rain_twin.firmware.contiki`):
+``command = yield from rec.COAC_start()``, ``yield from rec.COAC_setGoalInt(...)``; the
+others are plain calls. The C's out-pointers (``COAC_start(&command)``,
+``COAC_robotIdentification(&bot)``) become return values.
+
+Alternatives on the same ``icoac`` interface, for dynamic rebinding (Fig. 3.6):
+:class:`CoacApfOnly` (the APF state only, no GRP) and :class:`CoacGrpObstacle` (the
+§2.2 GRP with obstacle guards: IR contacts become virtual agents for the GRP). All
+variants of one robot share one :class:`CoacMemory`, so a rebind keeps the goal and
+the localisation tables (a rebinding in CRTK replaces code, and the component data a
+rebinding must hand over are here in one place).
+
+Deviations from the C are marked DEVIATION and listed in docs/notes/tmote.md.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from rain_twin import units
+from rain_twin.crtk import Component, Interface, Runtime
+from rain_twin.firmware.contiki import Process, Wait
+from rain_twin.protocol import (
+    APF_REPLY_LEN,
+    GRP_MAX_NEIGHBOURS,
+    GRP_REPLY_LEN,
+    I2C_START_BYTE,
+    I2C_STOP_BYTE,
+    MAX_ROBOTS,
+    ApfReply,
+    GrpStatus,
+    I2CAddress,
+    State,
+)
+
+# ``DECLARE_INTERFACE(icoac, {...})`` (A.1.1, §4.1.3)
+ICOAC = Interface("icoac", (
+    "COAC_initParam",
+    "COAC_start",
+    "COAC_setGoalInt",
+    "COAC_robPositionInt",
+    "COAC_robotIdentification",
+    "COAC_robotRecognized",
+))
+
+# --- the busy waits ``for(nop = 0; nop < 10000; nop++);`` -------------------------------
+# ``static unsigned long nop``: a 32-bit counter in RAM on the 16-bit MSP430F1611. One
+# iteration (MSP430x1xx user's guide, format-I cycle table; constant-generator #0/#1
+# count as register operands):
+#   add #1,&nop (4)  adc &nop+2 (4)  tst &nop+2 (4)  jnz (2)  cmp #10000,&nop (5)  jlo (2)
+# = 21 cycles; 10 000 iterations at MCLK 8 MHz = 26.25 ms. (An optimising compiler could
+# delete the loop, nop not being volatile; the thesis says the wait was needed so the
+# PSoCs finish, so it was not deleted.)
+NOP_ITERATIONS = 10_000
+CYCLES_PER_NOP_ITERATION = 21
+MSP430_MCLK_HZ = 8_000_000
+BUSY_WAIT_S = NOP_ITERATIONS * CYCLES_PER_NOP_ITERATION / MSP430_MCLK_HZ   # 0.02625 s
+
+# --- the neighbour test (the C's RS) ---------------------------------------------------------
+# Two reserved discs touch when their centres are closer than 2(R_C + R_s); the COAC
+# compares raw pixel centres, so RS is that distance in floor pixels (164.9 px). It is the
+# PSoC_GRP's own touching distance: the COAC reports exactly the discs the GRP will count.
+COAC_RS_PX = 2 * units.RESERVED_RADIUS_CM * units.PX_PER_CM
+
+# --- the IR vetoes (IR bytes, 0..255 = 0..50 cm, psoc_apf.Ir_Bytescale) ----------------------
+# HALT when, with the GRP in control, a sensor on the side the robot turns to reads closer
+# than this. With two reserved discs touching the chassis can come within 2 R_s = 20 cm of
+# each other centre to centre, i.e. ~6 cm face to face, so the veto must sit below that or
+# the GRP's own manoeuvres would stop on it; 5 cm is below the chassis' clearance and above
+# the twin's sensor clamp (4 cm). One value for the five sensors (byte 25 = 4.9 cm).
+THRESHOLD_CM = 5.0
+THRESHOLD_S1 = int(THRESHOLD_CM * 255 / 50)
+THRESHOLD_S2 = THRESHOLD_S1
+THRESHOLD_S3 = THRESHOLD_S1
+THRESHOLD_S4 = THRESHOLD_S1
+THRESHOLD_S5 = THRESHOLD_S1
+THRESHOLDS = (THRESHOLD_S1, THRESHOLD_S2, THRESHOLD_S3, THRESHOLD_S4, THRESHOLD_S5)
+
+STATUS_ROBOT_LEN = 6   # SX SY THETA, 2 bytes each
+
+
+def _u16(buf: bytes | bytearray, i: int) -> int:
+    return (buf[i] << 8) | buf[i + 1]
+
+
+def _be(*values: int) -> bytes:
+    return b"".join(bytes(((v >> 8) & 0xFF, v & 0xFF)) for v in values)
+
+
+def add_to_buff(buff: bytearray, words: list[int], size: int, start_pos: int) -> None:
+    """``add_to_buff``: store ``size`` bytes of 16-bit words high byte first at ``start_pos``.
+
+    The C swaps each byte pair of the little-endian MSP430 words (``buff[i] = bytes[i+1]``
+    for even i, ``buff[i] = bytes[i-1]`` for odd); on words that is big-endian order.
+    """
+    raw = b"".join(bytes((w & 0xFF, (w >> 8) & 0xFF)) for w in words)   # MSP430 memory
+    i = 0
+    while i < size:
+        buff[start_pos + i] = raw[i + 1]
+        i += 2
+    i = 1
+    while i < size:
+        buff[start_pos + i] = raw[i - 1]
+        i += 2
+
+
+def decide(count_neigh: int, grp_state: int, apf: ApfReply,
+           thresholds: tuple[int, ...] = THRESHOLDS) -> int:
+    """The end of ``CAC_start``: which state goes to the motors.
+
+    No neighbours, or the GRP says STRAIGHT: the APF's state. Otherwise the GRP's state,
+    but HALT if, in HOLD, S3/S4/S5 read below their thresholds (HOLD turns toward the
+    disc side, S4/S5), or, in ROLL/ROLL2, S1/S2/S3 do (they turn the other way); any
+    other GRP answer (GOAL_REACHED, garbage, 0xFF from a silent bus) is HALT.
+    """
+    ir = apf.ir
+    if count_neigh == 0 or grp_state == State.STRAIGHT:
+        return apf.state
+    if grp_state == State.HOLD:
+        if ir[2] < thresholds[2] or ir[3] < thresholds[3] or ir[4] < thresholds[4]:
+            return State.HALT
+        return State.HOLD
+    if grp_state in (State.ROLL, State.ROLL2):
+        if ir[0] < thresholds[0] or ir[1] < thresholds[1] or ir[2] < thresholds[2]:
+            return State.HALT
+        return int(grp_state)
+    return State.HALT
+
+
+@dataclass
+class CoacMemory:
+    """The component's statics (``static ... robot_information`` etc. of coac.c).
+
+    ``robot_information`` holds the disc centres in raw pixels, ``[x1, y1, x2, y2, ...]``
+    by robot id; ``status_robot`` the own pose in cm (SX, SY) and degrees (THETA), 2 bytes
+    each, high first; ``status_robot_px`` the same in pixels; ``goal_robot`` GX, GY (cm),
+    GTHETA.
+    """
+
+    robot_information: list[int] | None = None
+    robot_ID: int = 0
+    num_robots: int = 0
+    recognized: int = 0
+    neighbours: int = 0
+    status_robot: bytearray = field(default_factory=lambda: bytearray(STATUS_ROBOT_LEN))
+    status_robot_px: bytearray = field(default_factory=lambda: bytearray(STATUS_ROBOT_LEN))
+    goal_robot: bytearray = field(default_factory=lambda: bytearray(STATUS_ROBOT_LEN))
+    goalThreshold: int = 0
+    goal_set: bool = False          # twin only: a FINAL_STATUS has been stored
+
+    def centre(self, robot_id: int) -> tuple[int, int]:
+        """Disc centre of ``robot_id`` in pixels, as stored."""
+        assert self.robot_information is not None
+        k = 2 * (robot_id - 1)
+        return self.robot_information[k], self.robot_information[k + 1]
+
+
+@dataclass(frozen=True)
+class CoacCycle:
+    """What one ``COAC_start`` did, for the logger (bytes as on the bus)."""
+
+    command: int
+    goal_reached: bool
+    apf_request: bytes = b""
+    grp_status: bytes = b""
+    apf_reply: ApfReply | None = None
+    grp_state: int | None = None
+    neighbours: int = 0                 # bit mask after the recomputation
+    sent_neighbours: tuple[int, ...] = ()   # robot ids in the STATUS frame
+    virtual_agents: tuple[tuple[int, int], ...] = ()
+
+
+class CoacBase(Component, abstract=True):
+    """What every COAC variant shares: the tables, initParam, robPosition, setGoal, getters.
+
+    ``bus`` is the TMote's I2C master (``write``/``read`` processes); ``memory`` the
+    component data, shared between the variants of one robot (a fresh one if omitted).
+    """
+
+    provides = (ICOAC,)
+
+    def __init__(self, bus, memory: CoacMemory | None = None, *,
+                 apf_addr: int = I2CAddress.APF, grp_addr: int = I2CAddress.GRP,
+                 busy_wait_s: float = BUSY_WAIT_S, rs_px: float = COAC_RS_PX,
+                 thresholds: tuple[int, ...] = THRESHOLDS) -> None:
+        self.bus = bus
+        self.rs_px = float(rs_px)
+        self.thresholds = tuple(int(t) for t in thresholds)
+        self.mem = memory if memory is not None else CoacMemory()
+        self.apf_addr = int(apf_addr)
+        self.grp_addr = int(grp_addr)
+        self.busy_wait_s = float(busy_wait_s)
+        self.last: CoacCycle | None = None
+        self.cycles = 0
+        self.ignored_positions = 0      # robPosition before initParam / bad id (the C crashes or skips)
+
+    # --- construct/destroy -------------------------------------------------------------------
+    def construct(self, crtk: Runtime) -> None:
+        """``construct()``: statics to zero -- unless a variant already filled the shared memory."""
+        if self.mem.robot_ID == 0:
+            self.mem.robot_information = None
+            self.mem.recognized = 0
+            self.mem.neighbours = 0
+            self.mem.goalThreshold = 0
+
+    def destroy(self) -> None:
+        """``destroy()`` calls CAC_resetParam -- only the component's own view; the shared
+        memory is the robot's and stays (DEVIATION: the C frees the table)."""
+
+    # --- icoac ---------------------------------------------------------------------------------
+    def COAC_initParam(self, IdBot: int, numRobot: int) -> None:
+        """``CAC_initParam``: own id and table size, masks cleared, a zeroed centre table."""
+        if 0 < numRobot < MAX_ROBOTS + 1 and 0 < IdBot <= numRobot:
+            m = self.mem
+            m.robot_ID = int(IdBot)
+            m.num_robots = int(numRobot)
+            m.recognized = 0
+            m.neighbours = 0
+            # DEVIATION: malloc'd memory is uninitialised in the C (and re-malloc'd on each
+            # call without free); the twin zeroes it. Only recognised entries are ever read.
+            m.robot_information = [0] * (2 * int(numRobot))
+
+    def COAC_resetParam(self) -> None:
+        """``CAC_resetParam`` (internal in the C)."""
+        self.mem.robot_ID = 0
+        self.mem.recognized = 0
+        self.mem.neighbours = 0
+        self.mem.robot_information = None
+
+    def COAC_robPositionInt(self, idBot: int, status: bytes, len_: int) -> None:
+        """``CAC_robPositionInt``: store robot ``idBot``'s disc centre; for this robot its pose.
+
+        ``status`` is the whole 12-byte datagram (``ID MT SX SY OR CX CY``). The own pose is
+        kept in pixels and converted to cm with ``units.px_to_cm_fw`` (DEVIATION: in a wide
+        integer; the C's 16-bit product overflows beyond 337 px).
+        """
+        m = self.mem
+        status = bytes(status)
+        if not 0 < idBot < MAX_ROBOTS + 1 or m.robot_information is None or idBot > m.num_robots \
+                or len(status) < 12:
+            # The C writes through a NULL or too-short table here; the twin ignores it.
+            self.ignored_positions += 1
+            return
+        k = 2 * (idBot - 1)
+        m.robot_information[k] = _u16(status, 8)
+        m.robot_information[k + 1] = _u16(status, 10)
+        m.recognized |= 1 << (idBot - 1)
+        if idBot == m.robot_ID:
+            for i in range(len_ - 6):
+                m.status_robot_px[i] = status[i + 2]
+            tmp = [units.px_to_cm_fw(_u16(m.status_robot_px, i)) for i in (0, 2)]
+            add_to_buff(m.status_robot, tmp, 4, 0)
+            m.status_robot[4] = m.status_robot_px[4]
+            m.status_robot[5] = m.status_robot_px[5]
+
+    def COAC_setGoalInt(self, status: bytes, threshold: int, len_: int) -> Process[bool]:
+        """``CAC_setGoalInt``: store the goal (cm, deg) and forward FINAL_STATUS to PSoC_GRP.
+
+        ``status`` is the datagram without its ID byte (``MT SX SY OR CX CY``, ``len_`` = 11).
+        DEVIATION: as printed, the C's ``while (i < 4)`` never advances ``i`` (the
+        ``i += 2`` fell across a page break); the twin converts SX and SY.
+        Returns the GRP's address ACK.
+        """
+        status = bytes(status)[:len_]
+        m = self.mem
+        tmp = [units.px_to_cm_fw(_u16(status, 1)), units.px_to_cm_fw(_u16(status, 3)), _u16(status, 5)]
+        add_to_buff(m.goal_robot, tmp, 6, 0)
+        m.goalThreshold = int(threshold) & 0xFF
+        m.goal_set = True
+        mess = bytes((I2C_START_BYTE,)) + status + bytes((I2C_STOP_BYTE,))
+        acked = yield from self.bus.write(self.grp_addr, mess)
+        return acked
+
+    def COAC_robotIdentification(self) -> int:
+        return self.mem.robot_ID
+
+    def COAC_robotRecognized(self) -> int:
+        return self.mem.recognized
+
+    def COAC_start(self) -> Process[int]:
+        raise NotImplementedError
+
+    # --- the shared parts of CAC_start ---------------------------------------------------------
+    def goal_reached(self) -> bool:
+        """Within ``goalThreshold`` cm of the goal (DEVIATION: wide integers; the C's 16-bit
+        ``int`` squares overflow beyond 181 cm and could fake GOAL_REACHED)."""
+        m = self.mem
+        dx = _u16(m.status_robot, 0) - _u16(m.goal_robot, 0)
+        dy = _u16(m.status_robot, 2) - _u16(m.goal_robot, 2)
+        return dx * dx + dy * dy < m.goalThreshold * m.goalThreshold
+
+    def apf_request(self) -> bytes:
+        """The 10 bytes for PSoC_APF: ``status_robot`` (SX SY THETA) + ``goal_robot[0:4]`` (GX GY)."""
+        return bytes(self.mem.status_robot[:6]) + bytes(self.mem.goal_robot[:4])
+
+    def update_neighbours(self) -> int:
+        """The neighbour loop: for each recognised robot but this one, set or clear its bit.
+
+        Squared pixel distance of the disc centres against ``RS*RS`` (DEVIATION: wide
+        integers; the C's 16-bit ``int`` overflows beyond 181 px).
+        """
+        m = self.mem
+        own = m.centre(m.robot_ID)
+        rs2 = int(self.rs_px * self.rs_px)
+        for i in range(m.num_robots):
+            flag = 1 << i
+            if m.recognized & flag and i != m.robot_ID - 1:
+                cx, cy = m.centre(i + 1)
+                dx, dy = own[0] - cx, own[1] - cy
+                if dx * dx + dy * dy < rs2:
+                    m.neighbours |= flag
+                else:
+                    m.neighbours &= ~flag & 0xFF
+        return m.neighbours
+
+    def neighbour_ids(self) -> list[int]:
+        return [i + 1 for i in range(MAX_ROBOTS) if self.mem.neighbours & (1 << i)]
+
+    def closest_neighbours(self, limit: int = GRP_MAX_NEIGHBOURS) -> list[int]:
+        """The ``limit`` neighbours whose disc centres are closest to ours (ties: lower id)."""
+        m = self.mem
+        own = m.centre(m.robot_ID)
+
+        def d2(rid: int) -> tuple[int, int]:
+            cx, cy = m.centre(rid)
+            return ((own[0] - cx) ** 2 + (own[1] - cy) ** 2, rid)
+
+        return sorted(self.neighbour_ids(), key=d2)[:limit]
+
+    def grp_status(self, centres: list[tuple[int, int]]) -> bytes:
+        """The STATUS frame (Fig. 4.11): own pose and disc centre in pixels, then ``centres``.
+
+        The header is on the page missing from the listing; reconstructed from Fig. 4.11
+        and what PSoC_GRP parses: ``0x7D STATUS SX SY OR`` from ``status_robot_px``,
+        ``CX CY`` from ``robot_information[robot_ID-1]``, ``N`` at byte 12, the centres
+        from byte 13 (``add_to_buff(..., 4*j + 13)``), ``0x7E`` at ``4N + 13``.
+        """
+        m = self.mem
+        px = m.status_robot_px
+        cx, cy = m.centre(m.robot_ID)
+        return GrpStatus(_u16(px, 0), _u16(px, 2), _u16(px, 4), cx, cy, tuple(centres)).encode()
+
+
+class CoacStub(CoacBase):
+    """The COAC of A.1.1: APF + GRP, the C's ``cac`` component."""
+
+    def COAC_start(self) -> Process[int]:
+        """``CAC_start``: goal test; APF request; neighbours; GRP STATUS; wait; read; decide.
+
+        DEVIATIONS: the STATUS frame carries at most the two closest neighbours (PSoC_GRP
+        reads only C2 and C3, and its 32-byte buffer cannot hold the C's up to seven); the
+        buffer is a fresh one (the listing writes ``messForComponent`` after freeing it,
+        unless the missing page re-allocated it).
+        """
+        self.cycles += 1
+        if self.goal_reached():
+            self.last = CoacCycle(State.GOAL_REACHED, True, neighbours=self.mem.neighbours)
+            return State.GOAL_REACHED
+        apf_msg = self.apf_request()
+        yield from self.bus.write(self.apf_addr, apf_msg)
+        neighbours = self.update_neighbours()
+        count_neigh = neighbours.bit_count()
+        chosen = self.closest_neighbours()
+        grp_msg = self.grp_status([self.mem.centre(r) for r in chosen])
+        yield from self.bus.write(self.grp_addr, grp_msg)
+        yield Wait(self.busy_wait_s)
+        apf = ApfReply.decode((yield from self.bus.read(self.apf_addr, APF_REPLY_LEN)))
+        yield Wait(self.busy_wait_s)
+        grp_state = (yield from self.bus.read(self.grp_addr, GRP_REPLY_LEN))[0]
+        command = decide(count_neigh, grp_state, apf, self.thresholds)
+        self.last = CoacCycle(int(command), False, apf_msg, grp_msg, apf, grp_state, neighbours,
+                              tuple(chosen))
+        return command
+
+
+class CoacApfOnly(CoacBase):
+    """A COAC that drives on the APF alone: no GRP STATUS, no neighbours (§2.2's plain APF).
+
+    The goal still goes to PSoC_GRP (``COAC_setGoalInt`` is shared) so that rebinding back
+    to the full COAC finds the GRP with the right goal.
+    """
+
+    def COAC_start(self) -> Process[int]:
+        self.cycles += 1
+        if self.goal_reached():
+            self.last = CoacCycle(State.GOAL_REACHED, True)
+            return State.GOAL_REACHED
+        apf_msg = self.apf_request()
+        yield from self.bus.write(self.apf_addr, apf_msg)
+        yield Wait(self.busy_wait_s)
+        apf = ApfReply.decode((yield from self.bus.read(self.apf_addr, APF_REPLY_LEN)))
+        self.last = CoacCycle(int(apf.state), False, apf_msg, b"", apf, None, self.mem.neighbours)
+        return apf.state
+
+
+# --- the §2.2 variant: GRP with obstacle guards -------------------------------------------------
+# Where the TMote firmware believes its sensors are (models/rain2.xml sites), in the robot's
+# firmware frame: x forward, y toward +90 deg (S1's side), cm; and their facing (deg).
+SENSOR_MOUNT_CM = ((0.0, 6.5), (7.0, 4.5), (7.0, 0.0), (7.0, -4.5), (0.0, -6.5))
+SENSOR_FACING_DEG = (90.0, 45.0, 0.0, -45.0, -90.0)
+IR_BYTES_PER_CM = 255 / 50
+IR_NOTHING = 255
+# A contact: the IR point lies within the reserved disc (assumption 3 of §2.2: the sensors
+# detect obstacles at the disc's border). The virtual agent sits on the far side of the
+# contact at 2(R_C+R_s) from our disc centre (Fig. 2.7), pulled in by this margin so the
+# GRP counts it as touching (its test is strict).
+VIRTUAL_AGENT_MARGIN = 0.98
+
+
+def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[float, float]]:
+    """Obstacle points (firmware-frame cm) seen by the sensors that read something in range."""
+    x, y = _u16(status_robot, 0), _u16(status_robot, 2)
+    th = math.radians(_u16(status_robot, 4))
+    c, s = math.cos(th), math.sin(th)
+    points = []
+    for (mx, my), facing, byte in zip(SENSOR_MOUNT_CM, SENSOR_FACING_DEG, ir):
+        if byte >= IR_NOTHING:
+            continue
+        d = byte / IR_BYTES_PER_CM
+        a = th + math.radians(facing)
+        px = x + mx * c - my * s + d * math.cos(a)
+        py = y + mx * s + my * c + d * math.sin(a)
+        points.append((px, py))
+    return points
+
+
+class CoacGrpObstacle(CoacBase):
+    """The §2.2 alternative (Fig. 2.6-2.7): the GRP alone, obstacles as virtual agents.
+
+    Each cycle it reads the IR bytes first (APF request, wait, read), turns every IR
+    point inside the reserved disc into a virtual agent mirrored across the contact at
+    2(R_C+R_s) from the disc centre (the contact normal is taken along the disc centre ->
+    point line: the sensors give no tangent), then sends the GRP a STATUS with the
+    closest of real neighbours and virtual agents (two at most) and drives on the GRP's
+    state. With no contact and no neighbour the GRP drives too (its cone is then full).
+    """
+
+    def COAC_start(self) -> Process[int]:
+        self.cycles += 1
+        if self.goal_reached():
+            self.last = CoacCycle(State.GOAL_REACHED, True)
+            return State.GOAL_REACHED
+        m = self.mem
+        apf_msg = self.apf_request()
+        yield from self.bus.write(self.apf_addr, apf_msg)
+        yield Wait(self.busy_wait_s)
+        apf = ApfReply.decode((yield from self.bus.read(self.apf_addr, APF_REPLY_LEN)))
+        neighbours = self.update_neighbours()
+        own = m.centre(m.robot_ID)
+        scale = units.PX_PER_CM
+        reserved_px = units.RESERVED_RADIUS_CM * scale
+        candidates: list[tuple[float, tuple[int, int]]] = []
+        for rid in self.neighbour_ids():
+            cx, cy = m.centre(rid)
+            candidates.append((math.hypot(own[0] - cx, own[1] - cy), (cx, cy)))
+        virtual = []
+        for px_cm, py_cm in ir_contact_points(m.status_robot, apf.ir):
+            vx, vy = px_cm * scale - own[0], py_cm * scale - own[1]
+            dist = math.hypot(vx, vy)
+            if dist == 0 or dist > reserved_px:
+                continue
+            k = VIRTUAL_AGENT_MARGIN * 2 * reserved_px / dist
+            centre = (max(0, round(own[0] + vx * k)), max(0, round(own[1] + vy * k)))
+            virtual.append(centre)
+            candidates.append((dist * k, centre))
+        candidates.sort(key=lambda c: c[0])
+        chosen = [c for _, c in candidates[:GRP_MAX_NEIGHBOURS]]
+        grp_msg = self.grp_status(chosen)
+        yield from self.bus.write(self.grp_addr, grp_msg)
+        yield Wait(self.busy_wait_s)
+        grp_state = (yield from self.bus.read(self.grp_addr, GRP_REPLY_LEN))[0]
+        if grp_state in (State.STRAIGHT, State.HOLD, State.ROLL, State.ROLL2, State.GOAL_REACHED):
+            command = int(grp_state)
+        else:
+            command = int(State.HALT)
+        self.last = CoacCycle(command, False, apf_msg, grp_msg, apf, grp_state, neighbours,
+                              (), tuple(virtual))
+        return command

@@ -1,0 +1,113 @@
+"""The TMote's main process ``pudp_process`` (listing A.1.3, ``pisa.c``).
+
+At start it connects its receptacles -- ``rec`` to the component ``"cac"`` (icoac) and
+``rec1`` to ``"motor"`` (imotor) -- and calls ``COAC_initParam(robot_id, 8)``. Then, for
+every UDP datagram on port 1010 (:meth:`PudpProcess.on_datagram`, a process):
+
+* ``countMes = (countMes + 1) % 500``; at 0 the recognised mask is cleared;
+* FINAL_STATUS for this robot -> ``COAC_setGoalInt(data + 1, 10, len - 1)``;
+* any other status -> ``COAC_robPositionInt(id, data, len)``, and if this robot itself is
+  recognised, ``command = COAC_start()`` then ``commandToMotor(command)``;
+* a FINAL_STATUS for another robot is ignored, as in the C.
+
+The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
+is the world's: :class:`rain_twin.world.robot.TMote`. Deviations are listed in
+docs/notes/tmote.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from rain_twin.crtk import Receptacle, Runtime
+from rain_twin.firmware.coac import ICOAC
+from rain_twin.firmware.contiki import Process
+from rain_twin.firmware.motor_stub import IMOTOR
+from rain_twin.protocol import MAX_ROBOTS, Localization, MsgType, ProtocolError
+
+GOAL_THRESHOLD = 10          # CAC_setGoalInt((data+1), 10, uip_len-1): cm
+NUM_ROBOTS = 8               # CAC_initParam(.., 8)
+COUNT_MES_PERIOD = 500       # countMes = (countMes+1) % 500
+COAC_COMPONENT = "cac"       # INVOKE("crtk", crtk, connect("cac", &rec))
+MOTOR_COMPONENT = "motor"    # INVOKE("crtk", crtk, connect("motor", &rec1))
+
+
+@dataclass
+class DatagramCounters:
+    """What the process saw: every datagram handed to it, and what it did with each."""
+
+    received: int = 0
+    malformed: int = 0          # wrong length, unknown MT, id outside 1..8: dropped
+    goals: int = 0              # FINAL_STATUS for this robot
+    foreign_goals: int = 0      # FINAL_STATUS for another robot (ignored)
+    statuses: int = 0           # status datagrams stored
+    cycles: int = 0             # COAC_start + commandToMotor runs
+    mask_resets: int = 0        # recognised mask cleared (countMes wrapped)
+
+
+class PudpProcess:
+    """``PROCESS(pudp_process, "pudp process")``: the localisation handler of one robot.
+
+    ``crtk`` is the robot's runtime, in which ``"cac"`` and ``"motor"`` are registered.
+    ``robot_id`` is this robot's id (DEVIATION: pisa.c hard-codes ``CAC_initParam(0x01, 8)``,
+    so every robot believed it was robot 1). ``on_cycle`` hooks get ``(command, u)`` after
+    each COAC cycle.
+    """
+
+    def __init__(self, crtk: Runtime, robot_id: int, num_robots: int = NUM_ROBOTS,
+                 goal_threshold: int = GOAL_THRESHOLD) -> None:
+        if not 1 <= robot_id <= MAX_ROBOTS:
+            raise ValueError(f"robot id {robot_id} outside 1..{MAX_ROBOTS} (the COAC's bit masks)")
+        self.robot_id = robot_id
+        self.num_robots = num_robots
+        self.goal_threshold = goal_threshold
+        self.rec = Receptacle(ICOAC, label=f"rain{robot_id}/rec")
+        self.rec1 = Receptacle(IMOTOR, label=f"rain{robot_id}/rec1")
+        self.countMes = 0
+        self.counters = DatagramCounters()
+        self.last_command: int | None = None
+        self.last_u: tuple[int, int] | None = None
+        self.on_cycle: list[Callable[[int, tuple[int, int]], None]] = []
+        # PROCESS_BEGIN(): connect, initParam, bind UDP 1010
+        crtk.connect(COAC_COMPONENT, self.rec)
+        crtk.connect(MOTOR_COMPONENT, self.rec1)
+        self.rec.COAC_initParam(robot_id, num_robots)
+
+    def on_datagram(self, data: bytes) -> Process[None]:
+        """One ``tcpip_event`` with new data: the body of the ``while(1)`` loop."""
+        data = bytes(data)
+        c = self.counters
+        c.received += 1
+        self.countMes = (self.countMes + 1) % COUNT_MES_PERIOD
+        if self.countMes == 0:
+            # DEVIATION: the C zeroes its local copy recognizedBots, which the next
+            # CAC_robotRecognized overwrites, so nothing was ever cleared. The twin clears
+            # the COAC's mask through the interface it has: COAC_initParam resets
+            # recognized and neighbours (and the centre table; the goal stays).
+            self.rec.COAC_initParam(self.robot_id, self.num_robots)
+            c.mask_resets += 1
+        try:
+            loc = Localization.decode(data)
+        except ProtocolError:
+            # DEVIATION: the C reads whatever uip_len bytes came; the twin drops it.
+            c.malformed += 1
+            return
+        bot = self.rec.COAC_robotIdentification()
+        if loc.robot_id == bot and loc.mt == MsgType.FINAL_STATUS:
+            c.goals += 1
+            yield from self.rec.COAC_setGoalInt(data[1:], self.goal_threshold, len(data) - 1)
+        elif loc.mt != MsgType.FINAL_STATUS:
+            c.statuses += 1
+            self.rec.COAC_robPositionInt(loc.robot_id, data, len(data))
+            recognized = self.rec.COAC_robotRecognized()
+            if 1 <= bot <= MAX_ROBOTS and recognized & (1 << (bot - 1)):
+                command = yield from self.rec.COAC_start()
+                u = yield from self.rec1.commandToMotor(command)
+                c.cycles += 1
+                self.last_command = int(command)
+                self.last_u = u
+                for hook in self.on_cycle:
+                    hook(int(command), u)
+        else:
+            c.foreign_goals += 1

@@ -1,0 +1,98 @@
+"""The Motor Component stub on the TMote (listing A.1.2, ``motor.c``).
+
+``commandToMotor(command)`` turns a state into the two wheel speed bytes and writes one
+REMOTE frame to PSoC_MOTOR: ``0x7D REMOTE DXV SXV 0x7E`` (Fig. 4.13). DX is the right
+wheel, SX the left; the PSoC follows ``byte * 10`` encoder ticks per 100 ms. The stub
+never sends GO or STOP: a non-zero REMOTE starts the PSoC's loop, a 0/0 one stops it.
+
+The wheel table (SPEC §3.2):
+
+=============  ==============  ===============
+state          DX (right)      SX (left)
+=============  ==============  ===============
+STRAIGHT       V_STRAIGHT      V_STRAIGHT
+HOLD           V_HOLD          0
+ROLL           V_STRAIGHT/3    2*V_STRAIGHT/3
+ROLL2          0               V_HOLD
+other          0               0
+=============  ==============  ===============
+
+In the world HOLD pivots on the stopped left wheel (a left turn, toward the reserved
+disc, which is on the robot's physical left: units.py) and ROLL2 on the right one.
+Constants and the HOLD drift are in docs/notes/tmote.md.
+
+The operation is a process (:mod:`rain_twin.firmware.contiki`):
+``u = yield from rec1.commandToMotor(command)``; it returns the C's ``u[]`` as
+``(DX, SX)``.
+"""
+
+from __future__ import annotations
+
+from rain_twin.crtk import Component, Interface, Runtime
+from rain_twin.firmware.contiki import Process
+from rain_twin.protocol import I2CAddress, MotorCommand, MsgType, State
+
+# ``DECLARE_INTERFACE(imotor, { void (* commandToMotor) (int8 command, float u[]); })``
+IMOTOR = Interface("imotor", ("commandToMotor",))
+
+# --- chosen speed bytes (i2ccom.h is not printed) -------------------------------------
+# 80 * 10 = 800 ticks per 100 ms = 0.298 m/s: the 0.3 m/s of §6.1 ("805 tacche a colpo").
+V_STRAIGHT = 80
+# HOLD drives the right wheel alone. 60 -> 600 ticks/100 ms = 0.224 m/s at the rim, a yaw
+# rate of 0.224 / 0.115 m = 1.94 rad/s: the theory's hold rate v/R_C = 0.3/0.15 = 2 rad/s,
+# the rate PSoC_GRP's thresholds are tuned for (0.2 rad per 10 Hz localisation).
+V_HOLD = 60
+STOP_WHEEL = 0
+
+WHEEL_TABLE: dict[int, tuple[int, int]] = {
+    State.STRAIGHT: (V_STRAIGHT, V_STRAIGHT),
+    State.HOLD: (V_HOLD, STOP_WHEEL),
+    State.ROLL: (V_STRAIGHT // 3, 2 * V_STRAIGHT // 3),   # C integer division: 26, 53
+    State.ROLL2: (STOP_WHEEL, V_HOLD),
+}
+
+
+def wheel_bytes(command: int) -> tuple[int, int]:
+    """(DXV, SXV) for a state; GOAL_REACHED, HALT and anything unknown stop both wheels."""
+    return WHEEL_TABLE.get(int(command), (STOP_WHEEL, STOP_WHEEL))
+
+
+class MotorStub(Component):
+    """``IMPLEMENT_COMPONENT(motor, {commandToMotor})``: the REMOTE writer on the I2C bus.
+
+    ``bus`` is the TMote's I2C master (``write(addr7, data)`` process). ``u`` is the C's
+    ``u[]`` as the stub last wrote it; ``last_frame``/``last_acked`` what went on the bus.
+    """
+
+    provides = (IMOTOR,)
+
+    def __init__(self, bus, addr: int = I2CAddress.MOTOR) -> None:
+        self.bus = bus
+        self.addr = int(addr)
+        self.u: tuple[int, int] = (STOP_WHEEL, STOP_WHEEL)
+        self.last_command: int | None = None
+        self.last_frame: bytes = b""
+        self.last_acked = True
+        self.commands = 0
+
+    def construct(self, crtk: Runtime) -> None:
+        self.u = (STOP_WHEEL, STOP_WHEEL)
+
+    def destroy(self) -> None:
+        pass
+
+    def commandToMotor(self, command: int) -> Process[tuple[int, int]]:
+        """Write ``0x7D REMOTE DXV SXV 0x7E`` for ``command``; return ``(DXV, SXV)`` (the C's ``u[]``).
+
+        DEVIATION: for ROLL2 the C writes DX = STOP_WHEEL but records ``u[0] = V_STRAIGHT``;
+        the twin returns what went on the wire (``u[]`` is unused by pisa.c either way).
+        The C ignores the bus's ACKs; so does the twin (a NACK is counted by the bus).
+        """
+        dxv, sxv = wheel_bytes(command)
+        frame = MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
+        self.last_acked = yield from self.bus.write(self.addr, frame)
+        self.last_command = int(command)
+        self.last_frame = frame
+        self.commands += 1
+        self.u = (dxv, sxv)
+        return self.u

@@ -1,0 +1,316 @@
+"""One whole RAiN2 on the twin: TMote firmware, I2C bus, three PSoCs, wheels, IR, radio.
+
+:class:`Robot` assembles the stack of Fig. 4.1-4.2 for one robot of a compiled
+:class:`~rain_twin.world.assembly.World` and hangs it on the scheduler and the radio:
+
+    radio --> TMote (CC2420 RX FIFO, pudp_process)  --CRTK-->  COAC stub / Motor stub
+              I2C bus (100 kbit/s): 0x10 PSoC_GRP, 0x11 PSoC_APF (+ IR mux/ADC, 67 ms PWM
+              interrupt from power-on), 0x12 PSoC_MOTOR (+ 100 ms Timer_Integrazione, wheels)
+
+:class:`TMote` runs the main process's generator on the scheduler: each ``Wait`` resumes
+it after that much simulated time. The TMote keeps its own exact clock (I2C bit times
+and busy waits are not whole physics steps), and resumes at the first step at or after
+it, so the rounding never accumulates. While it is busy with one datagram, arriving
+frames wait in the CC2420's 128-byte RX FIFO (the process is not preempted, and the
+radio driver runs only when it yields); a frame that does not fit is dropped and counted.
+
+:class:`TruthLocaliser` is a stand-in for the visual server: it broadcasts each robot's
+true pose at a fixed rate (perfect localisation), and FINAL_STATUS goals.
+
+Everything a logger needs is a plain attribute or an observer list; no MCAP here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+
+import numpy as np
+
+from rain_twin import units
+from rain_twin.crtk import BindEvent, Runtime
+from rain_twin.firmware.coac import (
+    COAC_RS_PX,
+    CoacApfOnly,
+    CoacGrpObstacle,
+    CoacMemory,
+    CoacStub,
+)
+from rain_twin.firmware.contiki import Wait
+from rain_twin.firmware.main_process import COAC_COMPONENT, MOTOR_COMPONENT, PudpProcess
+from rain_twin.firmware.motor_stub import MotorStub
+from rain_twin.firmware.psoc_apf import PWM_PERIOD_S, PsocApf
+from rain_twin.firmware.psoc_grp import PsocGrp
+from rain_twin.firmware.psoc_motor import PsocMotor
+from rain_twin.hardware.i2c import STANDARD_MODE_BPS, I2CBus, I2CRecord
+from rain_twin.hardware.ir import IrArray
+from rain_twin.hardware.motor import WheelDrive
+from rain_twin.hardware.radio import (
+    DEFAULT_JITTER_S,
+    DEFAULT_LATENCY_S,
+    RadioMedium,
+    psdu_bytes,
+)
+from rain_twin.hardware.timer import SchedulerTimer
+from rain_twin.protocol import I2CAddress, Localization, MsgType
+from rain_twin.world.assembly import World
+from rain_twin.world.scheduler import Scheduler
+
+CC2420_RXFIFO_BYTES = 128     # CC2420 datasheet: 128-byte RX FIFO (length byte + MPDU per frame)
+
+# Names the alternative COACs are registered under in each robot's runtime.
+COAC_APF_ONLY = "coac_apf_only"
+COAC_GRP_OBSTACLE = "coac_grp_obstacle"
+COAC_VARIANTS = (COAC_COMPONENT, COAC_APF_ONLY, COAC_GRP_OBSTACLE)
+
+
+@dataclass
+class TMoteCounters:
+    frames: int = 0          # frames the radio delivered to this TMote
+    queued: int = 0          # of those, waited in the RX FIFO because the process was busy
+    overflow: int = 0        # dropped: the RX FIFO was full
+    handled: int = 0         # handed to the process
+
+
+class TMote:
+    """The TMote Sky's CPU for the main process: runs ``handler(payload)`` processes one at a time."""
+
+    def __init__(self, scheduler: Scheduler, handler: Callable[[bytes], Generator[Wait, None, None]] | None = None,
+                 *, name: str = "tmote", rx_fifo_bytes: int = CC2420_RXFIFO_BYTES) -> None:
+        self.scheduler = scheduler
+        self.handler = handler
+        self.name = name
+        self.rx_fifo_bytes = rx_fifo_bytes
+        self._fifo: deque[tuple[float, bytes]] = deque()
+        self._fifo_used = 0
+        self._gen: Generator[Wait, None, None] | None = None
+        self._t = 0.0                       # exact process time while busy
+        self.counters = TMoteCounters()
+        self.busy_time = 0.0                # total simulated seconds spent in the process
+
+    @property
+    def busy(self) -> bool:
+        return self._gen is not None
+
+    def time(self) -> float:
+        """The TMote's exact clock: the process's time while it runs, else the scheduler's."""
+        return self._t if self._gen is not None else self.scheduler.now
+
+    def receive(self, payload: bytes) -> None:
+        """Radio callback: a frame for this mote."""
+        self.counters.frames += 1
+        if self._gen is None:
+            self._t = self.scheduler.now
+            self._start(payload)
+            return
+        need = 1 + psdu_bytes(len(payload))
+        if self._fifo_used + need > self.rx_fifo_bytes:
+            self.counters.overflow += 1
+            return
+        self.counters.queued += 1
+        self._fifo.append((self.scheduler.now, payload))
+        self._fifo_used += need
+
+    def _start(self, payload: bytes) -> None:
+        if self.handler is None:
+            raise RuntimeError(f"{self.name}: no handler attached")
+        self.counters.handled += 1
+        self._gen = self.handler(payload)
+        self._step()
+
+    def _step(self) -> None:
+        gen = self._gen
+        assert gen is not None
+        try:
+            wait = next(gen)
+        except StopIteration:
+            self._gen = None
+            self._next()
+            return
+        if not isinstance(wait, Wait):
+            raise TypeError(f"{self.name}: a TMote process yielded {wait!r}, not Wait")
+        self._t += wait.seconds
+        self.busy_time += wait.seconds
+        self.scheduler.after(max(0.0, self._t - self.scheduler.now), self._step, name=f"{self.name}/process")
+
+    def _next(self) -> None:
+        if not self._fifo:
+            return
+        arrived, payload = self._fifo.popleft()
+        self._fifo_used -= 1 + psdu_bytes(len(payload))
+        # The next frame starts when the previous one ended (exact time), or when it arrived.
+        self._t = max(self._t, arrived)
+        self._start(payload)
+
+
+@dataclass(frozen=True)
+class PidSample:
+    """One PSoC_MOTOR interrupt, for the logger: refs, measured ticks, duties, per side."""
+
+    t: float
+    ref: tuple[int, int]        # (DX, SX) RifVel, ticks / 100 ms
+    ticks: tuple[int, int]      # MisuraEncoder
+    duty: tuple[int, int]       # PWM8 pulse width
+
+
+class Robot:
+    """A RAiN2's full stack on the twin, for ``robot_id`` of ``world``.
+
+    ``rng`` is this robot's generator of the run's tree (IR noise and, when the robot
+    is on a radio, its receiver's loss/jitter come from children spawned from it).
+    ``radio`` may be None (feed datagrams with :meth:`receive`). ``touch_margin_cm`` (default
+    0, the thesis) makes the COAC and the GRP count discs as touching below
+    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/notes/tmote.md). The APF's PWM interrupt
+    runs from power-on (construction time) every 67 ms; the PID timer starts with the
+    first non-zero REMOTE.
+    """
+
+    def __init__(self, world: World, scheduler: Scheduler, robot_id: int, *,
+                 rng: np.random.Generator, radio: RadioMedium | None = None,
+                 loss: float = 0.0, latency_s: float = DEFAULT_LATENCY_S,
+                 jitter_s: float = DEFAULT_JITTER_S, i2c_bitrate: int = STANDARD_MODE_BPS,
+                 apf_kwargs: dict | None = None, grp_kwargs: dict | None = None,
+                 motor_kwargs: dict | None = None, coac_kwargs: dict | None = None,
+                 rx_fifo_bytes: int = CC2420_RXFIFO_BYTES, touch_margin_cm: float = 0.0) -> None:
+        self.world = world
+        self.scheduler = scheduler
+        self.robot_id = robot_id
+        self.name = f"rain{robot_id}"
+        ir_rng, radio_rng = rng.spawn(2)
+        model, data = world.model, world.data
+
+        # --- the TMote, its bus and its components
+        self.runtime = Runtime(clock=lambda: scheduler.now)
+        self.tmote = TMote(scheduler, name=f"{self.name}/tmote", rx_fifo_bytes=rx_fifo_bytes)
+        self.bus = I2CBus(self.tmote.time, bitrate=i2c_bitrate)
+        self.i2c_records: list[I2CRecord] = []
+        self.bus.subscribe(self.i2c_records.append)
+
+        # --- the three PSoCs and what they drive
+        self.wheels = WheelDrive.attach(model, data, robot_id)
+        self.ir = IrArray(model, data, robot_id, ir_rng)
+        self.apf = PsocApf(self.ir, **(apf_kwargs or {}))
+        # A touching margin widens, consistently, the COAC's neighbour test (RS) and
+        # PSoC_GRP's touching distance: discs "touch" below 2(R_C+R_s) + margin.
+        self.touch_margin_cm = float(touch_margin_cm)
+        gk = dict(grp_kwargs or {})
+        if self.touch_margin_cm:
+            gk.setdefault("rs_cm", units.R_S_CM + self.touch_margin_cm / 2)
+        self.grp = PsocGrp(**gk)
+        self.pid_timer = SchedulerTimer(scheduler, units.PID_PERIOD_S, self._pid_isr, name=f"{self.name}/pid")
+        self.motor = PsocMotor(self.wheels, self.pid_timer, **(motor_kwargs or {}))
+        self.pid_samples: list[PidSample] = []
+        self.on_pid: list[Callable[[PidSample], None]] = []
+        self.bus.attach(I2CAddress.GRP, self.grp)
+        self.bus.attach(I2CAddress.APF, self.apf)
+        self.bus.attach(I2CAddress.MOTOR, self.motor)
+        self.apf_task = scheduler.every(PWM_PERIOD_S, self.apf.PWM_interrupt, name=f"{self.name}/apf_pwm")
+
+        # --- CRTK: the COAC variants share one memory, so a rebind keeps goal and tables
+        self.coac_memory = CoacMemory()
+        ck = dict(coac_kwargs or {})
+        if self.touch_margin_cm:
+            ck.setdefault("rs_px", COAC_RS_PX + self.touch_margin_cm * units.PX_PER_CM)
+        self.coacs = {
+            COAC_COMPONENT: CoacStub(self.bus, self.coac_memory, **ck),
+            COAC_APF_ONLY: CoacApfOnly(self.bus, self.coac_memory, **ck),
+            COAC_GRP_OBSTACLE: CoacGrpObstacle(self.bus, self.coac_memory, **ck),
+        }
+        for cname, comp in self.coacs.items():
+            self.runtime.register(comp, cname)
+        self.motor_stub = MotorStub(self.bus)
+        self.runtime.register(self.motor_stub, MOTOR_COMPONENT)
+        self.process = PudpProcess(self.runtime, robot_id)
+        self.tmote.handler = self.process.on_datagram
+        self.commands: list[tuple[float, int]] = []      # (time, state sent to the motors)
+        self.process.on_cycle.append(lambda cmd, u: self.commands.append((self.tmote.time(), cmd)))
+
+        self.radio = radio
+        self.receiver = None
+        if radio is not None:
+            self.receiver = radio.attach(self.name, self.receive, loss=loss, latency_s=latency_s,
+                                         jitter_s=jitter_s, rng=radio_rng)
+
+    # --- inputs ---------------------------------------------------------------------------------
+    def receive(self, payload: bytes) -> None:
+        """A frame reaches this robot's TMote (radio callback)."""
+        self.tmote.receive(payload)
+
+    def rebind_coac(self, name: str) -> BindEvent:
+        """Dynamic rebinding (Fig. 3.6): ``connect(name, &rec)`` while the robot runs."""
+        self.runtime.connect(name, self.process.rec)
+        return self.runtime.events[-1]
+
+    @property
+    def coac(self):
+        """The COAC component the main process's receptacle is bound to now."""
+        return self.runtime.get(self.process.rec.bound_to)
+
+    # --- what the logger reads -----------------------------------------------------------------------
+    def pose(self) -> tuple[float, float, float]:
+        return self.world.pose(self.robot_id)
+
+    def disc_centre(self) -> tuple[float, float]:
+        """The reserved-disc centre in the world (m), as the firmware frame puts it."""
+        return disc_centre_world(*self.pose())
+
+    @property
+    def last_command(self) -> int | None:
+        return self.process.last_command
+
+    @property
+    def ir_bytes(self) -> tuple[int, ...]:
+        return tuple(self.apf.outBuffer[:5])
+
+    def _pid_isr(self) -> None:
+        self.motor.Timer_interrupt()
+        s = PidSample(self.scheduler.now, (self.motor.DX.RifVel, self.motor.SX.RifVel),
+                      (self.motor.DX.MisuraEncoder, self.motor.SX.MisuraEncoder),
+                      (self.motor.DX.tmp, self.motor.SX.tmp))
+        self.pid_samples.append(s)
+        for hook in self.on_pid:
+            hook(s)
+
+
+def disc_centre_world(x: float, y: float, theta: float, r_c_cm: float = units.R_C_CM) -> tuple[float, float]:
+    """World reserved-disc centre of a robot at world pose (m, rad), via the firmware frame."""
+    u, v = units.world_to_px(x, y)
+    th = math.radians(units.heading_world_to_fw_deg(theta))
+    cu, cv = units.reserved_disc_centre(u, v, th, r_c_cm * units.PX_PER_CM)
+    return units.px_to_world(cu, cv)
+
+
+class TruthLocaliser:
+    """A perfect visual server: every ``period_s`` it broadcasts each robot's true pose.
+
+    Datagrams come from :meth:`Localization.from_world_pose` on :meth:`World.pose`, one per
+    robot in id order each period. ``goals`` maps a robot id to a world goal pose
+    (x, y, theta); :meth:`send_goals` broadcasts their FINAL_STATUS datagrams.
+    """
+
+    def __init__(self, world: World, scheduler: Scheduler, radio: RadioMedium, *,
+                 period_s: float = 0.1, robot_ids: tuple[int, ...] | None = None,
+                 goals: dict[int, tuple[float, float, float]] | None = None,
+                 phase_s: float | None = None) -> None:
+        self.world = world
+        self.scheduler = scheduler
+        self.radio = radio
+        self.robot_ids = tuple(robot_ids if robot_ids is not None else world.robot_ids)
+        self.goals = dict(goals or {})
+        self.sent = 0
+        self.task = scheduler.every(period_s, self.tick, name="truth_localiser", phase_s=phase_s)
+
+    def send_goals(self) -> None:
+        for rid, (x, y, th) in self.goals.items():
+            self.radio.broadcast(Localization.from_world_pose(rid, x, y, th, MsgType.FINAL_STATUS).encode())
+
+    def tick(self) -> None:
+        for rid in self.robot_ids:
+            x, y, th = self.world.pose(rid)
+            self.radio.broadcast(Localization.from_world_pose(rid, x, y, th).encode())
+            self.sent += 1
+
+    def stop(self) -> None:
+        self.task.cancel()

@@ -1,0 +1,294 @@
+"""The COAC and Motor stubs of A.1.1/A.1.2 against hand-made bytes from the C layouts.
+
+No physics: the stubs run on a :class:`ProcessClock` and talk to recording I2C slaves
+(or to the real PSoC programs) through a real :class:`I2CBus`.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from rain_twin.crtk import Receptacle, Runtime
+from rain_twin.firmware import coac as C
+from rain_twin.firmware.coac import (
+    BUSY_WAIT_S,
+    ICOAC,
+    CoacApfOnly,
+    CoacGrpObstacle,
+    CoacMemory,
+    CoacStub,
+    add_to_buff,
+    decide,
+)
+from rain_twin.firmware.contiki import ProcessClock
+from rain_twin.firmware.motor_stub import (
+    IMOTOR,
+    V_HOLD,
+    V_STRAIGHT,
+    MotorStub,
+    wheel_bytes,
+)
+from rain_twin.firmware.psoc_grp import PsocGrp
+from rain_twin.hardware.i2c import I2CBus, transfer_time
+from rain_twin.protocol import ApfReply, GrpStatus, I2CAddress, State
+
+# robot 1 at pixel (400, 300), heading 90 deg, disc centre (450, 300)
+STATUS_1 = bytes.fromhex("01 01 0190 012c 005a 01c2 012c")
+# its goal: pixel (100, 200), 0 deg, goal disc centre (100, 150)
+GOAL_1 = bytes.fromhex("01 02 0064 00c8 0000 0064 0096")
+
+
+class Recorder:
+    """A PSoC stand-in on the bus: keeps every write, answers reads with ``answer``."""
+
+    def __init__(self, answer: bytes) -> None:
+        self.answer = answer
+        self.writes: list[bytes] = []
+
+    def on_write(self, data: bytes) -> None:
+        self.writes.append(bytes(data))
+
+    def on_read(self, n: int) -> bytes:
+        return self.answer[:n]
+
+
+class Rig:
+    def __init__(self, apf_answer=b"\xff\xff\xff\xff\xff\x01", grp_answer=b"\x01", cls=CoacStub, **kw):
+        self.clock = ProcessClock()
+        self.bus = I2CBus(self.clock)
+        self.apf = Recorder(apf_answer)
+        self.grp = Recorder(grp_answer)
+        self.motor = Recorder(b"\x05\x06\x07")
+        self.bus.attach(I2CAddress.APF, self.apf)
+        self.bus.attach(I2CAddress.GRP, self.grp)
+        self.bus.attach(I2CAddress.MOTOR, self.motor)
+        self.records = []
+        self.bus.subscribe(self.records.append)
+        self.coac = cls(self.bus, **kw)
+        self.coac.construct(None)
+        self.coac.COAC_initParam(1, 8)
+
+    def run(self, gen):
+        return self.clock.run(gen)
+
+
+def test_add_to_buff_writes_words_high_byte_first():
+    buf = bytearray(8)
+    add_to_buff(buf, [0x0190, 0x012C], 4, 2)
+    assert bytes(buf) == bytes.fromhex("0000 0190 012c 0000")
+
+
+def test_rob_position_keeps_pixels_and_cm_and_the_centre_table():
+    rig = Rig()
+    rig.coac.COAC_robPositionInt(1, STATUS_1, 12)
+    m = rig.coac.mem
+    assert bytes(m.status_robot_px) == bytes.fromhex("0190 012c 005a")
+    # 400 px * 194 / 640 = 121 cm (the C's 16-bit product would wrap to 18), 300 px = 90 cm
+    assert bytes(m.status_robot) == bytes.fromhex("0079 005a 005a")
+    assert m.centre(1) == (450, 300)
+    assert rig.coac.COAC_robotRecognized() == 0b1
+    # another robot: only its centre and its bit
+    rig.coac.COAC_robPositionInt(3, bytes.fromhex("03 01 0010 0020 0000 0011 0022"), 12)
+    assert m.centre(3) == (0x11, 0x22) and rig.coac.COAC_robotRecognized() == 0b101
+    assert bytes(m.status_robot) == bytes.fromhex("0079 005a 005a")
+
+
+def test_set_goal_converts_both_coordinates_and_forwards_final_status_to_grp():
+    rig = Rig()
+    assert rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11)) is True
+    # 100 px -> 30 cm, 200 px -> 60 cm (the listing's loop would convert only SX, forever)
+    assert bytes(rig.coac.mem.goal_robot) == bytes.fromhex("001e 003c 0000")
+    assert rig.coac.mem.goalThreshold == 10
+    assert rig.grp.writes == [bytes.fromhex("7d 02 0064 00c8 0000 0064 0096 7e")]
+    assert rig.apf.writes == []
+
+
+def test_start_puts_the_c_messages_on_the_bus_in_order_with_the_busy_waits():
+    rig = Rig(apf_answer=bytes.fromhex("ff ff ff ff ff 01"), grp_answer=b"\x02")
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rig.coac.COAC_robPositionInt(1, STATUS_1, 12)
+    rig.records.clear()
+    t0 = rig.clock()
+    command = rig.run(rig.coac.COAC_start())
+    # APF: SX SY THETA (cm, deg) + GX GY (cm), no start/stop bytes (Fig. 4.10)
+    assert rig.apf.writes == [bytes.fromhex("0079 005a 005a 001e 003c")]
+    # GRP STATUS: 7D TYPE SX SY OR CX CY N 7E in pixels (Fig. 4.11), no neighbours
+    assert rig.grp.writes[-1] == bytes.fromhex("7d 01 0190 012c 005a 01c2 012c 00 7e")
+    assert [(r.addr, r.rw, len(r.data)) for r in rig.records] == [
+        (I2CAddress.APF, "w", 10), (I2CAddress.GRP, "w", 14), (I2CAddress.APF, "r", 6), (I2CAddress.GRP, "r", 1)]
+    # two busy waits: between the GRP write and the APF read, and between the reads
+    assert rig.records[2].t_start - rig.records[1].t_end == pytest.approx(BUSY_WAIT_S)
+    assert rig.records[3].t_start - rig.records[2].t_end == pytest.approx(BUSY_WAIT_S)
+    bus_time = transfer_time(10) + transfer_time(14) + transfer_time(6) + transfer_time(1)
+    assert rig.clock() - t0 == pytest.approx(bus_time + 2 * BUSY_WAIT_S)
+    assert rig.clock() - t0 == pytest.approx(0.05573)
+    # no neighbours: the APF's state, whatever the GRP says
+    assert command == State.STRAIGHT
+    assert rig.coac.last.apf_reply == ApfReply((255,) * 5, 1) and rig.coac.last.grp_state == 2
+
+
+def test_busy_wait_is_10000_iterations_of_21_msp430_cycles_at_8_mhz():
+    assert C.NOP_ITERATIONS == 10_000 and C.CYCLES_PER_NOP_ITERATION == 21
+    assert BUSY_WAIT_S == pytest.approx(0.02625)
+
+
+def test_goal_reached_sends_nothing():
+    rig = Rig()
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    # 9 cm from the goal: (30+9, 60) cm -> pixel 39*640/194 = 128.7 -> 129 px gives 39 cm
+    near = bytes.fromhex("01 01") + (129).to_bytes(2, "big") + (200).to_bytes(2, "big") + bytes(2) + bytes(4)
+    rig.coac.COAC_robPositionInt(1, near, 12)
+    rig.records.clear()
+    assert rig.run(rig.coac.COAC_start()) == State.GOAL_REACHED
+    assert rig.records == []
+
+
+def test_goal_distance_does_not_overflow_16_bits():
+    """150 cm away in x and y: the C's int squares overflow (45000 > 32767) and could fake GOAL_REACHED."""
+    rig = Rig()
+    rig.run(rig.coac.COAC_setGoalInt(bytes.fromhex("02 0000 0000 0000 0000 0000"), 10, 11))
+    far = bytes.fromhex("01 01") + (495).to_bytes(2, "big") + (470).to_bytes(2, "big") + bytes(2) + bytes(4)
+    rig.coac.COAC_robPositionInt(1, far, 12)
+    assert not rig.coac.goal_reached()
+
+
+def _status(rid: int, cx: int, cy: int, sx: int = 300, sy: int = 300) -> bytes:
+    return bytes((rid, 1)) + b"".join(v.to_bytes(2, "big") for v in (sx, sy, 0, cx, cy))
+
+
+def test_neighbours_at_the_touching_distance_and_the_two_closest_go_to_grp():
+    assert C.COAC_RS_PX == pytest.approx(2 * 25 * 640 / 194)       # 164.9 px
+    rig = Rig(grp_answer=b"\x02")
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rig.coac.COAC_robPositionInt(1, _status(1, 300, 300), 12)
+    rig.coac.COAC_robPositionInt(2, _status(2, 300 + 160, 300), 12)    # touching (160 < 164.9)
+    rig.coac.COAC_robPositionInt(3, _status(3, 300, 300 + 100), 12)    # touching, closer
+    rig.coac.COAC_robPositionInt(4, _status(4, 300 - 120, 300), 12)    # touching, between
+    rig.coac.COAC_robPositionInt(5, _status(5, 300, 300 - 166), 12)    # not touching
+    command = rig.run(rig.coac.COAC_start())
+    assert rig.coac.mem.neighbours == 0b01110
+    frame = rig.grp.writes[-1]
+    msg = GrpStatus.decode(frame)
+    assert msg.neighbours == ((300, 400), (180, 300))                 # robots 3 and 4
+    assert frame == bytes.fromhex("7d 01 012c 012c 0000 012c 012c 02 012c 0190 00b4 012c 7e")
+    assert command == State.HOLD       # neighbours and GRP HOLD, nothing close on S3..S5
+    # robot 3 moves away: its bit clears at the next cycle
+    rig.coac.COAC_robPositionInt(3, _status(3, 300, 300 + 200), 12)
+    rig.run(rig.coac.COAC_start())
+    assert rig.coac.mem.neighbours == 0b01010
+
+
+@pytest.mark.parametrize("count, grp, ir, apf_state, expected", [
+    (0, State.HOLD, (10, 10, 10, 10, 10), State.ROLL2, State.ROLL2),        # no neighbours: APF
+    (1, State.STRAIGHT, (10, 10, 10, 10, 10), State.HOLD, State.HOLD),      # GRP straight: APF
+    (1, State.HOLD, (10, 10, 255, 255, 255), State.STRAIGHT, State.HOLD),   # S1/S2 don't veto HOLD
+    (1, State.HOLD, (255, 255, 255, 24, 255), State.STRAIGHT, State.HALT),  # S4 does
+    (1, State.HOLD, (255, 255, 24, 255, 255), State.STRAIGHT, State.HALT),  # S3 does
+    (1, State.HOLD, (255, 255, 255, 255, 25), State.STRAIGHT, State.HOLD),  # 25 is not below 25
+    (1, State.ROLL, (24, 255, 255, 255, 255), State.STRAIGHT, State.HALT),  # S1 vetoes ROLL
+    (1, State.ROLL, (255, 255, 255, 10, 10), State.STRAIGHT, State.ROLL),   # S4/S5 don't
+    (2, State.ROLL2, (255, 24, 255, 255, 255), State.STRAIGHT, State.HALT),
+    (2, State.ROLL2, (255, 255, 255, 255, 255), State.STRAIGHT, State.ROLL2),
+    (1, State.GOAL_REACHED, (255,) * 5, State.STRAIGHT, State.HALT),        # default: HALT
+    (1, 0xFF, (255,) * 5, State.STRAIGHT, State.HALT),                      # silent GRP
+])
+def test_decision_rule(count, grp, ir, apf_state, expected):
+    assert C.THRESHOLDS == (25,) * 5
+    assert decide(count, grp, ApfReply(ir, apf_state)) == expected
+
+
+def test_silent_psocs_are_nacked_and_the_robot_stops():
+    """APF and GRP absent: writes NACKed, reads 0xFF; the 0xFF state makes the motor stub send 0/0."""
+    rig = Rig()
+    rig.bus.detach(I2CAddress.APF)
+    rig.bus.set_nack(I2CAddress.GRP)
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rig.coac.COAC_robPositionInt(1, STATUS_1, 12)
+    command = rig.run(rig.coac.COAC_start())
+    assert command == 0xFF
+    assert rig.bus.nacks == 5          # setGoal, APF write, GRP write, APF read, GRP read
+    motor = MotorStub(rig.bus)
+    assert rig.run(motor.commandToMotor(command)) == (0, 0)
+    assert rig.motor.writes[-1] == bytes.fromhex("7d 12 00 00 7e")
+
+
+@pytest.mark.parametrize("state, frame", [
+    (State.STRAIGHT, "7d 12 50 50 7e"),     # V_STRAIGHT = 80 on both
+    (State.HOLD, "7d 12 3c 00 7e"),         # DX = V_HOLD = 60, SX = 0
+    (State.ROLL, "7d 12 1a 35 7e"),         # 80/3 = 26, 2*80/3 = 53
+    (State.ROLL2, "7d 12 00 3c 7e"),        # DX = 0, SX = V_HOLD
+    (State.GOAL_REACHED, "7d 12 00 00 7e"),
+    (State.HALT, "7d 12 00 00 7e"),
+    (0x42, "7d 12 00 00 7e"),
+])
+def test_motor_stub_frames(state, frame):
+    rig = Rig()
+    motor = MotorStub(rig.bus)
+    u = rig.run(motor.commandToMotor(state))
+    assert rig.motor.writes == [bytes.fromhex(frame)]
+    assert u == wheel_bytes(state)
+    assert (V_STRAIGHT, V_HOLD) == (80, 60)
+    assert rig.clock() == pytest.approx(transfer_time(5))
+
+
+def test_init_param_refuses_what_the_c_refuses_and_positions_before_it_are_ignored():
+    rig = Rig()
+    fresh = CoacStub(rig.bus)
+    fresh.construct(None)
+    fresh.COAC_robPositionInt(1, STATUS_1, 12)          # the C writes through NULL here
+    assert fresh.ignored_positions == 1
+    fresh.COAC_initParam(9, 8)
+    fresh.COAC_initParam(3, 9)
+    fresh.COAC_initParam(0, 8)
+    assert fresh.COAC_robotIdentification() == 0
+    fresh.COAC_initParam(3, 8)
+    assert fresh.COAC_robotIdentification() == 3
+
+
+def test_apf_only_variant_never_talks_to_grp_after_the_goal():
+    rig = Rig(apf_answer=bytes.fromhex("ff ff ff ff ff 04"), cls=CoacApfOnly)
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rig.coac.COAC_robPositionInt(1, STATUS_1, 12)
+    rig.coac.COAC_robPositionInt(2, _status(2, 460, 300), 12)   # a touching neighbour
+    n_grp = len(rig.grp.writes)
+    t0 = rig.clock()
+    assert rig.run(rig.coac.COAC_start()) == State.ROLL2
+    assert len(rig.grp.writes) == n_grp
+    assert rig.clock() - t0 == pytest.approx(transfer_time(10) + BUSY_WAIT_S + transfer_time(6))
+
+
+def test_grp_obstacle_variant_turns_an_ir_contact_into_a_virtual_agent():
+    # robot at (300, 300) px heading 0, its disc centre 15 cm to the -Y side: (300, 250.5)
+    # S3 (front) sees a wall at 10 cm (byte 51)
+    rig = Rig(apf_answer=bytes((255, 255, 51, 255, 255, 2)), grp_answer=b"\x02", cls=CoacGrpObstacle)
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rig.coac.COAC_robPositionInt(1, _status(1, 300, 250, sx=300, sy=300), 12)
+    assert rig.run(rig.coac.COAC_start()) == State.HOLD            # the GRP drives
+    msg = GrpStatus.decode(rig.grp.writes[-1])
+    assert len(msg.neighbours) == 1 == len(rig.coac.last.virtual_agents)
+    vx, vy = msg.neighbours[0]
+    d = ((vx - 300) ** 2 + (vy - 250) ** 2) ** 0.5
+    assert d < C.COAC_RS_PX and d == pytest.approx(0.98 * C.COAC_RS_PX, rel=0.01)
+    assert vx > 300                     # beyond the wall, ahead of the robot
+    # and PSoC_GRP counts it as a toucher
+    grp = PsocGrp()
+    grp.on_write(rig.grp.writes[0])     # the goal
+    grp.on_write(rig.grp.writes[-1])
+    assert grp.num_touchers == 1
+
+
+def test_crtk_rebinding_keeps_the_shared_memory():
+    rt = Runtime()
+    rig = Rig()
+    mem = CoacMemory()
+    rt.register(CoacStub(rig.bus, mem), "cac")
+    rt.register(CoacApfOnly(rig.bus, mem), "coac_apf_only")
+    rt.register(MotorStub(rig.bus), "motor")
+    rec, rec1 = Receptacle(ICOAC, label="rec"), Receptacle(IMOTOR, label="rec1")
+    rt.connect("cac", rec)
+    rt.connect("motor", rec1)
+    rec.COAC_initParam(2, 8)
+    rig.clock.run(rec.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rt.connect("coac_apf_only", rec)
+    assert rt.events[-1].kind == "rebind" and rt.events[-1].previous == "cac"
+    assert rec.COAC_robotIdentification() == 2 and bytes(mem.goal_robot) == bytes.fromhex("001e 003c 0000")

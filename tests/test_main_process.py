@@ -1,0 +1,177 @@
+"""pisa.c's pudp_process (A.1.3) with the real stubs and PSoC programs on the bus, no physics."""
+
+from __future__ import annotations
+
+import mujoco
+import pytest
+
+from rain_twin.crtk import Runtime
+from rain_twin.firmware.coac import BUSY_WAIT_S, CoacMemory, CoacStub
+from rain_twin.firmware.contiki import ProcessClock
+from rain_twin.firmware.main_process import COUNT_MES_PERIOD, PudpProcess
+from rain_twin.firmware.motor_stub import MotorStub
+from rain_twin.firmware.psoc_apf import PsocApf
+from rain_twin.firmware.psoc_grp import PsocGrp
+from rain_twin.hardware.i2c import I2CBus, transfer_time
+from rain_twin.hardware.radio import psdu_bytes
+from rain_twin.protocol import I2CAddress, Localization, MsgType, State
+from rain_twin.world.robot import CC2420_RXFIFO_BYTES, TMote
+from rain_twin.world.scheduler import Scheduler
+
+
+class FarAdc:
+    """PSoC_APF's mux/ADC with nothing in range on any sensor."""
+
+    def select(self, channel: int) -> None:
+        pass
+
+    def read(self) -> int:
+        return -1024
+
+
+class MotorRecorder:
+    def __init__(self) -> None:
+        self.writes: list[bytes] = []
+
+    def on_write(self, data: bytes) -> None:
+        self.writes.append(bytes(data))
+
+    def on_read(self, n: int) -> bytes:
+        return b"\x05\x06\x07"[:n]
+
+
+def status(rid: int, u: int, v: int, th: int = 0, mt: MsgType = MsgType.STATUS) -> bytes:
+    """A datagram as the visual server builds it, disc centre from the firmware formula."""
+    import math
+
+    from rain_twin import units
+    cu, cv = units.reserved_disc_centre(u, v, math.radians(th), units.R_C_CM * units.PX_PER_CM)
+    return Localization(rid, mt, u, v, th, round(cu), round(cv)).encode()
+
+
+class Firmware:
+    """One robot's TMote firmware and PSoC programs on a bus driven by ``clock``."""
+
+    def __init__(self, robot_id: int = 1, clock=None) -> None:
+        self.clock = clock or ProcessClock()
+        self.bus = I2CBus(self.clock)
+        self.apf = PsocApf(FarAdc())
+        self.grp = PsocGrp()
+        self.motor = MotorRecorder()
+        self.bus.attach(I2CAddress.APF, self.apf)
+        self.bus.attach(I2CAddress.GRP, self.grp)
+        self.bus.attach(I2CAddress.MOTOR, self.motor)
+        self.records = []
+        self.bus.subscribe(self.records.append)
+        self.runtime = Runtime()
+        mem = CoacMemory()
+        self.coac = self.runtime.register(CoacStub(self.bus, mem), "cac")
+        self.runtime.register(MotorStub(self.bus), "motor")
+        self.process = PudpProcess(self.runtime, robot_id)
+
+    def feed(self, data: bytes) -> None:
+        self.clock.run(self.process.on_datagram(data))
+
+
+def test_process_begin_connects_cac_and_motor_and_inits_with_its_own_id():
+    fw = Firmware(robot_id=3)
+    assert fw.process.rec.bound_to == "cac" and fw.process.rec1.bound_to == "motor"
+    assert [e.kind for e in fw.runtime.events] == ["bind", "bind"]
+    # pisa.c hard-codes CAC_initParam(0x01, 8); the twin passes the robot's id
+    assert fw.process.rec.COAC_robotIdentification() == 3
+
+
+def test_final_status_for_this_robot_sets_the_goal_and_reaches_grp():
+    fw = Firmware(1)
+    goal = status(1, 500, 100, 0, MsgType.FINAL_STATUS)
+    fw.feed(goal)
+    assert fw.process.counters.goals == 1
+    assert [(r.addr, r.data) for r in fw.records] == [(I2CAddress.GRP, b"\x7d" + goal[1:] + b"\x7e")]
+    assert fw.grp.final_center == (goal[8] * 256 + goal[9], goal[10] * 256 + goal[11])
+    # a goal for robot 2 is not ours
+    fw.feed(status(2, 100, 100, 0, MsgType.FINAL_STATUS))
+    assert fw.process.counters.foreign_goals == 1 and len(fw.records) == 1
+
+
+def test_cycles_start_once_this_robot_is_recognised_and_run_on_every_status():
+    fw = Firmware(1)
+    fw.feed(status(1, 500, 100, 0, MsgType.FINAL_STATUS))
+    fw.feed(status(2, 600, 400))                 # another robot (far), we are not recognised yet
+    assert fw.process.counters.cycles == 0 and fw.motor.writes == []
+    t0 = fw.clock()
+    fw.feed(status(1, 100, 300, 0))              # ourselves: COAC_start + commandToMotor
+    cycle = fw.clock() - t0
+    assert fw.process.counters.cycles == 1
+    expected = (transfer_time(10) + transfer_time(14) + transfer_time(6) + transfer_time(1)
+                + 2 * BUSY_WAIT_S + transfer_time(5))
+    assert cycle == pytest.approx(expected)       # 56.29 ms: the COAC cycle's timing budget
+    assert fw.motor.writes[-1][:2] == b"\x7d\x12"
+    fw.feed(status(2, 620, 400))                 # as the C: every status runs a cycle now
+    assert fw.process.counters.cycles == 2
+    assert fw.process.last_command in (State.STRAIGHT, State.HOLD, State.ROLL2)
+
+
+@pytest.mark.parametrize("bad", [
+    status(1, 100, 100)[:11],                    # short
+    status(1, 100, 100) + b"\x00",               # long
+    b"\x01\x07" + status(1, 100, 100)[2:],        # unknown MT
+    b"\x00" + status(1, 100, 100)[1:],            # id 0
+    b"\x09" + status(1, 100, 100)[1:],            # id 9 (masks stop at 8)
+    b"",
+])
+def test_malformed_datagrams_are_counted_and_dropped(bad):
+    fw = Firmware(1)
+    fw.feed(status(1, 500, 100, 0, MsgType.FINAL_STATUS))
+    fw.feed(status(1, 100, 300))
+    n_records, cycles = len(fw.records), fw.process.counters.cycles
+    fw.feed(bad)
+    assert fw.process.counters.malformed == 1
+    assert len(fw.records) == n_records and fw.process.counters.cycles == cycles
+    assert fw.process.countMes == 3               # the C counts every datagram
+
+
+def test_recognised_mask_is_cleared_every_500_messages():
+    fw = Firmware(1)
+    # no goal: the robot would drive; keep the PSoCs but skip the cycles' cost by
+    # recognising robot 2 first and ourselves only once
+    fw.feed(status(2, 100, 400))                  # message 1
+    assert fw.process.rec.COAC_robotRecognized() == 0b10
+    fw.feed(status(1, 300, 300))                  # message 2: we are recognised
+    for _ in range(COUNT_MES_PERIOD - 3):         # messages 3..499
+        fw.feed(status(2, 100, 400))
+    assert fw.process.countMes == COUNT_MES_PERIOD - 1
+    assert fw.process.rec.COAC_robotRecognized() == 0b11
+    cycles = fw.process.counters.cycles
+    fw.feed(status(2, 100, 400))                  # message 500: countMes wraps, mask cleared first
+    assert fw.process.counters.mask_resets == 1
+    assert fw.process.rec.COAC_robotRecognized() == 0b10   # only the sender of message 500
+    assert fw.process.counters.cycles == cycles            # we are no longer recognised
+    fw.feed(status(1, 300, 300))
+    assert fw.process.counters.cycles == cycles + 1
+
+
+def _scheduler() -> Scheduler:
+    model = mujoco.MjModel.from_xml_string('<mujoco><option timestep="0.001"/></mujoco>')
+    return Scheduler(model, mujoco.MjData(model))
+
+
+def test_tmote_queues_two_frames_in_the_rx_fifo_while_busy_and_drops_the_third():
+    sched = _scheduler()
+    tmote = TMote(sched)
+    fw = Firmware(1, clock=tmote.time)
+    tmote.handler = fw.process.on_datagram
+    handled_at = []
+    fw.process.on_cycle.append(lambda cmd, u: handled_at.append(tmote.time()))
+    dg = status(1, 100, 300)
+    assert CC2420_RXFIFO_BYTES // (1 + psdu_bytes(len(dg))) == 2
+    sched.at(0.000, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
+    for k in range(4):                            # four statuses 5 ms apart: one cycle lasts 56 ms
+        sched.at(0.010 + 0.005 * k, lambda: tmote.receive(dg), name="rx")
+    sched.run_until(0.5)
+    c = tmote.counters
+    assert (c.frames, c.queued, c.overflow, c.handled) == (5, 2, 1, 4)
+    assert fw.process.counters.cycles == 3
+    cycle = handled_at[1] - handled_at[0]
+    # queued frames start exactly when the previous cycle ends
+    assert handled_at[2] - handled_at[1] == pytest.approx(cycle)
+    assert cycle == pytest.approx(0.05629, abs=1e-5)
