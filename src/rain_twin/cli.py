@@ -105,10 +105,150 @@ def _seed(text: str) -> int:
     return n
 
 
+def _robots_n(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def _print_table(summary: dict) -> None:
+    print("| robot | goal reached | time to goal (s) | path (m) | min clearance (m) | collisions | fixes |")
+    print("| ---: | :---: | ---: | ---: | ---: | ---: | ---: |")
+    for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
+        ttg = r.get("time_to_goal_s")
+        clr = r.get("min_obstacle_clearance_m")
+        print(f"| {rid} | {'yes' if r.get('goal_reached') else 'no'} | "
+              f"{'-' if ttg is None else f'{ttg:.1f}'} | {r.get('path_length_m', 0):.2f} | "
+              f"{'-' if clr is None else f'{clr:.3f}'} | {r.get('collisions', 0)} | "
+              f"{r.get('localizations_received', 0)} |")
+    md = summary.get("min_reserved_disc_distance_m")
+    if md is not None:
+        print(f"min reserved-disc centre distance {md:.3f} m (discs touch below "
+              f"{2 * summary.get('reserved_disc_radius_m', 0.25):.2f} m)")
+    rtf = summary.get("real_time_factor")
+    print(f"simulated {summary.get('sim_time_s', 0):.1f} s in {summary.get('wall_time_s') or 0:.1f} s"
+          f"{'' if rtf is None else f' ({rtf:.1f}x real time)'}, seed {summary.get('seed')}"
+          f"{', INTERRUPTED' if summary.get('interrupted') else ''}")
+
+
+def cmd_scenario(args: argparse.Namespace) -> int:
+    """Run a scenario end to end and write run.mcap, summary.json, mosaic.png, video.mp4."""
+    from dataclasses import replace
+
+    from rain_twin import scenario
+    from rain_twin.run import run_scenario
+
+    sc = scenario.load(args.name)
+    if args.robots is not None:
+        sc = sc.with_robots(args.robots)
+    changes = {}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.duration is not None:
+        changes["duration_s"] = args.duration
+    if args.localization is not None:
+        changes["localization"] = args.localization
+    sc = replace(sc, **changes)
+    out = _run_dir(args.out, sc.name)
+    result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress)
+    _print_table(result.summary)
+    for kind, path in result.files.items():
+        print(f"{kind:8s} {path}")
+    return 130 if result.interrupted else 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    """List the built-in scenarios, one line each."""
+    from rain_twin import scenario
+
+    for name in scenario.builtin_names():
+        print(f"{name:28s} {scenario.describe(name)}")
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Recompute the summary and write plots from a run's MCAP alone."""
+    from rain_twin.analysis import plots, read_log, summarize
+
+    log = read_log(args.mcap)
+    summary = summarize(log)
+    out = args.out or args.mcap.parent / "replay"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
+    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    if log.truncated:
+        print(f"warning: {args.mcap} is truncated ({log.problem}); analysed what was readable", file=sys.stderr)
+    _print_table(summary)
+    for path in plots(log, out):
+        print(f"plot     {path}")
+    print(f"summary  {out / 'summary.json'}")
+    return 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """Re-render a run offscreen from its logged true poses: frames, mosaic, mp4."""
+    from rain_twin.analysis import read_log
+    from rain_twin.render import render_log
+
+    read_log(args.mcap)        # a clear error for a file that is not a readable run log
+    out = args.out or args.mcap.parent / f"render-{args.camera}"
+    result = render_log(args.mcap, out, camera=args.camera, width=args.width, height=args.height,
+                        fps=args.fps, frames=args.frames)
+    for kind, value in result.items():
+        print(f"{kind:8s} {value}")
+    return 0
+
+
+def _existing_file(text: str) -> Path:
+    p = Path(text)
+    if not p.is_file():
+        raise argparse.ArgumentTypeError(f"no such file: {text}")
+    return p
+
+
+def _pixels(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not 16 <= n <= 4096:
+        raise argparse.ArgumentTypeError(f"expected 16..4096 pixels, got {n}")
+    return n
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rain-twin", description="rain-twin: the RAiN2 multi-robot lab (Pisa, 2007) as a MuJoCo twin")
     sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("scenario", help="run a scenario end to end (camera -> SIFT -> radio -> firmware -> physics)")
+    p.add_argument("name", help="a built-in scenario (see `rain-twin scenarios`) or a .toml file")
+    p.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed")
+    p.add_argument("--duration", type=_positive_float, default=None, help="override the duration (simulated s)")
+    p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-<name>)")
+    p.add_argument("--robots", type=_robots_n, default=None, help="number of robots (roundabout scenarios)")
+    p.add_argument("--localization", choices=("vision", "truth"), default=None,
+                   help="vision: rendered frames + SIFT; truth: MuJoCo poses + the recogniser's measured noise")
+    p.add_argument("--no-render", action="store_true", help="no video or mosaic (vision mode still renders its frames)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_scenario)
+    p = sub.add_parser("scenarios", help="list the built-in scenarios")
+    p.set_defaults(func=cmd_scenarios)
+    p = sub.add_parser("replay", help="summary and plots from a run's MCAP alone")
+    p.add_argument("mcap", type=_existing_file, help="a run.mcap")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/replay)")
+    p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("render", help="re-render a run offscreen from its logged poses")
+    p.add_argument("mcap", type=_existing_file, help="a run.mcap")
+    p.add_argument("--camera", default="overhead", help="overhead (default), free, or a named camera")
+    p.add_argument("--width", type=_pixels, default=640)
+    p.add_argument("--height", type=_pixels, default=480)
+    p.add_argument("--fps", type=_positive_float, default=10.0)
+    p.add_argument("--frames", action="store_true", help="also write every frame as PNG")
+    p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/render-<camera>)")
+    p.set_defaults(func=cmd_render)
     p = sub.add_parser("drive", help="a short open-loop drive with one rendered overhead frame")
     p.add_argument("--duration", type=_positive_float, default=3.0, help="simulated seconds (default 3)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-drive)")

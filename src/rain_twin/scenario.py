@@ -26,13 +26,17 @@ ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls 
     "lab": (0.80, 0.55),      # walls at +-0.90 x +-0.65 m, minus a chassis' reach
     "open_floor": (0.87, 0.62),   # the camera's floor view (+-0.97 x +-0.73 m) minus a margin
 }
-COAC_CHOICES = ("grp_apf", "apf_only")
+COAC_CHOICES = ("grp_apf", "apf_only", "grp_obstacle")
 LOCALIZATION_MODES = ("vision", "truth")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
 EVENT_KINDS = ("rebind",)
 MAX_DURATION_S = 3600.0
 MAX_CAMERA_HZ = 30.0
+# The twin's touching margin for reserved discs (docs/firmware-notes.md): discs count as
+# touching below 2(R_C+R_s) + margin, to cover the ~0.45 s reaction delay at 10 Hz
+# localisation (measured: two crossing robots keep their discs apart with 40 cm, not 30).
+TOUCH_MARGIN_CM = 40.0
 
 
 @dataclass(frozen=True)
@@ -76,6 +80,7 @@ class Scenario:
     robots: tuple[RobotConfig, ...]
     obstacles: tuple[ObstacleConfig, ...] = ()
     coac: str = "grp_apf"
+    touch_margin_cm: float = TOUCH_MARGIN_CM
     localization: str = "vision"
     camera_hz: float = 10.0
     recognizer: str = "sift"
@@ -191,8 +196,9 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     arena = c.choice(data, "arena", "", tuple(ARENA_LIMITS_M), default="lab")
 
     policy = c.get(data, "policy", "", dict, default={})
-    c.unknown(policy, "policy.", {"coac"})
+    c.unknown(policy, "policy.", {"coac", "touch_margin_cm"})
     coac = c.choice(policy, "coac", "policy.", COAC_CHOICES, default="grp_apf")
+    touch_margin = c.number(policy, "touch_margin_cm", "policy.", 0.0, 100.0, default=TOUCH_MARGIN_CM)
 
     loc = c.get(data, "localization", "", dict, default={})
     c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer"})
@@ -284,7 +290,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         events.append(EventConfig(at, kind, rid, c.choice(ev, "coac", p, COAC_CHOICES)))
 
     return Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
-                    robots=tuple(robots), obstacles=tuple(obstacles), coac=coac, localization=mode,
+                    robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
+                    touch_margin_cm=touch_margin, localization=mode,
                     camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
                     shadow_level=shadow_level,
                     localization_dropout=dropout, events=tuple(events), roundabout_radius_m=radius,

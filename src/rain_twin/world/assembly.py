@@ -104,7 +104,7 @@ def _robot_mjcf(spec: RobotSpec) -> mjcf.RootElement:
         tex.rgb2 = None
         tex.width = None
         tex.height = None
-        tex.file = str(spec.marker_png)
+        tex.file = str(Path(spec.marker_png).resolve())   # dm_control resolves relative to the model
     return robot
 
 

@@ -1,0 +1,420 @@
+"""Run a scenario end to end: rendered camera -> visual server -> radio -> TMote -> I2C -> PSoCs -> motors.
+
+One :class:`ScenarioRun` assembles the twin for a :class:`~rain_twin.scenario.Scenario`,
+drives it on simulated time, logs everything to ``run.mcap`` and, after the log is
+closed, derives ``summary.json`` from the log alone (``analysis.summarize``), so a
+replay of the file reproduces it. Ctrl-C stops at the next task boundary: the MCAP is
+finished with what was recorded and the summary says ``interrupted``.
+
+Randomness: one ``np.random.SeedSequence(seed)`` is split into the radio, one child per
+robot (IR noise, radio loss and jitter), and the localiser (truth noise, dropouts).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+
+from rain_twin import names, units
+from rain_twin.analysis import read_log, summarize
+from rain_twin.errors import UserError
+from rain_twin.hardware.radio import RadioMedium
+from rain_twin.protocol import Localization, MsgType, State
+from rain_twin.render import annotate, camera_projector, mosaic, pick_frames
+from rain_twin.runlog import GUARD_NAMES, RunLog, localization_payload, robot_topic
+from rain_twin.scenario import Scenario
+from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
+from rain_twin.world.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
+from rain_twin.world.scheduler import Scheduler
+
+POSE_PERIOD_S = 0.02            # /rain<id>/truth/pose at 50 Hz
+SCENE_PERIOD_S = 0.1            # /scene at 10 Hz
+CONTACT_PERIOD_S = 0.01         # chassis contacts sampled every 10 ms
+CONTACT_REPEAT_S = 0.25         # a continuing contact is re-logged this often
+PROGRESS_PERIOD_S = 0.5
+MOSAIC_KEEP_PERIOD_S = 0.5      # frames kept (as JPEG) for the mosaic
+GOAL_SEND_TIMES_S = (0.2, 0.3, 0.4)   # FINAL_STATUS goals, repeated: the radio may lose one
+FIRST_LOCALISATION_S = 0.5      # after the APF has read every IR sensor once (5 x 67 ms)
+STOP_AFTER_GOAL_S = 1.0         # run on this long after every robot reached its goal
+# Truth mode: the recogniser's measured accuracy (docs/notes/vision.md: SIFT 0.21 mm mean
+# position error, 0.15 deg mean heading error on rendered frames) and its latency.
+TRUTH_NOISE_POS_M = 0.0003
+TRUTH_NOISE_THETA_DEG = 0.2
+COAC_NAMES = {"grp_apf": COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacle": COAC_GRP_OBSTACLE}
+_GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "dist_null")
+JPEG_QUALITY = 80
+
+
+@dataclass
+class RunResult:
+    out_dir: Path
+    mcap: Path
+    summary: dict[str, Any]
+    interrupted: bool
+    files: dict[str, Path] = field(default_factory=dict)
+
+
+def _robot_specs(sc: Scenario, marker_dir: Path | None, kind: str) -> list[RobotSpec]:
+    specs = []
+    for r in sc.robots:
+        png = None
+        if marker_dir is not None:
+            from rain_twin.vision.markers import write_marker_png
+            png = write_marker_png(r.robot_id, marker_dir, kind=kind)
+        specs.append(RobotSpec(r.robot_id, r.start[0], r.start[1], math.radians(r.start[2]), png))
+    return specs
+
+
+def _obstacles(sc: Scenario) -> list[Obstacle]:
+    return [Obstacle(o.name, o.center[0], o.center[1], o.size[0], o.size[1], math.radians(o.yaw_deg))
+            for o in sc.obstacles]
+
+
+def _decorate(sc: Scenario) -> Callable | None:
+    if sc.lighting != "shadows":
+        return None
+    from rain_twin.world.lighting import add_shadow_patches
+    patches = [(p.center, p.radius) for p in sc.shadows]
+    return lambda root: add_shadow_patches(root, patches, sc.shadow_level)
+
+
+class ScenarioRun:
+    """The assembled twin for one scenario run; :meth:`run` drives and logs it."""
+
+    def __init__(self, sc: Scenario, out_dir: Path, *, render: bool = True, progress: bool = True) -> None:
+        self.sc = sc
+        self.out_dir = out_dir
+        self.render = render or sc.localization == "vision"   # vision needs frames
+        self.write_media = render
+        self.progress = progress
+        seq = np.random.SeedSequence(sc.seed)
+        radio_seq, loc_seq, *robot_seqs = seq.spawn(2 + len(sc.robots))
+        self.loc_rng = np.random.default_rng(loc_seq)
+        marker_dir = out_dir / "markers" if self.render else None
+        self.world: World = compile_world(_robot_specs(sc, marker_dir, sc.recognizer), _obstacles(sc),
+                                          sc.arena, decorate=_decorate(sc))
+        self.sched = Scheduler(self.world.model, self.world.data)
+        self.radio = RadioMedium(self.sched, seed=np.random.default_rng(radio_seq))
+        self.robots: dict[int, Robot] = {}
+        for r, rseq in zip(sc.robots, robot_seqs):
+            robot = Robot(self.world, self.sched, r.robot_id, rng=np.random.default_rng(rseq), radio=self.radio,
+                          touch_margin_cm=sc.touch_margin_cm)
+            self.robots[r.robot_id] = robot
+        self.goals = {r.robot_id: r.goal for r in sc.robots}
+        self.log: RunLog | None = None
+        self.camera = None
+        self.server = None
+        self.video: cv2.VideoWriter | None = None
+        self.keyframes: list[tuple[float, bytes]] = []
+        self._touching: dict[tuple[int, int], float] = {}
+        self._goal_since: float | None = None
+        self.frames = 0
+        self._geom_robot = self._map_geoms()
+
+    # --- set-up ------------------------------------------------------------------------------
+    def _map_geoms(self) -> dict[int, int]:
+        """geom id -> robot id for every robot geom (by the attachment frame's root body)."""
+        m = self.world.model
+        roots = {m.body(names.robot_prefix(rid) + "/").id: rid for rid in self.world.robot_ids}
+        return {g: roots[int(m.body_rootid[m.geom_bodyid[g]])] for g in range(m.ngeom)
+                if int(m.body_rootid[m.geom_bodyid[g]]) in roots}
+
+    def _start_vision(self) -> None:
+        from rain_twin.vision.markers import marker_views
+        from rain_twin.vision.recognizer import ArucoRecognizer, SiftRecognizer
+        from rain_twin.vision.robot_db import RobotDB
+        from rain_twin.vision.server import VisualServer
+        from rain_twin.world.calib_scene import calibrate
+
+        calib = calibrate(self.out_dir / "calibration.yaml", seed=self.sc.seed).calibration
+        with RobotDB(self.out_dir / "robots.sqlite") as db:
+            for rid in self.robots:
+                db.add_robot(rid, f"172.16.0.{rid}", marker_views(rid))
+            markers = db.markers_by_id()
+        if self.sc.recognizer == "sift":
+            recognizer = SiftRecognizer(markers, calib)
+        else:
+            recognizer = ArucoRecognizer(calib, robot_ids=tuple(self.robots))
+        self.recognizer = _LoggingRecognizer(recognizer, self)
+        self.server = VisualServer(self.recognizer, tuple(self.robots))
+
+    def _wire_logging(self) -> None:
+        log = self.log
+        assert log is not None
+        for rid, robot in self.robots.items():
+            rx = robot.receiver
+            inner = rx.on_receive
+
+            def on_receive(payload: bytes, rid=rid, inner=inner) -> None:
+                if len(payload) >= 1 and payload[0] == rid:
+                    try:
+                        log.json(robot_topic(rid, "localization"), self.sched.now_ns, localization_payload(payload))
+                    except Exception:   # a malformed datagram is the TMote's to count, not the logger's
+                        pass
+                inner(payload)
+            rx.on_receive = on_receive
+            robot.process.on_cycle.append(lambda cmd, u, rid=rid: self._log_cycle(rid, cmd))
+            robot.on_pid.append(lambda s, rid=rid: log.json(robot_topic(rid, "wheels"), self.sched.now_ns, {
+                "ref_dx": s.ref[0], "ref_sx": s.ref[1], "ticks_dx": s.ticks[0], "ticks_sx": s.ticks[1],
+                "duty_dx": s.duty[0], "duty_sx": s.duty[1]}))
+            robot.bus.subscribe(lambda rec, rid=rid: log.json(robot_topic(rid, "i2c"), round(rec.t_start * 1e9), {
+                "addr": int(rec.addr), "rw": rec.rw, "data": bytes(rec.data).hex(), "acked": bool(rec.acked),
+                "t_end_ns": round(rec.t_end * 1e9)}))
+
+    def _log_cycle(self, rid: int, cmd: int) -> None:
+        robot = self.robots[rid]
+        cyc = robot.coac.last
+        apf_state = grp_state = None
+        if cyc is not None:
+            apf_state = _state_name(cyc.apf_reply.state) if cyc.apf_reply is not None else None
+            grp_state = _state_name(cyc.grp_state)
+        t = self.sched.now_ns
+        self.log.json(robot_topic(rid, "coac/state"), t, {
+            "state": _state_name(cmd) or "HALT", "apf_state": apf_state, "grp_state": grp_state,
+            "halted": cmd == State.HALT})
+        g = robot.grp.last_guards
+        if g is not None:
+            self.log.json(robot_topic(rid, "grp/guards"), t, {
+                **{n: bool(getattr(g, attr)) for n, attr in zip(GUARD_NAMES, _GUARD_ATTRS)},
+                "touchers": int(g.num_touchers)})
+        self.log.json(robot_topic(rid, "ir"), t, {"bytes": list(robot.ir_bytes)})
+
+    def _schedule(self) -> None:
+        s = self.sched
+        for t in GOAL_SEND_TIMES_S:
+            s.at(t, self._send_goals, name="goals")
+        s.every(1.0 / self.sc.camera_hz, self._localise, name="localise", phase_s=FIRST_LOCALISATION_S)
+        s.every(POSE_PERIOD_S, self._log_poses, name="poses", phase_s=0.0)
+        s.every(SCENE_PERIOD_S, self._log_scene, name="scene", phase_s=0.0)
+        s.every(CONTACT_PERIOD_S, self._contacts, name="contacts")
+        for ev in self.sc.events:
+            s.at(ev.at_s, lambda ev=ev: self._rebind(ev.robot_id, ev.coac), name=f"rebind rain{ev.robot_id}")
+        if self.sc.coac != "grp_apf":
+            for rid in self.robots:
+                self._rebind(rid, self.sc.coac)
+
+    # --- periodic work ---------------------------------------------------------------------------
+    def _send_goals(self) -> None:
+        if self.server is not None:
+            for rid, (gx, gy) in self.goals.items():
+                x_cm, y_cm = units.world_to_cm(gx, gy)
+                self.server.set_goal_cm(rid, x_cm, y_cm, stamp=self.sched.now)
+            for e in self.server.drain(self.sched.now):
+                self._broadcast_at(e.t_s, e.datagram)
+        else:
+            for rid, (gx, gy) in self.goals.items():
+                self.radio.broadcast(Localization.from_world_pose(rid, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
+
+    def _broadcast_at(self, t_s: float, payload: bytes) -> None:
+        if self.sc.localization_dropout and payload[1] == MsgType.STATUS \
+                and self.loc_rng.random() < self.sc.localization_dropout:
+            self.log.json("/faults", self.sched.now_ns, {"kind": "localization_dropout",
+                                                          "robot_id": int(payload[0]), "detail": {}})
+            return
+        delay = max(0.0, t_s - self.sched.now)
+        self.sched.after(delay, lambda: self.radio.broadcast(payload), name="datagram")
+
+    def _localise(self) -> None:
+        now = self.sched.now
+        frame = None
+        if self.render:
+            frame = self.camera.render(self.world.data)
+            self.frames += 1
+            if self.write_media:
+                self.log.image(self.sched.now_ns, frame, JPEG_QUALITY)
+                if self.video is not None:
+                    self.video.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+                if not self.keyframes or now - self.keyframes[-1][0] >= MOSAIC_KEEP_PERIOD_S - 1e-9:
+                    ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+                    self.keyframes.append((now, jpg.tobytes()))
+        if self.server is not None:
+            for e in self.server.step(frame, now):
+                self._broadcast_at(e.t_s, e.datagram)
+            return
+        from rain_twin.vision.server import RECOGNITION_LATENCY_S
+        for rid in self.robots:
+            x, y, th = self.world.pose(rid)
+            x += TRUTH_NOISE_POS_M * self.loc_rng.standard_normal()
+            y += TRUTH_NOISE_POS_M * self.loc_rng.standard_normal()
+            th += math.radians(TRUTH_NOISE_THETA_DEG) * self.loc_rng.standard_normal()
+            self._broadcast_at(now + RECOGNITION_LATENCY_S, Localization.from_world_pose(rid, x, y, th).encode())
+
+    def _log_poses(self) -> None:
+        t = self.sched.now_ns
+        for rid in self.robots:
+            self.log.pose(t, rid, *self.world.pose(rid))
+
+    def _log_scene(self) -> None:
+        robots = []
+        for rid, robot in self.robots.items():
+            x, y, th = self.world.pose(rid)
+            state = robot.last_command if robot.last_command is not None else State.HOLD
+            robots.append({"robot_id": rid, "x": x, "y": y, "theta": th, "state": state,
+                           "near_obstacle": min(robot.ir_bytes) < 255})
+        self.log.scene(self.sched.now_ns, robots, self.sc.obstacles)
+
+    def _contacts(self) -> None:
+        import mujoco
+        m, d = self.world.model, self.world.data
+        now = self.sched.now
+        floor = m.geom(names.FLOOR_GEOM).id
+        seen: dict[tuple[int, int], float] = {}
+        f6 = np.zeros(6)
+        for i in range(d.ncon):
+            con = d.contact[i]
+            g1, g2 = int(con.geom1), int(con.geom2)
+            if floor in (g1, g2):
+                continue
+            for mine, other in ((g1, g2), (g2, g1)):
+                rid = self._geom_robot.get(mine)
+                if rid is None or self._geom_robot.get(other) == rid:
+                    continue
+                mujoco.mj_contactForce(m, d, i, f6)
+                key = (rid, other)
+                seen[key] = max(seen.get(key, 0.0), abs(float(f6[0])))
+        for key, force in seen.items():
+            last = self._touching.get(key)
+            if last is None or now - last >= CONTACT_REPEAT_S - 1e-9:
+                self._touching[key] = now
+                self.log.json(robot_topic(key[0], "contacts"), self.sched.now_ns,
+                              {"other": m.geom(key[1]).name, "force_n": force})
+        for key in [k for k in self._touching if k not in seen]:
+            del self._touching[key]
+            self.log.json(robot_topic(key[0], "contacts"), self.sched.now_ns,
+                          {"other": m.geom(key[1]).name, "force_n": 0.0})
+
+    def _rebind(self, rid: int, coac: str) -> None:
+        event = self.robots[rid].rebind_coac(COAC_NAMES[coac])
+        if self.log is not None:
+            self.log.json("/events", self.sched.now_ns, {"kind": "rebind", "detail": {
+                "robot_id": rid, "component": event.component, "previous": event.previous, "t": event.time}})
+
+    def _all_arrived(self) -> bool:
+        if all(r.last_command == State.GOAL_REACHED for r in self.robots.values()):
+            if self._goal_since is None:
+                self._goal_since = self.sched.now
+            return self.sched.now - self._goal_since >= STOP_AFTER_GOAL_S
+        self._goal_since = None
+        return False
+
+    # --- the run -----------------------------------------------------------------------------------
+    def run(self) -> RunResult:
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        mcap = self.out_dir / "run.mcap"
+        meta = self.sc.to_dict()
+        meta["goal_threshold_m"] = 0.10            # pisa.c: CAC_setGoalInt(..., 10, ...) cm
+        meta["robots"] = [{"id": r.robot_id, "start": list(r.start), "goal": list(r.goal)} for r in self.sc.robots]
+        interrupted = False
+        wall0 = time.perf_counter()
+        bar = None
+        try:
+            self.log = RunLog(mcap, meta)
+            self._wire_logging()
+            if self.render:
+                from rain_twin.world.camera import OverheadCamera
+                self.camera = OverheadCamera(self.world.model)
+                if self.write_media:
+                    self.video = cv2.VideoWriter(str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
+                                                 self.sc.camera_hz, (units.RESOLUTION_X, units.RESOLUTION_Y))
+            if self.sc.localization == "vision":
+                self._start_vision()
+            self._schedule()
+            if self.progress:
+                from tqdm import tqdm
+                bar = tqdm(total=self.sc.duration_s, unit="sim s", desc=self.sc.name,
+                           bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} sim s [{elapsed}<{remaining}]")
+                last = [0.0]
+
+                def tick() -> None:
+                    bar.update(self.sched.now - last[0])
+                    last[0] = self.sched.now
+                self.sched.every(PROGRESS_PERIOD_S, tick, name="progress")
+            try:
+                self.sched.run_until(self.sc.duration_s, self._all_arrived)
+            except KeyboardInterrupt:
+                interrupted = True
+        finally:
+            wall = time.perf_counter() - wall0
+            if bar is not None:
+                bar.close()
+            if self.video is not None:
+                self.video.release()
+            if self.camera is not None:
+                self.camera.close()
+            if self.log is not None:
+                try:
+                    self.log.finish({"wall_time_s": wall, "sim_time_s": self.sched.now, "interrupted": interrupted,
+                                     "seed": self.sc.seed, "rtf": self.sched.now / wall if wall > 0 else None,
+                                     "frames_rendered": self.frames})
+                finally:
+                    self.log.close()
+        summary = summarize(read_log(mcap))
+        files = {"mcap": mcap}
+        (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        files["summary"] = self.out_dir / "summary.json"
+        if self.write_media and self.keyframes:
+            files["mosaic"] = self._write_mosaic()
+            files["video"] = self.out_dir / "video.mp4"
+        return RunResult(self.out_dir, mcap, summary, interrupted, files)
+
+    def _write_mosaic(self) -> Path:
+        """A 3x4 mosaic of the kept frames in time order, goal X and path drawn (Fig. 6.1-6.3 style)."""
+        log = read_log(self.out_dir / "run.mcap")
+        proj = camera_projector(self.world.model, self.world.data)
+        tiles, labels = [], []
+        for k in pick_frames(len(self.keyframes), 12):
+            t, jpg = self.keyframes[k]
+            frame = cv2.cvtColor(cv2.imdecode(np.frombuffer(jpg, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            for rid, (gx, gy) in self.goals.items():
+                p = log.poses.get(rid)
+                path = None
+                if p is not None and len(p.t):
+                    sel = p.t <= t + 1e-9
+                    path = np.column_stack([p.x[sel], p.y[sel]])
+                frame = annotate(frame, proj, (gx, gy), path)
+            tiles.append(frame)
+            labels.append(f"t = {t:.1f} s")
+        out = self.out_dir / "mosaic.png"
+        cv2.imwrite(str(out), cv2.cvtColor(mosaic(tiles, (3, 4), labels), cv2.COLOR_RGB2BGR))
+        return out
+
+
+class _LoggingRecognizer:
+    """Passes frames to the real recogniser and logs every fix on /vision/fixes."""
+
+    def __init__(self, inner: Any, run: ScenarioRun) -> None:
+        self.inner = inner
+        self.run = run
+
+    def detect(self, image: np.ndarray, predicted: Any) -> list:
+        fixes = self.inner.detect(image, predicted)
+        for f in fixes:
+            self.run.log.json("/vision/fixes", self.run.sched.now_ns, {
+                "robot_id": int(f.robot_id), "x": float(f.x_m), "y": float(f.y_m), "theta": float(f.theta_rad),
+                "inliers": int(getattr(f, "inliers", 0))})
+        return fixes
+
+
+def _state_name(state: int | None) -> str | None:
+    if state is None:
+        return None
+    try:
+        return State(int(state)).name
+    except ValueError:
+        return None
+
+
+def run_scenario(sc: Scenario, out_dir: Path, *, render: bool = True, progress: bool = True) -> RunResult:
+    """Assemble, run and log one scenario; returns the summary (from the closed log)."""
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{out_dir}: cannot create the run folder ({exc.strerror or exc})") from None
+    return ScenarioRun(sc, out_dir, render=render, progress=progress).run()
