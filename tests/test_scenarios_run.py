@@ -1,0 +1,174 @@
+"""`rain-twin scenario` end to end: built-ins run clean, gap_passage reaches its goal with
+vision, the log replays to the same summary, bad input exits 2, Ctrl-C keeps the data."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from rain_twin import scenario
+from rain_twin.analysis import read_log, summarize
+from rain_twin.cli import main
+from rain_twin.run import ScenarioRun, run_scenario
+
+SHORT_S = 1.5
+
+
+def _cli(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MUJOCO_GL="egl")
+    return subprocess.run([sys.executable, "-m", "rain_twin.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=timeout, **kw)
+
+
+@pytest.mark.parametrize("name", scenario.builtin_names())
+def test_every_builtin_runs_a_short_segment_clean(name, tmp_path):
+    sc = replace(scenario.load(name), duration_s=SHORT_S, localization="truth")
+    run = ScenarioRun(sc, tmp_path, render=False, progress=False)
+    result = run.run()
+    d = run.world.data
+    assert all(int(w.number) == 0 for w in d.warning), [
+        (mujoco.mjtWarning(i).name, int(w.number)) for i, w in enumerate(d.warning) if w.number]
+    assert np.all(np.isfinite(d.qpos))
+    with open(result.mcap, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics.message_count > 0
+        topics = {ch.topic for ch in summary.channels.values()}
+    for r in sc.robots:
+        assert f"/rain{r.robot_id}/truth/pose" in topics
+    assert "/scene" in topics
+    meta = read_log(result.mcap).scenario
+    assert meta["name"] == name and meta["seed"] == sc.seed
+    assert result.summary["sim_time_s"] == pytest.approx(SHORT_S, abs=0.01)
+
+
+@pytest.mark.render
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_gap_passage_with_vision_reaches_the_goal_without_collision(seed, tmp_path):
+    sc = replace(scenario.load("gap_passage"), seed=seed)
+    assert sc.localization == "vision"
+    result = run_scenario(sc, tmp_path, render=False, progress=False)
+    r = result.summary["robots"]["1"]
+    assert r["goal_reached"], r
+    assert r["collisions"] == 0
+    assert r["min_obstacle_clearance_m"] > 0.0
+    assert result.summary["messages"].get("/vision/fixes", 0) > 50     # the camera really localised it
+    # it passed through the gap: it crossed x = 0 between the two blocks
+    log = read_log(result.mcap)
+    p = log.poses[1]
+    k = int(np.argmax(p.x > 0.0))
+    assert abs(p.y[k]) < 0.2
+
+
+@pytest.fixture(scope="module")
+def truth_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("gap_truth")
+    proc = _cli("scenario", "gap_passage", "--localization", "truth", "--out", str(out), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    return out
+
+
+def test_scenario_writes_the_run_folder(truth_run):
+    for name in ("run.mcap", "summary.json", "mosaic.png", "video.mp4"):
+        assert (truth_run / name).is_file(), name
+    import cv2
+    cap = cv2.VideoCapture(str(truth_run / "video.mp4"))
+    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) > 50
+    img = cv2.imread(str(truth_run / "mosaic.png"))
+    assert img is not None and img.shape[0] > 3 * 480 and img.shape[1] > 4 * 640
+
+
+def test_replay_reproduces_summary_json(truth_run, tmp_path):
+    proc = _cli("replay", str(truth_run / "run.mcap"), "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    live = json.loads((truth_run / "summary.json").read_text())
+    replayed = json.loads((tmp_path / "summary.json").read_text())
+    assert replayed == live
+    assert {p.name for p in tmp_path.glob("*.png")} >= {"trajectory.png", "states.png"}
+
+
+def test_truncated_mcap_replays_what_is_readable(truth_run, tmp_path):
+    data = (truth_run / "run.mcap").read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    proc = _cli("replay", str(cut), "--out", str(tmp_path / "replay"))
+    assert proc.returncode == 0, proc.stderr
+    assert "truncated" in proc.stderr and "Traceback" not in proc.stderr
+    s = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert s["truncated"] and s["robots"]["1"]["pose_samples"] > 50
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(b"not an mcap file at all" * 10)
+    proc = _cli("replay", str(garbage))
+    assert proc.returncode == 2 and "garbage.mcap" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_render_rerenders_from_the_log(truth_run, tmp_path):
+    proc = _cli("render", str(truth_run / "run.mcap"), "--out", str(tmp_path), "--width", "320", "--height", "240",
+                "--fps", "5")
+    assert proc.returncode == 0, proc.stderr
+    assert (tmp_path / "mosaic.png").is_file() and (tmp_path / "video.mp4").is_file()
+
+
+@pytest.mark.parametrize("text, needle", [
+    ('name = "x"\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [0.3, 0]\n', "missing key 'seed'"),
+    ('name = "x"\nseed = "a"\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [0.3, 0]\n', "key 'seed'"),
+    ('name = "x"\nseed = 1\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [3.0, 0]\n',
+     "key 'robots[0].goal' = [3.0, 0.0]"),
+])
+def test_bad_scenario_files_exit_2_naming_the_problem(text, needle, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    proc = _cli("scenario", str(path), "--no-progress")
+    assert proc.returncode == 2
+    assert needle in proc.stderr and str(path) in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_unknown_scenario_and_bad_arguments_exit_2(capsys):
+    assert main(["scenario", "gap_pasage"]) == 2
+    assert "unknown scenario 'gap_pasage'" in capsys.readouterr().err
+    assert main(["scenario", "gap_passage", "--robots", "3"]) == 2
+    assert "only to roundabout" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as ex:
+        main(["scenario", "gap_passage", "--duration", "-1"])
+    assert ex.value.code == 2
+
+
+def test_ctrl_c_finishes_the_log_and_says_interrupted(tmp_path):
+    env = dict(os.environ, MUJOCO_GL="egl")
+    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--localization",
+                             "truth", "--no-render", "--no-progress", "--duration", "600", "--out", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "run.mcap").exists() or (tmp_path / "run.mcap").stat().st_size < 200_000:
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] is True and not s["truncated"]
+    assert 0 < s["sim_time_s"] < 600
+    assert summarize(read_log(tmp_path / "run.mcap")) == s
+
+
+def test_same_seed_same_truth_poses(tmp_path):
+    def poses(out):
+        sc = replace(scenario.load("gap_passage"), duration_s=4.0, localization="truth")
+        run_scenario(sc, out, render=False, progress=False)
+        p = read_log(out / "run.mcap").poses[1]
+        return np.column_stack([p.t, p.x, p.y, p.theta])
+
+    a, b = poses(tmp_path / "a"), poses(tmp_path / "b")
+    np.testing.assert_array_equal(a, b)
