@@ -12,7 +12,7 @@ $(VENV)/.installed: pyproject.toml
 
 .PHONY: run test bench
 run: $(VENV)/.installed
-	MUJOCO_GL=egl $(VENV)/bin/rain-twin drive
+	MUJOCO_GL=egl $(VENV)/bin/rain-twin scenario gap_passage
 
 test: $(VENV)/.installed
 	MUJOCO_GL=egl $(PY) -m pytest
