@@ -30,6 +30,7 @@ from rain_twin import names, units
 from rain_twin.errors import UserError
 from rain_twin.protocol import MsgType
 from rain_twin.runlog import (
+    FAULTS_TOPIC,
     FIXES_TOPIC,
     IMAGE_TOPIC,
     RESERVED_RADIUS_M,
@@ -98,9 +99,7 @@ class Log:
     @property
     def robot_ids(self) -> list[int]:
         """Every robot the log knows: from the scenario, the poses and the per-robot topics."""
-        ids = set(self.poses) | set(scenario_goals(self.scenario))
-        ids |= {int(r.get("id", r.get("robot_id"))) for r in self.scenario.get("robots", []) or []
-                if r.get("id", r.get("robot_id")) is not None}
+        ids = set(self.poses) | set(scenario_goals(self.scenario)) | scenario_ids(self.scenario)
         ids |= {s[0] for s in map(split_robot_topic, self.topics) if s is not None}
         return sorted(ids)
 
@@ -142,9 +141,37 @@ class Log:
 
 # --- reading ------------------------------------------------------------------------------
 def _metadata_json(rec: Metadata) -> dict:
+    """The record's ``json`` key decoded (or its plain keys); ValueError if it is not a JSON object."""
     if "json" in rec.metadata:
-        return json.loads(rec.metadata["json"])
+        value = json.loads(rec.metadata["json"])
+        if not isinstance(value, dict):
+            raise ValueError(f"a JSON {type(value).__name__}, not an object")
+        return value
     return dict(rec.metadata)
+
+
+# What the analysis reads from the two metadata records, by key. Metadata sits outside the
+# CRC-checked chunks, so a damaged byte there can leave valid JSON of the wrong shape.
+_SCENARIO_PROBES: dict[str, Any] = {
+    "robots": lambda s: (scenario_ids(s), scenario_goals(s), scenario_starts(s)),
+    "obstacles": lambda s: scenario_obstacles(s),
+    "goal_threshold_m": lambda s: float(s["goal_threshold_m"]),
+}
+_RUN_PROBES: dict[str, Any] = {k: (lambda r, k=k: _f(r[k]))
+                               for k in ("sim_time_s", "wall_time_s", "rtf", "real_time_factor")}
+
+
+def _drop_unreadable(meta: dict, record: str, probes: dict[str, Any]) -> list[str]:
+    """Remove (in place) the keys of a metadata record the analysis cannot read; their names."""
+    dropped = []
+    for key, probe in probes.items():
+        if key in meta:
+            try:
+                probe(meta)
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError):
+                del meta[key]
+                dropped.append(f"{record}.{key}")
+    return dropped
 
 
 def read_log(path: Path | str, images: bool = False) -> Log:
@@ -171,16 +198,19 @@ def read_log(path: Path | str, images: bool = False) -> Log:
     n_messages = 0
 
     def handle(rec: Any) -> None:
-        nonlocal scenario, run, footer, n_messages
+        nonlocal scenario, run, footer, n_messages, problem
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
         elif isinstance(rec, Metadata):
-            if rec.name == "scenario":
-                scenario = _metadata_json(rec)
-            elif rec.name == "run":
-                run = _metadata_json(rec)
+            try:
+                if rec.name == "scenario":
+                    scenario = _metadata_json(rec)
+                elif rec.name == "run":
+                    run = _metadata_json(rec)
+            except ValueError as exc:   # a corrupt metadata record: keep reading the messages
+                problem = problem or f"metadata '{rec.name}' is unreadable ({exc})"
         elif isinstance(rec, Footer):
             footer = True
         elif isinstance(rec, Message):
@@ -235,6 +265,10 @@ def read_log(path: Path | str, images: bool = False) -> Log:
     if scenario is None and n_messages == 0:
         why = problem or "no scenario and no messages"
         raise UserError(f"{path}: not a readable rain-twin run log ({why})")
+    dropped = (_drop_unreadable(scenario, "scenario", _SCENARIO_PROBES) if scenario is not None else []) \
+        + (_drop_unreadable(run, "run", _RUN_PROBES) if run is not None else [])
+    if dropped:
+        problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
 
     poses: dict[int, PoseTrack] = {}
     for rid, rows in pose_rows.items():
@@ -312,6 +346,12 @@ def chassis_corners(x: Any, y: Any, theta: Any) -> np.ndarray:
 def scenario_obstacles(scenario: Mapping[str, Any]) -> list[dict]:
     """Obstacles of a scenario as dicts name, cx, cy, size_x, size_y, yaw (m, rad); see runlog.obstacle_dict."""
     return [obstacle_dict(ob, k) for k, ob in enumerate(scenario.get("obstacles", []) or [])]
+
+
+def scenario_ids(scenario: Mapping[str, Any]) -> set[int]:
+    """The ids of ``robots[i]`` (key ``id`` or ``robot_id``)."""
+    return {int(r.get("id", r.get("robot_id"))) for r in scenario.get("robots", []) or []
+            if r.get("id", r.get("robot_id")) is not None}
 
 
 def scenario_starts(scenario: Mapping[str, Any]) -> dict[int, tuple[float, float, float]]:
@@ -475,6 +515,15 @@ def reserved_disc_min_distance(log: Log) -> tuple[float | None, tuple[int, int] 
     return best, pair, when
 
 
+def _fault_counts(log: Log) -> dict[str, int]:
+    """Injected faults by kind, from /faults (a dropout counts once per lost localisation)."""
+    counts: dict[str, int] = {}
+    for rec in log.topics.get(FAULTS_TOPIC, Series()).rows:
+        kind = str(rec.get("kind", "?")) if isinstance(rec, dict) else "?"
+        counts[kind] = counts.get(kind, 0) + 1
+    return dict(sorted(counts.items()))
+
+
 def summarize(log: Log) -> dict:
     """The run's summary.json: per-robot outcome and safety metrics, and the run's totals.
 
@@ -536,6 +585,7 @@ def summarize(log: Log) -> dict:
         "seed": run.get("seed", log.scenario.get("seed")),
         "interrupted": bool(run.get("interrupted", False)) if log.run is not None else True,
         "truncated": bool(log.truncated),
+        "faults": _fault_counts(log),
         "messages": dict(sorted(log.topic_counts.items())),
     }
 

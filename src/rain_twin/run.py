@@ -25,8 +25,8 @@ import numpy as np
 from rain_twin import names, units
 from rain_twin.analysis import read_log, summarize
 from rain_twin.errors import UserError
-from rain_twin.hardware.radio import RadioMedium
-from rain_twin.protocol import Localization, MsgType, State
+from rain_twin.hardware.radio import DEFAULT_LATENCY_S, RadioMedium
+from rain_twin.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.render import annotate, camera_projector, mosaic, pick_frames
 from rain_twin.runlog import GUARD_NAMES, RunLog, localization_payload, robot_topic
 from rain_twin.scenario import Scenario
@@ -105,8 +105,11 @@ class ScenarioRun:
         self.robots: dict[int, Robot] = {}
         for r, rseq in zip(sc.robots, robot_seqs):
             robot = Robot(self.world, self.sched, r.robot_id, rng=np.random.default_rng(rseq), radio=self.radio,
-                          touch_margin_cm=sc.touch_margin_cm)
+                          touch_margin_cm=sc.touch_margin_cm, loss=sc.radio_loss,
+                          latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s)
             self.robots[r.robot_id] = robot
+        self._dropout_bad: dict[int, bool] = {rid: False for rid in self.robots}
+        self._apply_hardware_faults()
         self.goals = {r.robot_id: r.goal for r in sc.robots}
         self.log: RunLog | None = None
         self.camera = None
@@ -119,6 +122,54 @@ class ScenarioRun:
         self._geom_robot = self._map_geoms()
 
     # --- set-up ------------------------------------------------------------------------------
+    def _apply_hardware_faults(self) -> None:
+        """Faults of the robots' hardware, set before the run (each is logged on /faults at t = 0)."""
+        sc, m = self.sc, self.world.model
+        self.fault_records: list[dict] = []
+        for rid, robot in self.robots.items():
+            if sc.ir_noise_v is not None:
+                robot.ir.noise_v = sc.ir_noise_v
+                self.fault_records.append({"kind": "ir_noise", "robot_id": rid, "detail": {"noise_v": sc.ir_noise_v}})
+            dead = frozenset(s - 1 for r, s in sc.ir_dead if r == rid)
+            if dead:
+                robot.ir.dead = dead
+                self.fault_records.append({"kind": "ir_dead", "robot_id": rid,
+                                           "detail": {"sensors": sorted(d + 1 for d in dead)}})
+            if sc.motor_imbalance:
+                aid = m.actuator(names.robot(rid, names.MOTORS["left"])).id
+                m.actuator_gainprm[aid, 0] *= 1.0 - sc.motor_imbalance
+                self.fault_records.append({"kind": "motor_imbalance", "robot_id": rid,
+                                           "detail": {"left_gain_factor": 1.0 - sc.motor_imbalance}})
+            if sc.tyre_friction is not None:
+                for side in ("left", "right"):
+                    m.geom_friction[m.geom(names.robot(rid, f"wheel_{side}_collision")).id, 0] = sc.tyre_friction
+                self.fault_records.append({"kind": "wheel_slip", "robot_id": rid,
+                                           "detail": {"tyre_friction": sc.tyre_friction}})
+            if sc.radio_loss or sc.radio_latency_s:
+                self.fault_records.append({"kind": "radio", "robot_id": rid, "detail": {
+                    "loss": sc.radio_loss, "extra_latency_s": sc.radio_latency_s}})
+
+    def _nack(self, rid: int, slave: str) -> None:
+        self.robots[rid].bus.set_nack(I2CAddress[slave.upper()], True)
+        self.log.json("/faults", self.sched.now_ns, {"kind": "i2c_nack", "robot_id": rid, "detail": {"slave": slave}})
+
+    def _dropped(self, rid: int) -> bool:
+        """Localisation dropout: independent losses, or a two-state (Gilbert) chain when bursty."""
+        p = self.sc.localization_dropout
+        if not p:
+            return False
+        if p >= 1.0:
+            return True
+        if self.sc.localization_burst_s <= 0:
+            return bool(self.loc_rng.random() < p)
+        mean_burst = max(1.0, self.sc.localization_burst_s * self.sc.camera_hz)   # in localisations
+        p_bad_to_good = 1.0 / mean_burst
+        p_good_to_bad = p * p_bad_to_good / (1.0 - p)      # stationary loss fraction = p
+        bad = self._dropout_bad[rid]
+        bad = (self.loc_rng.random() >= p_bad_to_good) if bad else (self.loc_rng.random() < p_good_to_bad)
+        self._dropout_bad[rid] = bad
+        return bad
+
     def _map_geoms(self) -> dict[int, int]:
         """geom id -> robot id for every robot geom (by the attachment frame's root body)."""
         m = self.world.model
@@ -194,6 +245,10 @@ class ScenarioRun:
         s.every(POSE_PERIOD_S, self._log_poses, name="poses", phase_s=0.0)
         s.every(SCENE_PERIOD_S, self._log_scene, name="scene", phase_s=0.0)
         s.every(CONTACT_PERIOD_S, self._contacts, name="contacts")
+        for rec in self.fault_records:
+            self.log.json("/faults", 0, rec)
+        for rid, slave, at in self.sc.i2c_nack:
+            s.at(at, lambda rid=rid, slave=slave: self._nack(rid, slave), name=f"nack rain{rid} {slave}")
         for ev in self.sc.events:
             s.at(ev.at_s, lambda ev=ev: self._rebind(ev.robot_id, ev.coac), name=f"rebind rain{ev.robot_id}")
         if self.sc.coac != "grp_apf":
@@ -213,8 +268,7 @@ class ScenarioRun:
                 self.radio.broadcast(Localization.from_world_pose(rid, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
 
     def _broadcast_at(self, t_s: float, payload: bytes) -> None:
-        if self.sc.localization_dropout and payload[1] == MsgType.STATUS \
-                and self.loc_rng.random() < self.sc.localization_dropout:
+        if payload[1] == MsgType.STATUS and self._dropped(int(payload[0])):
             self.log.json("/faults", self.sched.now_ns, {"kind": "localization_dropout",
                                                           "robot_id": int(payload[0]), "detail": {}})
             return

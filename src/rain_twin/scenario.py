@@ -31,6 +31,7 @@ LOCALIZATION_MODES = ("vision", "truth")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
 EVENT_KINDS = ("rebind",)
+I2C_SLAVES = ("grp", "apf", "motor")
 MAX_DURATION_S = 3600.0
 MAX_CAMERA_HZ = 30.0
 # The twin's touching margin for reserved discs (docs/firmware-notes.md): discs count as
@@ -87,7 +88,16 @@ class Scenario:
     lighting: str = "uniform"
     shadows: tuple[ShadowPatch, ...] = ()
     shadow_level: float = 0.15
-    localization_dropout: float = 0.0
+    # faults (SPEC §6.1's failures and the hardware's): see the [faults] table
+    localization_dropout: float = 0.0       # long-run fraction of localisation datagrams lost
+    localization_burst_s: float = 0.0       # mean length of a loss burst (0: independent losses)
+    radio_loss: float = 0.0                 # per-receiver radio packet loss
+    radio_latency_s: float = 0.0            # extra radio latency per receiver
+    ir_noise_v: float | None = None         # IR output noise (V rms); None: hardware/ir.IR_NOISE_V
+    ir_dead: tuple[tuple[int, int], ...] = ()            # (robot, sensor 1..5) stuck at far range
+    i2c_nack: tuple[tuple[int, str, float], ...] = ()    # (robot, slave, from time s)
+    motor_imbalance: float = 0.0            # the left motor's torque constant is lower by this fraction
+    tyre_friction: float | None = None      # the tyres' sliding friction (wheel slip); None: the model's
     events: tuple[EventConfig, ...] = ()
     roundabout_radius_m: float | None = None
     source: str = ""
@@ -171,7 +181,8 @@ class _Ctx:
     def unknown(self, table: dict, path: str, known: set[str]) -> None:
         extra = sorted(set(table) - known)
         if extra:
-            raise UserError(f"{self.source}: unknown key '{path}{extra[0]}' (known here: "
+            # repr: a quoted TOML key may hold a newline, and the CLI prints one line
+            raise UserError(f"{self.source}: unknown key {path + extra[0]!r} (known here: "
                             f"{', '.join(sorted(known))})")
 
 
@@ -222,8 +233,35 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         raise c.fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
 
     faults = c.get(data, "faults", "", dict, default={})
-    c.unknown(faults, "faults.", {"localization_dropout"})
-    dropout = c.number(faults, "localization_dropout", "faults.", 0.0, 1.0, default=0.0)
+    c.unknown(faults, "faults.", {"localization_dropout", "localization_burst_s", "radio_loss", "radio_latency_s",
+                                  "ir_noise_v", "ir_dead", "i2c_nack", "motor_imbalance", "tyre_friction"})
+    f: dict[str, Any] = {
+        "localization_dropout": c.number(faults, "localization_dropout", "faults.", 0.0, 1.0, default=0.0),
+        "localization_burst_s": c.number(faults, "localization_burst_s", "faults.", 0.0, 60.0, default=0.0),
+        "radio_loss": c.number(faults, "radio_loss", "faults.", 0.0, 1.0, default=0.0),
+        "radio_latency_s": c.number(faults, "radio_latency_s", "faults.", 0.0, 1.0, default=0.0),
+        "ir_noise_v": c.number(faults, "ir_noise_v", "faults.", 0.0, 1.0, default=None),
+        "motor_imbalance": c.number(faults, "motor_imbalance", "faults.", 0.0, 0.9, default=0.0),
+        "tyre_friction": c.number(faults, "tyre_friction", "faults.", 0.01, 2.0, default=None),
+    }
+    dead = []
+    for i, item in enumerate(c.get(faults, "ir_dead", "faults.", list, default=[])):
+        p = f"faults.ir_dead[{i}]."
+        if not isinstance(item, dict):
+            raise c.fail(p[:-1], item, "a table {robot, sensor}")
+        c.unknown(item, p, {"robot", "sensor"})
+        sensor = c.get(item, "sensor", p, int, expected="a sensor number 1..5")
+        if not 1 <= sensor <= 5:
+            raise c.fail(f"{p}sensor", sensor, "a sensor number 1..5 (S1 right .. S5 left)")
+        dead.append((c.get(item, "robot", p, int), sensor))
+    nacks = []
+    for i, item in enumerate(c.get(faults, "i2c_nack", "faults.", list, default=[])):
+        p = f"faults.i2c_nack[{i}]."
+        if not isinstance(item, dict):
+            raise c.fail(p[:-1], item, "a table {robot, slave, at_s}")
+        c.unknown(item, p, {"robot", "slave", "at_s"})
+        nacks.append((c.get(item, "robot", p, int), c.choice(item, "slave", p, I2C_SLAVES),
+                      c.number(item, "at_s", p, 0.0, MAX_DURATION_S, default=0.0)))
 
     obstacles = []
     for i, ob in enumerate(c.get(data, "obstacles", "", list, default=[])):
@@ -275,8 +313,12 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         if len(set(ids)) != len(ids):
             raise c.fail("robots[].id", ids, "unique robot ids")
 
-    events = []
     ids = {r.robot_id for r in robots}
+    for key, rid in [*((f"faults.ir_dead[{i}].robot", d[0]) for i, d in enumerate(dead)),
+                     *((f"faults.i2c_nack[{i}].robot", n[0]) for i, n in enumerate(nacks))]:
+        if rid not in ids:
+            raise c.fail(key, rid, f"the id of a robot in this scenario ({sorted(ids)})")
+    events = []
     for i, ev in enumerate(c.get(data, "events", "", list, default=[])):
         p = f"events[{i}]."
         if not isinstance(ev, dict):
@@ -293,8 +335,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
                     robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
                     touch_margin_cm=touch_margin, localization=mode,
                     camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
-                    shadow_level=shadow_level,
-                    localization_dropout=dropout, events=tuple(events), roundabout_radius_m=radius,
+                    shadow_level=shadow_level, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
+                    events=tuple(events), roundabout_radius_m=radius,
                     source=source)
 
 

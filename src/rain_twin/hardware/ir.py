@@ -24,6 +24,7 @@ from rain_twin.firmware.psoc_apf import ADC_MAX, ADC_MIN, VREF, ir_distance_cm
 SHARP_MAX_RANGE_CM = 80.0            # GP2D12 datasheet range 10..80 cm; beyond: far-field output
 SHARP_MIN_RANGE_CM = 4.0             # chosen: closer than this the twin clamps (the real one folds back)
 IR_NOISE_V = 0.01                    # chosen: 10 mV rms output noise (GP2D12 ripple class)
+DEAD_SENSOR_V = 0.0                  # a dead sensor drives no output
 
 # The sensor's characteristic is the thesis fit the firmware inverts; tabulated once and
 # read backwards (it decreases monotonically in V over the ADC's 0..5 V input).
@@ -48,8 +49,8 @@ def adc_counts(volts: float) -> int:
 class IrArray:
     """One robot's five IR sensors S1..S5 behind the APF's analog mux and ADC.
 
-    ``dead`` lists sensor indices (0..4) whose output is stuck at the far-field voltage
-    (a fault a scenario can inject).
+    ``dead`` lists sensor indices (0..4) that output nothing (0 V, no noise: the firmware
+    reads thousands of cm, "nothing in range") -- a fault a scenario can inject.
     """
 
     model: mujoco.MjModel
@@ -70,7 +71,9 @@ class IrArray:
         return float(self.data.sensordata[self._adr[index]])
 
     def voltage(self, index: int) -> float:
-        r = -1.0 if index in self.dead else self.range_m(index)
+        if index in self.dead:
+            return DEAD_SENSOR_V
+        r = self.range_m(index)
         v = sharp_voltage(r * 100.0 if r >= 0 else -1.0)
         if self.noise_v > 0:
             v += self.noise_v * float(self.rng.standard_normal())
