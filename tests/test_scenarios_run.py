@@ -51,6 +51,7 @@ def test_every_builtin_runs_a_short_segment_clean(name, tmp_path):
     meta = read_log(result.mcap).scenario
     assert meta["name"] == name and meta["seed"] == sc.seed
     assert result.summary["sim_time_s"] == pytest.approx(SHORT_S, abs=0.01)
+    assert result.summary["mujoco_warnings"] == {}
 
 
 @pytest.mark.render
@@ -63,6 +64,7 @@ def test_gap_passage_with_vision_reaches_the_goal_without_collision(seed, tmp_pa
     assert r["goal_reached"], r
     assert r["collisions"] == 0
     assert r["min_obstacle_clearance_m"] > 0.0
+    assert result.summary["mujoco_warnings"] == {}
     assert result.summary["messages"].get("/vision/fixes", 0) > 50     # the camera really localised it
     # it passed through the gap: it crossed x = 0 between the two blocks
     log = read_log(result.mcap)

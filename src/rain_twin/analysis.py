@@ -583,6 +583,7 @@ def summarize(log: Log) -> dict:
         "wall_time_s": wall,
         "real_time_factor": _f(rtf),
         "seed": run.get("seed", log.scenario.get("seed")),
+        "mujoco_warnings": dict(run.get("mujoco_warnings", {}) or {}),
         "interrupted": bool(run.get("interrupted", False)) if log.run is not None else True,
         "truncated": bool(log.truncated),
         "faults": _fault_counts(log),

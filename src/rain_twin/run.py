@@ -350,6 +350,11 @@ class ScenarioRun:
             self.log.json("/events", self.sched.now_ns, {"kind": "rebind", "detail": {
                 "robot_id": rid, "component": event.component, "previous": event.previous, "t": event.time}})
 
+    def _mujoco_warnings(self) -> dict[str, int]:
+        """MuJoCo's warning counters at the end of the run (instability, contact overflow, ...)."""
+        import mujoco
+        return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.world.data.warning) if w.number}
+
     def _all_arrived(self) -> bool:
         if all(r.last_command == State.GOAL_REACHED for r in self.robots.values()):
             if self._goal_since is None:
@@ -406,7 +411,7 @@ class ScenarioRun:
                 try:
                     self.log.finish({"wall_time_s": wall, "sim_time_s": self.sched.now, "interrupted": interrupted,
                                      "seed": self.sc.seed, "rtf": self.sched.now / wall if wall > 0 else None,
-                                     "frames_rendered": self.frames})
+                                     "frames_rendered": self.frames, "mujoco_warnings": self._mujoco_warnings()})
                 finally:
                     self.log.close()
         summary = summarize(read_log(mcap))

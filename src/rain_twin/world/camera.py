@@ -31,7 +31,23 @@ def make_renderer(model: mujoco.MjModel, height: int = units.RESOLUTION_Y,
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as exc:  # the GL backends raise a variety of types
+        backend = _backend_in_use()
+        if backend and backend != os.environ.get("MUJOCO_GL", "egl"):
+            raise RenderUnavailable(
+                f"MuJoCo was imported with the {backend!r} GL backend (MUJOCO_GL was unset or different when "
+                f"`import mujoco` ran): set MUJOCO_GL=egl in the environment, or import rain_twin before "
+                f"mujoco; the renderer said: {exc}") from exc
         raise RenderUnavailable(f"{EGL_HELP}; the renderer said: {exc}") from exc
+
+
+def _backend_in_use() -> str | None:
+    """The GL backend MuJoCo's renderer was bound to when ``mujoco`` was imported."""
+    try:
+        from mujoco.rendering.classic import gl_context
+    except ImportError:
+        return None
+    module = getattr(getattr(gl_context, "GLContext", None), "__module__", "") or ""
+    return module.rsplit(".", 1)[-1] or None
 
 
 def pinhole_intrinsics(model: mujoco.MjModel, camera: str = names.OVERHEAD_CAMERA,

@@ -1,0 +1,113 @@
+"""Real-time factor of the closed loop, beside its floors; and how cost grows with robots. Prints tables.
+
+    python benchmarks/bench_loop.py [--seconds S]
+
+Table 1, gap_passage for S simulated seconds (one robot), all measured in this run:
+  * full loop, vision: 640x480 frames at 10 fps, SIFT, firmware, radio, MCAP;
+  * full loop, truth localisation (no rendering);
+  * floor: MuJoCo stepping alone for the same simulated time (the same model, no Python per step);
+  * floor: render + SIFT of the same number of frames alone.
+Table 2, the roundabout in truth mode with 1, 2, 4, 8 robots: real-time factor, wall ms per
+simulated second per robot. The firmware's one-byte robot masks stop at 8 robots, so 16 is
+not a configuration the thesis's firmware can run (docs/firmware-notes.md).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import mujoco
+import numpy as np
+from rain_twin import scenario
+from rain_twin.run import ScenarioRun
+from rain_twin.scenario import RobotConfig
+
+
+def _loop(sc, tmp: Path, render: bool) -> tuple[float, float, ScenarioRun]:
+    run = ScenarioRun(sc, tmp, render=render, progress=False)
+    t0 = time.perf_counter()
+    result = run.run()
+    return result.summary["sim_time_s"], time.perf_counter() - t0, run
+
+
+def _physics_floor(run: ScenarioRun, seconds: float) -> float:
+    m = run.world.model
+    d = mujoco.MjData(m)
+    mujoco.mj_forward(m, d)
+    d.ctrl[:] = 0.0      # robots at rest on their wheels: the same contacts, no stall against a wall
+    steps = round(seconds / m.opt.timestep)
+    t0 = time.perf_counter()
+    for _ in range(steps // 100):
+        mujoco.mj_step(m, d, nstep=100)
+    return time.perf_counter() - t0
+
+
+def _vision_floor(run: ScenarioRun, n_frames: int) -> float:
+    from rain_twin.world.camera import OverheadCamera
+    rec = run.recognizer.inner
+    with OverheadCamera(run.world.model) as cam:
+        frame = cam.render(run.world.data)
+        rec.detect(frame, None)
+        x, y, th = run.world.pose(1)
+        t0 = time.perf_counter()
+        for _ in range(n_frames):
+            frame = cam.render(run.world.data)
+            rec.detect(frame, {1: (x, y, th)})
+        return time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=12.0)
+    args = parser.parse_args()
+    base = replace(scenario.load("gap_passage"), duration_s=args.seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        sim_v, wall_v, run_v = _loop(replace(base, localization="vision"), tmp / "v", render=True)
+        sim_t, wall_t, run_t = _loop(replace(base, localization="truth"), tmp / "t", render=False)
+        wall_phys = _physics_floor(run_t, sim_t)
+        frames = run_v.frames
+        wall_vis = _vision_floor(run_v, frames)
+        rows = [("full loop, vision (render 10 fps + SIFT + firmware + MCAP)", sim_v, wall_v),
+                ("full loop, truth localisation", sim_t, wall_t),
+                ("floor: MuJoCo stepping alone (same model, robot at rest)", sim_t, wall_phys),
+                (f"floor: render + SIFT of the same {frames} frames alone", sim_v, wall_vis)]
+        ref = sim_v / wall_v
+        print(f"gap_passage, {args.seconds:g} simulated s requested (runs stop {1:g} s after the goal)")
+        print("| what | simulated s | wall s | real-time factor | vs full vision loop |")
+        print("| --- | ---: | ---: | ---: | ---: |")
+        for name, sim, wall in rows:
+            print(f"| {name} | {sim:.1f} | {wall:.2f} | {sim / wall:.1f}x | {sim / wall / ref:.1f} |")
+
+        print("\nroundabout, truth localisation, no rendering, 10 simulated s")
+        print("| robots | wall s | real-time factor | wall ms per sim s per robot | per-robot cost vs 1 robot |")
+        print("| ---: | ---: | ---: | ---: | ---: |")
+        per1 = None
+        ra = scenario.load("roundabout")
+        for n in (1, 2, 4, 8):
+            if n == 1:
+                sc = replace(ra, robots=(RobotConfig(1, (-0.4, 0.0, 0.0), (0.4, 0.0)),))
+            else:
+                sc = replace(ra.with_robots(n), roundabout_radius_m=ra.roundabout_radius_m)
+            radius = 0.55 if n == 8 else ra.roundabout_radius_m
+            if n == 8:
+                sc = replace(ra, roundabout_radius_m=radius).with_robots(8)
+            sc = replace(sc, duration_s=10.0, localization="truth")
+            sim, wall, _ = _loop(sc, tmp / f"r{n}", render=False)
+            per = 1000 * wall / sim / n
+            per1 = per1 or per
+            print(f"| {n} | {wall:.2f} | {sim / wall:.1f}x | {per:.1f} | {per / per1:.2f} |")
+    print("\n(the 8-robot ring uses radius 0.55 m; discs start touching there, which is what a crowded lab does)")
+    if not math.isfinite(ref):
+        raise SystemExit("no result")
+    _ = np
+
+
+if __name__ == "__main__":
+    main()
