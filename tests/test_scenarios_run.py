@@ -174,3 +174,30 @@ def test_same_seed_same_truth_poses(tmp_path):
 
     a, b = poses(tmp_path / "a"), poses(tmp_path / "b")
     np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.render
+def test_a_video_of_the_rendered_frames_gives_the_live_poses(tmp_path):
+    """`rain-twin visual-server --video` on a run's own video.mp4 reproduces the live fixes."""
+    import math
+    import re
+
+    from rain_twin.protocol import Localization
+    from rain_twin.units import heading_fw_deg_to_world, px_to_world
+
+    sc = replace(scenario.load("gap_passage"), duration_s=4.0)
+    result = run_scenario(sc, tmp_path, render=True, progress=False)
+    live = read_log(result.mcap).fixes
+    assert len(live) > 20
+    proc = _cli("visual-server", "--video", str(tmp_path / "video.mp4"), "--calibration",
+                str(tmp_path / "calibration.yaml"), "--db", str(tmp_path / "robots.sqlite"), "--print",
+                "--latency", "0")
+    assert proc.returncode == 0, proc.stderr
+    hexes = re.findall(r"((?:[0-9a-f]{2} ){11}[0-9a-f]{2})\s*$", proc.stdout, flags=re.M)
+    video = [Localization.decode(bytes.fromhex(h.replace(" ", ""))) for h in hexes]
+    assert len(video) == len(live), (len(video), len(live))
+    for loc, fix in zip(video, live.rows):
+        x, y = px_to_world(loc.sx, loc.sy)
+        assert math.hypot(x - fix["x"], y - fix["y"]) < 0.007          # 2 px of the floor map, mp4 loss
+        d = (heading_fw_deg_to_world(loc.orientation) - fix["theta"] + math.pi) % (2 * math.pi) - math.pi
+        assert abs(math.degrees(d)) < 2.0
