@@ -1,0 +1,912 @@
+"""Fuzzing every input a user or a peer can get wrong (STYLE.md: a clear error, never a
+traceback, never a hang, never losing what was recorded).
+
+Five fronts, each with hypothesis (derandomised, so CI sees the same examples):
+
+1. scenario files -- mutated built-ins, made-up structures and raw bytes into
+   ``scenario.load``: only :class:`UserError`, one line, naming the file; the CLI exits 2;
+   valid scenarios round-trip through TOML and ``Scenario.to_dict``;
+2. localisation datagrams -- into ``Localization.decode`` (only ProtocolError) and the
+   main process, alone and behind the TMote's RX FIFO (never raises, counts every drop);
+3. I2C frames -- into the three PSoC programs (never raise, replies keep their length),
+   and every protocol.py message round-trips; mutated frames raise only ProtocolError;
+4. MCAP logs -- truncated, bit-flipped, spliced: ``read_log`` returns a Log or raises
+   UserError naming the file, within a timeout; ``rain-twin replay`` exits 0 or 2;
+5. a run killed with SIGKILL leaves a log that reads (truncated) and replays.
+
+docs/notes/fuzz.md lists what this found and fixed.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+import tomllib
+from dataclasses import replace
+from importlib import resources
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
+
+from rain_twin import cli, scenario
+from rain_twin.analysis import Log, read_log, summarize
+from rain_twin.crtk import Runtime
+from rain_twin.errors import UserError
+from rain_twin.firmware.coac import CoacMemory, CoacStub
+from rain_twin.firmware.contiki import ProcessClock
+from rain_twin.firmware.main_process import COUNT_MES_PERIOD, PudpProcess
+from rain_twin.firmware.motor_stub import MotorStub
+from rain_twin.firmware.psoc_apf import PsocApf
+from rain_twin.firmware.psoc_grp import PsocGrp
+from rain_twin.firmware.psoc_motor import PsocMotor
+from rain_twin.hardware.i2c import I2CBus
+from rain_twin.protocol import (
+    APF_REPLY_LEN,
+    DATAGRAM_LEN,
+    GRP_REPLY_LEN,
+    MAX_ROBOTS,
+    ApfReply,
+    ApfRequest,
+    GrpFinalStatus,
+    GrpStatus,
+    I2CAddress,
+    Localization,
+    MotorCommand,
+    MsgType,
+    ProtocolError,
+)
+from rain_twin.runlog import scenario_goals
+
+ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+
+
+# RAIN_TWIN_FUZZ_SCALE=20 fuzzes 20x longer (still derandomised: the same run each time)
+SCALE = float(os.environ.get("RAIN_TWIN_FUZZ_SCALE", "1"))
+
+
+def fuzz(n: int):
+    """Reproducible settings: derandomised, no deadline, no example database."""
+    return settings(max_examples=max(1, round(n * SCALE)), deadline=None, derandomize=True, database=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
+                                           HealthCheck.filter_too_much])
+
+
+def within(seconds: float, fn, *args, **kw):
+    """``fn(*args)`` in a daemon thread; fails the test if it has not returned in ``seconds``."""
+    box: dict = {}
+
+    def run() -> None:
+        try:
+            box["value"] = fn(*args, **kw)
+        except BaseException as exc:  # noqa: BLE001 -- re-raised in the caller's thread
+            box["error"] = exc
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(seconds)
+    assert not t.is_alive(), f"{getattr(fn, '__name__', fn)} did not return within {seconds} s (a hang)"
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def run_cli(argv: list[str]) -> tuple[int, str, str]:
+    """``rain-twin ARGV`` in-process: (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = cli.main(argv)
+        except SystemExit as exc:     # argparse
+            rc = int(exc.code or 0)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def run_subprocess(argv: list[str], timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rain_twin.cli", *argv], capture_output=True, text=True,
+                          env=ENV, timeout=timeout, check=False)
+
+
+def assert_clean_error(stderr: str, mentions: str | None = None) -> None:
+    """One line on stderr, the CLI's prefix, no traceback."""
+    assert "Traceback" not in stderr, stderr
+    lines = stderr.strip("\n").split("\n")
+    assert len(lines) == 1, stderr
+    assert lines[0].startswith("rain-twin: error: "), stderr
+    if mentions is not None:
+        assert mentions in lines[0], stderr
+
+
+# =====================================================================================
+# 1. scenario files
+# =====================================================================================
+class Raw(str):
+    """A TOML literal written as is (dates, times: types the scenario never expects)."""
+
+
+def toml_str(s: str) -> str:
+    # JSON's escapes (\" \\ \n \t \uXXXX ...) are TOML's; DEL must be escaped in TOML too
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
+def toml_value(v) -> str:
+    if isinstance(v, Raw):
+        return str(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return toml_str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{toml_str(str(k))} = {toml_value(x)}" for k, x in v.items()) + "}"
+    raise TypeError(type(v))
+
+
+def to_toml(data: dict) -> str:
+    """TOML text of ``data``: one ``key = value`` line each, sub-tables inline."""
+    return "".join(f"{toml_str(str(k))} = {toml_value(v)}\n" for k, v in data.items())
+
+
+BUILTINS = {name: tomllib.loads(resources.files("rain_twin.scenarios").joinpath(f"{name}.toml")
+                                .read_text(encoding="utf-8"))
+            for name in scenario.builtin_names()}
+KNOWN_KEYS = ["name", "description", "seed", "duration_s", "arena", "policy", "localization", "lighting",
+              "faults", "robots", "obstacles", "events", "roundabout", "coac", "touch_margin_cm", "mode",
+              "camera_hz", "recognizer", "shadows", "shadow_level", "localization_dropout", "id", "start",
+              "goal", "center", "size", "yaw_deg", "radius", "radius_m", "at_s", "kind", "robot",
+              "localization_burst_s", "radio_loss", "radio_latency_s", "ir_noise_v", "ir_dead", "i2c_nack",
+              "motor_imbalance", "tyre_friction", "sensor", "slave"]
+
+scalars = st.one_of(
+    st.booleans(),
+    st.integers(-2 ** 70, 2 ** 70),
+    st.sampled_from([0, -1, 1, 8, 9, 2 ** 63, 2 ** 63 - 1, -2 ** 63]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([0.0, -0.0, 1e-300, 3600.0, 3600.0001, 30.0, 30.01, 0.8, 0.80001, 2.0, 1e308]),
+    st.text(max_size=12),
+    st.sampled_from(["lab", "open_floor", "vision", "truth", "sift", "aruco", "shadows", "uniform",
+                     "grp_apf", "apf_only", "rebind", ""]),
+    st.sampled_from([Raw("1979-05-27"), Raw("1979-05-27T07:32:00Z"), Raw("07:32:00"),
+                     Raw("1979-05-27T07:32:00")]),
+)
+keys = st.one_of(st.sampled_from(KNOWN_KEYS), st.text(max_size=8))
+garbage = st.recursive(scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4), st.dictionaries(keys, inner, max_size=4)), max_leaves=12)
+
+
+@st.composite
+def mutated(draw, value, depth: int = 0):
+    """``value`` with a few keys deleted, replaced by garbage, added, or mutated deeper."""
+    if isinstance(value, dict):
+        out = dict(value)
+        for key in list(out):
+            op = draw(st.sampled_from(["keep"] * 6 + ["drop", "garbage", "deeper", "deeper"]))
+            if op == "drop":
+                del out[key]
+            elif op == "garbage":
+                out[key] = draw(garbage)
+            elif op == "deeper" and depth < 4:
+                out[key] = draw(mutated(out[key], depth + 1))
+        if draw(st.integers(0, 9)) == 0:
+            out[draw(keys)] = draw(garbage)
+        return out
+    if isinstance(value, list):
+        out = [draw(mutated(v, depth + 1)) if draw(st.booleans()) else v for v in value]
+        op = draw(st.sampled_from(["keep"] * 5 + ["empty", "append", "dup", "drop"]))
+        if op == "empty":
+            out = []
+        elif op == "append":
+            out.append(draw(garbage))
+        elif op == "dup" and out:
+            out.append(out[-1])
+        elif op == "drop" and out:
+            out.pop(draw(st.integers(0, len(out) - 1)))
+        return out
+    if draw(st.integers(0, 3)) == 0:
+        return draw(garbage)
+    return value
+
+
+mutated_scenarios = st.sampled_from(sorted(BUILTINS)).flatmap(lambda name: mutated(BUILTINS[name]))
+made_up_scenarios = st.dictionaries(keys, garbage, max_size=8)
+
+
+def write(dirpath: Path, text: str | bytes, name: str = "s.toml") -> Path:
+    p = dirpath / name
+    if isinstance(text, bytes):
+        p.write_bytes(text)
+    else:
+        p.write_text(text, encoding="utf-8")
+    return p
+
+
+def load_or_user_error(path: Path) -> scenario.Scenario | None:
+    """scenario.load: a Scenario, or None after a UserError that names the file on one line."""
+    try:
+        return scenario.load(str(path))
+    except UserError as exc:
+        msg = str(exc)
+        assert str(path) in msg, msg
+        assert "\n" not in msg and "\r" not in msg, repr(msg)
+        return None
+
+
+# [faults] keys -> (lo, hi) as scenario.parse bounds them; only those the Scenario has are used
+FIELDS = {f.name for f in dataclasses.fields(scenario.Scenario)}
+FAULT_NUMBERS = {k: v for k, v in {
+    "localization_dropout": (0.0, 0.99), "localization_burst_s": (0.0, 60.0), "radio_loss": (0.0, 1.0),
+    "radio_latency_s": (0.0, 1.0), "ir_noise_v": (0.0, 1.0), "motor_imbalance": (0.0, 0.9),
+    "tyre_friction": (0.01, 2.0)}.items() if k in FIELDS}
+
+
+def faults_of(sc: scenario.Scenario) -> dict:
+    faults = {k: getattr(sc, k) for k in FAULT_NUMBERS if getattr(sc, k) is not None}
+    if "ir_dead" in FIELDS:
+        faults["ir_dead"] = [{"robot": r, "sensor": s} for r, s in sc.ir_dead]
+    if "i2c_nack" in FIELDS:
+        faults["i2c_nack"] = [{"robot": r, "slave": s, "at_s": t} for r, s, t in sc.i2c_nack]
+    return faults
+
+
+def toml_data_of(sc: scenario.Scenario) -> dict:
+    """The scenario-file tables of a Scenario (the inverse of ``scenario.parse``)."""
+    data = {"name": sc.name, "description": sc.description, "seed": sc.seed, "duration_s": sc.duration_s,
+            "arena": sc.arena, "policy": {"coac": sc.coac, "touch_margin_cm": sc.touch_margin_cm},
+            "localization": {"mode": sc.localization, "camera_hz": sc.camera_hz, "recognizer": sc.recognizer},
+            "lighting": {"mode": sc.lighting, "shadow_level": sc.shadow_level,
+                         "shadows": [{"center": list(s.center), "radius": s.radius} for s in sc.shadows]},
+            "faults": faults_of(sc),
+            "obstacles": [{"name": o.name, "center": list(o.center), "size": list(o.size), "yaw_deg": o.yaw_deg}
+                          for o in sc.obstacles],
+            "events": [{"at_s": e.at_s, "kind": e.kind, "robot": e.robot_id, "coac": e.coac} for e in sc.events]}
+    if sc.roundabout_radius_m is not None:
+        data["roundabout"] = {"radius_m": sc.roundabout_radius_m, "robots": len(sc.robots)}
+    else:
+        data["robots"] = [{"id": r.robot_id, "start": list(r.start), "goal": list(r.goal)} for r in sc.robots]
+    return data
+
+
+def assert_round_trips(sc: scenario.Scenario, tmp: Path) -> None:
+    # the file tables give the same Scenario back, from data and from TOML text
+    data = toml_data_of(sc)
+    assert scenario.parse(data, sc.source) == sc
+    p = write(tmp, to_toml(data), "round_trip.toml")
+    assert replace(scenario.load(str(p)), source=sc.source) == sc
+    # to_dict is plain JSON data (the MCAP metadata) and the log readers find the goals in it
+    d = sc.to_dict()
+    back = json.loads(json.dumps(d, allow_nan=False))
+    assert back == json.loads(json.dumps(d))
+    assert back["seed"] == sc.seed and back["duration_s"] == sc.duration_s
+    assert scenario_goals(back) == {r.robot_id: r.goal for r in sc.robots}
+
+
+@st.composite
+def valid_scenarios(draw) -> dict:
+    """Scenario-file data that must parse."""
+    arena = draw(st.sampled_from(sorted(scenario.ARENA_LIMITS_M)))
+    lx, ly = scenario.ARENA_LIMITS_M[arena]
+
+    def xy():
+        return [draw(st.floats(-lx, lx)), draw(st.floats(-ly, ly))]
+
+    duration = draw(st.floats(0.0, scenario.MAX_DURATION_S, exclude_min=True))
+    data = {"name": draw(st.text(max_size=10)), "seed": draw(st.integers(0, 2 ** 63 - 1)),
+            "duration_s": duration, "arena": arena}
+    if draw(st.booleans()):
+        data["description"] = draw(st.text(max_size=20))
+    if draw(st.booleans()):
+        data["policy"] = {"coac": draw(st.sampled_from(scenario.COAC_CHOICES)),
+                          "touch_margin_cm": draw(st.floats(0.0, 100.0))}
+    if draw(st.booleans()):
+        data["localization"] = {"mode": draw(st.sampled_from(scenario.LOCALIZATION_MODES)),
+                                "camera_hz": draw(st.floats(0.0, scenario.MAX_CAMERA_HZ, exclude_min=True)),
+                                "recognizer": draw(st.sampled_from(scenario.RECOGNIZERS))}
+    shadows = [{"center": xy(), "radius": draw(st.floats(0.0, 2.0, exclude_min=True))}
+               for _ in range(draw(st.integers(0, 2)))]
+    data["lighting"] = {"mode": "shadows" if shadows and draw(st.booleans()) else "uniform",
+                        "shadows": shadows, "shadow_level": draw(st.floats(0.0, 1.0))}
+    data["faults"] = {k: draw(st.floats(lo, hi)) for k, (lo, hi) in FAULT_NUMBERS.items() if draw(st.booleans())}
+    names_ = draw(st.lists(st.text(max_size=6), unique=True, max_size=3))
+    data["obstacles"] = [{"name": n, "center": xy(), "yaw_deg": draw(st.floats(-360.0, 360.0)),
+                          "size": [draw(st.floats(0.0, 2.0, exclude_min=True)) for _ in range(2)]}
+                         for n in names_]
+    if draw(st.booleans()):
+        n = draw(st.integers(2, MAX_ROBOTS))
+        data["roundabout"] = {"radius_m": draw(st.floats(0.0, min(lx, ly), exclude_min=True)), "robots": n}
+        ids = list(range(1, n + 1))
+    else:
+        ids = draw(st.lists(st.integers(1, MAX_ROBOTS), min_size=1, max_size=MAX_ROBOTS, unique=True))
+        data["robots"] = [{"id": i, "start": xy() + [draw(st.floats(-720.0, 720.0))], "goal": xy()} for i in ids]
+    if "ir_dead" in FIELDS:
+        data["faults"]["ir_dead"] = [{"robot": draw(st.sampled_from(ids)), "sensor": draw(st.integers(1, 5))}
+                                     for _ in range(draw(st.integers(0, 2)))]
+    if "i2c_nack" in FIELDS:
+        data["faults"]["i2c_nack"] = [{"robot": draw(st.sampled_from(ids)),
+                                       "slave": draw(st.sampled_from(["grp", "apf", "motor"])),
+                                       "at_s": draw(st.floats(0.0, scenario.MAX_DURATION_S))}
+                                      for _ in range(draw(st.integers(0, 2)))]
+    data["events"] = [{"at_s": draw(st.floats(0.0, duration)), "kind": "rebind",
+                       "robot": draw(st.sampled_from(ids)), "coac": draw(st.sampled_from(scenario.COAC_CHOICES))}
+                      for _ in range(draw(st.integers(0, 2)))]
+    return data
+
+
+@fuzz(250)
+@given(data=st.one_of(mutated_scenarios, mutated_scenarios, made_up_scenarios))
+def test_fuzzed_scenario_files_raise_only_a_one_line_user_error_naming_the_file(data, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("scen")
+    text = to_toml(data)
+    assert tomllib.loads(text) is not None        # the generator writes TOML
+    path = write(tmp, text)
+    sc = load_or_user_error(path)
+    # parse() itself has the same contract on the data
+    try:
+        parsed = scenario.parse(tomllib.loads(text), "fuzz-source")
+    except UserError as exc:
+        assert sc is None and "fuzz-source" in str(exc)
+    else:
+        assert sc is not None and replace(sc, source="fuzz-source") == parsed
+        assert_round_trips(sc, tmp)
+
+
+@fuzz(120)
+@given(raw=st.one_of(st.binary(max_size=200),
+                     st.text(max_size=200),
+                     st.sampled_from(sorted(BUILTINS)).flatmap(
+                         lambda n: st.tuples(st.just(to_toml(BUILTINS[n]).encode()), st.integers(0, 10 ** 6),
+                                             st.binary(min_size=1, max_size=8)))
+                     .map(lambda t: t[0][:t[1] % len(t[0])] + t[2] + t[0][t[1] % len(t[0]):])))
+def test_non_toml_bytes_raise_a_user_error_naming_the_file(raw, tmp_path_factory):
+    path = write(tmp_path_factory.mktemp("raw"), raw if isinstance(raw, bytes) else raw.encode("utf-8", "replace"))
+    sc = load_or_user_error(path)
+    if sc is not None:
+        assert_round_trips(sc, path.parent)
+
+
+@fuzz(120)
+@given(data=valid_scenarios())
+def test_valid_scenarios_parse_and_round_trip(data, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("valid")
+    sc = scenario.parse(data, "generated")
+    assert_round_trips(sc, tmp)
+    assert replace(scenario.load(str(write(tmp, to_toml(data)))), source="generated") == sc
+
+
+def test_every_builtin_round_trips(tmp_path):
+    for name in scenario.builtin_names():
+        assert_round_trips(scenario.load(name), tmp_path)
+
+
+BAD_FILES = {
+    "not_utf8.toml": b"\xff\xfe name = 1\n",
+    "not_toml.toml": b"[[robots]\nid = = 3\n",
+    "wrong_type.toml": to_toml({**BUILTINS["gap_passage"], "seed": "one"}).encode(),
+    "newline_key.toml": to_toml({**BUILTINS["gap_passage"], "bad\nkey": 1}).encode(),
+    "out_of_range.toml": to_toml({**BUILTINS["gap_passage"], "duration_s": 1e9}).encode(),
+    "missing_robots.toml": to_toml({k: v for k, v in BUILTINS["gap_passage"].items() if k != "robots"}).encode(),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BAD_FILES))
+def test_cli_scenario_on_bad_files_exits_2_with_one_line(name, tmp_path):
+    path = write(tmp_path, BAD_FILES[name], name)
+    rc, out, err = run_cli(["scenario", str(path), "--no-render", "--no-progress", "--out", str(tmp_path / "run")])
+    assert rc == 2, (out, err)
+    assert_clean_error(err, str(path))
+
+
+@fuzz(8)
+@given(data=mutated_scenarios)
+def test_cli_scenario_on_fuzzed_files_exits_2_with_one_line(data, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cli")
+    path = write(tmp, to_toml(data))
+    assume(load_or_user_error(path) is None)      # a valid one would run the scenario
+    rc, out, err = run_cli(["scenario", str(path), "--no-render", "--no-progress", "--out", str(tmp / "run")])
+    assert rc == 2, (out, err)
+    assert_clean_error(err, str(path))
+
+
+@pytest.mark.parametrize("name", ["not_utf8.toml", "wrong_type.toml", "newline_key.toml"])
+def test_cli_scenario_subprocess_on_bad_files_exits_2_without_traceback(name, tmp_path):
+    path = write(tmp_path, BAD_FILES[name], name)
+    proc = run_subprocess(["scenario", str(path), "--no-render", "--no-progress", "--out", str(tmp_path / "run")])
+    assert proc.returncode == 2, proc.stderr
+    assert_clean_error(proc.stderr, str(path))
+
+
+# =====================================================================================
+# 2. localisation datagrams
+# =====================================================================================
+u16 = st.integers(0, 0xFFFF)
+u8 = st.integers(0, 0xFF)
+localizations = st.builds(Localization, st.integers(1, MAX_ROBOTS),
+                          st.sampled_from([MsgType.STATUS, MsgType.FINAL_STATUS]), u16, u16, u16, u16, u16)
+# near-valid bytes: a datagram with one byte replaced, or cut, or extended
+datagram_like = st.one_of(
+    localizations.map(Localization.encode),
+    st.tuples(localizations.map(Localization.encode), st.integers(0, DATAGRAM_LEN - 1), u8)
+    .map(lambda t: t[0][:t[1]] + bytes([t[2]]) + t[0][t[1] + 1:]),
+    st.tuples(localizations.map(Localization.encode), st.integers(0, DATAGRAM_LEN + 4))
+    .map(lambda t: t[0][:t[1]] + b"\x00" * max(0, t[1] - DATAGRAM_LEN)),
+    st.binary(max_size=40),
+)
+
+
+def decodes(data: bytes) -> Localization | None:
+    try:
+        return Localization.decode(data)
+    except ProtocolError:
+        return None
+
+
+@fuzz(400)
+@given(data=st.one_of(st.binary(max_size=64), datagram_like))
+def test_localization_decode_raises_only_protocol_error(data):
+    loc = decodes(data)
+    if loc is not None:
+        assert loc.encode() == data
+
+
+@fuzz(200)
+@given(loc=localizations)
+def test_localization_round_trips(loc):
+    raw = loc.encode()
+    assert len(raw) == DATAGRAM_LEN
+    assert Localization.decode(raw) == loc
+
+
+@fuzz(100)
+@given(robot_id=st.integers(-3, 300), mt=st.integers(-1, 300), fields=st.lists(st.integers(-5, 70000), min_size=5,
+                                                                               max_size=5))
+def test_localization_encode_rejects_out_of_range_fields_with_protocol_error(robot_id, mt, fields):
+    try:
+        raw = Localization(robot_id, mt, *fields).encode()
+    except ProtocolError:
+        return
+    assert len(raw) == DATAGRAM_LEN
+
+
+class FakeAdc:
+    """PSoC_APF's mux/ADC: codes cycling through a drawn list (-1024..1023)."""
+
+    def __init__(self, codes: list[int]) -> None:
+        self.codes = codes or [-1024]
+        self.n = 0
+
+    def select(self, channel: int) -> None:
+        pass
+
+    def read(self) -> int:
+        self.n += 1
+        return self.codes[self.n % len(self.codes)]
+
+
+class MotorRecorder:
+    def __init__(self) -> None:
+        self.writes: list[bytes] = []
+
+    def on_write(self, data: bytes) -> None:
+        self.writes.append(bytes(data))
+
+    def on_read(self, n: int) -> bytes:
+        return b"\x05\x06\x07"[:n]
+
+
+class Firmware:
+    """One robot's TMote program with the real stubs and GRP/APF programs on a bus."""
+
+    def __init__(self, robot_id: int, adc_codes: list[int], clock=None) -> None:
+        self.clock = clock or ProcessClock()
+        self.bus = I2CBus(self.clock)
+        self.apf, self.grp, self.motor = PsocApf(FakeAdc(adc_codes)), PsocGrp(), MotorRecorder()
+        self.bus.attach(I2CAddress.APF, self.apf)
+        self.bus.attach(I2CAddress.GRP, self.grp)
+        self.bus.attach(I2CAddress.MOTOR, self.motor)
+        self.runtime = Runtime()
+        self.runtime.register(CoacStub(self.bus, CoacMemory()), "cac")
+        self.runtime.register(MotorStub(self.bus), "motor")
+        self.process = PudpProcess(self.runtime, robot_id)
+
+
+adc_codes = st.lists(st.integers(-1024, 1023), max_size=6)
+
+
+@fuzz(120)
+@given(robot_id=st.integers(1, MAX_ROBOTS), codes=adc_codes,
+       datagrams=st.lists(st.one_of(datagram_like, st.binary(max_size=300)), max_size=40))
+def test_main_process_never_raises_and_counts_every_datagram(robot_id, codes, datagrams):
+    fw = Firmware(robot_id, codes)
+    n_bad = 0
+    for k, dg in enumerate(datagrams):
+        fw.clock.run(fw.process.on_datagram(dg))
+        n_bad += decodes(dg) is None
+        if k % 7 == 0:
+            fw.apf.PWM_interrupt()              # the IR round robin moves on between datagrams
+    c = fw.process.counters
+    assert c.received == len(datagrams) and c.malformed == n_bad
+    assert c.received == c.malformed + c.goals + c.foreign_goals + c.statuses
+    assert fw.process.countMes == len(datagrams) % COUNT_MES_PERIOD
+    assert c.cycles <= c.statuses
+    for w in fw.motor.writes:                   # every command the motor got is a frame it decodes
+        MotorCommand.decode(w)
+
+
+@fuzz(30)
+@given(codes=adc_codes,
+       frames=st.lists(st.tuples(st.integers(0, 300), st.one_of(datagram_like, st.binary(max_size=120))),
+                       max_size=25))
+def test_tmote_fifo_and_main_process_never_raise_and_account_for_every_frame(codes, frames):
+    import mujoco
+
+    from rain_twin.world.robot import TMote
+    from rain_twin.world.scheduler import Scheduler
+
+    model = mujoco.MjModel.from_xml_string('<mujoco><option timestep="0.001"/></mujoco>')
+    sched = Scheduler(model, mujoco.MjData(model))
+    tmote = TMote(sched)
+    fw = Firmware(1, codes, clock=tmote.time)
+    tmote.handler = fw.process.on_datagram
+    # start with a goal and our own status so the robot's cycles (and their I2C timing) run
+    first = [Localization(1, MsgType.FINAL_STATUS, 500, 100, 0, 510, 110).encode(),
+             Localization(1, MsgType.STATUS, 100, 300, 0, 110, 310).encode()]
+    for k, dg in enumerate(first):
+        sched.at(0.001 * k, lambda dg=dg: tmote.receive(dg), name="rx")
+    for ms, dg in frames:                       # events sit on whole physics steps (1 ms)
+        sched.at(0.002 + 0.001 * ms, lambda dg=dg: tmote.receive(dg), name="rx")
+    sched.run_until(1.5)
+    c = tmote.counters
+    assert not tmote.busy
+    assert c.frames == len(frames) + 2 == c.handled + c.overflow
+    assert fw.process.counters.received == c.handled
+
+
+# =====================================================================================
+# 3. I2C frames into the PSoC programs; every message round-trips
+# =====================================================================================
+apf_requests = st.builds(ApfRequest, u16, u16, u16, u16, u16)
+apf_replies = st.builds(ApfReply, st.tuples(u8, u8, u8, u8, u8), u8)
+grp_statuses = st.builds(GrpStatus, u16, u16, u16, u16, u16, st.lists(st.tuples(u16, u16), max_size=6).map(tuple))
+grp_finals = st.builds(GrpFinalStatus, u16, u16, u16, u16, u16)
+motor_commands = st.one_of(st.builds(MotorCommand, st.just(MsgType.REMOTE), u8, u8),
+                           st.builds(MotorCommand, st.sampled_from([MsgType.STOP, MsgType.GO])),
+                           st.builds(MotorCommand, u8.filter(lambda t: t != MsgType.REMOTE)))
+MESSAGES = {"localization": localizations, "apf_request": apf_requests, "apf_reply": apf_replies,
+            "grp_status": grp_statuses, "grp_final": grp_finals, "motor": motor_commands}
+
+
+@st.composite
+def mutate_bytes(draw, raw: bytes) -> bytes:
+    """``raw`` with a few bytes flipped, cut, inserted or dropped."""
+    b = bytearray(raw)
+    for _ in range(draw(st.integers(1, 3))):
+        op = draw(st.sampled_from(["flip", "set", "cut", "insert", "drop"]))
+        i = draw(st.integers(0, max(0, len(b) - 1)))
+        if op == "flip" and b:
+            b[i] ^= 1 << draw(st.integers(0, 7))
+        elif op == "set" and b:
+            b[i] = draw(st.sampled_from([0x00, 0x7D, 0x7E, 0xFF, 0x01, 0x02, 0x12]))
+        elif op == "cut":
+            b = b[:i]
+        elif op == "insert":
+            b[i:i] = draw(st.binary(min_size=1, max_size=4))
+        elif op == "drop" and b:
+            del b[i]
+    return bytes(b)
+
+
+@pytest.mark.parametrize("kind", sorted(MESSAGES))
+def test_every_message_round_trips_and_mutations_raise_only_protocol_error(kind):
+    cls_of = {"localization": Localization, "apf_request": ApfRequest, "apf_reply": ApfReply,
+              "grp_status": GrpStatus, "grp_final": GrpFinalStatus, "motor": MotorCommand}
+    cls = cls_of[kind]
+
+    @fuzz(150)
+    @given(msg=MESSAGES[kind], data=st.data())
+    def check(msg, data):
+        raw = msg.encode()
+        back = cls.decode(raw)
+        assert back == msg or (kind == "motor" and back.encode() == raw)
+        bad = data.draw(mutate_bytes(raw))
+        try:
+            cls.decode(bad)
+        except ProtocolError:
+            pass
+
+    check()
+
+
+def frames_for_grp():
+    return st.one_of(grp_statuses.map(GrpStatus.encode), grp_finals.map(GrpFinalStatus.encode),
+                     grp_statuses.map(GrpStatus.encode).flatmap(mutate_bytes),
+                     grp_finals.map(GrpFinalStatus.encode).flatmap(mutate_bytes),
+                     st.binary(max_size=40), st.binary(max_size=3).map(lambda b: b"\x7d" + b))
+
+
+read_sizes = st.integers(0, 40)
+
+
+@fuzz(200)
+@given(ops=st.lists(st.one_of(frames_for_grp(), read_sizes), max_size=30))
+def test_psoc_grp_never_raises_and_reads_keep_their_length(ops):
+    grp = PsocGrp()
+    for op in ops:
+        if isinstance(op, int):
+            assert len(grp.on_read(op)) == op
+        else:
+            grp.on_write(op)
+    assert len(grp.on_read(GRP_REPLY_LEN)) == GRP_REPLY_LEN
+
+
+@fuzz(200)
+@given(codes=adc_codes, ops=st.lists(st.one_of(
+    apf_requests.map(ApfRequest.encode), apf_requests.map(ApfRequest.encode).flatmap(mutate_bytes),
+    st.binary(max_size=20), read_sizes, st.just("pwm")), max_size=30))
+def test_psoc_apf_never_raises_and_reads_keep_their_length(codes, ops):
+    apf = PsocApf(FakeAdc(codes))
+    for op in ops:
+        if op == "pwm":
+            apf.PWM_interrupt()
+        elif isinstance(op, int):
+            assert len(apf.on_read(op)) == op
+        else:
+            apf.on_write(op)
+    reply = apf.on_read(APF_REPLY_LEN)
+    assert len(reply) == APF_REPLY_LEN
+    ApfReply.decode(reply)
+
+
+class FakeRegs:
+    """MotorRegisters: encoder counts drawn by the test; duties must stay 0..255 ints."""
+
+    def __init__(self) -> None:
+        self.counts = {"DX": 0, "SX": 0}
+
+    def read_encoder(self, side):
+        n, self.counts[side] = self.counts[side], 0
+        return n
+
+    def write_pins(self, side, a, b):
+        assert side in ("DX", "SX")
+
+    def write_pulse_width(self, side, duty):
+        assert isinstance(duty, int) and 0 <= duty <= 255, duty
+
+
+class FakeTimer:
+    def start(self):
+        pass
+
+    def stop(self):
+        pass
+
+
+@fuzz(200)
+@given(ops=st.lists(st.one_of(
+    motor_commands.map(MotorCommand.encode), motor_commands.map(MotorCommand.encode).flatmap(mutate_bytes),
+    st.binary(max_size=40), read_sizes, st.tuples(st.integers(0, 5000), st.integers(0, 5000))), max_size=40))
+def test_psoc_motor_never_raises_keeps_duties_in_range_and_reads_keep_their_length(ops):
+    regs = FakeRegs()
+    motor = PsocMotor(regs, FakeTimer())
+    for op in ops:
+        if isinstance(op, tuple):                # a PID sample with these encoder counts
+            regs.counts = {"DX": op[0], "SX": op[1]}
+            if motor.timer_running:
+                motor.Timer_interrupt()
+        elif isinstance(op, int):
+            assert len(motor.on_read(op)) == op
+        else:
+            motor.on_write(op)
+    assert len(motor.on_read(3)) == 3
+
+
+# =====================================================================================
+# 4. MCAP run logs, mutated
+# =====================================================================================
+@pytest.fixture(scope="module")
+def real_log(tmp_path_factory) -> bytes:
+    """run.mcap of gap_passage, truth localisation, 2 s, no rendering (~45 kB)."""
+    from rain_twin.run import run_scenario
+
+    out = tmp_path_factory.mktemp("real_log")
+    sc = replace(scenario.load("gap_passage"), localization="truth", duration_s=2.0)
+    run_scenario(sc, out, render=False, progress=False)
+    return (out / "run.mcap").read_bytes()
+
+
+@pytest.fixture(scope="module")
+def small_log(tmp_path_factory) -> bytes:
+    """A RunLog written by hand, uncompressed chunks of ~2 kB, every kind of record."""
+    from mcap.writer import CompressionType
+
+    from rain_twin.runlog import RunLog
+
+    p = tmp_path_factory.mktemp("small_log") / "small.mcap"
+    sc = scenario.load("gap_passage")
+    log = RunLog(p, sc.to_dict(), chunk_size=2048, compression=CompressionType.NONE)
+    try:
+        for k in range(200):
+            t = k * 20_000_000
+            log.pose(t, 1, -0.7 + 0.005 * k, -0.3, 0.1)
+            if k % 5 == 0:
+                log.json("/rain1/localization", t, {"raw": "01", "id": 1, "mt": 1, "sx": 100, "sy": 200, "or": 0,
+                                                     "cx": 110, "cy": 210, "received": True})
+                log.json("/rain1/coac/state", t, {"state": "STRAIGHT", "apf_state": "STRAIGHT", "grp_state": None,
+                                                   "halted": False})
+                log.json("/rain1/ir", t, {"bytes": [255, 255, 120, 255, 255]})
+        log.finish({"wall_time_s": 1.0, "sim_time_s": 4.0, "interrupted": False, "seed": 1, "rtf": 4.0})
+    finally:
+        log.close()
+    return p.read_bytes()
+
+
+@st.composite
+def mcap_mutations(draw) -> list[tuple]:
+    return draw(st.lists(st.one_of(
+        st.tuples(st.just("cut"), st.floats(0.0, 1.0)),
+        st.tuples(st.just("flip"), st.floats(0.0, 1.0), st.integers(0, 7)),
+        st.tuples(st.just("flip_head"), st.integers(0, 600), st.integers(0, 7)),   # magic, header, metadata
+        st.tuples(st.just("splice"), st.floats(0.0, 1.0), st.binary(min_size=1, max_size=64)),
+        st.tuples(st.just("overwrite"), st.floats(0.0, 1.0), st.binary(min_size=1, max_size=16)),
+        st.tuples(st.just("delete"), st.floats(0.0, 1.0), st.integers(1, 200)),
+    ), min_size=1, max_size=4))
+
+
+def apply_mutations(raw: bytes, ops: list[tuple]) -> bytes:
+    b = bytearray(raw)
+    for op in ops:
+        if not b:
+            break
+        i = min(int(op[1] * len(b)), len(b) - 1) if isinstance(op[1], float) else min(op[1], len(b) - 1)
+        if op[0] == "cut":
+            b = b[:i]
+        elif op[0] in ("flip", "flip_head"):
+            b[i] ^= 1 << op[2]
+        elif op[0] == "splice":
+            b[i:i] = op[2]
+        elif op[0] == "overwrite":
+            b[i:i + len(op[2])] = op[2]
+        elif op[0] == "delete":
+            del b[i:i + op[2]]
+    return bytes(b)
+
+
+def read_or_user_error(path: Path) -> Log | None:
+    """read_log within 20 s: a Log (whose summary computes), or None after a UserError naming the file."""
+    try:
+        log = within(20.0, read_log, path)
+    except UserError as exc:
+        assert str(path) in str(exc) and "\n" not in str(exc), str(exc)
+        return None
+    assert isinstance(log, Log)
+    within(20.0, summarize, log)               # what `replay` does next must not fail either
+    return log
+
+
+@pytest.mark.parametrize("which", ["real_log", "small_log"])
+def test_mutated_logs_read_or_raise_user_error(which, request, tmp_path_factory):
+    raw = request.getfixturevalue(which)
+    tmp = tmp_path_factory.mktemp("mut")
+
+    @fuzz(150)
+    @given(ops=mcap_mutations())
+    def check(ops):
+        bad = apply_mutations(raw, ops)
+        path = tmp / "run.mcap"
+        path.write_bytes(bad)
+        log = read_or_user_error(path)
+        if log is not None and bad != raw and len(bad) < len(raw) and raw.startswith(bad):
+            assert log.truncated
+
+    check()
+
+
+@pytest.mark.parametrize("which", ["real_log", "small_log"])
+def test_truncated_logs_keep_everything_before_the_cut(which, request, tmp_path_factory):
+    raw = request.getfixturevalue(which)
+    tmp = tmp_path_factory.mktemp("cut")
+    whole = read_log(write(tmp, raw, "whole.mcap"))
+    assert not whole.truncated and whole.problem is None
+
+    @fuzz(60)
+    @given(a=st.integers(0, len(raw)), b=st.integers(0, len(raw)))
+    def check(a, b):
+        a, b = sorted((a, b))
+        logs = [read_or_user_error(write(tmp, raw[:n], f"cut{k}.mcap")) for k, n in enumerate((a, b))]
+        n_poses = [0 if lg is None else sum(len(p) for p in lg.poses.values()) for lg in logs]
+        assert n_poses[0] <= n_poses[1] <= sum(len(p) for p in whole.poses.values())
+        for n, lg in zip((a, b), logs):
+            if lg is not None and n < len(raw):
+                assert lg.truncated, n
+
+    check()
+
+
+def test_corrupt_scenario_metadata_keeps_the_messages(small_log, tmp_path):
+    """A damaged byte in the (CRC-less) scenario metadata: the poses are still read."""
+    i = small_log.index(b'"robots"')
+    for bad in (small_log[:i] + b"\x00" + small_log[i + 1:],          # not JSON any more
+                small_log.replace(b'"size":[', b'"sizf":[', 1),          # JSON, but no obstacle size
+                small_log.replace(b'"goal":[', b'"goal":{', 1)):          # not JSON (unbalanced)
+        assert bad != small_log
+        log = read_log(write(tmp_path, bad))
+        assert len(log.poses[1]) == 200
+        assert log.truncated and log.problem and "metadata" in log.problem
+        summarize(log)
+
+
+@pytest.mark.parametrize("seed_ops", [
+    [("cut", 0.5)],
+    [("flip", 0.3, 3), ("splice", 0.6, b"\x00garbage\xff" * 4)],
+    [("flip_head", 120, 5)],
+    [("cut", 0.001)],
+])
+def test_cli_replay_on_mutated_logs_exits_0_or_2_without_traceback(real_log, seed_ops, tmp_path):
+    path = write(tmp_path, apply_mutations(real_log, seed_ops), "run.mcap")
+    rc, _out, err = within(60.0, run_cli, ["replay", str(path), "--out", str(tmp_path / "replay")])
+    assert rc in (0, 2), (rc, err)
+    assert "Traceback" not in err
+    if rc == 2:
+        assert_clean_error(err, str(path))
+
+
+def test_cli_replay_subprocess_on_a_spliced_log(real_log, tmp_path):
+    path = write(tmp_path, apply_mutations(real_log, [("splice", 0.4, b"\xde\xad" * 30)]), "run.mcap")
+    proc = run_subprocess(["replay", str(path), "--out", str(tmp_path / "replay")])
+    assert proc.returncode in (0, 2), proc.stderr
+    assert "Traceback" not in proc.stderr
+    garbage_path = write(tmp_path, b"\x89MCAP0\r\n" + b"\x00" * 100, "garbage.mcap")
+    proc = run_subprocess(["replay", str(garbage_path)])
+    assert proc.returncode == 2
+    assert_clean_error(proc.stderr, str(garbage_path))
+
+
+# =====================================================================================
+# 5. a run killed mid-way
+# =====================================================================================
+def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path):
+    out = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "gap_passage",
+                             "--localization", "truth", "--no-render", "--no-progress", "--duration", "600",
+                             "--out", str(out)], env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    mcap = out / "run.mcap"
+    try:
+        deadline = time.monotonic() + 60.0
+        while not (mcap.exists() and mcap.stat().st_size > 100_000):
+            assert proc.poll() is None, f"the run ended early: {proc.stderr.read().decode()}"
+            assert time.monotonic() < deadline, "run.mcap did not reach 100 kB in 60 s"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait(timeout=10)
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    log = within(20.0, read_log, mcap)
+    assert log.truncated and log.run is None
+    assert len(log.poses[1]) > 100
+    assert log.scenario["name"] == "gap_passage"
+    replay = run_subprocess(["replay", str(mcap), "--out", str(tmp_path / "replay")])
+    assert replay.returncode == 0, replay.stderr
+    assert "Traceback" not in replay.stderr and "truncated" in replay.stderr
+    summary = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert summary["truncated"] is True and summary["robots"]["1"]["pose_samples"] == len(log.poses[1])
