@@ -395,10 +395,13 @@ class ScenarioRun:
                     bar.update(self.sched.now - last[0])
                     last[0] = self.sched.now
                 self.sched.every(PROGRESS_PERIOD_S, tick, name="progress")
-            try:
-                self.sched.run_until(self.sc.duration_s, self._all_arrived)
-            except KeyboardInterrupt:
-                interrupted = True
+            stop = _StopOnSigint()
+            with stop:
+                try:
+                    self.sched.run_until(self.sc.duration_s, lambda: stop.requested or self._all_arrived())
+                except KeyboardInterrupt:     # a second Ctrl-C, or one outside the main thread's handler
+                    stop.requested = True
+            interrupted = stop.requested
         finally:
             wall = time.perf_counter() - wall0
             if bar is not None:
@@ -443,6 +446,36 @@ class ScenarioRun:
         out = self.out_dir / "mosaic.png"
         cv2.imwrite(str(out), cv2.cvtColor(mosaic(tiles, (3, 4), labels), cv2.COLOR_RGB2BGR))
         return out
+
+
+class _StopOnSigint:
+    """While active, Ctrl-C only asks the run to stop at the next task boundary.
+
+    A KeyboardInterrupt raised in the middle of an MCAP write would leave the writer's
+    chunk half built; a flag polled between tasks keeps the log consistent. A second
+    Ctrl-C raises as usual. Outside the main thread (no signal handlers) it does nothing.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> "_StopOnSigint":
+        import signal
+        import threading
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 class _LoggingRecognizer:
