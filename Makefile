@@ -7,7 +7,7 @@ PYTHON ?= python3
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet -e ".[test]"
+	$(PY) -m pip install --quiet -e ".[test,ray]"
 	touch $@
 
 .PHONY: run test bench
@@ -19,3 +19,6 @@ test: $(VENV)/.installed
 
 bench: $(VENV)/.installed
 	MUJOCO_GL=egl $(PY) benchmarks/bench_physics.py
+	MUJOCO_GL=egl $(PY) benchmarks/bench_loop.py
+	MUJOCO_GL=egl $(PY) benchmarks/bench_vision.py
+	MUJOCO_GL=egl $(PY) benchmarks/bench_sweep.py

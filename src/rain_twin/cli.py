@@ -262,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     from rain_twin.vision_cli import add_vision_commands
 
     add_vision_commands(sub)
+    from rain_twin.sweep import add_sweep_command
+
+    add_sweep_command(sub)
     return parser
 
 
