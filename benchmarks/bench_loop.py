@@ -29,11 +29,15 @@ from rain_twin.run import ScenarioRun
 from rain_twin.scenario import RobotConfig
 
 
-def _loop(sc, tmp: Path, render: bool) -> tuple[float, float, ScenarioRun]:
+def _loop(sc, tmp: Path, render: bool) -> tuple[float, float, ScenarioRun, float]:
+    """(simulated s, wall s of the running loop, the run, set-up wall s) -- set-up is
+    compiling, calibrating the camera, the robot DB and the renderer, before t = 0."""
     run = ScenarioRun(sc, tmp, render=render, progress=False)
     t0 = time.perf_counter()
     result = run.run()
-    return result.summary["sim_time_s"], time.perf_counter() - t0, run
+    total = time.perf_counter() - t0
+    s = result.summary
+    return s["sim_time_s"], s["loop_wall_s"], run, total - s["loop_wall_s"]
 
 
 def _physics_floor(run: ScenarioRun, seconds: float) -> float:
@@ -69,8 +73,8 @@ def main() -> None:
     base = replace(scenario.load("gap_passage"), duration_s=args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sim_v, wall_v, run_v = _loop(replace(base, localization="vision"), tmp / "v", render=True)
-        sim_t, wall_t, run_t = _loop(replace(base, localization="truth"), tmp / "t", render=False)
+        sim_v, wall_v, run_v, setup_v = _loop(replace(base, localization="vision"), tmp / "v", render=True)
+        sim_t, wall_t, run_t, setup_t = _loop(replace(base, localization="truth"), tmp / "t", render=False)
         wall_phys = _physics_floor(run_t, sim_t)
         frames = run_v.frames
         wall_vis = _vision_floor(run_v, frames)
@@ -84,6 +88,8 @@ def main() -> None:
         print("| --- | ---: | ---: | ---: | ---: |")
         for name, sim, wall in rows:
             print(f"| {name} | {sim:.1f} | {wall:.2f} | {sim / wall:.1f}x | {sim / wall / ref:.1f} |")
+        print(f"set-up before t = 0 (not in the loop's wall time): vision {setup_v:.2f} s (compile, camera "
+              f"calibration, robot DB, renderer, closing and summarising the log), truth {setup_t:.2f} s")
 
         print("\nroundabout, truth localisation, no rendering, 10 simulated s")
         print("| robots | wall s | real-time factor | wall ms per sim s per robot | per-robot cost vs 1 robot |")
@@ -99,7 +105,7 @@ def main() -> None:
             if n == 8:
                 sc = replace(ra, roundabout_radius_m=radius).with_robots(8)
             sc = replace(sc, duration_s=10.0, localization="truth")
-            sim, wall, _ = _loop(sc, tmp / f"r{n}", render=False)
+            sim, wall, _, _ = _loop(sc, tmp / f"r{n}", render=False)
             per = 1000 * wall / sim / n
             per1 = per1 or per
             print(f"| {n} | {wall:.2f} | {sim / wall:.1f}x | {per:.1f} | {per / per1:.2f} |")

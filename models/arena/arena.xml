@@ -15,7 +15,7 @@
   <visual>
     <global offwidth="640" offheight="480"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.45 0.45 0.45" specular="0 0 0"/>
-    <quality shadowsize="2048"/>
+    <quality shadowsize="2048" offsamples="0"/>
   </visual>
 
   <asset>

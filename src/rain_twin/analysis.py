@@ -158,7 +158,7 @@ _SCENARIO_PROBES: dict[str, Any] = {
     "goal_threshold_m": lambda s: float(s["goal_threshold_m"]),
 }
 _RUN_PROBES: dict[str, Any] = {k: (lambda r, k=k: _f(r[k]))
-                               for k in ("sim_time_s", "wall_time_s", "rtf", "real_time_factor")}
+                               for k in ("sim_time_s", "wall_time_s", "setup_s", "loop_wall_s", "rtf", "real_time_factor")}
 
 
 def _drop_unreadable(meta: dict, record: str, probes: dict[str, Any]) -> list[str]:
@@ -581,6 +581,8 @@ def summarize(log: Log) -> dict:
         "reserved_disc_radius_m": RESERVED_RADIUS_M,
         "sim_time_s": _f(sim_time),
         "wall_time_s": wall,
+        "setup_s": _f(run.get("setup_s")),
+        "loop_wall_s": _f(run.get("loop_wall_s")),
         "real_time_factor": _f(rtf),
         "seed": run.get("seed", log.scenario.get("seed")),
         "mujoco_warnings": dict(run.get("mujoco_warnings", {}) or {}),

@@ -372,6 +372,8 @@ class ScenarioRun:
         meta["robots"] = [{"id": r.robot_id, "start": list(r.start), "goal": list(r.goal)} for r in self.sc.robots]
         interrupted = False
         wall0 = time.perf_counter()
+        loop0: float | None = None
+        setup_s = 0.0
         bar = None
         try:
             self.log = RunLog(mcap, meta)
@@ -396,6 +398,8 @@ class ScenarioRun:
                     last[0] = self.sched.now
                 self.sched.every(PROGRESS_PERIOD_S, tick, name="progress")
             stop = _StopOnSigint()
+            loop0 = time.perf_counter()
+            setup_s = loop0 - wall0
             with stop:
                 try:
                     self.sched.run_until(self.sc.duration_s, lambda: stop.requested or self._all_arrived())
@@ -403,7 +407,9 @@ class ScenarioRun:
                     stop.requested = True
             interrupted = stop.requested
         finally:
-            wall = time.perf_counter() - wall0
+            end = time.perf_counter()
+            wall = end - wall0
+            loop_wall = end - loop0 if loop0 is not None else wall
             if bar is not None:
                 bar.close()
             if self.video is not None:
@@ -412,23 +418,25 @@ class ScenarioRun:
                 self.camera.close()
             if self.log is not None:
                 try:
-                    self.log.finish({"wall_time_s": wall, "sim_time_s": self.sched.now, "interrupted": interrupted,
-                                     "seed": self.sc.seed, "rtf": self.sched.now / wall if wall > 0 else None,
+                    # the real-time factor is the running loop's; set-up (calibration, DB, renderer) apart
+                    self.log.finish({"wall_time_s": wall, "setup_s": setup_s, "loop_wall_s": loop_wall,
+                                     "sim_time_s": self.sched.now, "interrupted": interrupted, "seed": self.sc.seed,
+                                     "rtf": self.sched.now / loop_wall if loop_wall > 0 else None,
                                      "frames_rendered": self.frames, "mujoco_warnings": self._mujoco_warnings()})
                 finally:
                     self.log.close()
-        summary = summarize(read_log(mcap))
+        log = read_log(mcap)
+        summary = summarize(log)
         files = {"mcap": mcap}
         (self.out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         files["summary"] = self.out_dir / "summary.json"
         if self.write_media and self.keyframes:
-            files["mosaic"] = self._write_mosaic()
+            files["mosaic"] = self._write_mosaic(log)
             files["video"] = self.out_dir / "video.mp4"
         return RunResult(self.out_dir, mcap, summary, interrupted, files)
 
-    def _write_mosaic(self) -> Path:
+    def _write_mosaic(self, log) -> Path:
         """A 3x4 mosaic of the kept frames in time order, goal X and path drawn (Fig. 6.1-6.3 style)."""
-        log = read_log(self.out_dir / "run.mcap")
         proj = camera_projector(self.world.model, self.world.data)
         tiles, labels = [], []
         for k in pick_frames(len(self.keyframes), 12):
