@@ -14,7 +14,7 @@ Five fronts, each with hypothesis (derandomised, so CI sees the same examples):
    UserError naming the file, within a timeout; ``rain-twin replay`` exits 0 or 2;
 5. a run killed with SIGKILL leaves a log that reads (truncated) and replays.
 
-docs/notes/fuzz.md lists what this found and fixed.
+docs/firmware-notes.md part 10 lists what this found and fixed.
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ Outcomes asserted, with tolerances:
   :func:`arrival_bound` seconds, ``15 s + 7.5 s * N``; the unhindered run takes
   ``2 r / v = 10 s`` on the 1.5 m circle plus up to ``2 pi R_C / v = 3.1 s`` of initial
   hold. Over 200 seeds per N the worst arrival seen was 17, 26, 33, 32, 37, 44, 58 s
-  for N = 2..8 (docs/notes/grp.md).
+  for N = 2..8 (docs/firmware-notes.md part 3).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 A perfect localiser (:class:`TruthLocaliser`) broadcasts ``Localization.from_world_pose`` of
 each robot at 10 Hz on the radio, goals as FINAL_STATUS first. Measured numbers are
-printed (``pytest -s``) and recorded in docs/notes/tmote.md.
+printed (``pytest -s``) and recorded in docs/firmware-notes.md part 4.
 """
 
 from __future__ import annotations
@@ -190,7 +190,7 @@ def test_hold_pivots_on_the_stopped_left_wheel():
 
 CROSSING = [RobotSpec(1, -0.65, -0.45, math.atan2(0.9, 1.3)), RobotSpec(2, 0.65, -0.45, math.atan2(0.9, -1.3))]
 CROSSING_GOALS = {1: (0.65, 0.45, 0.0), 2: (-0.65, 0.45, 0.0)}
-# Touching below 2(R_C+R_s) + 40 cm: covers the reaction delay at 10 Hz (docs/notes/tmote.md)
+# Touching below 2(R_C+R_s) + 40 cm: covers the reaction delay at 10 Hz (docs/firmware-notes.md part 4)
 CROSSING_TOUCH_MARGIN_CM = 40.0
 
 

@@ -7,7 +7,7 @@ every chunk written before the cut; it reports ``truncated=True`` and raises
 :func:`summarize` is *the* function that makes ``summary.json``: the runner calls it on
 the closed MCAP, so a live run and a replay of its log agree exactly.
 :func:`plots` writes the PNGs of a run. Geometry of the clearance metric:
-docs/notes/logging.md.
+docs/firmware-notes.md part 8.
 """
 
 from __future__ import annotations

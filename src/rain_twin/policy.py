@@ -20,7 +20,7 @@ The guards and the automaton's switch are the firmware's own: the vector helpers
 guard kernels and :data:`~rain_twin.firmware.psoc_grp.TRANSITIONS` are imported from
 :mod:`rain_twin.firmware.psoc_grp` (they are array-generic), so the reference and the
 PSoC port cannot drift apart. The reference differs where the theory differs from the
-8-bit firmware, each point documented in docs/notes/grp.md:
+8-bit firmware, each point documented in docs/firmware-notes.md part 3:
 
 * the admissible cone (eq. 2.2) is the intersection of the half-planes of *all*
   touching discs, not of at most two; for one or two touchers it equals

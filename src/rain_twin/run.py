@@ -43,7 +43,7 @@ MOSAIC_KEEP_PERIOD_S = 0.5      # frames kept (as JPEG) for the mosaic
 GOAL_SEND_TIMES_S = (0.2, 0.3, 0.4)   # FINAL_STATUS goals, repeated: the radio may lose one
 FIRST_LOCALISATION_S = 0.5      # after the APF has read every IR sensor once (5 x 67 ms)
 STOP_AFTER_GOAL_S = 1.0         # run on this long after every robot reached its goal
-# Truth mode: the recogniser's measured accuracy (docs/notes/vision.md: SIFT 0.21 mm mean
+# Truth mode: the recogniser's measured accuracy (docs/firmware-notes.md part 6: SIFT 0.21 mm mean
 # position error, 0.15 deg mean heading error on rendered frames) and its latency.
 TRUTH_NOISE_POS_M = 0.0003
 TRUTH_NOISE_THETA_DEG = 0.2

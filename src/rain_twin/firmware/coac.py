@@ -31,7 +31,7 @@ variants of one robot share one :class:`CoacMemory`, so a rebind keeps the goal 
 the localisation tables (a rebinding in CRTK replaces code, and the component data a
 rebinding must hand over are here in one place).
 
-Deviations from the C are marked DEVIATION and listed in docs/notes/tmote.md.
+Deviations from the C are marked DEVIATION and listed in docs/firmware-notes.md part 4.
 """
 
 from __future__ import annotations

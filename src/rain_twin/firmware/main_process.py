@@ -12,7 +12,7 @@ every UDP datagram on port 1010 (:meth:`PudpProcess.on_datagram`, a process):
 
 The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
 is the world's: :class:`rain_twin.world.robot.TMote`. Deviations are listed in
-docs/notes/tmote.md.
+docs/firmware-notes.md part 4.
 """
 
 from __future__ import annotations

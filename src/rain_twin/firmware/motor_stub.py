@@ -19,7 +19,7 @@ other          0               0
 
 In the world HOLD pivots on the stopped left wheel (a left turn, toward the reserved
 disc, which is on the robot's physical left: units.py) and ROLL2 on the right one.
-Constants and the HOLD drift are in docs/notes/tmote.md.
+Constants and the HOLD drift are in docs/firmware-notes.md part 4.
 
 The operation is a process (:mod:`rain_twin.firmware.contiki`):
 ``u = yield from rec1.commandToMotor(command)``; it returns the C's ``u[]`` as

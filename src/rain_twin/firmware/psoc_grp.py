@@ -33,7 +33,7 @@ Frame: the firmware frame of :mod:`rain_twin.units` (image frame, X right, Y dow
 degrees from +X towards +Y). The thesis's formulas are used there verbatim; every
 coordinate the PSoC receives is a floor-plane pixel, so the cm radii are scaled by
 :data:`SCALING` pixels per cm. Each deliberate deviation from the C is marked
-``DEVIATION`` below and listed in docs/notes/grp.md.
+``DEVIATION`` below and listed in docs/firmware-notes.md part 3.
 """
 
 from __future__ import annotations

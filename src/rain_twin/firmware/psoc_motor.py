@@ -12,7 +12,7 @@ pins, PWM8 pulse widths) and its timer (:class:`IntegrationTimer`). Per-wheel
 variables live in :class:`WheelLoop` under the C's names without the side suffix:
 ``motor.DX.IntegraleErrore`` is the C's ``IntegraleErroreDX``. Gains are provisional
 (module defaults ``KP``, ``KI``, ``KD``; the lead tunes them on the physics twin).
-docs/notes/apf_motor.md lists the choices and every deviation from the C.
+docs/firmware-notes.md part 2 lists the choices and every deviation from the C.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ __all__ = [
     "MotorRegisters", "IntegrationTimer", "WheelLoop", "PsocMotor", "pins_for",
 ]
 
-# --- provisional gains (docs/notes/apf_motor.md) ---------------------------------------
+# --- provisional gains (docs/firmware-notes.md part 2) ---------------------------------------
 # Plant seen by one 100 ms sample: the mechanical time constant (20-30 ms) is far
 # shorter than the sample, so ticks[k+1] ~= G*duty[k] - f with G ~= 6.2 ticks/duty.
 # The velocity form of this PI gives e[k+1] = (1 - G(Kp+Ki/2)) e[k] - G(Ki/2-Kp) e[k-1];

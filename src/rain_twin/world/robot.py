@@ -162,7 +162,7 @@ class Robot:
     is on a radio, its receiver's loss/jitter come from children spawned from it).
     ``radio`` may be None (feed datagrams with :meth:`receive`). ``touch_margin_cm`` (default
     0, the thesis) makes the COAC and the GRP count discs as touching below
-    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/notes/tmote.md). The APF's PWM interrupt
+    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/firmware-notes.md part 4). The APF's PWM interrupt
     runs from power-on (construction time) every 67 ms; the PID timer starts with the
     first non-zero REMOTE.
     """
