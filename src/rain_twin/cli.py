@@ -14,19 +14,15 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
+from rain_twin.cliargs import integer, number, run_command
 from rain_twin.errors import EGL_HELP, UserError
 
 RUNS_DIR = Path("runs")
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+_POSITIVE = number(positive=True)
+_SEED = integer(0, None, "a non-negative integer")
+_POSES = integer(12, 200, "board poses")
+_ROBOTS = integer(None, None, "an integer number of robots")
+_PIXELS = integer(16, 4096, "pixels")
 
 
 def _run_dir(out: Path | None, name: str) -> Path:
@@ -83,33 +79,6 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     print(result.summary())
     print(f"wrote {args.out}")
     return 0
-
-
-def _poses(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 12 <= n <= 200:
-        raise argparse.ArgumentTypeError(f"expected 12..200 board poses, got {n}")
-    return n
-
-
-def _seed(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
-    return n
-
-
-def _robots_n(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
 def _print_table(summary: dict) -> None:
@@ -209,26 +178,16 @@ def _existing_file(text: str) -> Path:
     return p
 
 
-def _pixels(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not 16 <= n <= 4096:
-        raise argparse.ArgumentTypeError(f"expected 16..4096 pixels, got {n}")
-    return n
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="rain-twin", description="rain-twin: the RAiN2 multi-robot lab (Pisa, 2007) as a MuJoCo twin")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scenario", help="run a scenario end to end (camera -> SIFT -> radio -> firmware -> physics)")
     p.add_argument("name", help="a built-in scenario (see `rain-twin scenarios`) or a .toml file")
-    p.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed")
-    p.add_argument("--duration", type=_positive_float, default=None, help="override the duration (simulated s)")
+    p.add_argument("--seed", type=_SEED, default=None, help="override the scenario's seed")
+    p.add_argument("--duration", type=_POSITIVE, default=None, help="override the duration (simulated s)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-<name>)")
-    p.add_argument("--robots", type=_robots_n, default=None, help="number of robots (roundabout scenarios)")
+    p.add_argument("--robots", type=_ROBOTS, default=None, help="number of robots (roundabout scenarios)")
     p.add_argument("--localization", choices=("vision", "truth"), default=None,
                    help="vision: rendered frames + SIFT; truth: MuJoCo poses + the recogniser's measured noise")
     p.add_argument("--no-render", action="store_true", help="no video or mosaic (vision mode still renders its frames)")
@@ -243,21 +202,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("render", help="re-render a run offscreen from its logged poses")
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")
     p.add_argument("--camera", default="overhead", help="overhead (default), free, or a named camera")
-    p.add_argument("--width", type=_pixels, default=640)
-    p.add_argument("--height", type=_pixels, default=480)
-    p.add_argument("--fps", type=_positive_float, default=10.0)
+    p.add_argument("--width", type=_PIXELS, default=640)
+    p.add_argument("--height", type=_PIXELS, default=480)
+    p.add_argument("--fps", type=_POSITIVE, default=10.0)
     p.add_argument("--frames", action="store_true", help="also write every frame as PNG")
     p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/render-<camera>)")
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("drive", help="a short open-loop drive with one rendered overhead frame")
-    p.add_argument("--duration", type=_positive_float, default=3.0, help="simulated seconds (default 3)")
+    p.add_argument("--duration", type=_POSITIVE, default=3.0, help="simulated seconds (default 3)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-drive)")
     p.set_defaults(func=cmd_drive)
     p = sub.add_parser("calibrate", help="calibrate the overhead camera from rendered checkerboard views")
     p.add_argument("--out", type=Path, default=RUNS_DIR / "calibration.yaml",
                    help="FileStorage YAML to write (default runs/calibration.yaml)")
-    p.add_argument("--poses", type=_poses, default=20, help="board poses to render (12..200, default 20)")
-    p.add_argument("--seed", type=_seed, default=0, help="seed of the board poses (default 0)")
+    p.add_argument("--poses", type=_POSES, default=20, help="board poses to render (12..200, default 20)")
+    p.add_argument("--seed", type=_SEED, default=0, help="seed of the board poses (default 0)")
     p.set_defaults(func=cmd_calibrate)
     from rain_twin.vision_cli import add_vision_commands
 
@@ -285,17 +244,8 @@ def _import_mujoco() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        _import_mujoco()
-        return int(args.func(args) or 0)
-    except UserError as exc:
-        print(f"rain-twin: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("rain-twin: interrupted", file=sys.stderr)
-        return 130
+    args = build_parser().parse_args(argv)
+    return run_command(args, before=_import_mujoco)
 
 
 if __name__ == "__main__":

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from rain_twin import scenario as scenario_mod
+from rain_twin.cliargs import integer
 from rain_twin.errors import UserError
 from rain_twin.protocol import MAX_ROBOTS
 from rain_twin.scenario import Scenario
@@ -649,15 +650,7 @@ def base_name(name: str) -> str:
 
 # --- the command line ----------------------------------------------------------------------
 def _int_at_least(lo: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            n = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-        if n < lo:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {n}")
-        return n
-    return parse
+    return integer(lo, None, "an integer")
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
