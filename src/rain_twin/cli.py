@@ -19,8 +19,8 @@ from rain_twin.errors import EGL_HELP, UserError
 
 RUNS_DIR = Path("runs")
 _POSITIVE = number(positive=True)
-_SEED = integer(0, None, "a non-negative integer")
-_POSES = integer(12, 200, "board poses")
+_SEED = integer(0, None, "an integer")
+_POSES = integer(12, 200, "a number of board poses")
 _ROBOTS = integer(None, None, "an integer number of robots")
 _PIXELS = integer(16, 4096, "pixels")
 
