@@ -52,7 +52,7 @@ def status(rid: int, u: int, v: int, th: int = 0, mt: MsgType = MsgType.STATUS) 
 class Firmware:
     """One robot's TMote firmware and PSoC programs on a bus driven by ``clock``."""
 
-    def __init__(self, robot_id: int = 1, clock=None) -> None:
+    def __init__(self, robot_id: int = 1, clock=None, **process_kw) -> None:
         self.clock = clock or ProcessClock()
         self.bus = I2CBus(self.clock)
         self.apf = PsocApf(FarAdc())
@@ -67,7 +67,7 @@ class Firmware:
         mem = CoacMemory()
         self.coac = self.runtime.register(CoacStub(self.bus, mem), "cac")
         self.runtime.register(MotorStub(self.bus), "motor")
-        self.process = PudpProcess(self.runtime, robot_id)
+        self.process = PudpProcess(self.runtime, robot_id, **process_kw)
 
     def feed(self, data: bytes) -> None:
         self.clock.run(self.process.on_datagram(data))
@@ -109,6 +109,25 @@ def test_cycles_start_once_this_robot_is_recognised_and_run_on_every_status():
     fw.feed(status(2, 620, 400))                 # as the C: every status runs a cycle now
     assert fw.process.counters.cycles == 2
     assert fw.process.last_command in (State.STRAIGHT, State.HOLD, State.ROLL2)
+
+
+def test_own_status_cycles_only_on_this_robots_status_and_stores_the_others():
+    """The listed deviation: another robot's status updates the table and costs no time."""
+    fw = Firmware(1, cycle_on="own_status")
+    fw.feed(status(1, 500, 100, 0, MsgType.FINAL_STATUS))
+    fw.feed(status(1, 100, 300, 0))
+    assert fw.process.counters.cycles == 1
+    t0, n_records = fw.clock(), len(fw.records)
+    fw.feed(status(2, 620, 400))
+    assert fw.clock() == t0 and len(fw.records) == n_records     # no I2C, no busy wait
+    assert fw.process.counters.cycles == 1 and fw.process.counters.statuses == 2
+    other = Localization.decode(status(2, 620, 400))
+    assert fw.coac.mem.centre(2) == (other.cx, other.cy)
+    assert fw.process.rec.COAC_robotRecognized() == 0b11
+    fw.feed(status(1, 110, 300, 0))
+    assert fw.process.counters.cycles == 2
+    with pytest.raises(ValueError, match="cycle_on"):
+        Firmware(1, cycle_on="sometimes")
 
 
 @pytest.mark.parametrize("bad", [

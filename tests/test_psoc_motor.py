@@ -74,7 +74,7 @@ def test_power_on_state():
 
 
 def test_remote_nonzero_starts_both_zero_stops():
-    m, regs, timer = make()
+    m, regs, timer = make(brake_on_zero_remote=False)   # the C exactly
     m.on_write(remote(80, 40))
     assert (m.DX.RifVel, m.SX.RifVel) == (800, 400)
     assert timer.running and timer.starts == 1 and m.engine_on == 1
@@ -309,3 +309,42 @@ def test_zero_reference_wheel_is_braked_in_the_twin():
     assert ("SX", REV) not in regs.pin_log
     assert regs.pin_log[-1] == ("SX", (True, True)) or ("SX", (True, True)) in regs.pin_log
     assert m.SX.IntegraleErrore == 0.0 and m.SX.tmp == 0
+
+
+def _restart_after_a_coast(m, regs):
+    """Cruise, stop (REMOTE 0,0), coast 3000 edges with the loop off, restart at 60/60."""
+    m.on_write(remote(80, 80))
+    run_plant(m, regs, 30)
+    m.on_write(remote(0, 0))                             # GOAL_REACHED / HALT: loop off, bridge open
+    regs.counts = {"DX": 3000, "SX": 3000}               # the wheels coast ~0.9 s, ~20 cm
+    regs.pin_log.clear()
+    m.on_write(remote(60, 60))                           # the COAC drives again
+    return run_plant(m, regs, 20)
+
+
+def test_a_restart_after_a_coast_counts_only_the_new_edges():
+    """The listed deviation: the C's first sample after a start would hold the coast's edges."""
+    m, regs, _timer = make()
+    ticks = _restart_after_a_coast(m, regs)
+    assert ("DX", REV) not in regs.pin_log and ("SX", REV) not in regs.pin_log
+    assert all(t >= 0 for t in regs.signed["DX"][30:])
+    assert abs(ticks[-1] - 600) <= 0.02 * 600
+
+
+def test_the_c_runs_away_in_reverse_after_a_coast():
+    """Why: e = 600 - 3000 saturates u in reverse, and a reversed wheel reads as speed."""
+    m, regs, _timer = make(clear_counters_on_start=False)   # the C exactly
+    _restart_after_a_coast(m, regs)
+    assert ("DX", REV) in regs.pin_log
+    assert regs.signed["DX"][-1] < -600                  # locked in full reverse
+
+
+def test_remote_zero_zero_brakes_both_wheels_in_the_twin():
+    """The listed deviation: both references zero are held by braking, not by coasting."""
+    m, regs, timer = make()
+    m.on_write(remote(80, 80))
+    run_plant(m, regs, 10)
+    m.on_write(remote(0, 0))
+    assert not timer.running and m.engine_on == 0
+    assert regs.pins == {"DX": BRAKE, "SX": BRAKE}
+    assert regs.duty == {"DX": 0, "SX": 0}

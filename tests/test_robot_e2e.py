@@ -32,14 +32,15 @@ DISC_TOUCH_M = 2 * units.RESERVED_RADIUS_CM / 100          # 2 (R_C + R_s) = 0.5
 class Scene:
     """Robots on open floor, a radio, a truth localiser at 10 Hz; goals sent before the first status."""
 
-    def __init__(self, specs, goals, *, seed=1, loss=0.0, touch_margin_cm=0.0, localise=True):
+    def __init__(self, specs, goals, *, seed=1, loss=0.0, touch_margin_cm=0.0, localise=True,
+                 wheel_table="thesis"):
         self.world = compile_world(specs, arena="open_floor")
         self.sched = Scheduler(self.world.model, self.world.data)
         root = np.random.default_rng(np.random.SeedSequence(seed))
         radio_rng, *robot_rngs = root.spawn(1 + len(specs))
         self.radio = RadioMedium(self.sched, seed=radio_rng)
         self.robots = {s.robot_id: Robot(self.world, self.sched, s.robot_id, rng=rng, radio=self.radio,
-                                         loss=loss, touch_margin_cm=touch_margin_cm)
+                                         loss=loss, touch_margin_cm=touch_margin_cm, wheel_table=wheel_table)
                        for s, rng in zip(specs, robot_rngs)}
         self.goals = goals
         if localise:
@@ -124,8 +125,8 @@ def _command(robot: Robot, state: int) -> None:
     robot.tmote.receive(b"cmd")
 
 
-def _turn(state, t_cmd=1.0, t_end=3.0):
-    scene = Scene([RobotSpec(1, 0.0, 0.0, 0.0)], {}, localise=False)
+def _turn(state, t_cmd=1.0, t_end=3.0, wheel_table="thesis"):
+    scene = Scene([RobotSpec(1, 0.0, 0.0, 0.0)], {}, localise=False, wheel_table=wheel_table)
     r = scene.robots[1]
     scene.sched.at(0.1, lambda: _command(r, State.STRAIGHT), name="go")
     scene.sched.at(t_cmd, lambda: _command(r, state), name="turn")
@@ -217,16 +218,45 @@ def _crossing(margin_cm):
     return scene, stats
 
 
-def test_two_robots_crossing_use_the_grp_and_do_not_collide():
-    """The thesis configuration (no margin): the GRP engages; the robots' bodies never meet."""
+def test_two_robots_crossing_use_the_grp_and_overlap_their_discs_without_a_margin():
+    """The thesis configuration (no margin): the GRP engages, but the reserved discs overlap.
+
+    That is why the twin adds a margin. (Without it the two can also brush: since a stop
+    brakes instead of coasting -- PSoC_MOTOR deviation 9 -- they end HALTed face to face
+    after 0.24 s of contact while both hold; coasting, they had drifted apart by luck.)
+    """
     scene, stats = _crossing(0.0)
     assert stats["grp_engaged"]
     assert any(cmd == State.HOLD and r.coac.last is not None
                for r in scene.robots.values() for _, cmd in r.commands)
-    assert stats["contacts"] == 0                  # no chassis-to-chassis contact, ever
+    assert stats["disc"] < DISC_TOUCH_M
 
 
 def test_two_robots_crossing_keep_their_reserved_discs_apart():
     scene, stats = _crossing(CROSSING_TOUCH_MARGIN_CM)
     assert stats["disc"] >= DISC_TOUCH_M
     assert scene.arrived()
+
+
+def _turn_radius(state, wheel_table):
+    """Turning radius (m) and yaw rate of a state, 1..4 s after it began, from cruise."""
+    rows, t_cmd = _turn(state, t_cmd=1.0, t_end=4.0, wheel_table=wheel_table)
+    settled = rows[rows[:, 0] >= t_cmd + 1.0]
+    speed = np.hypot(*np.diff(settled[:, 1:3], axis=0).T).sum() / (settled[-1, 0] - settled[0, 0])
+    yaw = np.unwrap(settled[:, 3])
+    rate = (yaw[-1] - yaw[0]) / (settled[-1, 0] - settled[0, 0])
+    return float(speed / abs(rate)), float(rate), settled[:, 4:6]
+
+
+def test_grp_radii_table_turns_on_the_theory_radii_and_hold_keeps_the_disc_still():
+    """The opt-in table (a listed deviation): HOLD and ROLL2 on R_C, ROLL on R_C + R_s."""
+    r_c, r_roll = units.R_C_CM / 100, units.RESERVED_RADIUS_CM / 100
+    radius, rate, disc = _turn_radius(State.HOLD, "grp_radii")
+    assert radius == pytest.approx(r_c, abs=0.01) and rate > 0
+    assert float(np.hypot(*(disc - disc.mean(axis=0)).T).max()) < 0.01   # the disc centre stays put
+    radius, rate, _ = _turn_radius(State.ROLL2, "grp_radii")
+    assert radius == pytest.approx(r_c, abs=0.01) and rate < 0
+    radius, rate, _ = _turn_radius(State.ROLL, "grp_radii")
+    assert radius == pytest.approx(r_roll, abs=0.01) and rate < 0
+    # the thesis table pivots on a wheel instead: track/2
+    assert _turn_radius(State.HOLD, "thesis")[0] == pytest.approx(0.0575, abs=0.01)

@@ -41,6 +41,9 @@ def test_expected_builtins_exist():
 def test_a_good_file_parses_with_defaults(tmp_path):
     sc = scenario.load(write(tmp_path, GOOD))
     assert sc.robots[0].start == (0.0, 0.0, 90.0) and sc.coac == "grp_apf"
+    assert sc.wheel_table == "thesis" and sc.coac_cycle_on == "every_status"     # the thesis's firmware
+    sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\nwheel_table = "grp_radii"\ncoac_cycle_on = "own_status"\n'))
+    assert sc.wheel_table == "grp_radii" and sc.coac_cycle_on == "own_status"
     assert sc.localization == "vision" and sc.camera_hz == 10.0 and sc.arena == "lab"
 
 
@@ -55,6 +58,8 @@ def test_a_good_file_parses_with_defaults(tmp_path):
     (lambda t: 'wheels = 3\n' + t, "unknown key 'wheels'"),
     (lambda t: t + '\n[localization]\nmode = "gps"\n', "key 'localization.mode' = 'gps': expected one of vision, truth"),
     (lambda t: t + '\n[policy]\ncoac = 3\n', "key 'policy.coac' = 3"),
+    (lambda t: t + '\n[policy]\nwheel_table = "fast"\n', "key 'policy.wheel_table' = 'fast': expected one of thesis, grp_radii"),
+    (lambda t: t + '\n[policy]\ncoac_cycle_on = "all"\n', "key 'policy.coac_cycle_on' = 'all': expected one of every_status, own_status"),
     (lambda t: t + '\n[faults]\nlocalization_dropout = 1.5\n', "key 'faults.localization_dropout' = 1.5"),
     (lambda t: t + '\n[[events]]\nat_s = 1.0\nkind = "rebind"\nrobot = 4\ncoac = "apf_only"\n', "key 'events[0].robot' = 4"),
     (lambda t: t.replace('duration_s = 5.0', 'duration_s = nan'), "expected a finite number"),

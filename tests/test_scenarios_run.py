@@ -81,6 +81,18 @@ def truth_run(tmp_path_factory):
     return out
 
 
+@pytest.mark.parametrize("name, robots", [("two_agents_three_obstacles", None), ("roundabout", 3)])
+def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots, tmp_path):
+    """docs/firmware-notes.md part 5: every robot arrives, nothing touches, and the reserved
+    discs never come closer than 2(R_C+R_s)."""
+    sc = replace(scenario.load(name), localization="truth")
+    if robots:
+        sc = sc.with_robots(robots)
+    s = run_scenario(sc, tmp_path, render=False, progress=False).summary
+    assert all(r["goal_reached"] and r["collisions"] == 0 for r in s["robots"].values()), s["robots"]
+    assert s["min_reserved_disc_distance_m"] >= 0.5
+
+
 def test_scenario_writes_the_run_folder(truth_run):
     for name in ("run.mcap", "summary.json", "mosaic.png", "video.mp4"):
         assert (truth_run / name).is_file(), name

@@ -105,7 +105,8 @@ class ScenarioRun:
         self.robots: dict[int, Robot] = {}
         for r, rseq in zip(sc.robots, robot_seqs):
             robot = Robot(self.world, self.sched, r.robot_id, rng=np.random.default_rng(rseq), radio=self.radio,
-                          touch_margin_cm=sc.touch_margin_cm, loss=sc.radio_loss,
+                          touch_margin_cm=sc.touch_margin_cm, wheel_table=sc.wheel_table,
+                          coac_cycle_on=sc.coac_cycle_on, loss=sc.radio_loss,
                           latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s)
             self.robots[r.robot_id] = robot
         self._dropout_bad: dict[int, bool] = {rid: False for rid in self.robots}

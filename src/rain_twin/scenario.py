@@ -27,6 +27,8 @@ ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls 
     "open_floor": (0.87, 0.62),   # the camera's floor view (+-0.97 x +-0.73 m) minus a margin
 }
 COAC_CHOICES = ("grp_apf", "apf_only", "grp_obstacle")
+WHEEL_TABLES = ("thesis", "grp_radii")            # firmware/motor_stub.WHEEL_TABLES
+COAC_CYCLE_ON = ("every_status", "own_status")    # firmware/main_process.CYCLE_ON
 LOCALIZATION_MODES = ("vision", "truth")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
@@ -82,6 +84,8 @@ class Scenario:
     obstacles: tuple[ObstacleConfig, ...] = ()
     coac: str = "grp_apf"
     touch_margin_cm: float = TOUCH_MARGIN_CM
+    wheel_table: str = "thesis"
+    coac_cycle_on: str = "every_status"
     localization: str = "vision"
     camera_hz: float = 10.0
     recognizer: str = "sift"
@@ -207,9 +211,11 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     arena = c.choice(data, "arena", "", tuple(ARENA_LIMITS_M), default="lab")
 
     policy = c.get(data, "policy", "", dict, default={})
-    c.unknown(policy, "policy.", {"coac", "touch_margin_cm"})
+    c.unknown(policy, "policy.", {"coac", "touch_margin_cm", "wheel_table", "coac_cycle_on"})
     coac = c.choice(policy, "coac", "policy.", COAC_CHOICES, default="grp_apf")
     touch_margin = c.number(policy, "touch_margin_cm", "policy.", 0.0, 100.0, default=TOUCH_MARGIN_CM)
+    wheel_table = c.choice(policy, "wheel_table", "policy.", WHEEL_TABLES, default="thesis")
+    coac_cycle_on = c.choice(policy, "coac_cycle_on", "policy.", COAC_CYCLE_ON, default="every_status")
 
     loc = c.get(data, "localization", "", dict, default={})
     c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer"})
@@ -333,7 +339,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
 
     return Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
                     robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
-                    touch_margin_cm=touch_margin, localization=mode,
+                    touch_margin_cm=touch_margin, wheel_table=wheel_table, coac_cycle_on=coac_cycle_on, localization=mode,
                     camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
                     shadow_level=shadow_level, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
                     events=tuple(events), roundabout_radius_m=radius,

@@ -10,6 +10,13 @@ every UDP datagram on port 1010 (:meth:`PudpProcess.on_datagram`, a process):
   recognised, ``command = COAC_start()`` then ``commandToMotor(command)``;
 * a FINAL_STATUS for another robot is ignored, as in the C.
 
+``cycle_on="own_status"`` (DEVIATION, opt-in) runs the COAC cycle only on this robot's own
+status datagrams; the others' are stored (``COAC_robPositionInt``) without a cycle. pisa.c
+runs a 56 ms cycle on *every* status, so a TMote can serve ~1.8 datagrams per 100 ms: with
+R robots at 10 Hz it falls behind from R = 2 on, and the RX FIFO drops the datagrams that
+come last in each burst -- with 4 robots, robots 3 and 4 got their own pose about once
+every 2 s (docs/firmware-notes.md part 4).
+
 The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
 is the world's: :class:`rain_twin.world.robot.TMote`. Deviations are listed in
 docs/firmware-notes.md part 4.
@@ -31,6 +38,7 @@ NUM_ROBOTS = 8               # CAC_initParam(.., 8)
 COUNT_MES_PERIOD = 500       # countMes = (countMes+1) % 500
 COAC_COMPONENT = "cac"       # INVOKE("crtk", crtk, connect("cac", &rec))
 MOTOR_COMPONENT = "motor"    # INVOKE("crtk", crtk, connect("motor", &rec1))
+CYCLE_ON = ("every_status", "own_status")   # pisa.c; a listed deviation (see the module docstring)
 
 
 @dataclass
@@ -51,14 +59,18 @@ class PudpProcess:
 
     ``crtk`` is the robot's runtime, in which ``"cac"`` and ``"motor"`` are registered.
     ``robot_id`` is this robot's id (DEVIATION: pisa.c hard-codes ``CAC_initParam(0x01, 8)``,
-    so every robot believed it was robot 1). ``on_cycle`` hooks get ``(command, u)`` after
-    each COAC cycle.
+    so every robot believed it was robot 1). ``cycle_on`` is ``"every_status"`` (pisa.c) or
+    ``"own_status"`` (a listed deviation: cycles only on this robot's own status). ``on_cycle``
+    hooks get ``(command, u)`` after each COAC cycle.
     """
 
     def __init__(self, crtk: Runtime, robot_id: int, num_robots: int = NUM_ROBOTS,
-                 goal_threshold: int = GOAL_THRESHOLD) -> None:
+                 goal_threshold: int = GOAL_THRESHOLD, cycle_on: str = "every_status") -> None:
         if not 1 <= robot_id <= MAX_ROBOTS:
             raise ValueError(f"robot id {robot_id} outside 1..{MAX_ROBOTS} (the COAC's bit masks)")
+        if cycle_on not in CYCLE_ON:
+            raise ValueError(f"cycle_on {cycle_on!r}: expected one of {', '.join(CYCLE_ON)}")
+        self.cycle_on = cycle_on
         self.robot_id = robot_id
         self.num_robots = num_robots
         self.goal_threshold = goal_threshold
@@ -101,6 +113,8 @@ class PudpProcess:
             c.statuses += 1
             self.rec.COAC_robPositionInt(loc.robot_id, data, len(data))
             recognized = self.rec.COAC_robotRecognized()
+            if self.cycle_on == "own_status" and loc.robot_id != bot:
+                return              # DEVIATION: stored above; no cycle on another robot's status
             if 1 <= bot <= MAX_ROBOTS and recognized & (1 << (bot - 1)):
                 command = yield from self.rec.COAC_start()
                 u = yield from self.rec1.commandToMotor(command)

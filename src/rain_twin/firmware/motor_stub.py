@@ -28,6 +28,7 @@ The operation is a process (:mod:`rain_twin.firmware.contiki`):
 
 from __future__ import annotations
 
+from rain_twin import units
 from rain_twin.crtk import Component, Interface, Runtime
 from rain_twin.firmware.contiki import Process
 from rain_twin.protocol import I2CAddress, MotorCommand, MsgType, State
@@ -52,23 +53,58 @@ WHEEL_TABLE: dict[int, tuple[int, int]] = {
 }
 
 
-def wheel_bytes(command: int) -> tuple[int, int]:
+# --- the opt-in "grp_radii" table (DEVIATION, docs/firmware-notes.md part 4) ----------
+# The wheel track the stub assumes: models/rain2.xml has the wheels at +-5.75 cm.
+TRACK_CM = 11.5
+
+
+def inner_wheel_byte(outer: int, radius_cm: float, track_cm: float = TRACK_CM) -> int:
+    """Speed byte of the inner wheel for a turn of ``radius_cm`` (robot centre) with the outer at ``outer``.
+
+    A differential drive turning on radius R has wheel speeds in the ratio
+    ``(R - b/2) / (R + b/2)``; rounded to a whole byte.
+    """
+    half = track_cm / 2
+    return round(outer * (radius_cm - half) / (radius_cm + half))
+
+
+V_ROLL_OUTER = 2 * V_STRAIGHT // 3                                          # 53, the thesis's ROLL SX
+V_HOLD_INNER = inner_wheel_byte(V_HOLD, units.R_C_CM)                       # 27: R = 15.2 cm
+V_ROLL_INNER = inner_wheel_byte(V_ROLL_OUTER, units.R_C_CM + units.R_S_CM)  # 33: R = 24.7 cm
+
+GRP_RADII_TABLE: dict[int, tuple[int, int]] = {
+    State.STRAIGHT: (V_STRAIGHT, V_STRAIGHT),
+    State.HOLD: (V_HOLD, V_HOLD_INNER),        # left turn on R_C around the disc centre
+    State.ROLL: (V_ROLL_INNER, V_ROLL_OUTER),  # right turn on R_C + R_s
+    State.ROLL2: (V_HOLD_INNER, V_HOLD),       # right turn on R_C
+}
+
+WHEEL_TABLES: dict[str, dict[int, tuple[int, int]]] = {"thesis": WHEEL_TABLE, "grp_radii": GRP_RADII_TABLE}
+
+
+def wheel_bytes(command: int, table: dict[int, tuple[int, int]] = WHEEL_TABLE) -> tuple[int, int]:
     """(DXV, SXV) for a state; GOAL_REACHED, HALT and anything unknown stop both wheels."""
-    return WHEEL_TABLE.get(int(command), (STOP_WHEEL, STOP_WHEEL))
+    return table.get(int(command), (STOP_WHEEL, STOP_WHEEL))
 
 
 class MotorStub(Component):
     """``IMPLEMENT_COMPONENT(motor, {commandToMotor})``: the REMOTE writer on the I2C bus.
 
-    ``bus`` is the TMote's I2C master (``write(addr7, data)`` process). ``u`` is the C's
-    ``u[]`` as the stub last wrote it; ``last_frame``/``last_acked`` what went on the bus.
+    ``bus`` is the TMote's I2C master (``write(addr7, data)`` process). ``table`` names the
+    wheel table (:data:`WHEEL_TABLES`): ``"thesis"`` (A.1.2) or ``"grp_radii"`` (a listed
+    deviation). ``u`` is the C's ``u[]`` as the stub last wrote it; ``last_frame``/``last_acked``
+    what went on the bus.
     """
 
     provides = (IMOTOR,)
 
-    def __init__(self, bus, addr: int = I2CAddress.MOTOR) -> None:
+    def __init__(self, bus, addr: int = I2CAddress.MOTOR, table: str = "thesis") -> None:
+        if table not in WHEEL_TABLES:
+            raise ValueError(f"wheel table {table!r}: expected one of {', '.join(WHEEL_TABLES)}")
         self.bus = bus
         self.addr = int(addr)
+        self.table_name = table
+        self.table = WHEEL_TABLES[table]
         self.u: tuple[int, int] = (STOP_WHEEL, STOP_WHEEL)
         self.last_command: int | None = None
         self.last_frame: bytes = b""
@@ -88,7 +124,7 @@ class MotorStub(Component):
         the twin returns what went on the wire (``u[]`` is unused by pisa.c either way).
         The C ignores the bus's ACKs; so does the twin (a NACK is counted by the bus).
         """
-        dxv, sxv = wheel_bytes(command)
+        dxv, sxv = wheel_bytes(command, self.table)
         frame = MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
         self.last_acked = yield from self.bus.write(self.addr, frame)
         self.last_command = int(command)

@@ -42,6 +42,8 @@ KD = 0.0
 # full duty, either way. Steady state at cruise needs I ~= 130.
 INTEGRAL_LIMIT = 255.0
 ZERO_REFERENCE_BRAKE = True   # see Integra: a zero-reference wheel is braked (a listed deviation)
+CLEAR_COUNTERS_ON_START = True   # see on_write: a (re)start clears the encoder counters (a listed deviation)
+BRAKE_ON_ZERO_REMOTE = True      # see on_write: REMOTE 0,0 brakes both wheels (a listed deviation)
 U_MAX = 255                 # PWM8: 8-bit pulse width
 ENCODER_RESET_VALUE = 2     # main(), STOP, GO: MisuraEncoderDX = 2 (kept; no effect here)
 
@@ -131,9 +133,13 @@ class PsocMotor:
 
     def __init__(self, regs: MotorRegisters, timer: IntegrationTimer, kp: float = KP,
                  ki: float = KI, kd: float = KD, integral_limit: float = INTEGRAL_LIMIT,
-                 zero_reference_brake: bool = ZERO_REFERENCE_BRAKE) -> None:
+                 zero_reference_brake: bool = ZERO_REFERENCE_BRAKE,
+                 clear_counters_on_start: bool = CLEAR_COUNTERS_ON_START,
+                 brake_on_zero_remote: bool = BRAKE_ON_ZERO_REMOTE) -> None:
         self._regs = regs
         self.zero_reference_brake = bool(zero_reference_brake)   # False: exactly the C
+        self.clear_counters_on_start = bool(clear_counters_on_start)   # False: exactly the C
+        self.brake_on_zero_remote = bool(brake_on_zero_remote)   # False: exactly the C
         self._timer = timer
         self.Kp = float(kp)
         self.Ki = float(ki)
@@ -246,6 +252,7 @@ class PsocMotor:
         elif msg_type == MsgType.GO:
             for side in SIDES:
                 self.wheel(side).reset_go()
+            self._start_counting()
             self._start_timer()
             # engine_on is left as it was (as the C).
         elif msg_type == MsgType.REMOTE:
@@ -257,6 +264,7 @@ class PsocMotor:
                 for side in SIDES:
                     self.wheel(side).reset_go()
                 self.engine_on = 0x01
+                self._start_counting()
                 self._start_timer()
             elif not moving and self.engine_on != 0:
                 self._stop_timer()
@@ -264,7 +272,17 @@ class PsocMotor:
                 for side in SIDES:
                     self.wheel(side).reset_stop()
                 self.engine_on = 0x00
-                self._all_pins_low()
+                if self.brake_on_zero_remote:
+                    # DEVIATION (docs/firmware-notes.md part 2): both references zero are held
+                    # by braking, as a single zero reference is (Integra). The C opens the
+                    # bridge (all pins low): the twin's robot then coasts ~19 cm from
+                    # 0.3 m/s, twice pisa.c's 10 cm goal threshold, so GOAL_REACHED never
+                    # held, and HALT -- the COAC's veto at 5 cm from an obstacle -- slid
+                    # into it. Braked, it stops within ~1 cm.
+                    for side in SIDES:
+                        self._write_pins(side, True, True)
+                else:
+                    self._all_pins_low()
                 self._pwm_zero()
         else:
             # "comando sconosciuto": all four H-bridge inputs high (brake), timer stopped.
@@ -296,6 +314,20 @@ class PsocMotor:
     def _clear_encoder_counters(self) -> None:
         for side in SIDES:
             self._regs.read_encoder(side)
+
+    def _start_counting(self) -> None:
+        """DEVIATION (docs/firmware-notes.md part 2): a (re)start clears the encoder counters.
+
+        The C clears them only at STOP and REMOTE 0,0, so the first sample after a start
+        holds every edge counted while the loop was off -- a robot that stopped at 0.3 m/s
+        coasts ~20 cm with the bridge open, i.e. thousands of edges. ``e = ref - ticks`` is
+        then hugely negative, u saturates in reverse, and because the encoders carry no
+        direction the reversed wheel reads as *more* speed: the robot drives backwards at
+        full duty for good (measured on the twin: 5650 ticks in the first sample after a
+        GOAL_REACHED coast, then full reverse at ~1500 ticks per sample).
+        """
+        if self.clear_counters_on_start:
+            self._clear_encoder_counters()
 
     def _start_timer(self) -> None:
         self.timer_running = True

@@ -162,7 +162,11 @@ class Robot:
     is on a radio, its receiver's loss/jitter come from children spawned from it).
     ``radio`` may be None (feed datagrams with :meth:`receive`). ``touch_margin_cm`` (default
     0, the thesis) makes the COAC and the GRP count discs as touching below
-    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/firmware-notes.md part 4). The APF's PWM interrupt
+    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/firmware-notes.md part 4).
+    ``wheel_table`` (``"thesis"`` or ``"grp_radii"``) picks the Motor stub's table and
+    ``coac_cycle_on`` (``"every_status"``, pisa.c, or ``"own_status"``) when the main process
+    runs a COAC cycle; the alternatives are listed deviations (firmware/motor_stub.py,
+    firmware/main_process.py). The APF's PWM interrupt
     runs from power-on (construction time) every 67 ms; the PID timer starts with the
     first non-zero REMOTE.
     """
@@ -173,7 +177,8 @@ class Robot:
                  jitter_s: float = DEFAULT_JITTER_S, i2c_bitrate: int = STANDARD_MODE_BPS,
                  apf_kwargs: dict | None = None, grp_kwargs: dict | None = None,
                  motor_kwargs: dict | None = None, coac_kwargs: dict | None = None,
-                 rx_fifo_bytes: int = CC2420_RXFIFO_BYTES, touch_margin_cm: float = 0.0) -> None:
+                 rx_fifo_bytes: int = CC2420_RXFIFO_BYTES, touch_margin_cm: float = 0.0,
+                 wheel_table: str = "thesis", coac_cycle_on: str = "every_status") -> None:
         self.world = world
         self.scheduler = scheduler
         self.robot_id = robot_id
@@ -220,9 +225,9 @@ class Robot:
         }
         for cname, comp in self.coacs.items():
             self.runtime.register(comp, cname)
-        self.motor_stub = MotorStub(self.bus)
+        self.motor_stub = MotorStub(self.bus, table=wheel_table)
         self.runtime.register(self.motor_stub, MOTOR_COMPONENT)
-        self.process = PudpProcess(self.runtime, robot_id)
+        self.process = PudpProcess(self.runtime, robot_id, cycle_on=coac_cycle_on)
         self.tmote.handler = self.process.on_datagram
         self.commands: list[tuple[float, int]] = []      # (time, state sent to the motors)
         self.process.on_cycle.append(lambda cmd, u: self.commands.append((self.tmote.time(), cmd)))
