@@ -188,13 +188,8 @@ def state_rgba(state: State | int | str | None, near_obstacle: bool = False) -> 
 
 
 def reserved_disc_world(x: Any, y: Any, theta: Any) -> tuple[Any, Any]:
-    """World-frame centre of the reserved disc: R_C to the robot's physical left (units.py, SPEC §7).
-
-    The same point as ``Localization.from_world_pose``'s CX/CY mapped back by
-    ``units.px_to_world``. Takes scalars or numpy arrays.
-    """
-    r = units.R_C_CM / 100.0
-    return (x - r * np.sin(theta), y + r * np.cos(theta))
+    """World-frame centre of the reserved disc (:func:`units.reserved_disc_centre_world`)."""
+    return units.reserved_disc_centre_world(x, y, theta)
 
 
 RESERVED_RADIUS_M = units.RESERVED_RADIUS_CM / 100.0

@@ -111,3 +111,15 @@ def reserved_disc_centre(x: float, y: float, theta_rad: float, r_c: float) -> tu
     physical *left* (see module docstring).
     """
     return (x + r_c * math.sin(theta_rad), y - r_c * math.cos(theta_rad))
+
+
+def reserved_disc_centre_world(x_m, y_m, theta_w_rad, r_c_cm: float = R_C_CM):
+    """World-frame reserved-disc centre of a robot at a world pose: R_C to its physical *left*.
+
+    The same point as :func:`reserved_disc_centre` in the firmware frame mapped back to the
+    world (the firmware frame is mirrored, see the module docstring). Scalars or numpy arrays.
+    """
+    import numpy as np
+
+    r = r_c_cm / 100.0
+    return (x_m - r * np.sin(theta_w_rad), y_m + r * np.cos(theta_w_rad))

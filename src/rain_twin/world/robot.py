@@ -22,7 +22,6 @@ Everything a logger needs is a plain attribute or an observer list; no MCAP here
 
 from __future__ import annotations
 
-import math
 from collections import deque
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
@@ -280,11 +279,9 @@ class Robot:
 
 
 def disc_centre_world(x: float, y: float, theta: float, r_c_cm: float = units.R_C_CM) -> tuple[float, float]:
-    """World reserved-disc centre of a robot at world pose (m, rad), via the firmware frame."""
-    u, v = units.world_to_px(x, y)
-    th = math.radians(units.heading_world_to_fw_deg(theta))
-    cu, cv = units.reserved_disc_centre(u, v, th, r_c_cm * units.PX_PER_CM)
-    return units.px_to_world(cu, cv)
+    """World reserved-disc centre of a robot at world pose (m, rad): :func:`units.reserved_disc_centre_world`."""
+    cx, cy = units.reserved_disc_centre_world(x, y, theta, r_c_cm)
+    return float(cx), float(cy)
 
 
 class TruthLocaliser:
