@@ -28,6 +28,7 @@ from rain_twin.vision.server import (
     SlotTable,
     StateVector,
     VisualServer,
+    marker_recognised_at,
     vector_from_world,
 )
 
@@ -145,9 +146,24 @@ def test_lockstep_rare_robot_every_fix_sent_in_circular_order():
     for k in range(30):
         out.append([e.robot_id for e in server.step(frame(k), k * RECOGNITION_LATENCY_S)])
     assert sum(ids.count(3) for ids in out) == 3 and sum(ids.count(1) for ids in out) == 30
-    # the first frame starts at slot 1; later frames with both start after robot 1, the last sent
-    assert out[0] == [1, 3] and out[10] == [3, 1] and out[20] == [3, 1]
+    # one marker recognised, one write, one send: a frame's datagrams go out in recognition order
+    assert out[0] == [1, 3] and out[10] == [1, 3] and out[20] == [1, 3]
     assert all(ids == [1] for k, ids in enumerate(out) if k % 10)
+
+
+def test_lockstep_spreads_a_frames_datagrams_over_its_recognition_time():
+    """§5.1/§5.3: the server sends at each marker recognition, so 4 robots' datagrams of one
+    frame leave 25 ms apart (an equal share of the 100 ms frame per marker model), not as a
+    burst; an unrecognised robot keeps its share of the time."""
+    script = {0: [FakeFix(i, 0.1 * i, 0, 0) for i in (4, 2, 1)]}      # robot 3 not found
+    server = VisualServer(ScriptedRecognizer(script), [1, 2, 3, 4], latency_s=0.1, send_gap_s=0.001)
+    out = server.step(frame(0), 2.0)
+    assert [e.robot_id for e in out] == [1, 2, 4]
+    assert [e.t_s for e in out] == pytest.approx([2.025, 2.05, 2.1])
+    assert marker_recognised_at(2.0, 3, 4, 0.1) == pytest.approx(2.1)
+    # with no recognition time the sender is the bottleneck: send_gap_s apart
+    instant = VisualServer(ScriptedRecognizer(script), [1, 2, 3, 4], latency_s=0.0, send_gap_s=0.001)
+    assert [e.t_s for e in instant.step(frame(0), 2.0)] == pytest.approx([2.0, 2.001, 2.002])
 
 
 # --- lock-step mode -----------------------------------------------------------------------
@@ -174,7 +190,7 @@ def test_lockstep_times_and_skipped_frames():
               3: [FakeFix(2, 0.2, 0, 0)]}
     server = VisualServer(ScriptedRecognizer(script), [1, 2], latency_s=0.1, send_gap_s=0.002)
     e0 = server.step(frame(0), 1.0)
-    assert [(e.robot_id, e.t_s, e.frame_t_s) for e in e0] == [(1, 1.1, 1.0), (2, 1.1 + 0.002, 1.0)]
+    assert [(e.robot_id, e.t_s, e.frame_t_s) for e in e0] == [(1, 1.05, 1.0), (2, 1.1, 1.0)]
     assert server.step(frame(1), 1.05) == []          # recogniser still busy with frame 0: skipped
     assert server.frames_skipped == 1
     e3 = server.step(frame(3), 1.1)
@@ -294,7 +310,8 @@ def per_robot(datagrams):
 
 
 def test_threaded_mode_matches_lockstep_when_paced():
-    """Producer paced on the sender (each frame after the previous one is sent): same sequence."""
+    """Producer paced on the sender (each frame after the previous one is sent): the same
+    datagrams, each robot's in the same order (within a frame the threads may interleave)."""
     n = 40
     script = noisy_script(n, seed=3, every={1: 1, 2: 4, 3: 10})
     expected = [e.datagram for e in run_lockstep(script, n)]
@@ -308,7 +325,7 @@ def test_threaded_mode_matches_lockstep_when_paced():
 
     server.start(paced_frames())
     server.join(SAFETY_TIMEOUT_S)
-    assert sink == expected                    # same datagrams, same order
+    assert sorted(sink) == sorted(expected) and per_robot(sink) == per_robot(expected)
     assert server.frames_processed == n
 
 
@@ -474,7 +491,8 @@ def test_cli_visual_server_prints_and_sends(lab):
     rows = [ln for ln in lines if ln.startswith("t=")]
     assert [r.split()[0:4] for r in rows] == [
         ["t=", "0.000", "s", "id=3"],      # the typed goal, before the first frame
-        ["t=", "0.100", "s", "id=1"], ["t=", "0.200", "s", "id=3"], ["t=", "0.201", "s", "id=1"],
+        # robots 1 and 3 in the database: each marker a half of the 100 ms frame
+        ["t=", "0.050", "s", "id=1"], ["t=", "0.150", "s", "id=1"], ["t=", "0.200", "s", "id=3"],
         ["t=", "0.400", "s", "id=3"]]
     assert "FINAL_STATUS" in rows[0] and rows[0].endswith(GOAL_320_240_0.hex(" ").replace("01 02", "03 02", 1))
     assert rows[1].endswith("01 01 01 40 00 f0 00 5a 01 71 00 f0")

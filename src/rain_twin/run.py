@@ -293,13 +293,14 @@ class ScenarioRun:
             for e in self.server.step(frame, now):
                 self._broadcast_at(e.t_s, e.datagram)
             return
-        from rain_twin.vision.server import RECOGNITION_LATENCY_S
-        for rid in self.robots:
+        from rain_twin.vision.server import marker_recognised_at
+        ids = sorted(self.robots)
+        for k, rid in enumerate(ids):
             x, y, th = self.world.pose(rid)
             x += TRUTH_NOISE_POS_M * self.loc_rng.standard_normal()
             y += TRUTH_NOISE_POS_M * self.loc_rng.standard_normal()
             th += math.radians(TRUTH_NOISE_THETA_DEG) * self.loc_rng.standard_normal()
-            self._broadcast_at(now + RECOGNITION_LATENCY_S, Localization.from_world_pose(rid, x, y, th).encode())
+            self._broadcast_at(marker_recognised_at(now, k, len(ids)), Localization.from_world_pose(rid, x, y, th).encode())
 
     def _log_poses(self) -> None:
         t = self.sched.now_ns

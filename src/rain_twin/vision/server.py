@@ -30,17 +30,23 @@ Both drivers call the same ``_produce`` (recognise, convert, write) and ``_emit`
 (encode, hand to the sink) and the same slot code, so the threaded test can check that
 the real threads deliver what lock-step mode computes.
 
-A frame's fixes are written in one critical section (one recognition = one frame's
-result), so the sender never sees half a frame; the thesis does not say, and it makes
-the order of a frame's datagrams independent of thread timing.
+One recognition is one robot's marker: §5.1 "il server invia ... in maniera asincrona
+ad ogni riconoscimento del marker", and §5.3 "tutte le volte che si ha un riconoscimento
+... entra nella sezione critica". The producer matches the frame against each robot's
+marker model in database order (ascending id) and writes each robot's slot in its own
+critical section as soon as that marker is recognised, waking the sender; so a frame's
+datagrams are spread over the frame's recognition time, not sent as one burst.
 
-Timing (lock-step): a frame captured at ``t`` is recognised by ``t + latency_s``
-(:data:`RECOGNITION_LATENCY_S`, §5.4's ~10 frames/s on a Pentium => ~100 ms per frame);
-the k-th datagram of that frame leaves at ``t + latency_s + k * send_gap_s``
-(:data:`SEND_GAP_S`). A frame handed while the recogniser is still busy with the
+Timing (lock-step): a frame captured at ``t`` takes ``latency_s`` to recognise
+(:data:`RECOGNITION_LATENCY_S`, §5.4's ~10 frames/s on a Pentium => ~100 ms per frame),
+an equal share per marker model: the marker of the robot in database slot ``k`` of ``M``
+is recognised at :func:`marker_recognised_at` = ``t + latency_s * (k + 1) / M`` and its
+datagram leaves then, or ``send_gap_s`` (:data:`SEND_GAP_S`) after the previous one if
+the sender is still busy. A frame handed while the recogniser is still busy with the
 previous one is skipped, as the real producer would not have taken it; so hand frames
 every ``latency_s`` (or let the server drop the extra ones). Radio delays are not here:
-the times are when the PC's sender emits.
+the times are when the PC's sender emits. The truth localiser of ``run.py`` uses the same
+:func:`marker_recognised_at`, so both localisation modes space datagrams alike.
 
 Goals (§5.3 "Set Goal"): typed in pixels or cm, or taken from a frame of the robots
 placed at their goals; a goal is written into the robot's slot with the goal flag and
@@ -83,6 +89,13 @@ from rain_twin.units import (
 RECOGNITION_LATENCY_S = 0.1   # §5.4: ERSP ViPR "circa 10 frames per secondo" => ~100 ms per frame
 SEND_GAP_S = 0.001            # chosen: the sender's time per datagram (leave the lock, sendto, re-enter)
 _TIME_EPS = 1e-9
+
+
+def marker_recognised_at(frame_t_s: float, slot: int, slots: int, latency_s: float = RECOGNITION_LATENCY_S) -> float:
+    """When the marker in database slot ``slot`` (0-based, of ``slots``) of a frame taken at
+    ``frame_t_s`` is recognised: an equal share of the frame's recognition time per marker
+    model (chosen; the thesis gives only the ~10 frames/s total, firmware-notes part 6)."""
+    return frame_t_s + latency_s * (slot + 1) / slots
 
 
 # --- the state vector of Fig. 5.5 -------------------------------------------------------
@@ -186,6 +199,10 @@ class SlotTable:
     @property
     def robot_ids(self) -> list[int]:
         return [s.robot_id for s in self._slots]
+
+    def slot_of(self, robot_id: int) -> int:
+        """The 0-based database slot of ``robot_id`` (its place in the recognition order)."""
+        return self._index[int(robot_id)]
 
     # --- producer side --------------------------------------------------------------
     def write(self, entries: Iterable[tuple[int, StateVector, bool]], stamp: float) -> None:
@@ -312,6 +329,7 @@ class VisualServer:
         self.frames_skipped = 0
         self._last_pose: dict[int, tuple[float, float, float]] = {}
         self._busy_until = -math.inf
+        self._sender_free_at = -math.inf
         self._threads: list[threading.Thread] = []
         self._errors: list[BaseException] = []
         self._stop = threading.Event()
@@ -319,18 +337,23 @@ class VisualServer:
         self._clock: Callable[[], float] = time.monotonic
 
     # --- shared producer / sender code ---------------------------------------------------
-    def _produce(self, frame: np.ndarray, stamp: float) -> list[FixLike]:
+    def _produce(self, frame: np.ndarray, stamp: float,
+                 recognised: Callable[[int], None] | None = None) -> list[FixLike]:
+        """Recognise ``frame``; write each robot's slot in its own critical section, in
+        database order (one marker recognised, one write), calling ``recognised(robot_id)``
+        after each write."""
         # The recogniser searches only the robots named in ``predicted`` (near their last
         # pose, the whole frame if lost there); None searches every robot in the whole
         # frame. So until each robot has been seen once, search everything.
         seen_all = all(i in self._last_pose for i in self.slots.robot_ids)
         predicted = dict(self._last_pose) if seen_all else None
-        fixes = list(self.recognizer.detect(frame, predicted))
-        entries = []
+        fixes = sorted(self.recognizer.detect(frame, predicted), key=lambda f: int(f.robot_id))
         for f in fixes:
-            self._last_pose[int(f.robot_id)] = (float(f.x_m), float(f.y_m), float(f.theta_rad))
-            entries.append((int(f.robot_id), vector_from_world(f.x_m, f.y_m, f.theta_rad), False))
-        self.slots.write(entries, stamp)
+            rid = int(f.robot_id)
+            self._last_pose[rid] = (float(f.x_m), float(f.y_m), float(f.theta_rad))
+            self.slots.write([(rid, vector_from_world(f.x_m, f.y_m, f.theta_rad), False)], stamp)
+            if recognised is not None:
+                recognised(rid)
         self.frames_processed += 1
         return fixes
 
@@ -398,26 +421,37 @@ class VisualServer:
             raise RuntimeError("VisualServer: lock-step call while the threads run")
 
     def drain(self, t_s: float) -> list[Emitted]:
-        """Send every valid slot now, in circular order, from ``t_s`` on (``send_gap_s`` apart)."""
+        """Send every valid slot now, in circular order, from ``t_s`` on (``send_gap_s`` apart,
+        and never before the previous drain's last datagram plus ``send_gap_s``)."""
         self._require_lockstep()
         out: list[Emitted] = []
         while (item := self.slots.take_next()) is not None:
-            out.append(self._emit(item, t_s + len(out) * self.send_gap_s))
+            t = max(t_s, self._sender_free_at)
+            out.append(self._emit(item, t))
+            self._sender_free_at = t + self.send_gap_s
         return out
 
     def step(self, frame: np.ndarray, t_s: float) -> list[Emitted]:
         """Hand the producer the frame captured at simulated ``t_s``; return what the sender emits.
 
-        The datagrams leave from ``t_s + latency_s``. A frame arriving while the previous
-        one is still being recognised is skipped (counted in ``frames_skipped``).
+        Robot ``k``'s datagram leaves when its marker is recognised
+        (:func:`marker_recognised_at`); the last by ``t_s + latency_s``. A frame arriving
+        while the previous one is still being recognised is skipped (``frames_skipped``).
         """
         self._require_lockstep()
         if t_s < self._busy_until - _TIME_EPS:
             self.frames_skipped += 1
             return []
         self._busy_until = t_s + self.latency_s
-        self._produce(frame, t_s)
-        return self.drain(t_s + self.latency_s)
+        out: list[Emitted] = []
+        n = len(self.slots.robot_ids)
+
+        def recognised(robot_id: int) -> None:
+            out.extend(self.drain(marker_recognised_at(t_s, self.slots.slot_of(robot_id), n, self.latency_s)))
+
+        self._produce(frame, t_s, recognised)
+        out.extend(self.drain(t_s + self.latency_s))     # pending goals, if no marker was recognised
+        return out
 
     # --- threaded mode (the live server) ---------------------------------------------------
     def start(self, frames: Iterable[np.ndarray], *, clock: Callable[[], float] = time.monotonic) -> None:
