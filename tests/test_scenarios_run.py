@@ -81,16 +81,35 @@ def truth_run(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("name, robots", [("two_agents_three_obstacles", None), ("roundabout", 3)])
-def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots, tmp_path):
-    """docs/firmware-notes.md part 5: every robot arrives, nothing touches, and the reserved
-    discs never come closer than 2(R_C+R_s)."""
+# max_drops None: pisa.c's cycle on every status (two_agents) and five robots at 20 ms
+# spacing lose a few datagrams in the RX FIFO, and still arrive without contact.
+@pytest.mark.parametrize("name, robots, seed, max_drops", [
+    ("two_agents_three_obstacles", None, None, None), ("roundabout", None, 1, 0), ("roundabout", None, 2, 0),
+    ("roundabout", 3, None, 0), ("roundabout", 5, 4, None)])
+def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots, seed, max_drops, tmp_path):
+    """docs/firmware-notes.md part 5: every robot arrives, nothing touches, the reserved
+    discs never come closer than 2(R_C+R_s); up to 4 robots no RX FIFO drops a datagram."""
     sc = replace(scenario.load(name), localization="truth")
     if robots:
         sc = sc.with_robots(robots)
+    if seed is not None:
+        sc = replace(sc, seed=seed)
     s = run_scenario(sc, tmp_path, render=False, progress=False).summary
     assert all(r["goal_reached"] and r["collisions"] == 0 for r in s["robots"].values()), s["robots"]
+    if max_drops is not None:
+        assert all(r["rx_fifo_dropped"] <= max_drops for r in s["robots"].values()), s["robots"]
     assert s["min_reserved_disc_distance_m"] >= 0.5
+
+
+def test_six_robots_overflow_the_rx_fifo_and_the_summary_names_whom(tmp_path):
+    """From 6 robots a frame's datagrams come 100/6 ms apart: three land in one 56 ms COAC
+    cycle and the 2-frame CC2420 FIFO drops the third, so robot k never hears robot k+3
+    (part 5). The drops are logged per datagram and counted by sender."""
+    sc = replace(scenario.load("roundabout").with_robots(6), localization="truth", duration_s=3.0, seed=1)
+    s = run_scenario(sc, tmp_path, render=False, progress=False).summary
+    for rid, r in s["robots"].items():
+        deaf_to = str((int(rid) + 2) % 6 + 1)
+        assert r["rx_fifo_dropped"] > 10 and set(r["rx_fifo_dropped_from"]) == {deaf_to}, (rid, r)
 
 
 def test_scenario_writes_the_run_folder(truth_run):

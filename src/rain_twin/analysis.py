@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import xml.etree.ElementTree as ET
+from collections import Counter
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -529,7 +530,8 @@ def summarize(log: Log) -> dict:
 
     Per robot: goal, goal_reached, time_to_goal_s, final_distance_to_goal_m,
     path_length_m, min_obstacle_clearance_m (+ closest_obstacle), collisions (+ by geom),
-    localizations_received/_logged, localization_error_mean_m, state_share. Overall:
+    localizations_received/_logged, localization_error_mean_m, rx_fifo_dropped(_from: the
+    sender ids of the datagrams the RX FIFO dropped), state_share. Overall:
     min_reserved_disc_distance_m and _gap_m (null for one robot), sim_time_s,
     wall_time_s, real_time_factor, seed, interrupted, truncated.
     """
@@ -565,6 +567,8 @@ def summarize(log: Log) -> dict:
             "localizations_received": int(sum(bool(r.get("received", True)) for r in mine)),
             "localizations_logged": len(mine),
             "localization_error_mean_m": _f(err[received].mean()) if received.any() else None,
+            "rx_fifo_dropped": len(drops := log.robot_series(rid, "rx_fifo_drop").rows),
+            "rx_fifo_dropped_from": dict(sorted(Counter(str(r.get("from_id")) for r in drops).items())),
             "state_share": state_share(log.states(rid), sim_time if sim_time is not None else log.t_end),
         }
     dmin, pair, when = reserved_disc_min_distance(log)

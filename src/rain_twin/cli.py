@@ -82,15 +82,16 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _print_table(summary: dict) -> None:
-    print("| robot | goal reached | time to goal (s) | path (m) | min clearance (m) | collisions | fixes |")
-    print("| ---: | :---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| robot | goal reached | time to goal (s) | path (m) | min clearance (m) | collisions | fixes "
+          "| RX FIFO drops |")
+    print("| ---: | :---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
         ttg = r.get("time_to_goal_s")
         clr = r.get("min_obstacle_clearance_m")
         print(f"| {rid} | {'yes' if r.get('goal_reached') else 'no'} | "
               f"{'-' if ttg is None else f'{ttg:.1f}'} | {r.get('path_length_m', 0):.2f} | "
               f"{'-' if clr is None else f'{clr:.3f}'} | {r.get('collisions', 0)} | "
-              f"{r.get('localizations_received', 0)} |")
+              f"{r.get('localizations_received', 0)} | {r.get('rx_fifo_dropped', 0)} |")
     md = summary.get("min_reserved_disc_distance_m")
     if md is not None:
         print(f"min reserved-disc centre distance {md:.3f} m (discs touch below "

@@ -204,13 +204,18 @@ class ScenarioRun:
             rx = robot.receiver
             inner = rx.on_receive
 
-            def on_receive(payload: bytes, rid=rid, inner=inner) -> None:
+            def on_receive(payload: bytes, rid=rid, inner=inner, tmote=robot.tmote) -> None:
                 if len(payload) >= 1 and payload[0] == rid:
                     try:
                         log.json(robot_topic(rid, "localization"), self.sched.now_ns, localization_payload(payload))
                     except Exception:   # a malformed datagram is the TMote's to count, not the logger's
                         pass
+                dropped = tmote.counters.overflow
                 inner(payload)
+                if tmote.counters.overflow > dropped:
+                    log.json(robot_topic(rid, "rx_fifo_drop"), self.sched.now_ns, {
+                        "from_id": int(payload[0]) if payload else -1,
+                        "mt": int(payload[1]) if len(payload) > 1 else -1})
             rx.on_receive = on_receive
             robot.process.on_cycle.append(lambda cmd, u, rid=rid: self._log_cycle(rid, cmd))
             robot.on_pid.append(lambda s, rid=rid: log.json(robot_topic(rid, "wheels"), self.sched.now_ns, {

@@ -120,6 +120,10 @@ ROBOT_SCHEMAS: dict[str, tuple[str, dict]] = {
         "addr": _INT, "rw": {"type": "string", "enum": ["r", "w"]}, "data": _HEX,
         "acked": _BOOL, "t_end_ns": _INT,
     }, title="one I2C transfer on the robot's bus")),
+    "rx_fifo_drop": ("rain_twin.RxFifoDrop", _obj({
+        "from_id": {**_INT, "description": "the robot id byte of the dropped datagram"},
+        "mt": {**_INT, "description": "its message type byte"},
+    }, title="a datagram the CC2420's RX FIFO dropped: full while the TMote was busy")),
     "contacts": ("rain_twin.Contact", _obj({
         "other": {**_STR, "description": "the geom touched"}, "force_n": _NUM,
     }, title="chassis contact with something (force 0 = released)")),
