@@ -8,8 +8,10 @@ Table 1, gap_passage for S simulated seconds (one robot), all measured in this r
   * floor: MuJoCo stepping alone for the same simulated time (the same model, no Python per step);
   * floor: render + SIFT of the same number of frames alone.
 Table 2, the roundabout in truth mode with 1, 2, 4, 8 robots: real-time factor, wall ms per
-simulated second per robot. The firmware's one-byte robot masks stop at 8 robots, so 16 is
-not a configuration the thesis's firmware can run (docs/firmware-notes.md).
+simulated second per robot, and beside it the MuJoCo floor of the same world (stepping
+alone at the same 1 ms). The firmware's one-byte robot masks stop at 8 robots, so 16 is
+not a configuration the thesis's firmware can run (docs/firmware-notes.md); its row is
+the MuJoCo floor of 16 robots alone, an upper bound for any loop on 16.
 """
 
 from __future__ import annotations
@@ -48,6 +50,19 @@ def _physics_floor(run: ScenarioRun, seconds: float) -> float:
     steps = round(seconds / m.opt.timestep)
     t0 = time.perf_counter()
     for _ in range(steps // 100):
+        mujoco.mj_step(m, d, nstep=100)
+    return time.perf_counter() - t0
+
+
+def _physics_floor_grid(n: int, seconds: float) -> float:
+    """MuJoCo stepping alone for ``n`` robots at rest on a grid (no firmware can run 16)."""
+    from rain_twin.world.assembly import RobotSpec, compile_world
+
+    world = compile_world([RobotSpec(i + 1, -0.6 + 0.4 * (i % 4), -0.45 + 0.3 * (i // 4)) for i in range(n)])
+    m, d = world.model, world.data
+    mujoco.mj_step(m, d, nstep=100)
+    t0 = time.perf_counter()
+    for _ in range(round(seconds / m.opt.timestep) // 100):
         mujoco.mj_step(m, d, nstep=100)
     return time.perf_counter() - t0
 
@@ -92,8 +107,9 @@ def main() -> None:
               f"calibration, robot DB, renderer, closing and summarising the log), truth {setup_t:.2f} s")
 
         print("\nroundabout, truth localisation, no rendering, 10 simulated s")
-        print("| robots | wall s | real-time factor | wall ms per sim s per robot | per-robot cost vs 1 robot |")
-        print("| ---: | ---: | ---: | ---: | ---: |")
+        print("| robots | wall s | real-time factor | wall ms per sim s per robot | per-robot cost vs 1 robot "
+              "| MuJoCo floor, same world | loop / floor wall |")
+        print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         per1 = None
         ra = scenario.load("roundabout")
         for n in (1, 2, 4, 8):
@@ -105,11 +121,16 @@ def main() -> None:
             if n == 8:
                 sc = replace(ra, roundabout_radius_m=radius).with_robots(8)
             sc = replace(sc, duration_s=10.0, localization="truth")
-            sim, wall, _, _ = _loop(sc, tmp / f"r{n}", render=False)
+            sim, wall, run, _ = _loop(sc, tmp / f"r{n}", render=False)
+            floor = _physics_floor(run, sim)
             per = 1000 * wall / sim / n
             per1 = per1 or per
-            print(f"| {n} | {wall:.2f} | {sim / wall:.1f}x | {per:.1f} | {per / per1:.2f} |")
-    print("\n(the 8-robot ring uses radius 0.55 m; discs start touching there, which is what a crowded lab does)")
+            print(f"| {n} | {wall:.2f} | {sim / wall:.1f}x | {per:.1f} | {per / per1:.2f} | "
+                  f"{sim / floor:.0f}x | {wall / floor:.1f} |")
+        floor16 = _physics_floor_grid(16, 10.0)
+        print(f"| 16 | - | - (masks hold 8) | - | - | {10.0 / floor16:.0f}x | - |")
+    print("\n(the 8-robot ring uses radius 0.55 m; discs start touching there, which is what a crowded lab does;"
+          " the 16-robot floor is a 4 x 4 grid at rest in the lab)")
     if not math.isfinite(ref):
         raise SystemExit("no result")
     _ = np

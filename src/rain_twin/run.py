@@ -118,6 +118,7 @@ class ScenarioRun:
         self.video: cv2.VideoWriter | None = None
         self.keyframes: list[tuple[float, bytes]] = []
         self._touching: dict[tuple[int, int], float] = {}
+        self._floor_geom: int | None = None
         self._goal_since: float | None = None
         self.frames = 0
         self._geom_robot = self._map_geoms()
@@ -325,12 +326,12 @@ class ScenarioRun:
         import mujoco
         m, d = self.world.model, self.world.data
         now = self.sched.now
-        floor = m.geom(names.FLOOR_GEOM).id
+        if self._floor_geom is None:
+            self._floor_geom = m.geom(names.FLOOR_GEOM).id
         seen: dict[tuple[int, int], float] = {}
         f6 = np.zeros(6)
-        for i in range(d.ncon):
-            con = d.contact[i]
-            g1, g2 = int(con.geom1), int(con.geom2)
+        floor = self._floor_geom
+        for i, (g1, g2) in enumerate(d.contact.geom.tolist()):   # one (ncon, 2) copy, no per-contact view
             if floor in (g1, g2):
                 continue
             for mine, other in ((g1, g2), (g2, g1)):

@@ -320,6 +320,9 @@ def _best_compression() -> CompressionType:
 
 
 # --- the writer ---------------------------------------------------------------------------
+_RING = [(math.cos(a), math.sin(a)) for a in np.linspace(0.0, 2 * math.pi, 48, endpoint=False)]  # disc outline
+
+
 class RunLog:
     """An MCAP run log: ``RunLog(path, scenario)``, then messages, then :meth:`finish` (or :meth:`close`).
 
@@ -339,6 +342,8 @@ class RunLog:
         self._schemas: dict[str, int] = {}
         self._required: dict[str, frozenset[str]] = {}
         self.message_counts: dict[str, int] = {}
+        self._scene_goals: dict | None = None
+        self._scene_obstacles: tuple[tuple | None, list[dict]] = (None, [])
         # the visual server's threads may log too: one writer call at a time
         self._lock = threading.RLock()
         try:
@@ -417,9 +422,14 @@ class RunLog:
         anything :func:`obstacle_dict` takes (Obstacle, ObstacleConfig, scenario dicts).
         """
         stamp = _stamp(t_ns)
-        goals = scenario_goals(self.scenario)
+        if self._scene_goals is None:
+            self._scene_goals = scenario_goals(self.scenario)
+        goals = self._scene_goals
+        if not isinstance(obstacles, tuple) or obstacles is not self._scene_obstacles[0]:
+            obstacles = tuple(obstacles)       # the runner passes the same tuple each time: converted once
+            self._scene_obstacles = (obstacles, [obstacle_dict(o, k) for k, o in enumerate(obstacles)])
         update = SceneUpdate()
-        for ob in (obstacle_dict(o, k) for k, o in enumerate(obstacles)):
+        for ob in self._scene_obstacles[1]:
             h = float(ob.get("height", 0.12))
             e = update.entities.add(timestamp=stamp, frame_id=WORLD_FRAME, id=f"obstacle/{ob['name']}")
             e.cubes.add(pose=_pose(ob["cx"], ob["cy"], h / 2, float(ob.get("yaw", 0.0))),
@@ -437,8 +447,7 @@ class RunLog:
             cx, cy = reserved_disc_world(x, y, th)
             d = 2 * RESERVED_RADIUS_M
             e.cylinders.add(pose=_pose(cx, cy, 0.001), size=Vector3(x=d, y=d, z=0.002), color=_color(rgba, 0.25))
-            ring = [Point3(x=cx + RESERVED_RADIUS_M * math.cos(a), y=cy + RESERVED_RADIUS_M * math.sin(a), z=0.003)
-                    for a in np.linspace(0.0, 2 * math.pi, 48, endpoint=False)]
+            ring = [Point3(x=cx + RESERVED_RADIUS_M * c, y=cy + RESERVED_RADIUS_M * s, z=0.003) for c, s in _RING]
             e.lines.add(type=LinePrimitive.LINE_LOOP, pose=_pose(0, 0), thickness=0.006, points=ring,
                         color=_color(rgba))
             e.texts.add(pose=_pose(x, y, 0.15), billboard=True, font_size=14.0, scale_invariant=True,
