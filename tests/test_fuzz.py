@@ -68,6 +68,8 @@ from rain_twin.protocol import (
 )
 from rain_twin.runlog import scenario_goals
 
+from fakes import MotorRecorder
+
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
 
@@ -501,17 +503,6 @@ class FakeAdc:
     def read(self) -> int:
         self.n += 1
         return self.codes[self.n % len(self.codes)]
-
-
-class MotorRecorder:
-    def __init__(self) -> None:
-        self.writes: list[bytes] = []
-
-    def on_write(self, data: bytes) -> None:
-        self.writes.append(bytes(data))
-
-    def on_read(self, n: int) -> bytes:
-        return b"\x05\x06\x07"[:n]
 
 
 class Firmware:

@@ -18,6 +18,8 @@ from rain_twin.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.world.robot import CC2420_RXFIFO_BYTES, TMote
 from rain_twin.world.scheduler import Scheduler
 
+from fakes import MotorRecorder
+
 
 class FarAdc:
     """PSoC_APF's mux/ADC with nothing in range on any sensor."""
@@ -27,17 +29,6 @@ class FarAdc:
 
     def read(self) -> int:
         return -1024
-
-
-class MotorRecorder:
-    def __init__(self) -> None:
-        self.writes: list[bytes] = []
-
-    def on_write(self, data: bytes) -> None:
-        self.writes.append(bytes(data))
-
-    def on_read(self, n: int) -> bytes:
-        return b"\x05\x06\x07"[:n]
 
 
 def status(rid: int, u: int, v: int, th: int = 0, mt: MsgType = MsgType.STATUS) -> bytes:

@@ -720,37 +720,40 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
         fig.tight_layout()
         save(fig, "states.png")
 
-    with_ir = [rid for rid in ids if len(log.robot_series(rid, "ir"))]
-    if with_ir:
-        fig, axes = plt.subplots(len(with_ir), 1, figsize=(10, 2.6 * len(with_ir)), sharex=True, squeeze=False)
-        for ax, rid in zip(axes[:, 0], with_ir):
-            t, b = log.ir(rid)
-            for i in range(5):
-                ax.step(t, b[:, i], where="post", label=f"S{i + 1}")
-            ax.set_ylim(-5, 260)
-            ax.set_ylabel(f"rain{rid} IR byte")
-            ax.legend(loc="lower left", ncol=5, fontsize=7)
+    def per_robot_panels(robot_ids: list[int], row_height: float, title: str, name: str, draw) -> None:
+        """One panel per robot, stacked on a shared time axis; ``draw(ax, rid)`` fills one."""
+        if not robot_ids:
+            return
+        fig, axes = plt.subplots(len(robot_ids), 1, figsize=(10, row_height * len(robot_ids)), sharex=True,
+                                 squeeze=False)
+        for ax, rid in zip(axes[:, 0], robot_ids):
+            draw(ax, rid)
             ax.grid(alpha=0.3)
         axes[-1, 0].set_xlabel("simulated time (s)")
-        axes[0, 0].set_title("PSoC_APF IR bytes (255 = nothing within 50 cm)")
+        axes[0, 0].set_title(title)
         fig.tight_layout()
-        save(fig, "ir.png")
+        save(fig, name)
 
-    with_wheels = [rid for rid in ids if len(log.wheels(rid))]
-    if with_wheels:
-        fig, axes = plt.subplots(len(with_wheels), 1, figsize=(10, 2.8 * len(with_wheels)), sharex=True, squeeze=False)
-        for ax, rid in zip(axes[:, 0], with_wheels):
-            w = log.wheels(rid)
-            for side, c in (("dx", "tab:red"), ("sx", "tab:blue")):
-                ax.step(w.t, w.column(f"ref_{side}"), where="post", color=c, ls="--", label=f"ref {side.upper()}")
-                ax.plot(w.t, w.column(f"ticks_{side}"), ".-", color=c, ms=3, lw=1, label=f"measured {side.upper()}")
-            ax.set_ylabel(f"rain{rid} ticks / 100 ms")
-            ax.legend(loc="lower right", ncol=4, fontsize=7)
-            ax.grid(alpha=0.3)
-        axes[-1, 0].set_xlabel("simulated time (s)")
-        axes[0, 0].set_title("PSoC_MOTOR: speed reference vs measured (DX right, SX left)")
-        fig.tight_layout()
-        save(fig, "wheels.png")
+    def draw_ir(ax, rid: int) -> None:
+        t, b = log.ir(rid)
+        for i in range(5):
+            ax.step(t, b[:, i], where="post", label=f"S{i + 1}")
+        ax.set_ylim(-5, 260)
+        ax.set_ylabel(f"rain{rid} IR byte")
+        ax.legend(loc="lower left", ncol=5, fontsize=7)
+
+    def draw_wheels(ax, rid: int) -> None:
+        w = log.wheels(rid)
+        for side, c in (("dx", "tab:red"), ("sx", "tab:blue")):
+            ax.step(w.t, w.column(f"ref_{side}"), where="post", color=c, ls="--", label=f"ref {side.upper()}")
+            ax.plot(w.t, w.column(f"ticks_{side}"), ".-", color=c, ms=3, lw=1, label=f"measured {side.upper()}")
+        ax.set_ylabel(f"rain{rid} ticks / 100 ms")
+        ax.legend(loc="lower right", ncol=4, fontsize=7)
+
+    per_robot_panels([rid for rid in ids if len(log.robot_series(rid, "ir"))], 2.6,
+                     "PSoC_APF IR bytes (255 = nothing within 50 cm)", "ir.png", draw_ir)
+    per_robot_panels([rid for rid in ids if len(log.wheels(rid))], 2.8,
+                     "PSoC_MOTOR: speed reference vs measured (DX right, SX left)", "wheels.png", draw_wheels)
 
     errs = {rid: localization_errors(log, rid) for rid in ids}
     errs = {rid: e for rid, e in errs.items() if len(e[0])}
