@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rain_twin import scenario
+from rain_twin import cli, scenario
 from rain_twin.analysis import read_log, summarize
 from rain_twin.cli import main
 from rain_twin.run import ScenarioRun, run_scenario
@@ -101,7 +101,7 @@ def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots
     assert s["min_reserved_disc_distance_m"] >= 0.5
 
 
-def test_six_robots_overflow_the_rx_fifo_and_the_summary_names_whom(tmp_path):
+def test_six_robots_overflow_the_rx_fifo_and_the_summary_names_whom(tmp_path, capsys):
     """From 6 robots a frame's datagrams come 100/6 ms apart: three land in one 56 ms COAC
     cycle and the 2-frame CC2420 FIFO drops the third, so robot k never hears robot k+3
     (part 5). The drops are logged per datagram and counted by sender."""
@@ -110,6 +110,9 @@ def test_six_robots_overflow_the_rx_fifo_and_the_summary_names_whom(tmp_path):
     for rid, r in s["robots"].items():
         deaf_to = str((int(rid) + 2) % 6 + 1)
         assert r["rx_fifo_dropped"] > 10 and set(r["rx_fifo_dropped_from"]) == {deaf_to}, (rid, r)
+    cli._print_table(s)                     # the result table says so, and why
+    out = capsys.readouterr().out
+    assert "| RX FIFO drops |" in out and "RX FIFO drops: datagrams a TMote lost" in out
 
 
 def test_scenario_writes_the_run_folder(truth_run):

@@ -92,6 +92,9 @@ def _print_table(summary: dict) -> None:
               f"{'-' if ttg is None else f'{ttg:.1f}'} | {r.get('path_length_m', 0):.2f} | "
               f"{'-' if clr is None else f'{clr:.3f}'} | {r.get('collisions', 0)} | "
               f"{r.get('localizations_received', 0)} | {r.get('rx_fifo_dropped', 0)} |")
+    if any(r.get("rx_fifo_dropped") for r in summary["robots"].values()):
+        print("RX FIFO drops: datagrams a TMote lost while its COAC cycle ran (the CC2420 holds two); "
+              "a robot that drops another's never learns where it is (docs/firmware-notes.md part 4)")
     md = summary.get("min_reserved_disc_distance_m")
     if md is not None:
         print(f"min reserved-disc centre distance {md:.3f} m (discs touch below "
