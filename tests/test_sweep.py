@@ -136,11 +136,19 @@ def test_param_parsing_errors_name_the_key(texts, reference, needle):
     ("gap_passage", {}, {"reference": True}, "has no [roundabout] table"),
     ("roundabout", {}, {"reference": True, "localization": "vision"}, "--localization does not apply"),
     ("no_such_scenario", {}, {}, "unknown scenario 'no_such_scenario'"),
+    ("roundabout", {"roundabout_radius_m": ["0.6"], "arena": ["lab"]}, {},
+     "robot 2's start (0, 0.6) m is outside |x| <= 0.8 m, |y| <= 0.55 m of arena 'lab'"),
+    ("roundabout", {"roundabout_radius_m": ["0.7"]}, {}, "expected a number > 0 and <= 0.62"),
 ])
 def test_bad_sweeps_fail_before_running(name, params, kw, needle, tmp_path):
     with pytest.raises(UserError) as exc:
         plan(name, [0], params, out_dir=tmp_path, **kw)
     assert needle in str(exc.value)
+
+
+def test_a_radius_the_open_floor_allows_is_accepted(tmp_path):
+    grid, tasks = plan("roundabout", [0], {"roundabout_radius_m": ["0.6"]}, out_dir=tmp_path)
+    assert grid == [{"roundabout_radius_m": 0.6}] and len(tasks) == 1
 
 
 def test_bad_arguments(tmp_path):

@@ -108,7 +108,9 @@ TWIN_KEYS: dict[str, _Check] = {
     "lighting": _Check(choices=scenario_mod.LIGHTING_MODES),
     "shadow_level": _Check(0.0, 1.0),
     "localization_dropout": _Check(0.0, 1.0),
-    "roundabout_radius_m": _Check(0.0, min(min(v) for v in scenario_mod.ARENA_LIMITS_M.values()), open_lo=True),
+    # the widest arena's bound; _twin_scenario then checks every start and goal against the
+    # scenario's own arena, so a radius too big for the lab is refused there, naming it
+    "roundabout_radius_m": _Check(0.0, max(min(v) for v in scenario_mod.ARENA_LIMITS_M.values()), open_lo=True),
     "robots": _Check(2, MAX_ROBOTS),
 }
 # The reference GRP's knobs (policy.roundabout / simulate_batch), SI units.
