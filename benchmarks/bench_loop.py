@@ -1,6 +1,6 @@
 """Real-time factor of the closed loop, beside its floors; and how cost grows with robots. Prints tables.
 
-    python benchmarks/bench_loop.py [--seconds S]
+    python benchmarks/bench_loop.py [--seconds S] [--profile]
 
 Table 1, gap_passage for S simulated seconds (one robot), all measured in this run:
   * full loop, vision: 640x480 frames at 10 fps, SIFT, firmware, radio, MCAP;
@@ -81,10 +81,59 @@ def _vision_floor(run: ScenarioRun, n_frames: int) -> float:
         return time.perf_counter() - t0
 
 
+def _area(filename: str, func: str) -> str:
+    """Where a profiled function lives, coarsely: MuJoCo, the log writer, the firmware, ..."""
+    if "mujoco" in func or "mujoco" in filename:
+        return "MuJoCo (mj_step and friends)"
+    if "rain_twin/" in filename:
+        part = filename.split("rain_twin/", 1)[1]
+        sub = part.split("/", 1)[0] if "/" in part else part
+        return {"runlog.py": "MCAP logging (runlog.py)", "analysis.py": "summary from the closed log",
+                "firmware": "firmware ports", "hardware": "hardware models (I2C, radio, IR, motors)",
+                "world": "world (scheduler, robot, TMote)", "run.py": "scenario runner (run.py)"}.get(sub, f"rain_twin/{sub}")
+    if any(k in filename for k in ("mcap", "foxglove", "google", "protobuf")):
+        return "MCAP / protobuf libraries"
+    if "json" in filename:
+        return "json"
+    if filename == "~":
+        return "C builtins (other)"
+    return "other Python"
+
+
+def profile_truth(seconds: float) -> None:
+    """Self time of truth-mode gap_passage by area (cProfile; its overhead inflates Python)."""
+    import cProfile
+    import pstats
+
+    sc = replace(scenario.load("gap_passage"), localization="truth", duration_s=seconds)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = ScenarioRun(sc, Path(tmp), render=False, progress=False)
+        prof = cProfile.Profile()
+        prof.enable()
+        result = run.run()
+        prof.disable()
+    areas: dict[str, float] = {}
+    for (filename, _line, func), (_cc, _nc, tottime, _ct, _callers) in pstats.Stats(prof).stats.items():
+        key = _area(filename, func)
+        areas[key] = areas.get(key, 0.0) + tottime
+    total = sum(areas.values())
+    sim = result.summary["sim_time_s"]
+    print(f"truth-mode gap_passage under cProfile: {sim:.1f} simulated s, {total:.3f} s of profiled time")
+    print("| area | ms per simulated s | share |")
+    print("| --- | ---: | ---: |")
+    for key, t in sorted(areas.items(), key=lambda kv: -kv[1]):
+        print(f"| {key} | {1000 * t / sim:.2f} | {100 * t / total:.1f} % |")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=12.0)
+    parser.add_argument("--profile", action="store_true",
+                        help="only profile truth-mode gap_passage and print where its time goes")
     args = parser.parse_args()
+    if args.profile:
+        profile_truth(args.seconds)
+        return
     base = replace(scenario.load("gap_passage"), duration_s=args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
