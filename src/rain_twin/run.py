@@ -118,10 +118,10 @@ class ScenarioRun:
         self.video: cv2.VideoWriter | None = None
         self.keyframes: list[tuple[float, bytes]] = []
         self._touching: dict[tuple[int, int], float] = {}
-        self._floor_geom: int | None = None
         self._goal_since: float | None = None
         self.frames = 0
         self._geom_robot = self._map_geoms()
+        self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
 
     # --- set-up ------------------------------------------------------------------------------
     def _apply_hardware_faults(self) -> None:
@@ -326,8 +326,6 @@ class ScenarioRun:
         import mujoco
         m, d = self.world.model, self.world.data
         now = self.sched.now
-        if self._floor_geom is None:
-            self._floor_geom = m.geom(names.FLOOR_GEOM).id
         seen: dict[tuple[int, int], float] = {}
         f6 = np.zeros(6)
         floor = self._floor_geom
