@@ -877,16 +877,21 @@ def test_cli_replay_subprocess_on_a_spliced_log(real_log, tmp_path):
 # 5. a run killed mid-way
 # =====================================================================================
 def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path):
+    # A run that cannot end before the kill: gap_passage stops 1 s after its goal (9 s
+    # simulated, 0.2 s of wall in truth mode), so the kill could land after the log was
+    # finished. Six robots in the roundabout (seed 5) never all arrive and run the whole
+    # 600 s; 300 kB is about 3 simulated s of their log.
     out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "gap_passage",
-                             "--localization", "truth", "--no-render", "--no-progress", "--duration", "600",
-                             "--out", str(out)], env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--robots", "6",
+                             "--seed", "5", "--localization", "truth", "--no-render", "--no-progress",
+                             "--duration", "600", "--out", str(out)],
+                            env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     mcap = out / "run.mcap"
     try:
         deadline = time.monotonic() + 60.0
-        while not (mcap.exists() and mcap.stat().st_size > 100_000):
+        while not (mcap.exists() and mcap.stat().st_size > 300_000):
             assert proc.poll() is None, f"the run ended early: {proc.stderr.read().decode()}"
-            assert time.monotonic() < deadline, "run.mcap did not reach 100 kB in 60 s"
+            assert time.monotonic() < deadline, "run.mcap did not reach 300 kB in 60 s"
             time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
@@ -898,7 +903,7 @@ def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path):
     log = within(20.0, read_log, mcap)
     assert log.truncated and log.run is None
     assert len(log.poses[1]) > 100
-    assert log.scenario["name"] == "gap_passage"
+    assert log.scenario["name"] == "roundabout"
     replay = run_subprocess(["replay", str(mcap), "--out", str(tmp_path / "replay")])
     assert replay.returncode == 0, replay.stderr
     assert "Traceback" not in replay.stderr and "truncated" in replay.stderr
