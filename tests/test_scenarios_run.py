@@ -182,8 +182,11 @@ def test_unknown_scenario_and_bad_arguments_exit_2(capsys):
 
 def test_ctrl_c_finishes_the_log_and_says_interrupted(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl")
-    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--localization",
-                             "truth", "--no-render", "--no-progress", "--duration", "600", "--out", str(tmp_path)],
+    # six robots (seed 5) never all arrive, so the run cannot end before the signal; the
+    # default four now finish in ~12 simulated s, about a second of wall in truth mode
+    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--robots", "6",
+                             "--seed", "5", "--localization", "truth", "--no-render", "--no-progress",
+                             "--duration", "600", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     deadline = time.monotonic() + 120
     while not (tmp_path / "run.mcap").exists() or (tmp_path / "run.mcap").stat().st_size < 200_000:
