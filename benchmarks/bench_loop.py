@@ -69,7 +69,7 @@ def _physics_floor_grid(n: int, seconds: float) -> float:
 
 def _vision_floor(run: ScenarioRun, n_frames: int) -> float:
     from rain_twin.world.camera import OverheadCamera
-    rec = run.recognizer.inner
+    rec = run.twin.localiser
     with OverheadCamera(run.world.model) as cam:
         frame = cam.render(run.world.data)
         rec.detect(frame, None)
@@ -90,7 +90,8 @@ def _area(filename: str, func: str) -> str:
         sub = part.split("/", 1)[0] if "/" in part else part
         return {"runlog.py": "MCAP logging (runlog.py)", "analysis.py": "summary from the closed log",
                 "firmware": "firmware ports", "hardware": "hardware models (I2C, radio, IR, motors)",
-                "world": "world (scheduler, robot, TMote)", "run.py": "scenario runner (run.py)"}.get(sub, f"rain_twin/{sub}")
+                "world": "world (scheduler, robot, TMote)", "run.py": "run observers (run.py)",
+                "engine.py": "engine (engine.py)"}.get(sub, f"rain_twin/{sub}")
     if any(k in filename for k in ("mcap", "foxglove", "google", "protobuf")):
         return "MCAP / protobuf libraries"
     if "json" in filename:

@@ -127,14 +127,21 @@ def test_from_four_robots_the_rx_fifo_overflows_and_the_summary_names_whom(robot
     assert "| RX FIFO drops |" in out and "RX FIFO drops: datagrams a TMote lost" in out
 
 
-def test_scenario_writes_the_run_folder(truth_run):
-    for name in ("run.mcap", "summary.json", "mosaic.png", "video.mp4"):
+def test_scenario_writes_the_run_folder(truth_run, tmp_path):
+    """A truth run renders nothing while it runs: its mosaic is drawn from the logged poses
+    after it, and the video is opt-in (--video)."""
+    for name in ("run.mcap", "summary.json", "mosaic.png"):
         assert (truth_run / name).is_file(), name
+    assert not (truth_run / "video.mp4").exists()
     import cv2
-    cap = cv2.VideoCapture(str(truth_run / "video.mp4"))
-    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) > 50
     img = cv2.imread(str(truth_run / "mosaic.png"))
     assert img is not None and img.shape[0] > 3 * 480 and img.shape[1] > 4 * 640
+    proc = _cli("scenario", "gap_passage", "--localization", "truth", "--duration", "3", "--video",
+                "--out", str(tmp_path / "v"), "--no-progress")
+    assert proc.returncode == 0, proc.stderr
+    cap = cv2.VideoCapture(str(tmp_path / "v" / "video.mp4"))
+    assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) >= 25
+    assert (tmp_path / "v" / "mosaic.png").is_file()
 
 
 def test_replay_reproduces_summary_json(truth_run, tmp_path):

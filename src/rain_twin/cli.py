@@ -142,7 +142,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
     out = _run_dir(args.out, sc.name)
-    result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress)
+    result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video)
     _print_table(result.summary)
     for kind, path in result.files.items():
         print(f"{kind:8s} {path}")
@@ -218,6 +218,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="thesis: the firmware as printed; twin: the twin's recommended deviations "
                         "(keys the scenario file sets itself still override it)")
     p.add_argument("--no-render", action="store_true", help="no video or mosaic (vision mode still renders its frames)")
+    p.add_argument("--video", action=argparse.BooleanOptionalAction, default=None,
+                   help="write video.mp4 (default: in vision mode only; a truth run then renders every frame)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("scenarios", help="list the built-in scenarios, each with the policy profile it runs")

@@ -299,6 +299,8 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
             if not writer.isOpened():
                 raise UserError(f"{video_path}: OpenCV cannot open an mp4v video writer")
         for k, t in enumerate(times):
+            if not (video or frames or k in keep):
+                continue            # a mosaic alone needs only its tiles
             for rid, tr in tracks.items():
                 x, y, th = tr.at(t)
                 world.place(rid, float(x), float(y), float(th))

@@ -23,7 +23,7 @@ Everything a logger needs is a plain attribute or an observer list; no MCAP here
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +58,9 @@ from rain_twin.world.assembly import World
 from rain_twin.world.scheduler import Scheduler
 
 CC2420_RXFIFO_BYTES = 128     # CC2420 datasheet: 128-byte RX FIFO (length byte + MPDU per frame)
+# The last few records a robot keeps in memory for tests and quick looks (the MCAP log
+# holds them all): bounded, so a long run's memory does not grow with its length.
+HISTORY_LEN = 2000
 
 # Names the alternative COACs are registered under in each robot's runtime.
 COAC_APF_ONLY = "coac_apf_only"
@@ -88,6 +91,7 @@ class TMote:
         self._t = 0.0                       # exact process time while busy
         self.counters = TMoteCounters()
         self.busy_time = 0.0                # total simulated seconds spent in the process
+        self.on_drop: list[Callable[[bytes], None]] = []   # a frame the full RX FIFO dropped
 
     @property
     def busy(self) -> bool:
@@ -107,6 +111,8 @@ class TMote:
         need = 1 + psdu_bytes(len(payload))
         if self._fifo_used + need > self.rx_fifo_bytes:
             self.counters.overflow += 1
+            for hook in self.on_drop:
+                hook(payload)
             return
         self.counters.queued += 1
         self._fifo.append((self.scheduler.now, payload))
@@ -178,7 +184,8 @@ class Robot:
                  apf_kwargs: dict | None = None, grp_kwargs: dict | None = None,
                  motor_kwargs: dict | None = None, coac_kwargs: dict | None = None,
                  rx_fifo_bytes: int = CC2420_RXFIFO_BYTES, touch_margin_cm: float = 0.0,
-                 wheel_table: str = "thesis", coac_cycle_on: str = "every_status") -> None:
+                 wheel_table: str = "thesis", coac_cycle_on: str = "every_status",
+                 extra_coacs: Mapping[str, type] | None = None) -> None:
         self.world = world
         self.scheduler = scheduler
         self.robot_id = robot_id
@@ -190,7 +197,7 @@ class Robot:
         self.runtime = Runtime(clock=lambda: scheduler.now)
         self.tmote = TMote(scheduler, name=f"{self.name}/tmote", rx_fifo_bytes=rx_fifo_bytes)
         self.bus = I2CBus(self.tmote.time, bitrate=i2c_bitrate)
-        self.i2c_records: list[I2CRecord] = []
+        self.i2c_records: deque[I2CRecord] = deque(maxlen=HISTORY_LEN)
         self.bus.subscribe(self.i2c_records.append)
 
         # --- the three PSoCs and what they drive
@@ -206,7 +213,7 @@ class Robot:
         self.grp = PsocGrp(**gk)
         self.pid_timer = SchedulerTimer(scheduler, units.PID_PERIOD_S, self._pid_isr, name=f"{self.name}/pid")
         self.motor = PsocMotor(self.wheels, self.pid_timer, **(motor_kwargs or {}))
-        self.pid_samples: list[PidSample] = []
+        self.pid_samples: deque[PidSample] = deque(maxlen=HISTORY_LEN)
         self.on_pid: list[Callable[[PidSample], None]] = []
         self.bus.attach(I2CAddress.GRP, self.grp)
         self.bus.attach(I2CAddress.APF, self.apf)
@@ -223,15 +230,18 @@ class Robot:
             COAC_APF_ONLY: CoacApfOnly(self.bus, self.coac_memory, **ck),
             COAC_GRP_OBSTACLE: CoacGrpObstacle(self.bus, self.coac_memory, **ck),
         }
+        for cname, cls in (extra_coacs or {}).items():     # plug-ins (rain_twin.plugins), same memory
+            self.coacs[cname] = cls(self.bus, self.coac_memory, **ck)
         for cname, comp in self.coacs.items():
             self.runtime.register(comp, cname)
         self.motor_stub = MotorStub(self.bus, table=wheel_table)
         self.runtime.register(self.motor_stub, MOTOR_COMPONENT)
         self.process = PudpProcess(self.runtime, robot_id, cycle_on=coac_cycle_on)
         self.tmote.handler = self.process.on_datagram
-        self.commands: list[tuple[float, int]] = []      # (time, state sent to the motors)
+        self.commands: deque[tuple[float, int]] = deque(maxlen=HISTORY_LEN)   # (time, state sent to the motors)
         self.process.on_cycle.append(lambda cmd, u: self.commands.append((self.tmote.time(), cmd)))
 
+        self.on_datagram: list[Callable[[bytes], None]] = []   # every frame the radio hands this TMote
         self.radio = radio
         self.receiver = None
         if radio is not None:
@@ -241,6 +251,8 @@ class Robot:
     # --- inputs ---------------------------------------------------------------------------------
     def receive(self, payload: bytes) -> None:
         """A frame reaches this robot's TMote (radio callback)."""
+        for hook in self.on_datagram:
+            hook(payload)
         self.tmote.receive(payload)
 
     def rebind_coac(self, name: str) -> BindEvent:

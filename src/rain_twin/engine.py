@@ -1,0 +1,858 @@
+"""The twin as a stepping engine: ``Twin`` assembles a scenario and advances it on simulated time.
+
+    with Twin("gap_passage", seed=3, localization="truth") as twin:
+        while not twin.done:
+            obs = twin.advance(0.5)
+            print(obs.t, obs.robots[1].state, obs.robots[1].pose)
+
+One :class:`Twin` builds the world for a :class:`~rain_twin.scenario.Scenario` (MJCF,
+robots with their firmware, the radio, the localiser) and runs every firmware loop,
+the radio and the camera from one scheduler. What happens is told to *observers*
+through explicit hooks (:class:`TwinObserver`): the MCAP log (run.py's ``McapRecorder``),
+the scenario's faults (:class:`ScenarioFaults`, attached by the Twin itself), the video
+and mosaic, the progress bar, and whatever a user attaches. A Twin with no observer
+but its faults writes nothing.
+
+Randomness: one ``np.random.SeedSequence(seed)`` is split into the radio, the localiser
+(truth noise, dropouts; it spawns the webcam's noise), and one child per robot (IR
+noise, radio loss and jitter). ``reset(seed)`` rebuilds everything from that tree, so
+the same seed gives the same run through ``reset`` as through the CLI.
+
+Localisation: in vision mode every rendered frame goes through the webcam model
+(``[camera]``) and then the visual server (vision/server.py) with the scenario's
+recogniser, a built-in (``sift``, ``aruco``) or a plug-in (rain_twin.plugins); in truth
+mode a :class:`~rain_twin.plugins.PoseLocaliser` gets the true poses (the built-in
+:class:`NoisyTruth` adds the recogniser's measured noise), and its fixes leave at the
+times the visual server would send them.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rain_twin import names, units
+from rain_twin.analysis import (
+    CONTACT_PERIOD_S,
+    CONTACT_REPEAT_S,
+    GOAL_THRESHOLD_M,
+    STOPPED_SPEED_M_S,
+    STOPPED_WINDOW_S,
+    STOPPED_YAW_RATE_RAD_S,
+)
+from rain_twin.errors import UserError
+from rain_twin.hardware.radio import DEFAULT_LATENCY_S, RadioMedium
+from rain_twin.plugins import LocaliserSetup, build_localiser, is_dotted, resolve_coac, resolve_localiser
+from rain_twin.protocol import I2CAddress, Localization, MsgType, State
+from rain_twin.scenario import Scenario
+from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
+from rain_twin.world.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
+from rain_twin.world.scheduler import Scheduler
+
+POSE_PERIOD_S = 0.02            # on_poses (and /rain<id>/truth/pose) at 50 Hz
+SCENE_PERIOD_S = 0.1            # on_scene at 10 Hz
+GOAL_SEND_TIMES_S = (0.2, 0.3, 0.4)   # FINAL_STATUS goals, repeated: the radio may lose one
+FIRST_LOCALISATION_S = 0.5      # after the APF has read every IR sensor once (5 x 67 ms)
+# A run is done early once every robot's COAC says GOAL_REACHED and every robot has been
+# within GOAL_THRESHOLD_M of its goal and stopped (analysis.stopped_at_end: every logged
+# pose-to-pose step below STOPPED_SPEED_M_S and STOPPED_YAW_RATE_RAD_S) for
+# STOP_AFTER_GOAL_S, so the summary, which asks the same of the log's last
+# STOPPED_WINDOW_S, calls every robot arrived.
+STOP_AFTER_GOAL_S = STOPPED_WINDOW_S
+# Truth mode: the recogniser's measured accuracy (docs/firmware-notes.md part 6: SIFT 0.21 mm mean
+# position error, 0.15 deg mean heading error on rendered frames).
+TRUTH_NOISE_POS_M = 0.0003
+TRUTH_NOISE_THETA_DEG = 0.2
+# The built-in COACs, by the name a scenario gives them, and the component each is registered as.
+COAC_NAMES = {"grp_apf": COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacle": COAC_GRP_OBSTACLE}
+GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "dist_null")
+CHASSIS_HALF_DIAGONAL_M = 0.5 * math.hypot(names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M)   # §4.1
+
+HOOKS = ("on_start", "on_datagram", "on_drop", "on_cycle", "on_pid", "on_i2c", "on_poses", "on_scene",
+         "on_contact", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
+
+
+class TwinObserver:
+    """Something that watches a :class:`Twin`. Override the hooks you need; each gets the
+    twin first (``twin.now``, ``twin.now_ns`` give the simulated time).
+
+    Hooks run inside the simulation loop, in attachment order. Only overridden hooks are
+    called (a base-class no-op costs nothing).
+    """
+
+    def on_start(self, twin: "Twin") -> None:
+        """The episode is assembled, before the first step (schedule your own tasks here:
+        ``twin.scheduler.every(...)``)."""
+
+    def on_datagram(self, twin: "Twin", robot_id: int, payload: bytes) -> None:
+        """A radio frame reached robot ``robot_id``'s TMote (before the RX FIFO)."""
+
+    def on_drop(self, twin: "Twin", robot_id: int, payload: bytes) -> None:
+        """The CC2420 RX FIFO of ``robot_id`` was full and dropped ``payload``."""
+
+    def on_cycle(self, twin: "Twin", robot_id: int, command: int) -> None:
+        """A COAC cycle ended with ``command`` sent to the motors (``twin.robot(id)`` has the rest)."""
+
+    def on_pid(self, twin: "Twin", robot_id: int, sample: Any) -> None:
+        """A PSoC_MOTOR interrupt (world/robot.PidSample)."""
+
+    def on_i2c(self, twin: "Twin", robot_id: int, record: Any) -> None:
+        """One I2C transfer on the robot's bus (hardware/i2c.I2CRecord, with its exact times)."""
+
+    def on_poses(self, twin: "Twin", poses: Mapping[int, tuple[float, float, float]]) -> None:
+        """Every POSE_PERIOD_S: each robot's true world pose (m, m, rad)."""
+
+    def on_scene(self, twin: "Twin") -> None:
+        """Every SCENE_PERIOD_S."""
+
+    def on_contact(self, twin: "Twin", robot_id: int, other: str, force_n: float) -> None:
+        """A chassis contact began, continues (every CONTACT_REPEAT_S) or ended (``force_n`` 0)."""
+
+    def on_frame(self, twin: "Twin", frame: np.ndarray) -> None:
+        """A rendered overhead frame (after the webcam model), RGB 640 x 480."""
+
+    def on_fix(self, twin: "Twin", fix: Any) -> None:
+        """The localiser recognised a robot (a vision/recognizer.Fix-like object)."""
+
+    def on_send(self, twin: "Twin", payload: bytes) -> bool:
+        """A localisation datagram is about to be broadcast; return False to lose it."""
+        return True
+
+    def on_fault(self, twin: "Twin", record: dict) -> None:
+        """A fault was applied (``{"kind", "robot_id", "detail"}``)."""
+
+    def on_event(self, twin: "Twin", record: dict) -> None:
+        """A scenario event ran (e.g. ``{"kind": "rebind", ...}``)."""
+
+    def on_close(self, twin: "Twin", end: dict) -> None:
+        """The episode ends (``end["interrupted"]``); write what you hold."""
+
+
+@dataclass(frozen=True)
+class RobotObservation:
+    """What one robot is and knows now (see :meth:`Twin.observe`)."""
+
+    robot_id: int
+    pose: tuple[float, float, float]          # true world pose: x, y (m), theta (rad)
+    goal: tuple[float, float]                 # world goal (m)
+    goal_distance_m: float
+    datagram: Localization | None             # the last own localisation datagram its TMote received
+    datagram_t: float | None                  # when (s)
+    state: str | None                         # the last command the COAC sent to the motors (State name)
+    apf_state: str | None
+    grp_state: str | None
+    guards: dict[str, bool] | None            # PSoC_GRP's guards of the last cycle
+    ir_bytes: tuple[int, ...]                 # PSoC_APF's five distance bytes (255 = nothing)
+    wheel_ref: tuple[int, int]                # (DX, SX) RifVel, ticks per 100 ms
+    wheel_ticks: tuple[int, int]              # (DX, SX) MisuraEncoder of the last interrupt
+    contacts: tuple[str, ...]                 # geoms its chassis touches (sampled every CONTACT_PERIOD_S)
+    rx_fifo_dropped: int
+
+
+@dataclass(frozen=True)
+class Observation:
+    t: float
+    robots: dict[int, RobotObservation]
+
+
+class NoisyTruth:
+    """The built-in truth-mode localiser: each true pose plus the recogniser's measured noise."""
+
+    def __init__(self, setup: LocaliserSetup) -> None:
+        self.rng = setup.rng if setup.rng is not None else np.random.default_rng(0)
+
+    def locate(self, t_s: float, true_poses: Mapping[int, tuple[float, float, float]]) -> list:
+        from rain_twin.vision.recognizer import Fix
+        out = []
+        for rid in sorted(true_poses):
+            x, y, th = true_poses[rid]
+            x += TRUTH_NOISE_POS_M * self.rng.standard_normal()
+            y += TRUTH_NOISE_POS_M * self.rng.standard_normal()
+            th += math.radians(TRUTH_NOISE_THETA_DEG) * self.rng.standard_normal()
+            out.append(Fix(rid, x, y, th, 0, 0, 0.0, 0.0))
+        return out
+
+
+class ScenarioFaults(TwinObserver):
+    """The scenario's [faults] on the twin: hardware faults at t = 0, I2C NACKs at their
+    times, and localisation dropouts (independent, or a two-state Gilbert chain when bursty).
+    Each applied fault is told through ``on_fault``."""
+
+    def __init__(self, sc: Scenario, rng: np.random.Generator) -> None:
+        self.sc = sc
+        self.rng = rng
+        self._bad: dict[int, bool] = {}
+
+    def on_start(self, twin: "Twin") -> None:
+        sc, m = self.sc, twin.world.model
+        self._bad = {rid: False for rid in twin.robots}
+        for rid, robot in twin.robots.items():
+            if sc.ir_noise_v is not None:
+                robot.ir.noise_v = sc.ir_noise_v
+                twin.fault({"kind": "ir_noise", "robot_id": rid, "detail": {"noise_v": sc.ir_noise_v}})
+            dead = frozenset(s - 1 for r, s in sc.ir_dead if r == rid)
+            if dead:
+                robot.ir.dead = dead
+                twin.fault({"kind": "ir_dead", "robot_id": rid, "detail": {"sensors": sorted(d + 1 for d in dead)}})
+            if sc.motor_imbalance:
+                aid = m.actuator(names.robot(rid, names.MOTORS["left"])).id
+                m.actuator_gainprm[aid, 0] *= 1.0 - sc.motor_imbalance
+                twin.fault({"kind": "motor_imbalance", "robot_id": rid,
+                            "detail": {"left_gain_factor": 1.0 - sc.motor_imbalance}})
+            if sc.tyre_friction is not None:
+                for side in ("left", "right"):
+                    m.geom_friction[m.geom(names.robot(rid, f"wheel_{side}_collision")).id, 0] = sc.tyre_friction
+                twin.fault({"kind": "wheel_slip", "robot_id": rid, "detail": {"tyre_friction": sc.tyre_friction}})
+            if sc.radio_loss or sc.radio_latency_s:
+                twin.fault({"kind": "radio", "robot_id": rid, "detail": {
+                    "loss": sc.radio_loss, "extra_latency_s": sc.radio_latency_s}})
+        for rid, slave, at in sc.i2c_nack:
+            twin.scheduler.at(at, lambda rid=rid, slave=slave: self._nack(twin, rid, slave),
+                              name=f"nack rain{rid} {slave}")
+
+    def _nack(self, twin: "Twin", rid: int, slave: str) -> None:
+        twin.robots[rid].bus.set_nack(I2CAddress[slave.upper()], True)
+        twin.fault({"kind": "i2c_nack", "robot_id": rid, "detail": {"slave": slave}})
+
+    def on_send(self, twin: "Twin", payload: bytes) -> bool:
+        if payload[1] == MsgType.STATUS and self._dropped(int(payload[0])):
+            twin.fault({"kind": "localization_dropout", "robot_id": int(payload[0]), "detail": {}})
+            return False
+        return True
+
+    def _dropped(self, rid: int) -> bool:
+        p = self.sc.localization_dropout
+        if not p:
+            return False
+        if p >= 1.0:
+            return True
+        if self.sc.localization_burst_s <= 0:
+            return bool(self.rng.random() < p)
+        mean_burst = max(1.0, self.sc.localization_burst_s * self.sc.camera_hz)   # in localisations
+        p_bad_to_good = 1.0 / mean_burst
+        p_good_to_bad = p * p_bad_to_good / (1.0 - p)      # stationary loss fraction = p
+        bad = self._bad.get(rid, False)
+        bad = (self.rng.random() >= p_bad_to_good) if bad else (self.rng.random() < p_good_to_bad)
+        self._bad[rid] = bad
+        return bad
+
+
+def webcam_spec(sc: Scenario):
+    """The world/webcam.WebcamSpec of a scenario: the sourced figures, with its [camera] overrides."""
+    from rain_twin.world.webcam import WebcamSpec, pwc_mode_fps
+    cam = sc.camera
+    kw: dict[str, Any] = {"frame_rate_hz": cam.frame_rate_hz if cam.frame_rate_hz is not None
+                          else float(pwc_mode_fps(sc.camera_hz)), "motion_blur": cam.motion_blur}
+    for key in ("full_well_e", "read_noise_e", "white_rate_e_per_s", "ae_target", "gamma",
+                "exposure_max_s", "exposure_min_s", "compression_bytes"):
+        if getattr(cam, key) is not None:
+            kw[key] = getattr(cam, key)
+    if cam.max_gain_db is not None:
+        kw["max_gain"] = 10 ** (cam.max_gain_db / 20)
+    return WebcamSpec(**kw)
+
+
+def scenario_base_dir(sc: Scenario) -> Path | None:
+    """The folder plug-in modules are looked for in first: the scenario file's (None for a built-in)."""
+    src = Path(sc.source) if sc.source else None
+    return src.parent if src is not None and src.suffix == ".toml" and src.exists() else None
+
+
+def coac_component(name: str) -> str:
+    """The CRTK component name a scenario's COAC name is registered under."""
+    return COAC_NAMES.get(name, name)
+
+
+def load_scenario(scenario: "Scenario | str | Path") -> Scenario:
+    from rain_twin import scenario as scenario_mod
+    if isinstance(scenario, Scenario):
+        return scenario
+    return scenario_mod.load(str(scenario))
+
+
+class Twin:
+    """The assembled twin of one scenario, advanced on simulated time.
+
+    ``scenario`` is a built-in name, a TOML path or a :class:`Scenario`; ``seed`` and
+    ``localization`` (``"vision"`` or ``"truth"``) override the scenario's. ``log`` is a
+    run folder: when given, the run is logged there (run.mcap, and with ``render`` the
+    video and mosaic) by the observers of :mod:`rain_twin.run`; ``None`` writes nothing.
+    ``render`` renders the overhead camera even in truth mode (vision mode always does).
+    ``observers`` are attached before the first episode starts.
+    """
+
+    def __init__(self, scenario: "Scenario | str | Path", *, seed: int | None = None,
+                 localization: str | None = None, log: "str | Path | None" = None, render: bool = False,
+                 observers: Iterable[TwinObserver] = (), progress: bool = False) -> None:
+        sc = load_scenario(scenario)
+        if localization is not None:
+            if localization not in ("vision", "truth"):
+                raise UserError(f"localization={localization!r}: expected 'vision' or 'truth'")
+            sc = replace(sc, localization=localization)
+        if seed is not None:
+            sc = replace(sc, seed=int(seed))
+        self.base = sc
+        self.sc = sc
+        self.log_dir = Path(log) if log is not None else None
+        self.render_frames = bool(render)
+        self.user_observers = list(observers)
+        self.progress = progress
+        self.episode = 0
+        self._closed = True
+        self._tmp: Path | None = None
+        self.interrupted = False
+        self.reset()
+
+    # --- episodes ---------------------------------------------------------------------------
+    def reset(self, seed: int | None = None) -> Observation:
+        """Start a new episode (the world rebuilt from scratch) with ``seed`` (default: the
+        scenario's). With a log folder, episode 1 is logged into it, episode k >= 2 into
+        ``<log>/episode-<k>/``. Returns the first observation."""
+        if not self._closed:
+            self.close()
+        self.episode += 1
+        self.sc = replace(self.base, seed=int(seed)) if seed is not None else self.base
+        if self.log_dir is not None:
+            self.out_dir = self.log_dir if self.episode == 1 else self.log_dir / f"episode-{self.episode}"
+        else:
+            self._tmp = Path(tempfile.mkdtemp(prefix="rain-twin-"))
+            self.out_dir = self._tmp
+        self.build_started = time.perf_counter()
+        self._build()
+        observers: list[TwinObserver] = []
+        if self.log_dir is not None:
+            from rain_twin.run import McapRecorder, MediaRecorder
+            observers.append(McapRecorder(self.out_dir / "run.mcap"))
+            if self.render_frames:
+                observers.append(MediaRecorder(self.out_dir))
+        observers.append(ScenarioFaults(self.sc, self.loc_rng))
+        self._hooks: dict[str, list[Callable]] = {h: [] for h in HOOKS}
+        self.observers: list[TwinObserver] = []
+        for o in [*observers, *self.user_observers]:
+            self._attach(o)
+        self._closed = False
+        self.interrupted = False
+        self._schedule_loops()
+        for fn in self._hooks["on_start"]:
+            fn(self)
+        self._schedule_events()
+        if self.progress:       # last: its ticks change no task's order
+            from rain_twin.run import ProgressBar
+            self._attach(bar := ProgressBar())
+            bar.on_start(self)
+        return self.observe()
+
+    def attach(self, observer: TwinObserver) -> None:
+        """Attach an observer to this and every later episode (its ``on_start`` runs now if
+        the episode has begun)."""
+        self.user_observers.append(observer)
+        self._attach(observer)
+        if not self._closed and "on_start" in self._overridden(observer):
+            observer.on_start(self)
+
+    @staticmethod
+    def _overridden(observer: Any) -> list[str]:
+        out = []
+        for h in HOOKS:
+            fn = getattr(type(observer), h, None)
+            if callable(fn) and fn is not getattr(TwinObserver, h):
+                out.append(h)
+        return out
+
+    def _attach(self, observer: Any) -> None:
+        self.observers.append(observer)
+        for h in self._overridden(observer):
+            self._hooks[h].append(getattr(observer, h))
+
+    def _build(self) -> None:
+        sc = self.sc
+        seq = np.random.SeedSequence(sc.seed)
+        radio_seq, loc_seq, *robot_seqs = seq.spawn(2 + len(sc.robots))
+        self.loc_rng = np.random.default_rng(loc_seq)
+        self.vision = sc.localization == "vision"
+        self.renders = self.render_frames or self.vision
+        self.webcam = None
+        if self.vision and sc.camera.model == "webcam":
+            from rain_twin.world.webcam import Webcam
+            self.webcam = Webcam(webcam_spec(sc), np.random.default_rng(loc_seq.spawn(1)[0]))
+        marker_dir = self.out_dir / "markers" if self.renders else None
+        self.world: World = compile_world(_robot_specs(sc, marker_dir), _obstacles(sc), sc.arena,
+                                          decorate=_decorate(sc))
+        self.scheduler = Scheduler(self.world.model, self.world.data)
+        self.radio = RadioMedium(self.scheduler, seed=np.random.default_rng(radio_seq))
+        base_dir = scenario_base_dir(sc)
+        plugin_coacs = {n: resolve_coac(n, base_dir) for n in {sc.coac, *(e.coac for e in sc.events)}
+                        if is_dotted(n)}
+        self.robots: dict[int, Robot] = {}
+        for r, rseq in zip(sc.robots, robot_seqs):
+            robot = Robot(self.world, self.scheduler, r.robot_id, rng=np.random.default_rng(rseq), radio=self.radio,
+                          touch_margin_cm=sc.touch_margin_cm, wheel_table=sc.wheel_table,
+                          coac_cycle_on=sc.coac_cycle_on, loss=sc.radio_loss,
+                          motor_kwargs={"zero_reference_brake": sc.zero_reference_brake,
+                                        "clear_counters_on_start": sc.clear_counters_on_start,
+                                        "brake_on_zero_remote": sc.brake_on_zero_remote},
+                          coac_kwargs={"apf_veto": sc.apf_veto}, extra_coacs=plugin_coacs,
+                          latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s)
+            self.robots[r.robot_id] = robot
+            self._wire(r.robot_id, robot)
+        self.goals = {r.robot_id: r.goal for r in sc.robots}
+        self.camera = None
+        self.server = None
+        self.localiser: Any = None
+        self.frames = 0
+        self.last_frame: np.ndarray | None = None
+        self.exposures = _Stats()
+        self._last_datagram: dict[int, tuple[float, bytes]] = {}
+        self._touching: dict[tuple[int, int], float] = {}
+        self._contacts_now: dict[int, tuple[str, ...]] = {rid: () for rid in self.robots}
+        self._goal_since: float | None = None
+        self._last_pose: dict[int, tuple[float, float, float, float]] = {}
+        self._geom_robot = self._map_geoms()
+        self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
+        m = self.world.model
+        self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
+        cid = m.camera(names.OVERHEAD_CAMERA).id
+        # the patch that moves with a robot: its chassis' half-diagonal (14 x 13 cm, §4.1) in pixels
+        self._chassis_px = CHASSIS_HALF_DIAGONAL_M * units.RESOLUTION_Y / (
+            2.0 * math.tan(math.radians(float(m.cam_fovy[cid])) / 2.0) * (float(m.cam_pos[cid][2]) - names.MARKER_TOP_Z_M))
+        if self.renders:
+            from rain_twin.world.camera import OverheadCamera
+            self.camera = OverheadCamera(self.world.model)
+        self._start_localiser(loc_seq)
+
+    def _wire(self, rid: int, robot: Robot) -> None:
+        def datagram(payload: bytes) -> None:
+            if len(payload) >= 1 and payload[0] == rid:
+                self._last_datagram[rid] = (self.scheduler.now, bytes(payload))
+            for fn in self._hooks["on_datagram"]:
+                fn(self, rid, payload)
+        robot.on_datagram.append(datagram)
+        robot.tmote.on_drop.append(lambda p: [fn(self, rid, p) for fn in self._hooks["on_drop"]])
+        robot.process.on_cycle.append(lambda cmd, u: [fn(self, rid, cmd) for fn in self._hooks["on_cycle"]])
+        robot.on_pid.append(lambda s: [fn(self, rid, s) for fn in self._hooks["on_pid"]])
+        robot.bus.subscribe(lambda rec: [fn(self, rid, rec) for fn in self._hooks["on_i2c"]])
+
+    def _start_localiser(self, loc_seq: np.random.SeedSequence) -> None:
+        sc = self.sc
+        base_dir = scenario_base_dir(sc)
+        plugin = resolve_localiser(sc.recognizer, base_dir) if is_dotted(sc.recognizer) else None
+        ids = tuple(sorted(self.robots))
+        if not self.vision:
+            if plugin is not None and callable(getattr(plugin, "locate", None)):
+                self.localiser = build_localiser(plugin, LocaliserSetup(ids, rng=self.loc_rng), sc.recognizer)
+            else:
+                self.localiser = NoisyTruth(LocaliserSetup(ids, rng=self.loc_rng))
+            return
+        from rain_twin.vision.markers import marker_views
+        from rain_twin.vision.robot_db import RobotDB
+        from rain_twin.vision.server import VisualServer
+        from rain_twin.world.calib_scene import calibrate
+
+        calib = calibrate(self.out_dir / "calibration.yaml", seed=sc.seed).calibration
+        with RobotDB(self.out_dir / "robots.sqlite") as db:
+            for rid in self.robots:
+                db.add_robot(rid, f"172.16.0.{rid}", marker_views(rid))
+            markers = db.markers_by_id()
+        if plugin is not None:
+            if not callable(getattr(plugin, "detect", None)):
+                raise UserError(f"localization.recognizer = {sc.recognizer!r}: {plugin.__name__} has no "
+                                f"detect(image, predicted), so it cannot localise from frames (mode vision)")
+            recognizer = build_localiser(plugin, LocaliserSetup(ids, calib, markers,
+                                                                np.random.default_rng(loc_seq.spawn(1)[0])),
+                                         sc.recognizer)
+        elif sc.recognizer == "sift":
+            from rain_twin.vision.recognizer import SiftRecognizer
+            recognizer = SiftRecognizer(markers, calib)
+        else:
+            from rain_twin.vision.recognizer import ArucoRecognizer
+            recognizer = ArucoRecognizer(calib, robot_ids=ids)
+        self.localiser = recognizer
+        self.server = VisualServer(_FixTap(recognizer, self), ids)
+
+    def _map_geoms(self) -> dict[int, int]:
+        """geom id -> robot id for every robot geom (by the attachment frame's root body)."""
+        m = self.world.model
+        roots = {m.body(names.robot_prefix(rid) + "/").id: rid for rid in self.world.robot_ids}
+        return {g: roots[int(m.body_rootid[m.geom_bodyid[g]])] for g in range(m.ngeom)
+                if int(m.body_rootid[m.geom_bodyid[g]]) in roots}
+
+    def _schedule_loops(self) -> None:
+        s = self.scheduler
+        for t in GOAL_SEND_TIMES_S:
+            s.at(t, self._send_goals, name="goals")
+        s.every(1.0 / self.sc.camera_hz, self._localise, name="localise", phase_s=FIRST_LOCALISATION_S)
+        s.every(POSE_PERIOD_S, self._poses, name="poses", phase_s=0.0)
+        s.every(SCENE_PERIOD_S, self._scene, name="scene", phase_s=0.0)
+        s.every(CONTACT_PERIOD_S, self._contacts, name="contacts")
+
+    def _schedule_events(self) -> None:
+        s = self.scheduler
+        for ev in self.sc.events:
+            s.at(ev.at_s, lambda ev=ev: self.rebind(ev.robot_id, ev.coac), name=f"rebind rain{ev.robot_id}")
+        if self.sc.coac != "grp_apf":
+            for rid in self.robots:
+                self.rebind(rid, self.sc.coac)
+
+    # --- stepping ----------------------------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        return self.scheduler.now
+
+    @property
+    def now_ns(self) -> int:
+        return self.scheduler.now_ns
+
+    @property
+    def arrived(self) -> bool:
+        """Every robot settled on its goal (COAC GOAL_REACHED, within the threshold, still) for
+        STOP_AFTER_GOAL_S: what the summary will call arrived."""
+        last = next(iter(self._last_pose.values()), None)
+        return (self._goal_since is not None and last is not None
+                and last[0] - self._goal_since >= STOP_AFTER_GOAL_S - 1e-9)
+
+    @property
+    def done(self) -> bool:
+        """The scenario's duration is over, or every robot has arrived."""
+        return self.now >= self.sc.duration_s - 1e-9 or self.arrived
+
+    def advance(self, seconds: float, *, until: Callable[[], bool] | None = None) -> Observation:
+        """Run every firmware loop, the radio and the camera for ``seconds`` of simulated time
+        (to the nearest physics step; ``until`` may stop it early at a task boundary)."""
+        if self._closed:
+            raise RuntimeError("Twin.advance after close(); call reset()")
+        if not (seconds >= 0 and math.isfinite(seconds)):
+            raise ValueError(f"advance({seconds!r}): expected a finite number of seconds >= 0")
+        end = round((self.now + seconds) / self.scheduler.timestep) * self.scheduler.timestep
+        self.scheduler.run_until(end, until)
+        return self.observe()
+
+    def run(self, *, should_stop: Callable[[], bool] | None = None) -> Observation:
+        """Advance until :attr:`done` (duration over or every robot arrived), or ``should_stop``."""
+        stop = (lambda: self.arrived or should_stop()) if should_stop is not None else (lambda: self.arrived)
+        self.scheduler.run_until(self.sc.duration_s, stop)
+        return self.observe()
+
+    def robot(self, robot_id: int) -> Robot:
+        return self.robots[robot_id]
+
+    def observe(self) -> Observation:
+        """Per robot: true pose, last own datagram, COAC state, GRP guards, IR bytes, wheel
+        references and ticks, current contacts."""
+        out = {}
+        for rid, robot in self.robots.items():
+            pose = self.world.pose(rid)
+            gx, gy = self.goals[rid]
+            last = self._last_datagram.get(rid)
+            loc = None
+            if last is not None:
+                try:
+                    loc = Localization.decode(last[1])
+                except Exception:
+                    loc = None
+            cyc = robot.coac.last
+            g = robot.grp.last_guards
+            out[rid] = RobotObservation(
+                robot_id=rid, pose=pose, goal=(gx, gy), goal_distance_m=math.hypot(pose[0] - gx, pose[1] - gy),
+                datagram=loc, datagram_t=last[0] if last else None,
+                state=state_name(robot.last_command),
+                apf_state=state_name(cyc.apf_reply.state) if cyc is not None and cyc.apf_reply is not None else None,
+                grp_state=state_name(cyc.grp_state) if cyc is not None else None,
+                guards=({a: bool(getattr(g, a)) for a in GUARD_ATTRS} if g is not None else None),
+                ir_bytes=robot.ir_bytes,
+                wheel_ref=(robot.motor.DX.RifVel, robot.motor.SX.RifVel),
+                wheel_ticks=(robot.motor.DX.MisuraEncoder, robot.motor.SX.MisuraEncoder),
+                contacts=self._contacts_now.get(rid, ()), rx_fifo_dropped=robot.tmote.counters.overflow)
+        return Observation(self.now, out)
+
+    def rebind(self, robot_id: int, coac: str) -> None:
+        """Rebind a robot's COAC receptacle (Fig. 3.6) to a built-in name or a registered plug-in."""
+        robot = self.robots[robot_id]
+        comp = coac_component(coac)
+        if comp not in robot.coacs:
+            # a plug-in named only now: resolve and register it on the fly
+            cls = resolve_coac(coac, scenario_base_dir(self.sc), what="rebind coac")
+            inst = cls(robot.bus, robot.coac_memory, apf_veto=self.sc.apf_veto)
+            robot.coacs[comp] = inst
+            robot.runtime.register(inst, comp)
+        event = robot.rebind_coac(comp)
+        self.event({"kind": "rebind", "detail": {"robot_id": robot_id, "component": event.component,
+                                                 "previous": event.previous, "t": event.time}})
+
+    def fault(self, record: dict) -> None:
+        for fn in self._hooks["on_fault"]:
+            fn(self, record)
+
+    def event(self, record: dict) -> None:
+        for fn in self._hooks["on_event"]:
+            fn(self, record)
+
+    def close(self) -> dict:
+        """End the episode: every observer's ``on_close`` (the log is finished), the renderer
+        closed. Returns the end record the observers got."""
+        if self._closed:
+            return {}
+        self._closed = True
+        end = {"interrupted": self.interrupted, "sim_time_s": self.now, "seed": self.sc.seed,
+               "frames_rendered": self.frames, "mujoco_warnings": self.mujoco_warnings()}
+        if self.webcam is not None:
+            end["webcam"] = self.webcam_stats()
+        try:
+            for fn in self._hooks["on_close"]:
+                fn(self, end)
+        finally:
+            if self.camera is not None:
+                self.camera.close()
+                self.camera = None
+            if self._tmp is not None:
+                shutil.rmtree(self._tmp, ignore_errors=True)
+                self._tmp = None
+        return end
+
+    def __enter__(self) -> "Twin":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- periodic work ---------------------------------------------------------------------------
+    def _broadcast_at(self, t_s: float, payload: bytes) -> None:
+        for fn in self._hooks["on_send"]:
+            if fn(self, payload) is False:
+                return
+        delay = max(0.0, t_s - self.now)
+        self.scheduler.after(delay, lambda: self.radio.broadcast(payload), name="datagram")
+
+    def _send_goals(self) -> None:
+        if self.server is not None:
+            for rid, (gx, gy) in self.goals.items():
+                x_cm, y_cm = units.world_to_cm(gx, gy)
+                self.server.set_goal_cm(rid, x_cm, y_cm, stamp=self.now)
+            for e in self.server.drain(self.now):
+                self._broadcast_at(e.t_s, e.datagram)
+        else:
+            for rid, (gx, gy) in self.goals.items():
+                self.radio.broadcast(Localization.from_world_pose(rid, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
+
+    def _localise(self) -> None:
+        now = self.now
+        frame = None
+        if self.renders:
+            frame = self.camera.render(self.world.data)
+            if self.webcam is not None:
+                frame = self.webcam.capture(frame, self._blur_paths)
+                self.exposures.add(self.webcam.last)
+            self.frames += 1
+            self.last_frame = frame
+            for fn in self._hooks["on_frame"]:
+                fn(self, frame)
+        if self.server is not None:
+            for e in self.server.step(frame, now):
+                self._broadcast_at(e.t_s, e.datagram)
+            return
+        from rain_twin.vision.server import marker_recognised_at
+        ids = sorted(self.robots)
+        if isinstance(self.localiser, NoisyTruth):
+            # one robot at a time, so its noise and its dropout draw interleave on the one generator
+            batches = [lambda rid=rid: self.localiser.locate(now, {rid: self.world.pose(rid)}) for rid in ids]
+        else:
+            batches = [lambda: self.localiser.locate(now, {rid: self.world.pose(rid) for rid in ids})]
+        for batch in batches:
+            for f in batch():
+                rid = int(f.robot_id)
+                if rid not in self.robots:
+                    continue
+                for fn in self._hooks["on_fix"]:
+                    fn(self, f)
+                self._broadcast_at(marker_recognised_at(now, ids.index(rid), len(ids)),
+                                   Localization.from_world_pose(rid, f.x_m, f.y_m, f.theta_rad).encode())
+
+    def _blur_paths(self, exposure_s: float) -> list:
+        """Each robot's marker in the image now and ``exposure_s`` ago (from its velocities), for
+        the webcam's motion blur: the centre's path and the plate's turn about it (a pivot on a
+        wheel at HOLD's 1.9 rad/s turns the plate's corners ~1 px in 18 ms, as far as the centre
+        moves; a spin at 5.5 rad/s ~3 px)."""
+        from rain_twin.world.camera import project_world
+        from rain_twin.world.webcam import BlurPath
+        m, d = self.world.model, self.world.data
+        z = names.MARKER_TOP_Z_M
+        ahead = names.MARKER_SIZE_M / 2          # a point on the marker's forward axis, for the image turn
+        paths = []
+        for rid in self.robots:
+            x, y, th = self.world.pose(rid)
+            dof = self._root_dof[rid]
+            vx, vy = float(d.qvel[dof]), float(d.qvel[dof + 1])   # a free joint's linear velocity: world frame
+            wz = float(d.qvel[dof + 5])          # its angular velocity (body frame; the chassis is level)
+            x0, y0, th0 = x - vx * exposure_s, y - vy * exposure_s, th - wz * exposure_s
+            uv = project_world(m, d, [x, y, z])
+            uv0 = project_world(m, d, [x0, y0, z])
+            fw = project_world(m, d, [x + ahead * math.cos(th), y + ahead * math.sin(th), z])
+            fw0 = project_world(m, d, [x0 + ahead * math.cos(th0), y0 + ahead * math.sin(th0), z])
+            turn = math.remainder(math.atan2(fw[1] - uv[1], fw[0] - uv[0])
+                                  - math.atan2(fw0[1] - uv0[1], fw0[0] - uv0[0]), 2 * math.pi)
+            paths.append(BlurPath(float(uv[0]), float(uv[1]), float(uv0[0]), float(uv0[1]), self._chassis_px,
+                                  float(turn)))
+        return paths
+
+    def _poses(self) -> None:
+        settled, step_start = True, None
+        poses = {}
+        now_s = self.now
+        for rid, robot in self.robots.items():
+            pose = self.world.pose(rid)
+            poses[rid] = pose
+            now = (now_s, *pose)
+            prev = self._last_pose.get(rid)
+            self._last_pose[rid] = now
+            settled = settled and prev is not None and self._settled_step(rid, robot, prev, now)
+            step_start = prev[0] if prev is not None else None
+        if not settled:
+            self._goal_since = None
+        elif self._goal_since is None:
+            self._goal_since = step_start        # the streak's first step starts at the previous pose
+        for fn in self._hooks["on_poses"]:
+            fn(self, poses)
+
+    def _settled_step(self, rid: int, robot: Robot, prev: tuple, now: tuple) -> bool:
+        """On its goal and still on the logged step prev -> now, as analysis.summarize judges it."""
+        dt = max(now[0] - prev[0], 1e-12)
+        gx, gy = self.goals[rid]
+        return (robot.last_command == State.GOAL_REACHED
+                and math.hypot(now[1] - gx, now[2] - gy) <= GOAL_THRESHOLD_M
+                and math.hypot(now[1] - prev[1], now[2] - prev[2]) / dt < STOPPED_SPEED_M_S
+                and abs(math.remainder(now[3] - prev[3], 2 * math.pi)) / dt < STOPPED_YAW_RATE_RAD_S)
+
+    def _scene(self) -> None:
+        for fn in self._hooks["on_scene"]:
+            fn(self)
+
+    def _contacts(self) -> None:
+        import mujoco
+        m, d = self.world.model, self.world.data
+        now = self.now
+        seen: dict[tuple[int, int], float] = {}
+        f6 = np.zeros(6)
+        floor = self._floor_geom
+        for i, (g1, g2) in enumerate(d.contact.geom.tolist()):   # one (ncon, 2) copy, no per-contact view
+            if floor in (g1, g2):
+                continue
+            for mine, other in ((g1, g2), (g2, g1)):
+                rid = self._geom_robot.get(mine)
+                if rid is None or self._geom_robot.get(other) == rid:
+                    continue
+                mujoco.mj_contactForce(m, d, i, f6)
+                key = (rid, other)
+                seen[key] = max(seen.get(key, 0.0), abs(float(f6[0])))
+        hooks = self._hooks["on_contact"]
+        now_by_robot: dict[int, list[str]] = {rid: [] for rid in self.robots}
+        for key, force in seen.items():
+            now_by_robot[key[0]].append(m.geom(key[1]).name)
+            last = self._touching.get(key)
+            if last is None or now - last >= CONTACT_REPEAT_S - 1e-9:
+                self._touching[key] = now
+                for fn in hooks:
+                    fn(self, key[0], m.geom(key[1]).name, force)
+        for key in [k for k in self._touching if k not in seen]:
+            del self._touching[key]
+            for fn in hooks:
+                fn(self, key[0], m.geom(key[1]).name, 0.0)
+        self._contacts_now = {rid: tuple(v) for rid, v in now_by_robot.items()}
+
+    # --- what the end of an episode reports --------------------------------------------------
+    def webcam_stats(self) -> dict[str, Any]:
+        """What the webcam's auto-exposure and encoder chose over the episode (min / mean / max)."""
+        s = self.exposures
+        if not s.n:
+            return {"frames": 0}
+        return {"frames": s.n, **s.summary(), "spec": {k: v for k, v in vars(self.webcam.spec).items()}}
+
+    def mujoco_warnings(self) -> dict[str, int]:
+        """MuJoCo's warning counters now (instability, contact overflow, ...)."""
+        import mujoco
+        return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.world.data.warning) if w.number}
+
+
+class _Stats:
+    """Running min / mean / max of the webcam's per-frame choices (no per-frame history)."""
+
+    FIELDS = (("exposure_s", "time_s"), ("gain", "gain"), ("jpeg_quality", "jpeg_quality"),
+              ("jpeg_bytes", "jpeg_bytes"))
+
+    def __init__(self) -> None:
+        self.n = 0
+        self.acc: dict[str, list[float]] = {}
+
+    def add(self, exposure: Any) -> None:
+        self.n += 1
+        for key, attr in self.FIELDS:
+            v = getattr(exposure, attr, None)
+            if v is None:
+                continue
+            a = self.acc.setdefault(key, [math.inf, 0.0, -math.inf, 0])
+            a[0] = min(a[0], v)
+            a[1] += v
+            a[2] = max(a[2], v)
+            a[3] += 1
+
+    def summary(self) -> dict[str, list]:
+        out: dict[str, list] = {}
+        for key, _ in self.FIELDS:
+            a = self.acc.get(key)
+            out[key] = [a[0], a[1] / a[3], a[2]] if a else []
+        return out
+
+
+class _FixTap:
+    """The recogniser as the visual server sees it, telling each fix to the twin's ``on_fix``."""
+
+    def __init__(self, inner: Any, twin: Twin) -> None:
+        self.inner = inner
+        self.twin = twin
+
+    def detect(self, image: np.ndarray, predicted: Any) -> list:
+        fixes = self.inner.detect(image, predicted)
+        for f in fixes:
+            for fn in self.twin._hooks["on_fix"]:
+                fn(self.twin, f)
+        return fixes
+
+
+def state_name(state: int | None) -> str | None:
+    if state is None:
+        return None
+    try:
+        return State(int(state)).name
+    except ValueError:
+        return None
+
+
+def _robot_specs(sc: Scenario, marker_dir: Path | None) -> list[RobotSpec]:
+    specs = []
+    kind = sc.recognizer if sc.recognizer in ("sift", "aruco") else "sift"
+    for r in sc.robots:
+        png = None
+        if marker_dir is not None:
+            from rain_twin.vision.markers import write_marker_png
+            png = write_marker_png(r.robot_id, marker_dir, kind=kind)
+        specs.append(RobotSpec(r.robot_id, r.start[0], r.start[1], math.radians(r.start[2]), png))
+    return specs
+
+
+def _obstacles(sc: Scenario) -> list[Obstacle]:
+    return [Obstacle(o.name, o.center[0], o.center[1], o.size[0], o.size[1], math.radians(o.yaw_deg))
+            for o in sc.obstacles]
+
+
+def _decorate(sc: Scenario) -> Callable | None:
+    if sc.lighting != "shadows":
+        return None
+    from rain_twin.world.lighting import add_shadow_patches
+    patches = [(p.center, p.radius) for p in sc.shadows]
+    return lambda root: add_shadow_patches(root, patches, sc.shadow_level)
