@@ -226,6 +226,8 @@ def _marker_png(robot: dict, default_kind: str, folder: Path) -> Path | None:
     kind = robot.get("marker", default_kind)
     if kind in (None, "none", "default"):
         return None
+    if kind not in ("sift", "aruco"):
+        kind = "sift"           # a plug-in localiser's run: the twin's robots wear the SIFT plate
     return write_marker_png(int(robot.get("id", robot.get("robot_id"))), folder, kind)
 
 

@@ -266,6 +266,24 @@ class _Ctx:
             raise self.fail(f"{path}{key}", v, f"one of {', '.join(choices)}")
         return v
 
+    def plugin(self, table: dict, key: str, path: str, choices: tuple[str, ...], kind: str, *,
+               default: Any = ...) -> str:
+        """A built-in name from ``choices``, or a dotted path ``module:Class`` to a plug-in
+        (rain_twin.plugins), resolved now so that a bad one fails at load time."""
+        v = self.get(table, key, path, str, default=default)
+        if v in choices:
+            return v
+        from rain_twin import plugins
+        if not plugins.is_dotted(v):
+            raise self.fail(f"{path}{key}", v, f"one of {', '.join(choices)}, or a dotted path "
+                                               f"'module:Class' to your own {kind}")
+        base = Path(self.source).parent if self.source.endswith(".toml") else None
+        try:
+            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(v, base, what=f"{path}{key}")
+        except UserError as exc:
+            raise UserError(f"{self.source}: {exc}") from None
+        return v
+
     def vector(self, table: dict, key: str, path: str, n: int, what: str) -> tuple[float, ...]:
         v = self.get(table, key, path, list, expected=f"a list of {n} numbers ({what})")
         if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
@@ -304,7 +322,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
 
     policy = c.get(data, "policy", "", dict, default={})
     c.unknown(policy, "policy.", {"coac", "profile", *POLICY_KEYS})
-    coac = c.choice(policy, "coac", "policy.", COAC_CHOICES, default="grp_apf")
+    coac = c.plugin(policy, "coac", "policy.", COAC_CHOICES, "COAC", default="grp_apf")
     profile = c.choice(policy, "profile", "policy.", PROFILES, default="thesis")
     chosen = POLICY_PROFILES[profile]
     resolved: dict[str, Any] = {
@@ -321,7 +339,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer"})
     mode = c.choice(loc, "mode", "localization.", LOCALIZATION_MODES, default="vision")
     camera_hz = c.number(loc, "camera_hz", "localization.", 0.0, MAX_CAMERA_HZ, default=10.0, open_lo=True)
-    recognizer = c.choice(loc, "recognizer", "localization.", RECOGNIZERS, default="sift")
+    recognizer = c.plugin(loc, "recognizer", "localization.", RECOGNIZERS, "localiser", default="sift")
 
     light = c.get(data, "lighting", "", dict, default={})
     c.unknown(light, "lighting.", {"mode", "shadows", "shadow_level"})
@@ -437,7 +455,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         rid = c.get(ev, "robot", p, int)
         if rid not in ids:
             raise c.fail(f"{p}robot", rid, f"the id of a robot in this scenario ({sorted(ids)})")
-        events.append(EventConfig(at, kind, rid, c.choice(ev, "coac", p, COAC_CHOICES)))
+        events.append(EventConfig(at, kind, rid, c.plugin(ev, "coac", p, COAC_CHOICES, "COAC")))
 
     return Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
                     robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,

@@ -1,0 +1,174 @@
+"""The twin as a library: rain_twin.Twin, observers, plug-ins by dotted path, the examples."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rain_twin import scenario
+from rain_twin.engine import Twin, TwinObserver
+from rain_twin.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLES = ROOT / "examples"
+
+
+def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    env = dict(os.environ, MUJOCO_GL="egl")
+    return subprocess.run([sys.executable, "-m", "rain_twin.cli", *args], capture_output=True, text=True,
+                          env=env, timeout=600, cwd=cwd)
+
+
+class Poses(TwinObserver):
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+
+    def on_poses(self, twin, poses) -> None:
+        self.rows.append((twin.now, *poses[1]))
+
+
+def test_twin_steps_observes_and_writes_nothing_without_a_log(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with Twin("gap_passage", localization="truth", seed=2) as twin:
+        first = twin.observe()
+        assert first.t == 0.0 and first.robots[1].state is None and first.robots[1].datagram is None
+        obs = twin.advance(3.0)
+        assert obs.t == pytest.approx(3.0)
+        r = obs.robots[1]
+        assert r.state in ("STRAIGHT", "HOLD", "ROLL", "ROLL2") and r.datagram is not None
+        assert r.datagram.robot_id == 1 and 2.0 < r.datagram_t <= 3.0
+        assert len(r.ir_bytes) == 5 and r.wheel_ref != (0, 0)
+        assert np.hypot(r.pose[0] + 0.70, r.pose[1] - 0.45) > 0.2      # it has driven
+        assert not twin.done
+        twin.run()
+        assert twin.done and twin.arrived and twin.now < twin.sc.duration_s
+        tmp = twin.out_dir
+    assert list(tmp_path.iterdir()) == [] and not tmp.exists()     # log=None: nothing written, temp gone
+
+
+def test_reset_seed_is_the_cli_run(tmp_path):
+    """Same seed, same run: Twin.reset(seed) twice, and the CLI's run of that seed, give the
+    same truth poses, value for value."""
+    sc = replace(scenario.load("gap_passage"), localization="truth", duration_s=4.0)
+    rec = Poses()
+    twin = Twin(sc, observers=[rec])
+    twin.reset(seed=7)
+    twin.run()
+    a = np.array(rec.rows)
+    rec.rows.clear()
+    twin.reset(seed=7)
+    twin.run()
+    b = np.array(rec.rows)
+    twin.close()
+    np.testing.assert_array_equal(a, b)
+    from rain_twin.analysis import read_log
+    from rain_twin.run import run_scenario
+    res = run_scenario(replace(sc, seed=7), tmp_path / "cli", render=False, progress=False)
+    p = read_log(res.mcap).poses[1]
+    # the log keeps x, y as they were; t in integer ns and theta through a quaternion
+    np.testing.assert_array_equal(np.column_stack([p.x, p.y]), a[:, 1:3])
+    np.testing.assert_allclose(np.column_stack([p.t, p.theta]), a[:, [0, 3]], rtol=0, atol=1e-12)
+
+
+def test_observers_get_only_the_hooks_they_define():
+    seen: dict[str, int] = {}
+
+    class Counter(TwinObserver):
+        def on_cycle(self, twin, rid, cmd):
+            seen["cycle"] = seen.get("cycle", 0) + 1
+
+        def on_datagram(self, twin, rid, payload):
+            seen["datagram"] = seen.get("datagram", 0) + 1
+
+        def on_pid(self, twin, rid, s):
+            seen["pid"] = seen.get("pid", 0) + 1
+
+        def on_close(self, twin, end):
+            seen["closed"] = end["interrupted"] is False
+
+    with Twin("clean_run", localization="truth", observers=[Counter()]) as twin:
+        assert twin._hooks["on_contact"] == [] and len(twin._hooks["on_cycle"]) == 1
+        twin.advance(2.0)
+    assert seen["cycle"] >= 10 and seen["datagram"] >= seen["cycle"] and seen["pid"] >= 10 and seen["closed"]
+
+
+def test_the_example_coac_runs_and_never_pushes_a_block(tmp_path):
+    """examples/left_hand_coac.py, named by dotted path in examples/left_hand.toml."""
+    proc = _cli("scenario", str(EXAMPLES / "left_hand.toml"), "--out", str(tmp_path / "run"), "--no-progress",
+                "--no-render", "--duration", "20")
+    assert proc.returncode == 0, proc.stderr
+    import json
+    s = json.loads((tmp_path / "run" / "summary.json").read_text())["robots"]["1"]
+    assert s["contact_s"] == 0.0 and s["path_length_m"] > 1.0
+    with Twin(EXAMPLES / "left_hand.toml") as twin:
+        assert type(twin.robots[1].coac).__name__ == "LeftHandCoac"
+        twin.advance(2.0)
+        assert twin.observe().robots[1].state == "HOLD"       # the block ahead: it turns
+
+
+def test_the_example_localisers_run(tmp_path):
+    from rain_twin.analysis import read_log, summarize
+    from rain_twin.run import ScenarioRun
+
+    run = ScenarioRun(scenario.load(str(EXAMPLES / "coarse_truth.toml")), tmp_path / "c", render=False, progress=False)
+    assert type(run.twin.localiser).__name__ == "CoarseTruth"
+    s = run.run().summary["robots"]["1"]
+    assert s["outcome"] == "arrived"
+    fixes = summarize(read_log(tmp_path / "c" / "run.mcap"))["robots"]["1"]["localizations_received"]
+    assert 0.6 * 10 * s["first_within_s"] < fixes                # about one in five lost
+    run = ScenarioRun(scenario.load(str(EXAMPLES / "centre_only.toml")), tmp_path / "v", render=False, progress=False)
+    loc = run.twin.localiser
+    assert type(loc).__name__ == "CentreOnlySift"
+    assert run.run().summary["robots"]["1"]["outcome"] == "arrived"
+
+
+def test_plugins_rebind_by_event(tmp_path):
+    text = (EXAMPLES / "left_hand.toml").read_text().replace(
+        'coac = "left_hand_coac:LeftHandCoac"', 'coac = "apf_only"')
+    text += '\n[[events]]\nat_s = 1.0\nkind = "rebind"\nrobot = 1\ncoac = "left_hand_coac:LeftHandCoac"\n'
+    f = tmp_path / "rebind.toml"
+    f.write_text(text)
+    (tmp_path / "left_hand_coac.py").write_text((EXAMPLES / "left_hand_coac.py").read_text())
+    with Twin(f) as twin:
+        assert twin.robots[1].process.rec.bound_to == "coac_apf_only"
+        twin.advance(1.5)
+        assert twin.robots[1].process.rec.bound_to == "left_hand_coac:LeftHandCoac"
+
+
+@pytest.mark.parametrize("key, value, expect", [
+    ("coac", "no_such_module:Thing", "no module 'no_such_module'"),
+    ("coac", "bad_policy:Missing", "has no class 'Missing'"),
+    ("coac", "bad_policy:NotACoac", "does not implement icoac"),
+    ("coac", "broken_import:X", "does not import"),
+    ("coac", "nonsense", "or a dotted path"),
+    ("recognizer", "bad_policy:NotACoac", "is not a localiser"),
+])
+def test_bad_plugin_paths_get_one_line_and_exit_2(tmp_path, key, value, expect):
+    (tmp_path / "bad_policy.py").write_text("class NotACoac:\n    def step(self):\n        pass\n")
+    (tmp_path / "broken_import.py").write_text("import does_not_exist_anywhere\n")
+    table = "[policy]" if key == "coac" else "[localization]"
+    f = tmp_path / "s.toml"
+    f.write_text(f'name = "s"\nseed = 1\nduration_s = 1.0\n{table}\n{key} = "{value}"\n'
+                 '[[robots]]\nid = 1\nstart = [0.0, 0.0, 0.0]\ngoal = [0.3, 0.0]\n')
+    with pytest.raises(UserError, match=expect.replace("(", r"\(")):
+        scenario.load(str(f))
+    proc = _cli("scenario", str(f), "--no-progress", "--no-render", "--out", str(tmp_path / "o"))
+    assert proc.returncode == 2 and expect in proc.stderr and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_a_frame_only_localiser_in_truth_mode_and_vice_versa(tmp_path):
+    (tmp_path / "locs.py").write_text(
+        "class OnlyLocate:\n    def __init__(self, setup):\n        pass\n"
+        "    def locate(self, t, poses):\n        return []\n")
+    f = tmp_path / "s.toml"
+    f.write_text('name = "s"\nseed = 1\nduration_s = 1.0\n[localization]\nmode = "vision"\n'
+                 'recognizer = "locs:OnlyLocate"\n[[robots]]\nid = 1\nstart = [0.0, 0.0, 0.0]\ngoal = [0.3, 0.0]\n')
+    with pytest.raises(UserError, match="cannot localise from frames"):
+        Twin(f)
