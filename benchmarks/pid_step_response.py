@@ -18,11 +18,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from rain_twin.firmware.psoc_motor import KD, KI, KP, PsocMotor  # noqa: E402
 from rain_twin.hardware.motor import WheelDrive  # noqa: E402
-from rain_twin.hardware.timer import SchedulerTimer  # noqa: E402
+from rain_twin.sim.timer import SchedulerTimer  # noqa: E402
 from rain_twin.protocol import MotorCommand, MsgType  # noqa: E402
 from rain_twin.units import PID_PERIOD_S, ticks_per_sample_to_mps  # noqa: E402
 from rain_twin.world.assembly import RobotSpec, compile_world  # noqa: E402
-from rain_twin.world.scheduler import Scheduler  # noqa: E402
+from rain_twin.sim.scheduler import Scheduler  # noqa: E402
+from rain_twin.world.assembly import mujoco_scheduler
 
 
 def main() -> None:
@@ -31,7 +32,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=2.0)
     args = parser.parse_args()
     world = compile_world([RobotSpec(1, -1.5, 0.0, 0.0)], arena="open_floor")
-    sched = Scheduler(world.model, world.data)
+    sched = mujoco_scheduler(world.model, world.data)
     wheels = WheelDrive.attach(world.model, world.data, 1)
     timer = SchedulerTimer(sched, PID_PERIOD_S, name="pid")
     psoc = PsocMotor(wheels, timer)

@@ -6,7 +6,7 @@ every own localisation; it talks to PSoC_APF over the I2C bus it was given, as t
 """
 
 from rain_twin.firmware.coac import CoacBase, CoacCycle
-from rain_twin.firmware.contiki import Wait
+from rain_twin.sim.contiki import Wait
 from rain_twin.protocol import APF_REPLY_LEN, ApfReply, State
 
 FRONT_NEAR = 200         # an IR byte below this (about 39 cm) on S2, S3 or S4: something ahead

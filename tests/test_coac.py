@@ -25,7 +25,7 @@ from rain_twin.firmware.coac import (
     add_to_buff,
     decide,
 )
-from rain_twin.firmware.contiki import ProcessClock
+from rain_twin.sim.contiki import ProcessClock
 from rain_twin.firmware.motor_stub import (
     IMOTOR,
     V_HOLD,

@@ -44,7 +44,7 @@ from rain_twin.analysis import Log, read_log, summarize
 from rain_twin.crtk import Runtime
 from rain_twin.errors import UserError
 from rain_twin.firmware.coac import CoacMemory, CoacStub
-from rain_twin.firmware.contiki import ProcessClock
+from rain_twin.sim.contiki import ProcessClock
 from rain_twin.firmware.main_process import COUNT_MES_PERIOD, PudpProcess
 from rain_twin.firmware.motor_stub import MotorStub
 from rain_twin.firmware.psoc_apf import PsocApf
@@ -554,11 +554,10 @@ def test_main_process_never_raises_and_counts_every_datagram(robot_id, codes, da
 def test_tmote_fifo_and_main_process_never_raise_and_account_for_every_frame(codes, frames):
     import mujoco
 
-    from rain_twin.world.robot import TMote
-    from rain_twin.world.scheduler import Scheduler
+    from rain_twin.hardware.tmote import TMote
+    from rain_twin.sim.scheduler import Scheduler
 
-    model = mujoco.MjModel.from_xml_string('<mujoco><option timestep="0.001"/></mujoco>')
-    sched = Scheduler(model, mujoco.MjData(model))
+    sched = Scheduler(0.001, lambda n: None)      # no physics: time alone
     tmote = TMote(sched)
     fw = Firmware(1, codes, clock=tmote.time)
     tmote.handler = fw.process.on_datagram

@@ -15,7 +15,8 @@ from rain_twin.hardware import ir
 from rain_twin.hardware.ir import IR_NOISE_V, IrArray, adc_counts, gp2d12_voltage, psd_combine
 from rain_twin.hardware.motor import BATTERY_V, Bridge, WheelDrive
 from rain_twin.world.assembly import Obstacle, RobotSpec, compile_world
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.sim.scheduler import Scheduler
+from rain_twin.world.assembly import mujoco_scheduler
 
 EAST_WALL_INNER_X = 0.90     # models/arena/arena.xml: wall_east centre 0.91, half-thickness 0.01
 S3 = names.IR_SENSORS.index("ir_s3_front")
@@ -25,7 +26,7 @@ S3_FORWARD_OFFSET = 0.07     # the site sits on the chassis' front face
 def facing_wall(distance_m: float, seed: int = 0, **kw):
     """A robot in the lab, facing the east wall with S3 ``distance_m`` from its face."""
     world = compile_world([RobotSpec(1, EAST_WALL_INNER_X - S3_FORWARD_OFFSET - distance_m, 0.0, 0.0)])
-    sched = Scheduler(world.model, world.data)
+    sched = mujoco_scheduler(world.model, world.data)
     return world, sched, IrArray(world.model, world.data, 1, np.random.default_rng(seed), sched, **kw)
 
 
@@ -166,7 +167,7 @@ def _beam_world(edge_m: float, dist_m: float = 0.20):
     of S3 and whose edge is ``edge_m`` to the left (+y) of S3's axis."""
     block = Obstacle("block", 0.07 + dist_m + 0.05, edge_m + 0.10, 0.10, 0.20)
     world = compile_world([RobotSpec(1, 0.0, 0.0, 0.0)], [block], arena="open_floor")
-    sched = Scheduler(world.model, world.data)
+    sched = mujoco_scheduler(world.model, world.data)
     return IrArray(world.model, world.data, 1, np.random.default_rng(0), sched)
 
 

@@ -7,15 +7,15 @@ import math
 import mujoco
 import pytest
 
-from rain_twin.firmware.contiki import ProcessClock, Wait
+from rain_twin.sim.contiki import ProcessClock, Wait
 from rain_twin.hardware.i2c import (
     FAST_MODE_BPS,
     STANDARD_MODE_BPS,
     I2CBus,
     transfer_time,
 )
-from rain_twin.world.robot import TMote
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.hardware.tmote import TMote
+from rain_twin.sim.scheduler import Scheduler
 
 
 class Slave:
@@ -129,8 +129,7 @@ def test_two_transfers_at_once_are_a_programming_error():
 
 
 def _scheduler() -> Scheduler:
-    model = mujoco.MjModel.from_xml_string('<mujoco><option timestep="0.001"/></mujoco>')
-    return Scheduler(model, mujoco.MjData(model))
+    return Scheduler(0.001, lambda n: None)      # no physics: time alone
 
 
 @pytest.mark.parametrize("bitrate", [STANDARD_MODE_BPS, FAST_MODE_BPS])

@@ -7,7 +7,7 @@ import pytest
 
 from rain_twin.crtk import Runtime
 from rain_twin.firmware.coac import BUSY_WAIT_S, CoacMemory, CoacStub
-from rain_twin.firmware.contiki import ProcessClock
+from rain_twin.sim.contiki import ProcessClock
 from rain_twin.firmware.main_process import COUNT_MES_PERIOD, PudpProcess
 from rain_twin.firmware.motor_stub import MotorStub
 from rain_twin.firmware.psoc_apf import PsocApf
@@ -15,8 +15,8 @@ from rain_twin.firmware.psoc_grp import PsocGrp
 from rain_twin.hardware.i2c import I2CBus, transfer_time
 from rain_twin.hardware.radio import psdu_bytes
 from rain_twin.protocol import I2CAddress, Localization, MsgType, State
-from rain_twin.world.robot import CC2420_RXFIFO_BYTES, TMote
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.hardware.tmote import CC2420_RXFIFO_BYTES, TMote
+from rain_twin.sim.scheduler import Scheduler
 
 from fakes import MotorRecorder
 
@@ -161,8 +161,7 @@ def test_recognised_mask_is_cleared_every_500_messages():
 
 
 def _scheduler() -> Scheduler:
-    model = mujoco.MjModel.from_xml_string('<mujoco><option timestep="0.001"/></mujoco>')
-    return Scheduler(model, mujoco.MjData(model))
+    return Scheduler(0.001, lambda n: None)      # no physics: time alone
 
 
 def test_tmote_queues_two_frames_in_the_rx_fifo_while_busy_and_drops_the_third():

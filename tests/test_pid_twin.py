@@ -6,11 +6,12 @@ import numpy as np
 
 from rain_twin.firmware.psoc_motor import PsocMotor
 from rain_twin.hardware.motor import Bridge, WheelDrive
-from rain_twin.hardware.timer import SchedulerTimer
+from rain_twin.sim.timer import SchedulerTimer
 from rain_twin.protocol import MotorCommand, MsgType
 from rain_twin.units import PID_PERIOD_S
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.sim.scheduler import Scheduler
+from rain_twin.world.assembly import mujoco_scheduler
 
 REF_BYTE = 80                       # V_STRAIGHT: 80 * 10 = 800 ticks per 100 ms
 
@@ -20,7 +21,7 @@ class Rig:
 
     def __init__(self, **motor_kwargs) -> None:
         self.world = compile_world([RobotSpec(1, -1.5, 0.0, 0.0)], arena="open_floor")
-        self.sched = Scheduler(self.world.model, self.world.data)
+        self.sched = mujoco_scheduler(self.world.model, self.world.data)
         self.wheels = WheelDrive.attach(self.world.model, self.world.data, 1)
         self.timer = SchedulerTimer(self.sched, PID_PERIOD_S, name="pid")
         self.psoc = PsocMotor(self.wheels, self.timer, **motor_kwargs)

@@ -13,14 +13,13 @@ import pytest
 from rain_twin.hardware import radio as R
 from rain_twin.hardware.radio import RadioMedium, airtime
 from rain_twin.protocol import UDP_PORT, Localization, MsgType
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.sim.scheduler import Scheduler
 
 DATAGRAM = Localization(1, MsgType.STATUS, 320, 240, 90, 370, 240).encode()
 
 
 def _scheduler() -> Scheduler:
-    model = mujoco.MjModel.from_xml_string('<mujoco><option timestep="0.001"/></mujoco>')
-    return Scheduler(model, mujoco.MjData(model))
+    return Scheduler(0.001, lambda n: None)      # no physics: time alone
 
 
 def _binomial_ok(k: int, n: int, p: float, z: float = 4.0) -> bool:

@@ -23,7 +23,8 @@ from rain_twin.world.robot import (
     TruthLocaliser,
     disc_centre_world,
 )
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.sim.scheduler import Scheduler
+from rain_twin.world.assembly import mujoco_scheduler
 
 DISC_TOUCH_M = 2 * units.RESERVED_RADIUS_CM / 100          # 2 (R_C + R_s) = 0.5 m
 
@@ -35,7 +36,7 @@ class Scene:
     def __init__(self, specs, goals, *, seed=1, loss=0.0, touch_margin_cm=0.0, localise=True,
                  wheel_table="thesis", coac_cycle_on="every_status"):
         self.world = compile_world(specs, arena="open_floor")
-        self.sched = Scheduler(self.world.model, self.world.data)
+        self.sched = mujoco_scheduler(self.world.model, self.world.data)
         root = np.random.default_rng(np.random.SeedSequence(seed))
         radio_rng, *robot_rngs = root.spawn(1 + len(specs))
         self.radio = RadioMedium(self.sched, seed=radio_rng)

@@ -6,13 +6,16 @@ import mujoco
 import pytest
 
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.world.scheduler import RateError, Scheduler
+from rain_twin.sim.scheduler import RateError, Scheduler
+from rain_twin.world.assembly import mujoco_scheduler
 
 
 @pytest.fixture
 def sched():
     world = compile_world([RobotSpec(1, 0.0, 0.0)])
-    return Scheduler(world.model, world.data)
+    s = mujoco_scheduler(world.model, world.data)
+    s.world_data = world.data
+    return s
 
 
 def test_firmware_rates_are_integer_step_multiples(sched):
@@ -23,7 +26,7 @@ def test_firmware_rates_are_integer_step_multiples(sched):
     assert [s for k, s in log if k == "pid"] == [100, 200, 300, 400, 500, 600, 700]
     assert [s for k, s in log if k == "ir"] == [67 * k for k in range(1, 11)]
     assert sched.step == 700 and sched.now == pytest.approx(0.7)
-    assert sched.data.time == pytest.approx(0.7)
+    assert sched.world_data.time == pytest.approx(0.7)       # MuJoCo stepped as far
 
 
 def test_non_integer_ratio_is_an_error(sched):

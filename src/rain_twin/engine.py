@@ -55,7 +55,7 @@ from rain_twin.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.scenario import Scenario
 from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
 from rain_twin.world.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.world.assembly import mujoco_scheduler
 
 POSE_PERIOD_S = 0.02            # on_poses (and /rain<id>/truth/pose) at 50 Hz
 SCENE_PERIOD_S = 0.1            # on_scene at 10 Hz
@@ -386,7 +386,7 @@ class Twin:
         marker_dir = self.out_dir / "markers" if self.renders else None
         self.world: World = compile_world(_robot_specs(sc, marker_dir), _obstacles(sc), sc.arena,
                                           decorate=_decorate(sc))
-        self.scheduler = Scheduler(self.world.model, self.world.data)
+        self.scheduler = mujoco_scheduler(self.world.model, self.world.data)
         self.radio = RadioMedium(self.scheduler, seed=np.random.default_rng(radio_seq))
         base_dir = scenario_base_dir(sc)
         plugin_coacs = {n: resolve_coac(n, base_dir) for n in {sc.coac, *(e.coac for e in sc.events)}

@@ -19,7 +19,7 @@ C (A.1.1)                 here
 the final ``switch``      :func:`decide`
 ========================  ====================================================
 
-Operations that touch the bus are processes (:mod:`rain_twin.firmware.contiki`):
+Operations that touch the bus are processes (:mod:`rain_twin.sim.contiki`):
 ``command = yield from rec.COAC_start()``, ``yield from rec.COAC_setGoalInt(...)``; the
 others are plain calls. The C's out-pointers (``COAC_start(&command)``,
 ``COAC_robotIdentification(&bot)``) become return values.
@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 from rain_twin import units
 from rain_twin.crtk import Component, Interface, Runtime
-from rain_twin.firmware.contiki import Process, Wait
+from rain_twin.sim.contiki import Process, Wait
 from rain_twin.protocol import (
     APF_REPLY_LEN,
     GRP_MAX_NEIGHBOURS,

@@ -18,7 +18,7 @@ two robots (two_agents_three_obstacles) about a third of each robot's own
 (docs/firmware-notes.md part 4).
 
 The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
-is the world's: :class:`rain_twin.world.robot.TMote`. Deviations are listed in
+is the TMote CPU model's: :class:`rain_twin.hardware.tmote.TMote`. Deviations are listed in
 docs/firmware-notes.md part 4.
 """
 
@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 from rain_twin.crtk import Receptacle, Runtime
 from rain_twin.firmware.coac import ICOAC
-from rain_twin.firmware.contiki import Process
+from rain_twin.sim.contiki import Process
 from rain_twin.firmware.motor_stub import IMOTOR
 from rain_twin.protocol import MAX_ROBOTS, Localization, MsgType, ProtocolError
 

@@ -21,7 +21,7 @@ In the world HOLD pivots on the stopped left wheel (a left turn, toward the rese
 disc, which is on the robot's physical left: units.py) and ROLL2 on the right one.
 Constants and the HOLD drift are in docs/firmware-notes.md part 4.
 
-The operation is a process (:mod:`rain_twin.firmware.contiki`):
+The operation is a process (:mod:`rain_twin.sim.contiki`):
 ``u = yield from rec1.commandToMotor(command)``; it returns the C's ``u[]`` as
 ``(DX, SX)``.
 """
@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from rain_twin import units
 from rain_twin.crtk import Component, Interface, Runtime
-from rain_twin.firmware.contiki import Process
+from rain_twin.sim.contiki import Process
 from rain_twin.protocol import I2CAddress, MotorCommand, MsgType, State
 
 # ``DECLARE_INTERFACE(imotor, { void (* commandToMotor) (int8 command, float u[]); })``

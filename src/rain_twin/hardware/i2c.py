@@ -1,6 +1,6 @@
 """The robot's I2C bus: the TMote Sky as the only master, the three PSoCs as slaves (§4.1.2).
 
-Firmware on the TMote calls the master side as processes (:mod:`rain_twin.firmware.contiki`):
+Firmware on the TMote calls the master side as processes (:mod:`rain_twin.sim.contiki`):
 ``acked = yield from bus.write(addr7, data)`` and ``data = yield from bus.read(addr7, n)``.
 Each transfer yields one ``Wait`` for its time on the wire and the slave sees it as the
 PSoC's I2CHW block would:
@@ -32,7 +32,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
-from rain_twin.firmware.contiki import Process, Wait
+from rain_twin.sim.contiki import Process, Wait
 
 STANDARD_MODE_BPS = 100_000
 FAST_MODE_BPS = 400_000

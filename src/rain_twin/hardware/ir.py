@@ -40,7 +40,7 @@ import mujoco
 import numpy as np
 
 from rain_twin import names
-from rain_twin.world.scheduler import Scheduler, Task
+from rain_twin.sim.scheduler import Scheduler, Task
 
 # --- the PSoC_APF's ADC (the hardware's own copy; tests/test_hardware.py checks it agrees
 # with the firmware's #defines in firmware/psoc_apf.py) -------------------------------------

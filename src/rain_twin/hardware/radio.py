@@ -44,7 +44,7 @@ import numpy as np
 from rain_twin.protocol import UDP_PORT
 
 if TYPE_CHECKING:
-    from rain_twin.world.scheduler import Scheduler
+    from rain_twin.sim.scheduler import Scheduler
 
 BITRATE_BPS = 250_000
 SYMBOL_S = 16e-6                     # O-QPSK 2.4 GHz: 62.5 ksymbol/s

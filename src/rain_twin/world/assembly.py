@@ -17,6 +17,7 @@ import numpy as np
 from dm_control import mjcf
 
 from rain_twin import names
+from rain_twin.sim.scheduler import Scheduler
 
 MAX_ROBOT_ID = 16   # the firmware's bit masks stop at 8; the twin also runs 16 for scaling
 OBSTACLE_HEIGHT_M = 0.12
@@ -150,3 +151,8 @@ def compile_world(robots: tuple[RobotSpec, ...] | list[RobotSpec],
     mujoco.mj_forward(model, data)
     return World(model, data, tuple(robots), tuple(obstacles), root, arena)
 
+
+
+def mujoco_scheduler(model: mujoco.MjModel, data: mujoco.MjData) -> Scheduler:
+    """The sim/ scheduler stepping this MuJoCo model: ``mj_step(nstep=k)`` between due tasks."""
+    return Scheduler(float(model.opt.timestep), lambda n: mujoco.mj_step(model, data, nstep=n))

@@ -7,12 +7,8 @@
               I2C bus (100 kbit/s): 0x10 PSoC_GRP, 0x11 PSoC_APF (+ IR mux/ADC, 67 ms PWM
               interrupt from power-on), 0x12 PSoC_MOTOR (+ 100 ms Timer_Integrazione, wheels)
 
-:class:`TMote` runs the main process's generator on the scheduler: each ``Wait`` resumes
-it after that much simulated time. The TMote keeps its own exact clock (I2C bit times
-and busy waits are not whole physics steps), and resumes at the first step at or after
-it, so the rounding never accumulates. While it is busy with one datagram, arriving
-frames wait in the CC2420's 128-byte RX FIFO (the process is not preempted, and the
-radio driver runs only when it yields); a frame that does not fit is dropped and counted.
+:class:`~rain_twin.hardware.tmote.TMote` (the TMote's CPU and the CC2420's RX FIFO) runs
+the main process on the scheduler.
 
 :class:`TruthLocaliser` is a stand-in for the visual server: it broadcasts each robot's
 true pose at a fixed rate (perfect localisation), and FINAL_STATUS goals.
@@ -23,7 +19,7 @@ Everything a logger needs is a plain attribute or an observer list; no MCAP here
 from __future__ import annotations
 
 from collections import deque
-from collections.abc import Callable, Generator, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,7 +33,6 @@ from rain_twin.firmware.coac import (
     CoacMemory,
     CoacStub,
 )
-from rain_twin.firmware.contiki import Wait
 from rain_twin.firmware.main_process import COAC_COMPONENT, MOTOR_COMPONENT, PudpProcess
 from rain_twin.firmware.motor_stub import MotorStub
 from rain_twin.firmware.psoc_apf import PWM_PERIOD_S, PsocApf
@@ -46,18 +41,13 @@ from rain_twin.firmware.psoc_motor import PsocMotor
 from rain_twin.hardware.i2c import STANDARD_MODE_BPS, I2CBus, I2CRecord
 from rain_twin.hardware.ir import IrArray
 from rain_twin.hardware.motor import WheelDrive
-from rain_twin.hardware.radio import (
-    DEFAULT_JITTER_S,
-    DEFAULT_LATENCY_S,
-    RadioMedium,
-    psdu_bytes,
-)
-from rain_twin.hardware.timer import SchedulerTimer
+from rain_twin.hardware.radio import DEFAULT_JITTER_S, DEFAULT_LATENCY_S, RadioMedium
 from rain_twin.protocol import I2CAddress, Localization, MsgType
 from rain_twin.world.assembly import World
-from rain_twin.world.scheduler import Scheduler
+from rain_twin.hardware.tmote import CC2420_RXFIFO_BYTES, TMote
+from rain_twin.sim.scheduler import Scheduler
+from rain_twin.sim.timer import SchedulerTimer
 
-CC2420_RXFIFO_BYTES = 128     # CC2420 datasheet: 128-byte RX FIFO (length byte + MPDU per frame)
 # The last few records a robot keeps in memory for tests and quick looks (the MCAP log
 # holds them all): bounded, so a long run's memory does not grow with its length.
 HISTORY_LEN = 2000
@@ -66,88 +56,6 @@ HISTORY_LEN = 2000
 COAC_APF_ONLY = "coac_apf_only"
 COAC_GRP_OBSTACLE = "coac_grp_obstacle"
 COAC_VARIANTS = (COAC_COMPONENT, COAC_APF_ONLY, COAC_GRP_OBSTACLE)
-
-
-@dataclass
-class TMoteCounters:
-    frames: int = 0          # frames the radio delivered to this TMote
-    queued: int = 0          # of those, waited in the RX FIFO because the process was busy
-    overflow: int = 0        # dropped: the RX FIFO was full
-    handled: int = 0         # handed to the process
-
-
-class TMote:
-    """The TMote Sky's CPU for the main process: runs ``handler(payload)`` processes one at a time."""
-
-    def __init__(self, scheduler: Scheduler, handler: Callable[[bytes], Generator[Wait, None, None]] | None = None,
-                 *, name: str = "tmote", rx_fifo_bytes: int = CC2420_RXFIFO_BYTES) -> None:
-        self.scheduler = scheduler
-        self.handler = handler
-        self.name = name
-        self.rx_fifo_bytes = rx_fifo_bytes
-        self._fifo: deque[tuple[float, bytes]] = deque()
-        self._fifo_used = 0
-        self._gen: Generator[Wait, None, None] | None = None
-        self._t = 0.0                       # exact process time while busy
-        self.counters = TMoteCounters()
-        self.busy_time = 0.0                # total simulated seconds spent in the process
-        self.on_drop: list[Callable[[bytes], None]] = []   # a frame the full RX FIFO dropped
-
-    @property
-    def busy(self) -> bool:
-        return self._gen is not None
-
-    def time(self) -> float:
-        """The TMote's exact clock: the process's time while it runs, else the scheduler's."""
-        return self._t if self._gen is not None else self.scheduler.now
-
-    def receive(self, payload: bytes) -> None:
-        """Radio callback: a frame for this mote."""
-        self.counters.frames += 1
-        if self._gen is None:
-            self._t = self.scheduler.now
-            self._start(payload)
-            return
-        need = 1 + psdu_bytes(len(payload))
-        if self._fifo_used + need > self.rx_fifo_bytes:
-            self.counters.overflow += 1
-            for hook in self.on_drop:
-                hook(payload)
-            return
-        self.counters.queued += 1
-        self._fifo.append((self.scheduler.now, payload))
-        self._fifo_used += need
-
-    def _start(self, payload: bytes) -> None:
-        if self.handler is None:
-            raise RuntimeError(f"{self.name}: no handler attached")
-        self.counters.handled += 1
-        self._gen = self.handler(payload)
-        self._step()
-
-    def _step(self) -> None:
-        gen = self._gen
-        assert gen is not None
-        try:
-            wait = next(gen)
-        except StopIteration:
-            self._gen = None
-            self._next()
-            return
-        if not isinstance(wait, Wait):
-            raise TypeError(f"{self.name}: a TMote process yielded {wait!r}, not Wait")
-        self._t += wait.seconds
-        self.busy_time += wait.seconds
-        self.scheduler.after(max(0.0, self._t - self.scheduler.now), self._step, name=f"{self.name}/process")
-
-    def _next(self) -> None:
-        if not self._fifo:
-            return
-        arrived, payload = self._fifo.popleft()
-        self._fifo_used -= 1 + psdu_bytes(len(payload))
-        # The next frame starts when the previous one ended (exact time), or when it arrived.
-        self._t = max(self._t, arrived)
-        self._start(payload)
 
 
 @dataclass(frozen=True)

@@ -7,8 +7,8 @@ wait ``for(nop=0;nop<10000;nop++);`` -- is a ``yield Wait(seconds)``; a caller r
 callee's bus work with ``result = yield from callee(...)``. The generator's return
 value is what the C returns through its out-pointer (``COAC_start(&command)``).
 
-Who resumes the generator decides what time is: the world's TMote runner
-(:mod:`rain_twin.world.robot`) resumes it from the scheduler after each ``Wait``;
+Who resumes the generator decides what time is: the TMote's CPU
+(:mod:`rain_twin.hardware.tmote`) resumes it from the scheduler after each ``Wait``;
 :class:`ProcessClock` does it on its own virtual clock, for tests without physics.
 This module imports nothing of the project.
 """

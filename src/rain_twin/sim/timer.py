@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Callable
 
-from rain_twin.world.scheduler import Scheduler, Task
+from rain_twin.sim.scheduler import Scheduler, Task, steps_for
 
 
 class SchedulerTimer:
@@ -24,7 +24,6 @@ class SchedulerTimer:
         self.priority = priority
         self._task: Task | None = None
         # fail at construction, not at the first start(), if the period is not a step multiple
-        from rain_twin.world.scheduler import steps_for
         steps_for(period_s, scheduler.timestep, f"period of timer {name!r}")
 
     @property

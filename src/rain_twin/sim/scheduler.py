@@ -3,8 +3,10 @@
 Time is counted in physics steps (integers), never wall-clock time. A periodic task's
 period must be an integer number of physics steps -- a non-integer ratio raises
 :class:`RateError` at construction (dm_control's control/physics timestep check).
-Between due tasks the scheduler advances MuJoCo with one ``mj_step(nstep=k)`` call, so
-there is no Python per physics step when nothing is due.
+Between due tasks the scheduler advances the physics with one ``step(k)`` call (the world
+gives ``mj_step(model, data, nstep=k)``: world.assembly.mujoco_scheduler), so there is no
+Python per physics step when nothing is due. This module imports nothing of the project
+and nothing of MuJoCo: the sim/ layer is the bottom of the package.
 
 Order is deterministic: tasks due on the same step run in (priority, creation order).
 A callback runs *after* the physics has reached its step, and sees ``scheduler.now``.
@@ -17,8 +19,6 @@ import math
 import itertools
 from dataclasses import dataclass, field
 from typing import Callable
-
-import mujoco
 
 RATIO_TOLERANCE = 1e-9
 
@@ -62,12 +62,16 @@ def steps_for(seconds: float, timestep: float, what: str) -> int:
 
 
 class Scheduler:
-    """Runs periodic tasks and one-shot events on simulated time, stepping MuJoCo between them."""
+    """Runs periodic tasks and one-shot events on simulated time, stepping the physics between them.
 
-    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
-        self.model = model
-        self.data = data
-        self.timestep = float(model.opt.timestep)
+    ``timestep`` is the physics step (s); ``step(n)`` advances the physics by ``n`` steps.
+    """
+
+    def __init__(self, timestep: float, step: Callable[[int], None]) -> None:
+        if not timestep > 0:
+            raise RateError(f"physics timestep must be positive, got {timestep!r}")
+        self._advance = step
+        self.timestep = float(timestep)
         self.step = 0
         self._heap: list[_Entry] = []
         self._seq = itertools.count()
@@ -121,7 +125,7 @@ class Scheduler:
             nxt = self._heap[0].step if self._heap else end
             target = min(nxt, end)
             if target > self.step:
-                mujoco.mj_step(self.model, self.data, nstep=target - self.step)
+                self._advance(target - self.step)
                 self.step = target
             if not self._heap or self._heap[0].step > end:
                 return
