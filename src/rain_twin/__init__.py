@@ -7,3 +7,14 @@ import os as _os
 # Offscreen rendering on a headless machine: EGL (Mesa llvmpipe on CPU-only hosts).
 # dm_control reads this at import time, so it is set before anything imports it.
 _os.environ.setdefault("MUJOCO_GL", "egl")
+
+__all__ = ["Twin", "TwinObserver"]
+
+
+def __getattr__(name: str):
+    """``rain_twin.Twin`` and ``rain_twin.TwinObserver`` (engine.py), imported on first use so
+    that ``import rain_twin`` stays light (and sets MUJOCO_GL before MuJoCo loads)."""
+    if name in __all__:
+        from rain_twin import engine
+        return getattr(engine, name)
+    raise AttributeError(f"module 'rain_twin' has no attribute {name!r}")

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-MODELS_DIR = Path(__file__).resolve().parents[2] / "models"
+# Installed (a wheel, `pip install .`): the models ship inside the package; in the source
+# tree they are at its top (models/), where the design card puts them.
+_INSIDE = Path(__file__).resolve().parent / "models"
+MODELS_DIR = _INSIDE if (_INSIDE / "rain2.xml").is_file() else Path(__file__).resolve().parents[2] / "models"
 ROBOT_XML = MODELS_DIR / "rain2.xml"
 ARENA_DIR = MODELS_DIR / "arena"
 ARENAS = {"lab": ARENA_DIR / "arena.xml", "open_floor": ARENA_DIR / "open_floor.xml"}
