@@ -28,6 +28,7 @@ import numpy as np
 from rain_twin.analysis import (
     Log,
     chassis_obstacle_distances,
+    contact_intervals,
     scenario_goals,
     scenario_obstacles,
     scenario_starts,
@@ -215,16 +216,26 @@ ROUND_SWEEP_RAD = math.pi / 2   # "goes round": its bearing from the obstacles' 
 
 
 def slide_time(log: Log, rid: int, near_m: float = SLIDE_NEAR_M) -> tuple[float, str | None]:
-    """Longest time (s) spent moving within ``near_m`` of one obstacle, and which."""
+    """Time (s) spent sliding along one obstacle (moving within ``near_m`` of it), and which.
+
+    Sliding is the reserved disc following the edge with the chassis off it (§2.2: straight
+    along the tangent, roll/roll2 restoring the contact): time in contact, and time in HOLD
+    (the disc stands still; a robot grinding round a block in HOLD), does not count.
+    """
     tr = log.poses[rid]
     if len(tr) < 2:
         return 0.0, None
     v = np.hypot(np.gradient(tr.x, tr.t), np.gradient(tr.y, tr.t))
     dt = np.diff(tr.t, append=tr.t[-1])
+    excluded = np.zeros(len(tr.t), dtype=bool)
+    period, repeat = log.contact_sampling
+    for a, b in contact_intervals(log.contacts(rid), rid, float(tr.t[-1]), period, repeat):
+        excluded |= (tr.t >= a) & (tr.t <= b)
+    excluded |= np.array([st == "HOLD" for st in state_at(log.states(rid), tr.t)], dtype=bool)
     obs = scenario_obstacles(log.scenario)
     best = (0.0, None)
     for ob, d in zip(obs, chassis_obstacle_distances(tr.x, tr.y, tr.theta, obs)):
-        s = float(dt[(d < near_m) & (v > 0.05)].sum())
+        s = float(dt[(d < near_m) & (v > 0.05) & ~excluded].sum())
         if s > best[0]:
             best = (s, ob["name"])
     return best
@@ -262,7 +273,7 @@ def fig_2_8(log: Log, summary: dict) -> list[Check]:
                      sweep >= ROUND_SWEEP_RAD))
     slid, which = slide_time(log, a1)
     out.append(Check("2.8", "agent 1 slides along an obstacle",
-                     f"{slid:.1f} s moving within {SLIDE_NEAR_M * 100:.0f} cm of {which}", slid >= SLIDE_MIN_S))
+                     f"{slid:.1f} s moving within {SLIDE_NEAR_M * 100:.0f} cm of {which}, out of HOLD and contact", slid >= SLIDE_MIN_S))
     dmin = summary.get("min_reserved_disc_gap_m")
     out.append(Check("2.8", "the reserved discs never overlap",
                      f"closest gap {dmin * 100:.1f} cm" if dmin is not None else "n/a",
