@@ -6,11 +6,13 @@ the five-seed report. A scenario named after a thesis figure is a test of that f
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
-from rain_twin import scenario, validation as V
+from rain_twin import scenario, units, validation as V
 from rain_twin.analysis import read_log
 from rain_twin.run import run_scenario
 
@@ -48,14 +50,76 @@ def test_fig_6_2_lost_localization_passes_over_its_goal_and_comes_back(runs):
 
 
 def test_fig_2_8_two_agents_round_the_obstacles_but_agent_1_does_not_slide(runs):
-    """Fig. 2.8 on the firmware twin (COAC variant grp_obstacle): both arrive without contact,
-    discs apart, agent 0 goes round the cluster. Agent 1 sliding along an obstacle is NOT
-    reproduced, and this pins it: the COAC's virtual agents come from five narrow beams read
+    """Fig. 2.8 on the firmware twin (COAC variant grp_obstacle), seed 1: both arrive without
+    contact, discs apart, agent 0 goes round the cluster. Agent 1 sliding along an obstacle is
+    NOT reproduced, and this pins it: the COAC's virtual agents come from five narrow beams read
     every 335 ms, and without the reference's sampled safety rule roll/roll2 creep into the
     toucher and hold swings out, so the robots weave 0.3-0.4 m off the blocks instead of
     following an edge (docs/firmware-notes.md part 4; the reference GRP does slide:
-    tests/test_policy.py)."""
+    tests/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
+    docs/validation.md; why the others fail: the two tests below)."""
     checks = V.fig_2_8(*runs["two_agents_three_obstacles"])
     slide = [c for c in checks if "slides" in c.claim]
     assert not _failed([c for c in checks if c not in slide])
     assert not slide[0].passed, "agent 1 now slides along an obstacle: update the notes and this test"
+
+
+FIG28 = "two_agents_three_obstacles"
+
+
+def _obstacle_distance(p: tuple[float, float], ob) -> float:
+    from rain_twin.analysis import rect_rect_distance
+    return rect_rect_distance((p[0], p[1], 0.0, 0.0, 0.0),
+                              (ob.center[0], ob.center[1], ob.size[0], ob.size[1], math.radians(ob.yaw_deg)))
+
+
+def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
+    """Why the firmware twin can only arrive by luck on this layout: §2.2's hypothesis 4 (the
+    start and final disc centres at least a disc radius from every obstacle edge) holds for the
+    thesis's 25 cm disc but not for the disc the scenario's own ``touch_margin_cm = 40`` gives
+    (PSoC_GRP's R_s becomes R_s + margin/2, the COAC counts an IR point within the same
+    R_C + R_s + margin/2 = 45 cm as a virtual agent). All four discs are 0.28-0.35 m from a
+    block: near its goal a robot always has the bar as a toucher and can only roll past the
+    goal (docs/firmware-notes.md part 4, Alternative COACs). Moving the starts and goals out
+    until all four are >= 0.5 m from the blocks does not fit the camera's view (measured, notes)."""
+    sc = scenario.load(FIG28)
+    thesis_radius = units.RESERVED_RADIUS_CM / 100
+    reach = (units.RESERVED_RADIUS_CM + sc.touch_margin_cm / 2) / 100
+    assert reach == pytest.approx(0.45)
+    for rb in sc.robots:
+        x, y, deg = rb.start
+        discs = (units.reserved_disc_centre_world(x, y, math.radians(deg)),
+                 units.reserved_disc_centre_world(rb.goal[0], rb.goal[1], 0.0))   # the goal heading is 0
+        for cx, cy in discs:
+            d = min(_obstacle_distance((float(cx), float(cy)), ob) for ob in sc.obstacles)
+            assert thesis_radius <= d < reach, (rb.robot_id, d)
+
+
+# What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-5 (measured; vision seeds 1-5
+# are in docs/validation.md): where robot 1 (agent 0) does not arrive it passed its goal just
+# outside the COAC's 10 cm goal test with bar points as virtual agents, and laps the cluster.
+FIG28_TRUTH_MISSES = {2: 1, 3: 1}      # seed -> the robot that misses its goal
+
+
+@pytest.mark.parametrize("seed", range(1, 6))
+def test_fig_2_8_truth_mode_pinned(seed, tmp_path):
+    from rain_twin.analysis import state_at
+    res = run_scenario(replace(scenario.load(FIG28), seed=seed, localization="truth"), tmp_path,
+                       render=False, progress=False)
+    log, s = read_log(res.mcap), res.summary
+    assert all(r["contact_s"] == 0 for r in s["robots"].values()), s["robots"]
+    missed = FIG28_TRUTH_MISSES.get(seed)
+    for rid in (1, 2):
+        r = s["robots"][str(rid)]
+        if rid != missed:
+            assert r["outcome"] == "arrived", (rid, r["outcome"])
+            continue
+        assert r["outcome"] == "timeout" and r["first_within_s"] is None
+        tr, goal = log.poses[rid], r["goal"]
+        d = np.hypot(tr.x - goal[0], tr.y - goal[1])
+        i = int(np.argmin(d))
+        assert 0.10 <= d[i] < 0.20, d[i]                         # just outside the goal test
+        assert state_at(log.states(rid), tr.t[i])[0] in ("ROLL", "ROLL2", "HOLD")
+        g = log.robot_series(rid, "grp/guards")
+        k = int(np.searchsorted(g.t, tr.t[i])) - 1
+        assert g.rows[k]["touchers"] >= 1                       # the bar, as virtual agents
