@@ -50,7 +50,8 @@ FIT_BAND_V = 0.4          # half the GP2D12 datasheet's unit-to-unit spread at 1
 # report shows them as "not reproduced" (or on how many seeds they hold) and they do not fail
 # the run (the tests pin them).
 KNOWN_GAPS = {
-    "2.8: agent 1 slides along an obstacle": "docs/firmware-notes.md part 4, Alternative COACs",
+    "2.8: agent 1 slides along an obstacle": "docs/firmware-notes.md part 4, Alternative COACs: the robots "
+                                             "weave round the blocks in hold/roll/roll2",
 }
 # Why a claim can fail on a seed, as far as it is understood (printed under the table when it does).
 WHY_IT_FAILS = {
@@ -62,15 +63,23 @@ WHY_IT_FAILS = {
         "sourced plant')",
     "6.2: it stops on its goal": "as above",
     "2.8: agent 0 reaches its goal without contact":
-        "where it ends `lost` or `timeout`: under the 40 cm margin the COAC counts the bar as a toucher within "
-        "45 cm of the disc centre, and the final discs are 0.31 m from its corners, so near its goal the robot "
-        "can only roll through it; it passes just outside the 10 cm goal test, rolls on round the cluster and "
-        "circles in HOLD beyond the camera view's bottom edge (docs/firmware-notes.md part 4, Alternative "
-        "COACs). Where it ends `pinned` against the other robot with the discs overlapping, the mosaic of the "
-        "run shows the same miss: the robot rolls on along the view's bottom edge, partly out of view and so "
-        "without localisations, into the other robot parked on its goal (seed 2's mosaic; not analysed further)",
-    "2.8: agent 1 reaches its goal without contact": "as for agent 0",
-    "2.8: the reserved discs never overlap": "the collision above",
+        "the layout breaks §2.2's hypothesis 4 under the scenario's own 40 cm margin: PSoC_GRP's disc and the "
+        "COAC's reach for virtual agents are then 45 cm, and all four start and final discs are 0.28-0.35 m "
+        "from a block, so near its goal a robot always has bar points as virtual agents and arrives only if "
+        "its roll past the goal crosses the 10 cm goal test. Measured on seeds 1-5 (docs/firmware-notes.md "
+        "part 4, Alternative COACs): seed 2, robot 1 passes its goal at 0.144 m (ROLL2, two bar virtual "
+        "agents), rolls under the bar out of the camera's view and into robot 2 parked on its goal (discs "
+        "0.08 m apart, both `pinned`); seed 4, robot 2 circles in HOLD below the bar, mostly below the view's "
+        "edge (1.6 own fixes/s), and robot 1, past its goal at 0.173 m, rolls into it (both `pinned`)",
+    "2.8: agent 1 reaches its goal without contact":
+        "seeds 2 and 4 as for agent 0; seed 3, robot 2 goes straight from its start toward the gap with no "
+        "beam on block_east, its first IR reading of it comes when its disc centre is 0.27 m from it, and "
+        "when PSoC_GRP answers HOLD the block is inside the disc (0.235 m): HOLD's sweep grinds the robot "
+        "round block_east for 55 s (`deadlock`, 23 s of contact). Moving the four discs >= 0.5 m from the "
+        "blocks does not fit the camera's view and was worse (2 of 8 truth seeds)",
+    "2.8: the reserved discs never overlap":
+        "the collisions above (seeds 2, 4); seed 3, robot 2's disc, grinding round block_east, comes 0.43 m "
+        "from robot 1's on its goal",
 }
 
 
