@@ -21,6 +21,7 @@ from pathlib import Path
 from collections.abc import Mapping
 from typing import Any
 
+from rain_twin import geometry, names, units
 from rain_twin.errors import UserError
 from rain_twin.protocol import MAX_ROBOTS
 
@@ -37,9 +38,71 @@ LIGHTING_MODES = ("uniform", "shadows")
 CAMERA_MODELS = ("webcam", "ideal")       # [camera] model: world/webcam.py's chain, or the clean render
 EVENT_KINDS = ("rebind",)
 I2C_SLAVES = ("grp", "apf", "motor")
-MAX_DURATION_S = 3600.0
 MAX_CAMERA_HZ = 30.0
 MAX_TOUCH_MARGIN_CM = 100.0
+
+
+# --- the bounds: one table for the file parser, the CLI flags and sweep overrides ---------
+@dataclass(frozen=True)
+class Limit:
+    """An inclusive range (``open_lo``: the low end excluded) and why it is there."""
+
+    lo: float
+    hi: float
+    unit: str
+    why: str
+    open_lo: bool = False
+
+    def ok(self, value: float) -> bool:
+        return (value > self.lo if self.open_lo else value >= self.lo) and value <= self.hi
+
+    def expected(self) -> str:
+        lo = f"> {self.lo:g}" if self.open_lo else f">= {self.lo:g}"
+        hi = "2**63 - 1" if self.hi == 2 ** 63 - 1 else f"{self.hi:g}"
+        return f"{lo} and <= {hi}{f' {self.unit}' if self.unit else ''} ({self.why})"
+
+
+LIMITS: dict[str, Limit] = {
+    # a file is refused by its size before it is parsed: the built-ins are 1-4 kB, and
+    # tomllib reads 256 kB in well under a second on the 2-core machine
+    "file_bytes": Limit(1, 256 * 1024, "bytes", "a scenario file; the built-ins are under 4 kB"),
+    # each box is a MuJoCo geom the IR beams are cast against at 15 Hz per sensor; 100
+    # boxes of the smallest useful size (a chassis) cover more than the lab's floor
+    "obstacles": Limit(0, 100, "obstacles", "boxes in one scenario"),
+    "robots": Limit(1, MAX_ROBOTS, "robots", "the firmware's one-byte masks hold 8"),
+    "events": Limit(0, 1000, "events", "timed events in one scenario"),
+    "shadows": Limit(0, 100, "patches", "shadow patches in one scenario"),
+    "duration_s": Limit(0.0, 3600.0, "s", "simulated time of one run", open_lo=True),
+    "seed": Limit(0, 2 ** 63 - 1, "", "numpy's SeedSequence takes it whole"),
+    "name_chars": Limit(1, 80, "characters", "a scenario or obstacle name"),
+    "description_chars": Limit(0, 500, "characters", "one line for `rain-twin scenarios`"),
+}
+MAX_DURATION_S = LIMITS["duration_s"].hi
+HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degrees either way
+SHADOW_CENTRE_LIMIT_M = 5.0         # a shadow patch's centre: within the 6 x 6 m open floor and then some
+
+# --- what is physically possible at the start (docs/firmware-notes.md part 12) -------------
+# Every chassis (names.CHASSIS_*, 14 x 13 cm) starts at least this far from every obstacle,
+# wall and other chassis: more than the 0.3 mm truth-mode pose noise and MuJoCo's contact
+# margin, so no run begins in contact (two chassis overlapping at t = 0 are pushed apart by
+# the solver: one "drove" 1.78 m in 1 s). The closest start of any built-in or hand-written
+# layout is three_among_blocks' 4.4 cm.
+START_CLEARANCE_M = 0.01
+# With a GRP COAC (grp_apf, grp_obstacle) and two or more robots, the reserved-disc
+# centres (R_C to each robot's left, units.reserved_disc_centre_world) must start at least
+# this far apart. The discs may overlap at the start (the GRP then treats them as touching
+# and restricts headings; an 8-robot roundabout starts so, and the summary reports the
+# overlap), but PSoC_GRP's admissible cone is the normal to the line between the two
+# centres: coincident centres give the empty cone (the C's (0, 0)) and the pair never gets
+# free. Measured (two robots side by side 30 cm apart facing opposite ways, in the lab of
+# gap_passage without its blocks, truth, 20 s): under the thesis profile both circle and time out with no
+# progress to their goals, under the twin profile both halt within 15 cm. Within a few
+# centimetres the cone's direction is set by one floor pixel (0.30 cm) of localisation; 5 cm
+# keeps that error (atan(0.3 / 5) = 3.4 deg) below SOGLIA_THETA_MAX's 0.12 rad (6.9 deg).
+GRP_START_DISC_SEPARATION_M = 0.05
+GRP_COACS = ("grp_apf", "grp_obstacle")
+# The lab's walls: inner faces at |x| = 0.90, |y| = 0.65 m (models/arena/arena.xml).
+WALL_INNER_M = {"lab": (0.90, 0.65)}
 
 # --- [policy] profile: the thesis, or the twin's recommended choices --------------------
 # ``profile = "thesis"`` is exactly the thesis: the firmware as the appendix prints it.
@@ -203,7 +266,9 @@ class Scenario:
                             f"(this one has no [roundabout] table)")
         if not 2 <= n <= MAX_ROBOTS:
             raise UserError(f"--robots {n}: expected 2..{MAX_ROBOTS} (the firmware's bit masks hold 8 robots)")
-        return replace(self, robots=roundabout_robots(n, self.roundabout_radius_m))
+        sc = replace(self, robots=roundabout_robots(n, self.roundabout_radius_m))
+        check_physical(sc, "roundabout")
+        return sc
 
 
 def twin_choices(policy: Mapping[str, Any]) -> dict[str, Any]:
@@ -274,6 +339,32 @@ class _Ctx:
             raise self.fail(f"{path}{key}", v, "finite numbers")
         return tuple(float(x) for x in v)
 
+    def within(self, key: str, value: float, limit: Limit, what: str) -> None:
+        if not limit.ok(value):
+            raise self.fail(key, value, f"{what} {limit.expected()}")
+
+    def items(self, table: dict, key: str, path: str, limit: Limit) -> list:
+        """A list of tables, its length checked against ``limit`` before any item is read."""
+        v = self.get(table, key, path, list, default=[], expected="a list of tables")
+        if not limit.ok(len(v)):
+            raise UserError(f"{self.source}: key '{path}{key}' holds {len(v)} {limit.unit}: expected "
+                            f"{limit.expected()}")
+        return v
+
+    def text(self, table: dict, key: str, path: str, limit: Limit, *, default: Any = ...) -> str:
+        """A string of ``limit`` characters, not blank, with no control characters."""
+        v = self.get(table, key, path, str, default=default)
+        if v is default and default is not ...:
+            return v
+        if limit.lo > 0 and not v.strip():
+            raise self.fail(f"{path}{key}", v, "a name that is not blank")
+        if not limit.ok(len(v)):
+            raise self.fail(f"{path}{key}", v if len(v) <= 100 else v[:60] + "...",
+                            f"{limit.expected()}")
+        if any(ord(ch) < 32 or ord(ch) == 127 for ch in v):
+            raise self.fail(f"{path}{key}", v, "text on one line, without control characters")
+        return v
+
     def unknown(self, table: dict, path: str, known: set[str]) -> None:
         extra = sorted(set(table) - known)
         if extra:
@@ -294,12 +385,12 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     c = _Ctx(source)
     c.unknown(data, "", {"name", "description", "seed", "duration_s", "arena", "policy", "localization",
                          "lighting", "camera", "faults", "robots", "obstacles", "events", "roundabout"})
-    name = c.get(data, "name", "", str)
-    description = c.get(data, "description", "", str, default="")
+    name = c.text(data, "name", "", LIMITS["name_chars"])
+    description = c.text(data, "description", "", LIMITS["description_chars"], default="")
     seed = c.get(data, "seed", "", int, expected="a non-negative integer")
-    if seed < 0 or seed >= 2 ** 63:
-        raise c.fail("seed", seed, "a non-negative integer below 2**63")
-    duration = c.number(data, "duration_s", "", 0.0, MAX_DURATION_S, open_lo=True)
+    c.within("seed", seed, LIMITS["seed"], "an integer")
+    duration = c.get(data, "duration_s", "", float)
+    c.within("duration_s", duration, LIMITS["duration_s"], "a number")
     arena = c.choice(data, "arena", "", tuple(ARENA_LIMITS_M), default="lab")
 
     policy = c.get(data, "policy", "", dict, default={})
@@ -327,13 +418,15 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     c.unknown(light, "lighting.", {"mode", "shadows", "shadow_level"})
     lighting = c.choice(light, "mode", "lighting.", LIGHTING_MODES, default="uniform")
     shadows = []
-    for i, patch in enumerate(c.get(light, "shadows", "lighting.", list, default=[])):
+    for i, patch in enumerate(c.items(light, "shadows", "lighting.", LIMITS["shadows"])):
         p = f"lighting.shadows[{i}]."
         if not isinstance(patch, dict):
             raise c.fail(p[:-1], patch, "a table {center, radius}")
         c.unknown(patch, p, {"center", "radius"})
-        shadows.append(ShadowPatch(c.vector(patch, "center", p, 2, "x, y in m"),  # type: ignore[arg-type]
-                                   c.number(patch, "radius", p, 0.0, 2.0, open_lo=True)))
+        centre = c.vector(patch, "center", p, 2, "x, y in m")
+        if max(abs(v) for v in centre) > SHADOW_CENTRE_LIMIT_M:
+            raise c.fail(f"{p}center", list(centre), f"x, y within +-{SHADOW_CENTRE_LIMIT_M:g} m")
+        shadows.append(ShadowPatch(centre, c.number(patch, "radius", p, 0.0, 2.0, open_lo=True)))  # type: ignore[arg-type]
     shadow_level = c.number(light, "shadow_level", "lighting.", 0.0, 1.0, default=0.15)
     if lighting == "shadows" and not shadows:
         raise c.fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
@@ -372,7 +465,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
                       c.number(item, "at_s", p, 0.0, MAX_DURATION_S, default=0.0)))
 
     obstacles = []
-    for i, ob in enumerate(c.get(data, "obstacles", "", list, default=[])):
+    for i, ob in enumerate(c.items(data, "obstacles", "", LIMITS["obstacles"])):
         p = f"obstacles[{i}]."
         if not isinstance(ob, dict):
             raise c.fail(p[:-1], ob, "a table {name, center, size, yaw_deg}")
@@ -382,8 +475,9 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
             raise c.fail(f"{p}size", list(size), "lengths > 0 and <= 2 m")
         center = c.vector(ob, "center", p, 2, "x, y in m")
         _inside(c, f"{p}center", center, arena)
-        obstacles.append(ObstacleConfig(c.get(ob, "name", p, str), center, size,  # type: ignore[arg-type]
-                                        c.number(ob, "yaw_deg", p, -360.0, 360.0, default=0.0)))
+        obstacles.append(ObstacleConfig(c.text(ob, "name", p, LIMITS["name_chars"]), center, size,  # type: ignore[arg-type]
+                                        c.number(ob, "yaw_deg", p, -HEADING_LIMIT_DEG, HEADING_LIMIT_DEG,
+                                                 default=0.0)))
     names_ = [o.name for o in obstacles]
     if len(set(names_)) != len(names_):
         raise c.fail("obstacles[].name", names_, "unique obstacle names")
@@ -401,10 +495,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
             raise UserError(f"{source}: give either [roundabout] or [[robots]], not both")
         robots = list(roundabout_robots(n, radius))
     else:
-        raw = c.get(data, "robots", "", list, expected="at least one [[robots]] table")
-        if not 1 <= len(raw) <= MAX_ROBOTS:
-            raise c.fail("robots", f"{len(raw)} robots", f"1..{MAX_ROBOTS} robots (the firmware's bit masks)")
-        for i, rb in enumerate(raw):
+        c.get(data, "robots", "", list, expected="at least one [[robots]] table")
+        for i, rb in enumerate(c.items(data, "robots", "", LIMITS["robots"])):
             p = f"robots[{i}]."
             if not isinstance(rb, dict):
                 raise c.fail(p[:-1], rb, "a table {id, start, goal}")
@@ -413,6 +505,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
             if not 1 <= rid <= MAX_ROBOTS:
                 raise c.fail(f"{p}id", rid, f"an integer 1..{MAX_ROBOTS}")
             start = c.vector(rb, "start", p, 3, "x m, y m, heading deg")
+            if abs(start[2]) > HEADING_LIMIT_DEG:
+                raise c.fail(f"{p}start", list(start), f"a heading within +-{HEADING_LIMIT_DEG:g} deg")
             goal = c.vector(rb, "goal", p, 2, "x m, y m")
             _inside(c, f"{p}start", start[:2], arena)
             _inside(c, f"{p}goal", goal, arena)
@@ -427,7 +521,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         if rid not in ids:
             raise c.fail(key, rid, f"the id of a robot in this scenario ({sorted(ids)})")
     events = []
-    for i, ev in enumerate(c.get(data, "events", "", list, default=[])):
+    for i, ev in enumerate(c.items(data, "events", "", LIMITS["events"])):
         p = f"events[{i}]."
         if not isinstance(ev, dict):
             raise c.fail(p[:-1], ev, "a table {at_s, kind, robot, coac}")
@@ -439,13 +533,15 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
             raise c.fail(f"{p}robot", rid, f"the id of a robot in this scenario ({sorted(ids)})")
         events.append(EventConfig(at, kind, rid, c.choice(ev, "coac", p, COAC_CHOICES)))
 
-    return Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
-                    robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
-                    profile=profile, **resolved, policy_explicit=explicit, localization=mode,
-                    camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
-                    shadow_level=shadow_level, camera=camera, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
-                    events=tuple(events), roundabout_radius_m=radius,
-                    source=source)
+    sc = Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
+                  robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
+                  profile=profile, **resolved, policy_explicit=explicit, localization=mode,
+                  camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
+                  shadow_level=shadow_level, camera=camera, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
+                  events=tuple(events), roundabout_radius_m=radius,
+                  source=source)
+    check_physical(sc, "roundabout" if radius is not None else "robots")
+    return sc
 
 
 def _camera(c: _Ctx, cam: dict) -> CameraConfig:
@@ -471,34 +567,148 @@ def _camera(c: _Ctx, cam: dict) -> CameraConfig:
     return CameraConfig(**kw)
 
 
+def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
+    """Refuse a start or a goal the lab's floor cannot hold (the constants above say why).
+
+    Every chassis starts :data:`START_CLEARANCE_M` clear of every obstacle, wall and other
+    chassis; with a GRP COAC the reserved-disc centres start :data:`GRP_START_DISC_SEPARATION_M`
+    apart; every goal is at least half the chassis' width (the closest its centre can come
+    to a face) from every obstacle. ``robots_key`` names where the robots came from in the
+    messages: ``robots`` (``robots[i].start``) or ``roundabout``.
+    """
+    src = sc.source
+    length, width = names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M
+    clear_cm = f"{100 * START_CLEARANCE_M:g} cm"
+
+    def key(i: int, what: str) -> str:
+        if robots_key == "robots":
+            return f"key 'robots[{i}].{what}' = {list(getattr(sc.robots[i], what))}"
+        r = sc.robots[i]
+        return (f"key 'roundabout' (radius_m = {sc.roundabout_radius_m:g}, {len(sc.robots)} robots) puts robot "
+                f"{r.robot_id}'s {what} at {list(getattr(r, what))}")
+
+    def gap(d: float) -> str:
+        return "overlaps" if d <= 0 else f"is {100 * d:.1f} cm from"
+
+    chassis = [(r.start[0], r.start[1], length, width, math.radians(r.start[2])) for r in sc.robots]
+    boxes = [(o.center[0], o.center[1], o.size[0], o.size[1], math.radians(o.yaw_deg)) for o in sc.obstacles]
+    walls = WALL_INNER_M.get(sc.arena)
+    for i, ch in enumerate(chassis):
+        for k, box in enumerate(boxes):
+            d = geometry.rect_distance(ch, box)
+            if d < START_CLEARANCE_M:
+                raise UserError(f"{src}: {key(i, 'start')}: the chassis ({100 * length:g} x {100 * width:g} cm) "
+                                f"{gap(d)} obstacle '{sc.obstacles[k].name}' (obstacles[{k}]); expected a start "
+                                f"at least {clear_cm} clear of it")
+        if walls is not None:
+            reach_x = max(abs(x) for x, _ in geometry.corners(ch))
+            reach_y = max(abs(y) for _, y in geometry.corners(ch))
+            d = min(walls[0] - reach_x, walls[1] - reach_y)
+            if d < START_CLEARANCE_M:
+                raise UserError(f"{src}: {key(i, 'start')}: the chassis {gap(d)} the '{sc.arena}' arena's wall "
+                                f"(inner faces at |x| = {walls[0]:g}, |y| = {walls[1]:g} m); expected a start at "
+                                f"least {clear_cm} clear of it")
+        for j in range(i):
+            d = geometry.rect_distance(ch, chassis[j])
+            if d < START_CLEARANCE_M:
+                raise UserError(f"{src}: {key(i, 'start')}: the chassis {gap(d)} robot {sc.robots[j].robot_id}'s "
+                                f"chassis; expected robots at least {clear_cm} apart at the start")
+    if sc.coac in GRP_COACS and len(sc.robots) > 1:
+        rc = units.R_C_CM / 100.0
+        discs = [(r.start[0] - rc * math.sin(math.radians(r.start[2])),
+                  r.start[1] + rc * math.cos(math.radians(r.start[2]))) for r in sc.robots]
+        for i in range(len(discs)):
+            for j in range(i):
+                d = math.dist(discs[i], discs[j])
+                if d < GRP_START_DISC_SEPARATION_M:
+                    raise UserError(
+                        f"{src}: {key(i, 'start')}: its reserved-disc centre ({units.R_C_CM:g} cm to its left) "
+                        f"is {100 * d:.1f} cm from robot {sc.robots[j].robot_id}'s; with coac = '{sc.coac}' "
+                        f"expected at least {100 * GRP_START_DISC_SEPARATION_M:g} cm (the GRP's cone is empty "
+                        f"when they coincide; docs/firmware-notes.md part 12)")
+    half = width / 2
+    for i, r in enumerate(sc.robots):
+        for k, box in enumerate(boxes):
+            d = geometry.rect_distance((r.goal[0], r.goal[1], 0.0, 0.0, 0.0), box)
+            if d < half:
+                where = "is inside" if d <= 0 else f"is {100 * d:.1f} cm from"
+                raise UserError(f"{src}: {key(i, 'goal')}: the goal {where} obstacle '{sc.obstacles[k].name}' "
+                                f"(obstacles[{k}]); expected at least half the chassis' width "
+                                f"({100 * half:g} cm) from it, or the chassis cannot reach it")
+
+
 def builtin_names() -> list[str]:
     """Names of the built-in scenarios, sorted."""
     return sorted(p.name[:-5] for p in resources.files("rain_twin.scenarios").iterdir()
                   if p.name.endswith(".toml"))
 
 
-def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
+def load_data(name_or_path: str) -> tuple[dict[str, Any], str]:
+    """The parsed TOML of a built-in scenario (by name) or of a file (by path), and its source
+    (how messages name it). A file larger than ``LIMITS["file_bytes"]`` is refused unread."""
     path = Path(name_or_path)
     if name_or_path in builtin_names():
         res = resources.files("rain_twin.scenarios").joinpath(f"{name_or_path}.toml")
         text, source = res.read_text(encoding="utf-8"), f"scenario '{name_or_path}'"
     elif path.suffix == ".toml" or path.exists():
+        if path.is_dir():
+            raise UserError(f"{path}: is a directory, expected a scenario .toml file")
+        limit = LIMITS["file_bytes"]
         try:
-            text = path.read_text(encoding="utf-8")
+            size = path.stat().st_size
+            if not limit.ok(size):
+                raise UserError(f"{path}: {size} bytes: expected a scenario file of {limit.expected()}")
+            with path.open("rb") as f:        # read no more than the limit, even if it grew since
+                raw = f.read(int(limit.hi) + 1)
+            text = raw.decode("utf-8")
         except FileNotFoundError:
             raise UserError(f"{path}: no such scenario file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise UserError(f"{path}: cannot read the scenario file ({exc})") from None
+        if len(raw) > limit.hi:
+            raise UserError(f"{path}: more than {limit.hi:g} bytes: expected a scenario file of {limit.expected()}")
         source = str(path)
     else:
         raise UserError(f"unknown scenario '{name_or_path}': expected one of {', '.join(builtin_names())} "
                         f"or a path to a .toml file")
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text), source
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{source}: not valid TOML ({exc})") from None
+
+
+def load(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path."""
+    data, source = load_data(name_or_path)
     return parse(data, source)
+
+
+def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """A copy of scenario data with ``{"faults.localization_dropout": 0.1, ...}`` set, as if the
+    file said so (tables are made where missing); :func:`parse` then checks the result."""
+    import copy
+
+    out = copy.deepcopy(dict(data))
+    for dotted, value in overrides.items():
+        *tables, leaf = dotted.split(".")
+        t = out
+        for name in tables:
+            nxt = t.setdefault(name, {})
+            if not isinstance(nxt, dict):
+                raise UserError(f"{dotted}: '{name}' is not a table in this scenario")
+            t = nxt
+        t[leaf] = value
+    return out
+
+
+def folder_name(name: str) -> str:
+    """A scenario name made safe as one folder name: letters and digits (Unicode), ``-``, ``_``, single
+    dots (anything else, and ``..``, becomes ``_``), no leading or trailing dot, never empty."""
+    import re
+
+    safe = re.sub(r"[^\w.-]|\.\.+", "_", name)
+    safe = re.sub(r"_+", "_", safe).strip("._")[:int(LIMITS["name_chars"].hi)]
+    return safe or "scenario"
 
 
 def describe(name: str) -> str:

@@ -1,0 +1,58 @@
+"""Plane geometry of rectangles (chassis, obstacle boxes), without numpy.
+
+The scenario checks (scenario.py) ask whether a chassis at its start overlaps an obstacle,
+a wall or another chassis, and how far a goal is from an obstacle; they run on every
+load, so they stay small and exact. analysis.py has the vectorised versions for logs
+(``rect_corners``, ``convex_quad_distance``); these give the same distances.
+"""
+
+from __future__ import annotations
+
+import math
+
+Rect = tuple[float, float, float, float, float]   # centre x, centre y, length (along yaw), width, yaw rad
+
+
+def corners(r: Rect) -> list[tuple[float, float]]:
+    """The four corners of a rectangle, counter-clockwise."""
+    cx, cy, length, width, yaw = r
+    c, s = math.cos(yaw), math.sin(yaw)
+    hl, hw = length / 2, width / 2
+    return [(cx + c * a * hl - s * b * hw, cy + s * a * hl + c * b * hw)
+            for a, b in ((1, 1), (-1, 1), (-1, -1), (1, -1))]
+
+
+def _point_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+    abx, aby = b[0] - a[0], b[1] - a[1]
+    den = abx * abx + aby * aby
+    t = 0.0 if den == 0 else min(1.0, max(0.0, ((p[0] - a[0]) * abx + (p[1] - a[1]) * aby) / den))
+    return math.hypot(p[0] - a[0] - t * abx, p[1] - a[1] - t * aby)
+
+
+def _separated(pa: list[tuple[float, float]], pb: list[tuple[float, float]]) -> bool:
+    for poly in (pa, pb):
+        for k in range(2):                      # a rectangle has two edge directions
+            ex, ey = poly[k + 1][0] - poly[k][0], poly[k + 1][1] - poly[k][1]
+            nx, ny = -ey, ex
+            a = [x * nx + y * ny for x, y in pa]
+            b = [x * nx + y * ny for x, y in pb]
+            if max(a) < min(b) or max(b) < min(a):
+                return True
+    return False
+
+
+def rect_distance(a: Rect, b: Rect) -> float:
+    """Distance between two rectangles (a point is a rectangle of zero size); 0 if they overlap."""
+    pa, pb = corners(a), corners(b)
+    if not _separated(pa, pb):
+        return 0.0
+    return min(_point_segment(p, q[k], q[(k + 1) % 4]) for p_, q in ((pa, pb), (pb, pa)) for p in p_
+               for k in range(4))
+
+
+def point_in_rect(p: tuple[float, float], r: Rect) -> bool:
+    """Whether a point lies inside (or on) a rectangle."""
+    cx, cy, length, width, yaw = r
+    dx, dy = p[0] - cx, p[1] - cy
+    c, s = math.cos(yaw), math.sin(yaw)
+    return abs(c * dx + s * dy) <= length / 2 and abs(-s * dx + c * dy) <= width / 2
