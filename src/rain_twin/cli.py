@@ -9,30 +9,83 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import shutil
 import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.cliargs import integer, number, run_command
+from rain_twin.cliargs import integer, limited, number, run_command
 from rain_twin.errors import EGL_HELP, UserError
+from rain_twin.scenario import LIMITS, folder_name
 
 RUNS_DIR = Path("runs")
 _POSITIVE = number(positive=True)
-_SEED = integer(0, None, "an integer")
+_SEED = limited(LIMITS["seed"], "an integer", int)
+_DURATION = limited(LIMITS["duration_s"], "a number")
 _POSES = integer(12, 200, "a number of board poses")
-_ROBOTS = integer(None, None, "an integer number of robots")
+_ROBOTS = integer(2, int(LIMITS["robots"].hi), "an integer number of robots")
 _PIXELS = integer(16, 4096, "pixels")
 
+# What a run (`scenario`, `drive`) writes into its folder, and what `replay` and `render`
+# add there by default: --force removes exactly these, nothing else. A folder holding
+# RUN_SIGNS is a run folder (a run writes run.mcap first and summary.json last).
+RUN_FILES = ("run.mcap", "summary.json", "mosaic.png", "video.mp4", "calibration.yaml", "robots.sqlite",
+             "robots.sqlite-journal", "overhead.png")
+RUN_DIRS = ("markers", "replay", "plots", "frames")
+RUN_DIR_PREFIXES = ("render-",)
+RUN_SIGNS = ("run.mcap", "summary.json")
 
-def _run_dir(out: Path | None, name: str) -> Path:
+
+def _run_files(folder: Path) -> list[Path]:
+    """The entries of ``folder`` that a run made (RUN_FILES, RUN_DIRS, render-*/)."""
+    return sorted(p for p in folder.iterdir()
+                  if (p.name in RUN_FILES and not p.is_dir())
+                  or (p.is_dir() and (p.name in RUN_DIRS or p.name.startswith(RUN_DIR_PREFIXES))))
+
+
+def _run_dir(out: Path | None, name: str, *, force: bool = False) -> tuple[Path, bool]:
+    """The run folder, made if needed; and whether this call made it.
+
+    The default is ``runs/<UTC stamp>-<name>``, the name made safe as one folder name
+    (scenario.folder_name), never reused. An ``--out`` that already holds a run is refused
+    unless ``force``, which removes that run's files first (only :data:`RUN_FILES` and
+    :data:`RUN_DIRS`); an ``--out`` that holds anything else is refused: it is not a run's.
+    """
     if out is None:
-        out = RUNS_DIR / f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{name}"
+        stem = RUNS_DIR / f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{folder_name(name)}"
+        out, k = stem, 1
+        while out.exists():           # two runs in one second get two folders
+            k += 1
+            out = stem.with_name(f"{stem.name}-{k}")
+    elif out.exists():
+        if not out.is_dir():
+            raise UserError(f"--out {out}: is a file, expected a run folder")
+        entries = list(out.iterdir())
+        if entries:
+            if not any((out / s).exists() for s in RUN_SIGNS):
+                raise UserError(f"--out {out}: holds {len(entries)} {'entry' if len(entries) == 1 else 'entries'} "
+                                f"and no run (no "
+                                f"{' or '.join(RUN_SIGNS)}); choose an empty or a new folder")
+            if not force:
+                raise UserError(f"--out {out}: already holds a run ({', '.join(p.name for p in _run_files(out))}); "
+                                f"give --force to replace it, or choose a new folder")
+            for p in _run_files(out):
+                shutil.rmtree(p) if p.is_dir() else p.unlink()
+        return out, False
     try:
-        out.mkdir(parents=True, exist_ok=True)
+        out.mkdir(parents=True)
     except OSError as exc:
         raise UserError(f"--out {out}: cannot create the run folder ({exc.strerror})") from None
-    return out
+    return out, True
+
+
+def _remove_if_empty(folder: Path) -> None:
+    """A run that failed before writing anything leaves no folder behind."""
+    try:
+        folder.rmdir()
+    except OSError:
+        pass
 
 
 def cmd_drive(args: argparse.Namespace) -> int:
@@ -44,7 +97,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
     from rain_twin.world.assembly import RobotSpec, compile_world
     from rain_twin.world.camera import OverheadCamera
 
-    out = _run_dir(args.out, "drive")
+    out, _ = _run_dir(args.out, "drive", force=args.force)
     world = compile_world([RobotSpec(1, -0.6, -0.3, 0.4)])
     wheels = WheelDrive.attach(world.model, world.data, 1)
     with OverheadCamera(world.model) as cam:   # fails early, with the apt hint, if EGL is missing
@@ -76,8 +129,7 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UserError(f"--out {args.out}: cannot create its folder ({exc.strerror})") from None
     result = calibrate(args.out, n_poses=args.poses, seed=args.seed)
-    print(result.summary())
-    print(f"wrote {args.out}")
+    print(result.summary())          # its last words are "wrote <file>"
     return 0
 
 
@@ -141,8 +193,13 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     sc = replace(sc, **changes)
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
-    out = _run_dir(args.out, sc.name)
-    result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress)
+    out, made = _run_dir(args.out, sc.name, force=args.force)
+    try:
+        result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress)
+    except BaseException:
+        if made:
+            _remove_if_empty(out)
+        raise
     _print_table(result.summary)
     for kind, path in result.files.items():
         print(f"{kind:8s} {path}")
@@ -190,13 +247,21 @@ def cmd_render(args: argparse.Namespace) -> int:
     out = args.out or args.mcap.parent / f"render-{args.camera}"
     result = render_log(args.mcap, out, camera=args.camera, width=args.width, height=args.height,
                         fps=args.fps, frames=args.frames)
-    for kind, value in result.items():
-        print(f"{kind:8s} {value}")
+    print(f"rendered {result['n_frames']} frames of {result['width']}x{result['height']} px at "
+          f"{result['fps']:g} fps from camera {result['camera']} into {out}/")
+    for kind in ("mosaic", "video"):
+        if result.get(kind) is not None:
+            print(f"{kind:8s} {result[kind]}")
+    if result.get("frames"):
+        print(f"frames   {len(result['frames'])} PNG files in {out / 'frames'}/")
     return 0
 
 
 def _existing_file(text: str) -> Path:
     p = Path(text)
+    if p.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a directory, expected a run.mcap file"
+                                         f"{' (it holds run.mcap: give that)' if (p / 'run.mcap').is_file() else ''}")
     if not p.is_file():
         raise argparse.ArgumentTypeError(f"no such file: {text}")
     return p
@@ -208,9 +273,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scenario", help="run a scenario end to end (camera -> SIFT -> radio -> firmware -> physics)")
     p.add_argument("name", help="a built-in scenario (see `rain-twin scenarios`) or a .toml file")
-    p.add_argument("--seed", type=_SEED, default=None, help="override the scenario's seed")
-    p.add_argument("--duration", type=_POSITIVE, default=None, help="override the duration (simulated s)")
+    p.add_argument("--seed", type=_SEED, default=None, help="override the scenario's seed (0 .. 2**63 - 1)")
+    p.add_argument("--duration", type=_DURATION, default=None,
+                   help=f"override the duration (simulated s, <= {LIMITS['duration_s'].hi:g})")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-<name>)")
+    p.add_argument("--force", action="store_true", help="--out holds a run: remove that run's files first")
     p.add_argument("--robots", type=_ROBOTS, default=None, help="number of robots (roundabout scenarios)")
     p.add_argument("--localization", choices=("vision", "truth"), default=None,
                    help="vision: rendered frames + SIFT; truth: MuJoCo poses + the recogniser's measured noise")
@@ -236,8 +303,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/render-<camera>)")
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("drive", help="a short open-loop drive with one rendered overhead frame")
-    p.add_argument("--duration", type=_POSITIVE, default=3.0, help="simulated seconds (default 3)")
+    p.add_argument("--duration", type=_DURATION, default=3.0, help="simulated seconds (default 3)")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-drive)")
+    p.add_argument("--force", action="store_true", help="--out holds a run: remove that run's files first")
     p.set_defaults(func=cmd_drive)
     p = sub.add_parser("calibrate", help="calibrate the overhead camera from rendered checkerboard views")
     p.add_argument("--out", type=Path, default=RUNS_DIR / "calibration.yaml",

@@ -46,6 +46,22 @@ def number(*, positive: bool = False, non_negative: bool = False) -> Callable[[s
     return parse
 
 
+def limited(limit, what: str, kind: type = float) -> Callable[[str], float]:
+    """An argparse type checked against a :class:`rain_twin.scenario.Limit` (the one bounds
+    table the scenario parser and the sweep use too): an ``int`` or a finite ``float``."""
+    def parse(text: str) -> float:
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if kind is float and not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+        if not limit.ok(value):
+            raise argparse.ArgumentTypeError(f"expected {what} {limit.expected()}, got {text}")
+        return value
+    return parse
+
+
 def run_command(args: argparse.Namespace, before: Callable[[], None] | None = None) -> int:
     """Call ``args.func(args)``: a UserError is one line on stderr and exit 2, Ctrl-C exit 130."""
     try:
