@@ -96,7 +96,7 @@ def test_swept_keys_become_columns(tmp_path):
 def test_param_parsing_good():
     raw = parse_param_args(["camera_hz=5,10", "coac=grp_apf,apf_only", "robots=2"])
     assert raw == {"camera_hz": ["5", "10"], "coac": ["grp_apf", "apf_only"], "robots": ["2"]}
-    values = parse_values(raw, reference=False)
+    values = parse_values(raw, reference=False, name="roundabout")
     assert values == {"camera_hz": (5.0, 10.0), "coac": ("grp_apf", "apf_only"), "robots": (2,)}
     assert isinstance(values["camera_hz"][0], float) and isinstance(values["robots"][0], int)
     assert sweep.combinations(values) == [
@@ -105,44 +105,85 @@ def test_param_parsing_good():
     assert parse_values({"robots": [2, 3], "dt_s": ["0.02"]}, reference=True) == {"robots": (2, 3), "dt_s": (0.02,)}
 
 
+# Twin values are checked by scenario.parse on the named scenario (roundabout here), so the
+# messages are a scenario file's, after the --param that caused them.
 @pytest.mark.parametrize("texts, reference, needle", [
     (["frobnicate=1"], False, "--param frobnicate: unknown scenario key"),
     (["radius_m=1"], False, "--param radius_m: unknown scenario key"),
+    (["faults.frobnicate=1"], False, "--param faults.frobnicate=1: scenario 'roundabout': unknown key "
+                                     "'faults.frobnicate'"),
     (["camera_hz=5"], True, "--param camera_hz: unknown reference GRP key"),
     (["seed=1,2"], False, "--param seed: the seeds are set by --seeds"),
-    (["camera_hz=fast"], False, "--param camera_hz=fast: expected a number > 0 and <= 30"),
-    (["camera_hz=0"], False, "--param camera_hz=0: expected a number > 0"),
-    (["camera_hz=nan"], False, "--param camera_hz=nan: expected a finite number"),
-    (["localization_dropout=1.5"], False, "--param localization_dropout=1.5: expected a number >= 0 and <= 1"),
-    (["coac=magic"], False, "--param coac=magic: expected one of grp_apf, apf_only, grp_obstacle"),
-    (["robots=2.5"], False, "--param robots=2.5: expected an integer"),
-    (["robots=9"], False, "--param robots=9: expected an integer >= 2 and <= 8"),
+    (["camera_hz=fast"], False, "--param camera_hz=fast: scenario 'roundabout': key 'localization.camera_hz' = "
+                                "'fast': expected a number > 0.0 and <= 30.0"),
+    (["camera_hz=0"], False, "key 'localization.camera_hz' = 0.0: expected a number > 0.0"),
+    (["camera_hz=nan"], False, "--param camera_hz=nan: scenario 'roundabout': key 'localization.camera_hz' = nan: "
+                               "expected a finite number"),
+    (["localization_dropout=1.5"], False, "--param localization_dropout=1.5: scenario 'roundabout': key "
+                                          "'faults.localization_dropout' = 1.5: expected a number >= 0.0 and <= 1.0"),
+    (["faults.localization_dropout=1.5"], False, "key 'faults.localization_dropout' = 1.5: expected a number"),
+    (["coac=magic"], False, "--param coac=magic: scenario 'roundabout': key 'policy.coac' = 'magic': expected one "
+                            "of grp_apf, apf_only, grp_obstacle"),
+    (["robots=2.5"], False, "--param robots=2.5: scenario 'roundabout': key 'roundabout.robots' = 2.5: expected an "
+                            "integer"),
+    (["robots=9"], False, "key 'roundabout.robots' = 9: expected an integer 2..8"),
     (["robots=0"], True, "--param robots=0: expected an integer >= 1"),
+    (["duration_s=1e6"], False, "key 'duration_s' = 1000000.0: expected a number > 0 and <= 3600 s"),
     (["camera_hz=5,5"], False, "--param camera_hz: a value is repeated"),
     (["camera_hz"], False, "--param 'camera_hz': expected key=v1,v2"),
     (["camera_hz=5,"], False, "empty value"),
     (["camera_hz=5", "camera_hz=10"], False, "--param camera_hz: given twice"),
-    (["profile=fast"], False, "--param profile=fast: expected one of thesis, twin"),
-    (["zero_reference_brake=1"], False, "--param zero_reference_brake=1: expected true or false"),
-    (["wheel_table=round"], False, "--param wheel_table=round: expected one of thesis, grp_radii"),
-    (["touch_margin_cm=101"], False, "--param touch_margin_cm=101: expected a number >= 0 and <= 100"),
+    (["profile=fast"], False, "key 'policy.profile' = 'fast': expected one of thesis, twin"),
+    (["zero_reference_brake=1"], False, "key 'policy.zero_reference_brake' = 1: expected true or false"),
+    (["wheel_table=round"], False, "key 'policy.wheel_table' = 'round': expected one of thesis, grp_radii"),
+    (["touch_margin_cm=101"], False, "key 'policy.touch_margin_cm' = 101.0: expected a number >= 0.0 and <= 100.0"),
 ])
 def test_param_parsing_errors_name_the_key(texts, reference, needle):
     with pytest.raises(UserError, match=None) as exc:
-        parse_values(parse_param_args(texts), reference=reference)
+        parse_values(parse_param_args(texts), reference=reference, name="roundabout")
     assert needle in str(exc.value)
+
+
+def test_param_takes_the_flat_name_or_the_toml_path(tmp_path):
+    flat = parse_values({"localization_dropout": ["0.1"]}, reference=False)
+    path = parse_values({"faults.localization_dropout": ["0.1"]}, reference=False)
+    assert flat == {"localization_dropout": (0.1,)} and path == {"faults.localization_dropout": (0.1,)}
+    [a], [b] = (plan("gap_passage", [0], p, out_dir=tmp_path)[1] for p in
+                ({"localization_dropout": ["0.1"]}, {"faults.localization_dropout": ["0.1"]}))
+    assert a.scenario.localization_dropout == b.scenario.localization_dropout == 0.1
+    # a path that is no Scenario field is set as a file would set it
+    [c] = plan("gap_passage", [0], {"camera.gamma": ["0.5"]}, out_dir=tmp_path)[1]
+    assert c.scenario.camera.gamma == 0.5
+
+
+def test_a_sweep_is_checked_by_the_scenario_parser_down_to_the_physical_checks(tmp_path):
+    # 8 robots on a 0.2 m circle start with their chassis overlapping (4 fit): refused as a file would be
+    with pytest.raises(UserError, match=r"--param roundabout_radius_m=0.2, robots=8: scenario 'roundabout': key "
+                                        r"'roundabout' .* chassis overlaps"):
+        plan("roundabout", [0], {"roundabout_radius_m": ["0.2"], "robots": ["8"]}, out_dir=tmp_path)
+
+
+def test_a_big_sweep_says_its_size_and_needs_yes(tmp_path, capsys):
+    with pytest.raises(UserError, match=r"2 combinations x 1000 seeds = 2000 runs, more than 1000; give --yes"):
+        run_sweep("gap_passage", 1000, {"camera_hz": ["5", "10"]}, out=tmp_path / "big", yes=False)
+    assert not (tmp_path / "big").exists()
+    run_sweep("roundabout", 2, {"robots": ["2"]}, reference=True, out=tmp_path / "small", workers=1,
+              progress=False, announce=True, yes=False)
+    assert "sweep roundabout: 1 combination x 2 seeds = 2 reference worlds" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("name, params, kw, needle", [
     ("gap_passage", {"robots": ["2"]}, {}, "--param robots: scenario 'gap_passage' is not a roundabout"),
-    ("gap_passage", {"lighting": ["shadows"]}, {}, "--param lighting=shadows: scenario 'gap_passage' has no"),
+    ("gap_passage", {"lighting": ["shadows"]}, {}, "--param lighting=shadows: scenario 'gap_passage': key "
+                                                   "'lighting.shadows' = []: expected at least one patch"),
     ("gap_passage", {"localization": ["vision"]}, {"localization": "truth"}, "not both"),
     ("gap_passage", {}, {"reference": True}, "has no [roundabout] table"),
     ("roundabout", {}, {"reference": True, "localization": "vision"}, "--localization does not apply"),
     ("no_such_scenario", {}, {}, "unknown scenario 'no_such_scenario'"),
     ("roundabout", {"roundabout_radius_m": ["0.6"], "arena": ["lab"]}, {},
-     "robot 2's start (0, 0.6) m is outside |x| <= 0.8 m, |y| <= 0.55 m of arena 'lab'"),
-    ("roundabout", {"roundabout_radius_m": ["0.7"]}, {}, "expected a number > 0 and <= 0.62"),
+     "--param roundabout_radius_m=0.6, arena=lab: scenario 'roundabout': key 'roundabout.radius_m' = 0.6: "
+     "expected a number > 0.0 and <= 0.55"),
+    ("roundabout", {"roundabout_radius_m": ["0.7"]}, {}, "expected a number > 0.0 and <= 0.62"),
 ])
 def test_bad_sweeps_fail_before_running(name, params, kw, needle, tmp_path):
     with pytest.raises(UserError) as exc:
@@ -152,7 +193,8 @@ def test_bad_sweeps_fail_before_running(name, params, kw, needle, tmp_path):
 
 def test_policy_params_resolve_as_a_scenario_file_would(tmp_path):
     raw = parse_param_args(["profile=thesis,twin", "brake_on_zero_remote=false"])
-    assert parse_values(raw, reference=False) == {"profile": ("thesis", "twin"), "brake_on_zero_remote": (False,)}
+    assert parse_values(raw, reference=False, name="roundabout") == {"profile": ("thesis", "twin"),
+                                                                     "brake_on_zero_remote": (False,)}
     grid, tasks = plan("roundabout", [0], raw, out_dir=tmp_path)
     thesis, twin = (t.scenario for t in tasks)
     # the profile re-resolves what the file leaves to it; the file's own wheel_table stays

@@ -317,11 +317,11 @@ class _Ctx:
 
     def number(self, table: dict, key: str, path: str, lo: float, hi: float, *, default: Any = ...,
                open_lo: bool = False) -> float:
-        v = self.get(table, key, path, float, default=default)
+        lo_s = f"> {lo}" if open_lo else f">= {lo}"
+        v = self.get(table, key, path, float, default=default, expected=f"a number {lo_s} and <= {hi}")
         if v is default and default is not ...:
             return v
         if v < lo or v > hi or (open_lo and v == lo):
-            lo_s = f"> {lo}" if open_lo else f">= {lo}"
             raise self.fail(f"{path}{key}", v, f"a number {lo_s} and <= {hi}")
         return v
 
@@ -702,11 +702,11 @@ def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dic
 
 
 def folder_name(name: str) -> str:
-    """A scenario name made safe as one folder name: letters and digits (Unicode), ``-``, ``_``, single
+    """A scenario name made safe as one folder name: letters and digits (Unicode), ``-``, ``_``, ``=``, single
     dots (anything else, and ``..``, becomes ``_``), no leading or trailing dot, never empty."""
     import re
 
-    safe = re.sub(r"[^\w.-]|\.\.+", "_", name)
+    safe = re.sub(r"[^\w.=-]|\.\.+", "_", name)
     safe = re.sub(r"_+", "_", safe).strip("._")[:int(LIMITS["name_chars"].hi)]
     return safe or "scenario"
 

@@ -32,7 +32,7 @@ import shutil
 import signal
 import sys
 import time
-import typing
+import tomllib
 from collections import Counter
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -45,7 +45,6 @@ import numpy as np
 from rain_twin import scenario as scenario_mod
 from rain_twin.cliargs import integer
 from rain_twin.errors import UserError
-from rain_twin.protocol import MAX_ROBOTS
 from rain_twin.scenario import Scenario
 
 BACKENDS = ("local", "ray")
@@ -95,32 +94,37 @@ class _Check:
         return (value > self.lo or (not self.open_lo and value == self.lo)) and value <= self.hi
 
 
-_BOOLS = ("true", "false")
-# Scenario fields a sweep may set, with the bounds scenario.parse applies to them (keep in
-# step with it); their types come from the Scenario dataclass. ``robots`` is the
-# roundabout's N (Scenario.with_robots); ``seed`` is --seeds/--first-seed.
-TWIN_KEYS: dict[str, _Check] = {
-    "duration_s": _Check(0.0, scenario_mod.MAX_DURATION_S, open_lo=True),
-    "arena": _Check(choices=tuple(scenario_mod.ARENA_LIMITS_M)),
-    "coac": _Check(choices=scenario_mod.COAC_CHOICES),
-    # [policy]: the profile re-resolves every key the scenario file did not set itself
-    # (Scenario.with_policy); a swept policy key overrides the profile, as in a file
-    "profile": _Check(choices=scenario_mod.PROFILES),
-    "touch_margin_cm": _Check(0.0, scenario_mod.MAX_TOUCH_MARGIN_CM),
-    "wheel_table": _Check(choices=scenario_mod.WHEEL_TABLES),
-    "coac_cycle_on": _Check(choices=scenario_mod.COAC_CYCLE_ON),
-    **{k: _Check(choices=_BOOLS) for k in scenario_mod.POLICY_FLAGS},
-    "localization": _Check(choices=scenario_mod.LOCALIZATION_MODES),
-    "camera_hz": _Check(0.0, scenario_mod.MAX_CAMERA_HZ, open_lo=True),
-    "recognizer": _Check(choices=scenario_mod.RECOGNIZERS),
-    "lighting": _Check(choices=scenario_mod.LIGHTING_MODES),
-    "shadow_level": _Check(0.0, 1.0),
-    "localization_dropout": _Check(0.0, 1.0),
-    # the widest arena's bound; _twin_scenario then checks every start and goal against the
-    # scenario's own arena, so a radius too big for the lab is refused there, naming it
-    "roundabout_radius_m": _Check(0.0, max(min(v) for v in scenario_mod.ARENA_LIMITS_M.values()), open_lo=True),
-    "robots": _Check(2, MAX_ROBOTS),
+# Scenario keys a sweep may set: the flat name (a Scenario field) and its path in a
+# scenario file. ``--param`` takes either, or any other file path (``camera.gamma``); the
+# value goes into the scenario's TOML data and scenario.parse checks it exactly as it
+# checks a file, with the same bounds (scenario.LIMITS). ``robots`` is the roundabout's N;
+# ``seed`` is --seeds/--first-seed.
+TWIN_KEYS: dict[str, str] = {
+    "duration_s": "duration_s",
+    "arena": "arena",
+    "coac": "policy.coac",
+    # [policy]: the profile re-resolves every key the scenario file did not set itself; a
+    # swept policy key overrides the profile, as in a file
+    "profile": "policy.profile",
+    **{k: f"policy.{k}" for k in scenario_mod.POLICY_KEYS},
+    "localization": "localization.mode",
+    "camera_hz": "localization.camera_hz",
+    "recognizer": "localization.recognizer",
+    "lighting": "lighting.mode",
+    "shadow_level": "lighting.shadow_level",
+    **{k: f"faults.{k}" for k in ("localization_dropout", "localization_burst_s", "radio_loss", "radio_latency_s",
+                                   "ir_noise_v", "motor_imbalance", "tyre_friction")},
+    "roundabout_radius_m": "roundabout.radius_m",
+    "robots": "roundabout.robots",
 }
+_PATH_KEYS = {v: k for k, v in TWIN_KEYS.items()}
+# Above this many runs a sweep asks for --yes (``rain-twin sweep ... --yes``): 1000 truth-mode
+# gap_passage runs take about 4 minutes on the 2-core machine (README, Speed). Reference
+# worlds cost about a millisecond each in batches, so their count is 100 times larger.
+SWEEP_CONFIRM_RUNS = 1000
+REFERENCE_CONFIRM_RUNS = 100_000
+# The worker pool can take seconds to start; the progress bar redraws at least this often.
+PROGRESS_REFRESH_S = 1.0
 # The reference GRP's knobs (policy.roundabout / simulate_batch), SI units.
 REFERENCE_KEYS: dict[str, tuple[type, _Check]] = {
     "robots": (int, _Check(1, 64)),
@@ -130,14 +134,6 @@ REFERENCE_KEYS: dict[str, tuple[type, _Check]] = {
     "pos_jitter_m": (float, _Check(0.0, 1.0)),
     "heading_jitter_rad": (float, _Check(0.0, math.pi)),
 }
-
-
-def _twin_kind(key: str) -> type:
-    if key == "robots":
-        return int
-    hint = typing.get_type_hints(Scenario)[key]
-    kinds = [k for k in typing.get_args(hint) if k is not type(None)] or [hint]
-    return kinds[0]
 
 
 def parse_param_args(texts: Iterable[str]) -> dict[str, list[str]]:
@@ -184,24 +180,81 @@ def _convert(key: str, raw: Any, kind: type, check: _Check) -> Any:
     return value
 
 
-def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool) -> dict[str, tuple]:
+def twin_path(key: str) -> str:
+    """The scenario-file path of a ``--param`` key: ``localization_dropout`` and
+    ``faults.localization_dropout`` both give ``faults.localization_dropout``."""
+    if key in TWIN_KEYS:
+        return TWIN_KEYS[key]
+    if "." in key and all(key.split(".")):
+        return key
+    raise UserError(f"--param {key}: unknown scenario key (sweepable: {', '.join(sorted(TWIN_KEYS))}, or their "
+                    f"paths in a scenario file, e.g. faults.localization_dropout)")
+
+
+def _scalar(raw: Any) -> Any:
+    """A command-line value as TOML would read it (``5`` int, ``0.1`` float, ``true`` bool,
+    anything else a string); typed values pass through."""
+    if not isinstance(raw, str):
+        return raw
+    text = raw.strip()
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    try:
+        value = tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+    return value if isinstance(value, (int, float, str)) else text
+
+
+def _base(name: str, localization: str | None = None) -> tuple[dict[str, Any], str]:
+    data, source = scenario_mod.load_data(name)
+    return scenario_mod.with_overrides(data, {"localization.mode": localization or "truth"}), source
+
+
+def _parse_combo(data: Mapping[str, Any], source: str, combo: Mapping[str, Any], label: str) -> Scenario:
+    """The scenario with a combination applied: scenario.parse's checks and messages, prefixed
+    with the ``--param`` values that caused them."""
+    for key in combo:
+        path = twin_path(key)
+        if path.startswith("roundabout.") and "roundabout" not in data:
+            raise UserError(f"--param {key}: {source} is not a roundabout scenario (no [roundabout] table)")
+    try:
+        return scenario_mod.parse(scenario_mod.with_overrides(data, {twin_path(k): v for k, v in combo.items()}),
+                                  source)
+    except UserError as exc:
+        raise UserError(f"--param {label}: {exc}") from None
+
+
+def _typed(key: str, sc: Scenario, value: Any) -> Any:
+    """The value as the parsed scenario holds it (``camera_hz=5`` is 5.0), for the grid and CSVs."""
+    flat = _PATH_KEYS.get(twin_path(key))
+    if flat == "robots":
+        return len(sc.robots)
+    return getattr(sc, flat) if flat is not None else value
+
+
+def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool, name: str = "gap_passage",
+                 localization: str | None = None) -> dict[str, tuple]:
     """Each key's values converted to its type and checked; unknown keys and bad values
-    raise :class:`UserError` naming them."""
+    raise :class:`UserError` naming them. Twin values are checked one at a time on scenario
+    ``name`` through scenario.parse (the bounds of a file are the bounds of a sweep)."""
     known = REFERENCE_KEYS if reference else TWIN_KEYS
+    base = None if reference else _base(name, localization)
     out: dict[str, tuple] = {}
     for key, values in params.items():
         if key == "seed":
             raise UserError("--param seed: the seeds are set by --seeds N and --first-seed S")
-        if key not in known:
-            raise UserError(f"--param {key}: unknown {'reference GRP' if reference else 'scenario'} key "
-                            f"(sweepable: {', '.join(sorted(known))})")
+        if reference and key not in known:
+            raise UserError(f"--param {key}: unknown reference GRP key (sweepable: {', '.join(sorted(known))})")
         if not values:
             raise UserError(f"--param {key}: no values")
         if reference:
             kind, check = REFERENCE_KEYS[key]
+            conv = tuple(_convert(key, v, kind, check) for v in values)
         else:
-            kind, check = _twin_kind(key), TWIN_KEYS[key]
-        conv = tuple(_convert(key, v, kind, check) for v in values)
+            twin_path(key)
+            conv = tuple(_typed(key, _parse_combo(*base, {key: _scalar(v)}, f"{key}={str(v).strip()}"), _scalar(v))
+                         for v in values)
         if len(set(conv)) != len(conv):
             raise UserError(f"--param {key}: a value is repeated ({', '.join(map(str, conv))})")
         out[key] = conv
@@ -352,11 +405,12 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _run_local(tasks: Sequence[Task], workers: int, on_done: Callable[[list[dict]], None]) -> bool:
+def _run_local(tasks: Sequence[Task], workers: int, on_done: Callable[[list[dict]], None],
+               tick: Callable[[], Any] = lambda: None) -> bool:
     """A ``spawn`` process pool (fresh interpreters: no forked MuJoCo/EGL state). Returns
-    True if interrupted."""
+    True if interrupted. ``tick`` is called at least every PROGRESS_REFRESH_S while waiting."""
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     ex = ProcessPoolExecutor(max_workers=max(1, min(workers, len(tasks))),
                              mp_context=multiprocessing.get_context("spawn"), initializer=_worker_init)
@@ -365,12 +419,16 @@ def _run_local(tasks: Sequence[Task], workers: int, on_done: Callable[[list[dict
     try:
         for t in tasks:
             futures[ex.submit(execute, t)] = t
-        for fut in as_completed(futures):
-            try:
-                rows = fut.result()
-            except Exception as exc:  # noqa: BLE001 - the worker died (BrokenProcessPool) or pickling failed
-                rows = failed_rows(futures[fut], exc)
-            on_done(rows)
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=PROGRESS_REFRESH_S, return_when=FIRST_COMPLETED)
+            for fut in done:
+                try:
+                    rows = fut.result()
+                except Exception as exc:  # noqa: BLE001 - the worker died (BrokenProcessPool) or pickling failed
+                    rows = failed_rows(futures[fut], exc)
+                on_done(rows)
+            tick()
     except KeyboardInterrupt:
         interrupted = True
         # Python 3.11 has no public way to stop running workers (3.14 adds
@@ -392,7 +450,8 @@ def _import_ray():
     return ray
 
 
-def _run_ray(tasks: Sequence[Task], workers: int, on_done: Callable[[list[dict]], None]) -> bool:
+def _run_ray(tasks: Sequence[Task], workers: int, on_done: Callable[[list[dict]], None],
+             tick: Callable[[], Any] = lambda: None) -> bool:
     """The same :func:`execute` as Ray remote tasks, on a local Ray instance of ``workers``
     CPUs (or the cluster at ``RAY_ADDRESS``)."""
     ray = _import_ray()
@@ -408,7 +467,8 @@ def _run_ray(tasks: Sequence[Task], workers: int, on_done: Callable[[list[dict]]
     try:
         pending = {remote.remote(t): t for t in tasks}
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=PROGRESS_REFRESH_S)
+            tick()
             for ref in done:
                 task = pending.pop(ref)
                 try:
@@ -528,34 +588,17 @@ def _label(index: int, width: int, combo: Mapping[str, Any]) -> str:
     return "-".join([f"c{index:0{width}d}", *(f"{k}={v}" for k, v in combo.items())])
 
 
-def _twin_scenario(base: Scenario, combo: Mapping[str, Any]) -> Scenario:
-    """The base scenario with a combination applied, checked as scenario.parse would."""
-    policy = {k: v for k, v in combo.items() if k == "profile" or k in scenario_mod.POLICY_KEYS}
-    changes = {k: v for k, v in combo.items() if k != "robots" and k not in policy}
-    sc = replace(base, **changes).with_policy(**policy) if policy else replace(base, **changes)
-    if "roundabout_radius_m" in changes or "robots" in combo:
-        if base.roundabout_radius_m is None:
-            key = "robots" if "robots" in combo else "roundabout_radius_m"
-            raise UserError(f"--param {key}: {base.source} is not a roundabout scenario (no [roundabout] table)")
-        sc = sc.with_robots(combo.get("robots", len(base.robots)))
-    if sc.lighting == "shadows" and not sc.shadows:
-        raise UserError(f"--param lighting=shadows: {base.source} has no lighting.shadows patches")
-    lx, ly = scenario_mod.ARENA_LIMITS_M[sc.arena]
-    for r in sc.robots:
-        for what, (x, y) in (("start", r.start[:2]), ("goal", r.goal)):
-            if abs(x) > lx or abs(y) > ly:
-                raise UserError(f"--param {', '.join(f'{k}={v}' for k, v in combo.items())}: robot {r.robot_id}'s "
-                                f"{what} ({x:g}, {y:g}) m is outside |x| <= {lx} m, |y| <= {ly} m of arena "
-                                f"'{sc.arena}'")
-    return sc
-
-
 def plan(name: str, seeds: Sequence[int], params: Mapping[str, Sequence[Any]], *, out_dir: Path,
          localization: str | None = None, reference: bool = False, keep_logs: bool = False,
          reference_chunk: int = REFERENCE_CHUNK) -> tuple[list[dict[str, Any]], list[Task]]:
     """The grid and the tasks of a sweep; every user error is raised here, before any run."""
     base = scenario_mod.load(name)
-    values = parse_values(params, reference=reference)
+    if not reference and localization is not None and "localization" in params:
+        raise UserError("give --localization or --param localization=..., not both")
+    if not reference and localization is not None and localization not in scenario_mod.LOCALIZATION_MODES:
+        raise UserError(f"--localization {localization}: expected one of "
+                        f"{', '.join(scenario_mod.LOCALIZATION_MODES)}")
+    values = parse_values(params, reference=reference, name=name, localization=localization)
     grid = combinations(values)
     tasks: list[Task] = []
     if reference:
@@ -573,45 +616,51 @@ def plan(name: str, seeds: Sequence[int], params: Mapping[str, Sequence[Any]], *
             for i in range(0, len(seeds), reference_chunk):
                 tasks.append(ReferenceTask(c, tuple(seeds[i:i + reference_chunk]), **kw))
         return grid, tasks
-    if localization is not None and "localization" in values:
-        raise UserError("give --localization or --param localization=..., not both")
-    if localization is not None and localization not in scenario_mod.LOCALIZATION_MODES:
-        raise UserError(f"--localization {localization}: expected one of "
-                        f"{', '.join(scenario_mod.LOCALIZATION_MODES)}")
-    base = replace(base, localization=localization or "truth")
+    data, source = _base(name, localization)
     width = len(str(max(len(grid) - 1, 0)))
     for c, combo in enumerate(grid):
-        sc = _twin_scenario(base, combo)
-        folder = out_dir / "runs" / _label(c, width, combo)
+        sc = _parse_combo(data, source, combo, ", ".join(f"{k}={v}" for k, v in combo.items()))
+        folder = out_dir / "runs" / scenario_mod.folder_name(_label(c, width, combo))
         tasks += [TwinTask(c, s, sc, folder / f"seed-{s}", keep_logs) for s in seeds]
     return grid, tasks
 
 
 def default_out(name: str) -> Path:
-    stem = Path(name).stem if name.endswith(".toml") else name
+    stem = scenario_mod.folder_name(base_name(name))
     return RUNS_DIR / f"{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}-sweep-{stem}"
 
 
 def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None = None, *,
               first_seed: int = 0, workers: int | None = None, backend: str = "local", out: Path | None = None,
               localization: str | None = None, reference: bool = False, keep_logs: bool = False,
-              progress: bool = True, reference_chunk: int = REFERENCE_CHUNK) -> SweepResult:
+              progress: bool = True, reference_chunk: int = REFERENCE_CHUNK, yes: bool = True,
+              announce: bool | None = None) -> SweepResult:
     """Run the sweep, write results.csv, summary.csv and sweep.json under ``out``.
 
     ``params`` maps a key to its values (strings as on the command line, or typed values);
     ``localization`` defaults to truth for the twin. Raises :class:`UserError` for a bad
-    argument before any run starts."""
+    argument before any run starts, and, unless ``yes``, for a sweep of more than
+    :data:`SWEEP_CONFIRM_RUNS` runs (:data:`REFERENCE_CONFIRM_RUNS` reference worlds). With
+    ``announce`` (default: ``progress``) its size is printed on stderr before anything starts."""
     if backend not in BACKENDS:
         raise UserError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
     if backend == "ray":
         _import_ray()
     if seeds < 1:
         raise UserError(f"--seeds {seeds}: expected at least 1")
-    if first_seed < 0 or first_seed + seeds - 1 >= 2 ** 63:
-        raise UserError(f"--first-seed {first_seed}: expected seeds in 0 .. 2**63 - 1")
+    seed_limit = scenario_mod.LIMITS["seed"]
+    if not (seed_limit.ok(first_seed) and seed_limit.ok(first_seed + seeds - 1)):
+        raise UserError(f"--first-seed {first_seed}, --seeds {seeds}: expected seeds {seed_limit.expected()}")
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise UserError(f"--workers {workers}: expected at least 1")
+    n_combos = math.prod(len(v) for v in (params or {}).values())
+    n_runs = n_combos * seeds
+    limit = REFERENCE_CONFIRM_RUNS if reference else SWEEP_CONFIRM_RUNS
+    if n_runs > limit and not yes:
+        raise UserError(f"sweep {base_name(name)}: {n_combos} combination{'s' if n_combos != 1 else ''} x {seeds} "
+                        f"seeds = {n_runs} {'reference worlds' if reference else 'runs'}, more than {limit}; "
+                        f"give --yes to run them")
     out = out if out is not None else default_out(name)
     seed_list = list(range(first_seed, first_seed + seeds))
     grid, tasks = plan(name, seed_list, params or {}, out_dir=out, localization=localization,
@@ -624,22 +673,25 @@ def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None 
         raise UserError(f"--out {out}: cannot create the sweep folder ({exc.strerror or exc})") from None
 
     rows: list[dict[str, Any]] = []
-    n_runs = len(grid) * len(seed_list)
+    if progress if announce is None else announce:
+        print(f"sweep {base_name(name)}: {len(grid)} combination{'s' if len(grid) != 1 else ''} x {seeds} seeds = "
+              f"{n_runs} {'reference worlds' if reference else 'runs'} in {len(tasks)} tasks on "
+              f"{min(workers, len(tasks))} {backend} worker{'s' if min(workers, len(tasks)) != 1 else ''} -> {out}",
+              file=sys.stderr, flush=True)
     from tqdm import tqdm
     bar = tqdm(total=n_runs, unit="run", desc=f"sweep {base_name(name)}", disable=not progress,
-               file=sys.stderr)
+               file=sys.stderr, postfix="starting workers")
 
     def on_done(new: list[dict]) -> None:
         rows.extend(new)
         bar.update(len(new))
         failed = sum(r["status"] != "ok" for r in rows)
-        if failed:
-            bar.set_postfix(failed=failed, refresh=False)
+        bar.set_postfix_str(f"failed={failed}" if failed else "", refresh=False)
 
     t0 = time.perf_counter()
     try:
         runner = _run_local if backend == "local" else _run_ray
-        interrupted = runner(tasks, workers, on_done)
+        interrupted = runner(tasks, workers, on_done, bar.refresh)
     finally:
         bar.close()
     wall = time.perf_counter() - t0
@@ -656,7 +708,7 @@ def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None 
     write_csv(files["summary"], ["combo", *keys, *SUMMARY_COLUMNS[1:]], summary)
     meta = {"scenario": name, "reference": reference, "seeds": seeds, "first_seed": first_seed,
             "localization": None if reference else (localization or "truth"), "params": {
-                k: list(v) for k, v in parse_values(params or {}, reference=reference).items()},
+                k: list(dict.fromkeys(g[k] for g in grid)) for k in keys},
             "grid": grid, "backend": backend, "workers": workers, "runs_planned": n_runs, "runs_done": len(rows),
             "interrupted": interrupted, "wall_time_s": wall, "keep_logs": keep_logs}
     files["sweep"].write_text(json.dumps(meta, indent=2, default=str))
@@ -676,7 +728,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """``rain-twin sweep``: print the per-combination table and where the CSVs are."""
     result = run_sweep(args.name, args.seeds, parse_param_args(args.param), first_seed=args.first_seed,
                        workers=args.workers, backend=args.backend, out=args.out, localization=args.localization,
-                       reference=args.reference, keep_logs=args.keep_logs, progress=not args.no_progress)
+                       reference=args.reference, keep_logs=args.keep_logs, progress=not args.no_progress,
+                       yes=args.yes, announce=True)
     print(result.table())
     done = len(result.rows)
     failed = sum(r["status"] == "failed" for r in result.rows)
@@ -710,6 +763,9 @@ def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--reference", action="store_true",
                    help="run the reference GRP (policy.py) on the ideal unicycle instead of the twin")
     p.add_argument("--keep-logs", action="store_true", help="keep each run's run.mcap (default: summary.json only)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar (nor the size line)")
+    p.add_argument("--yes", action="store_true",
+                   help=f"run a sweep of more than {SWEEP_CONFIRM_RUNS} runs ({REFERENCE_CONFIRM_RUNS} reference "
+                        f"worlds) without refusing")
     p.set_defaults(func=cmd_sweep)
     return p
