@@ -303,20 +303,33 @@ def assert_round_trips(sc: scenario.Scenario, tmp: Path) -> None:
     assert scenario_goals(back) == {r.robot_id: r.goal for r in sc.robots}
 
 
+# Text a name may hold: no control characters (scenario.parse refuses them: one-line messages)
+name_text = st.text(st.characters(blacklist_categories=("Cc", "Cs")), min_size=1, max_size=10).filter(str.strip)
+# Starts, goals and obstacles of valid scenarios sit on cells 0.375 m apart (jittered 1 cm):
+# two chassis (half-diagonal 9.6 cm) never meet, reserved-disc centres (15 cm to each robot's
+# left) stay >= 5.5 cm apart, a 15 cm box on a free cell clears every chassis and goal, and
+# the lab's walls are >= 5 cm from any chassis.
+CELLS = [(x, y) for x in (-0.75, -0.375, 0.0, 0.375, 0.75) for y in (-0.4, 0.0, 0.4)]
+
+
 @st.composite
 def valid_scenarios(draw) -> dict:
-    """Scenario-file data that must parse."""
+    """Scenario-file data that must parse: in bounds and physically possible."""
     arena = draw(st.sampled_from(sorted(scenario.ARENA_LIMITS_M)))
     lx, ly = scenario.ARENA_LIMITS_M[arena]
 
     def xy():
         return [draw(st.floats(-lx, lx)), draw(st.floats(-ly, ly))]
 
+    def cell(k):
+        x, y = CELLS[k]
+        return [x + draw(st.floats(-0.01, 0.01)), y + draw(st.floats(-0.01, 0.01))]
+
     duration = draw(st.floats(0.0, scenario.MAX_DURATION_S, exclude_min=True))
-    data = {"name": draw(st.text(max_size=10)), "seed": draw(st.integers(0, 2 ** 63 - 1)),
+    data = {"name": draw(name_text), "seed": draw(st.integers(0, 2 ** 63 - 1)),
             "duration_s": duration, "arena": arena}
     if draw(st.booleans()):
-        data["description"] = draw(st.text(max_size=20))
+        data["description"] = draw(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=20))
     if draw(st.booleans()):
         data["policy"] = {"coac": draw(st.sampled_from(scenario.COAC_CHOICES)),
                           "profile": draw(st.sampled_from(scenario.PROFILES)),
@@ -333,17 +346,24 @@ def valid_scenarios(draw) -> dict:
     data["lighting"] = {"mode": "shadows" if shadows and draw(st.booleans()) else "uniform",
                         "shadows": shadows, "shadow_level": draw(st.floats(0.0, 1.0))}
     data["faults"] = {k: draw(st.floats(lo, hi)) for k, (lo, hi) in FAULT_NUMBERS.items() if draw(st.booleans())}
-    names_ = draw(st.lists(st.text(max_size=6), unique=True, max_size=3))
-    data["obstacles"] = [{"name": n, "center": xy(), "yaw_deg": draw(st.floats(-360.0, 360.0)),
-                          "size": [draw(st.floats(0.0, 2.0, exclude_min=True)) for _ in range(2)]}
-                         for n in names_]
     if draw(st.booleans()):
         n = draw(st.integers(2, MAX_ROBOTS))
-        data["roundabout"] = {"radius_m": draw(st.floats(0.0, min(lx, ly), exclude_min=True)), "robots": n}
+        # 0.3 m holds 8 chassis with their disc centres 25 cm apart
+        data["roundabout"] = {"radius_m": draw(st.floats(0.3, min(lx, ly))), "robots": n}
         ids = list(range(1, n + 1))
+        data["obstacles"] = []
     else:
         ids = draw(st.lists(st.integers(1, MAX_ROBOTS), min_size=1, max_size=MAX_ROBOTS, unique=True))
-        data["robots"] = [{"id": i, "start": xy() + [draw(st.floats(-720.0, 720.0))], "goal": xy()} for i in ids]
+        order = draw(st.permutations(range(len(CELLS))))
+        starts, free = order[:len(ids)], order[len(ids):]
+        goals = [draw(st.sampled_from(order)) for _ in ids]
+        free = [k for k in free if k not in goals]
+        data["robots"] = [{"id": i, "start": cell(k) + [draw(st.floats(-360.0, 360.0))], "goal": cell(g)}
+                          for i, k, g in zip(ids, starts, goals)]
+        names_ = draw(st.lists(name_text, unique=True, max_size=min(3, len(free))))
+        data["obstacles"] = [{"name": n, "center": cell(k), "yaw_deg": draw(st.floats(-360.0, 360.0)),
+                              "size": [draw(st.floats(0.0, 0.15, exclude_min=True)) for _ in range(2)]}
+                             for n, k in zip(names_, free)]
     if "ir_dead" in FIELDS:
         data["faults"]["ir_dead"] = [{"robot": draw(st.sampled_from(ids)), "sensor": draw(st.integers(1, 5))}
                                      for _ in range(draw(st.integers(0, 2)))]

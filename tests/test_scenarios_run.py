@@ -166,6 +166,8 @@ def test_render_rerenders_from_the_log(truth_run, tmp_path):
                 "--fps", "5")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "mosaic.png").is_file() and (tmp_path / "video.mp4").is_file()
+    # a count and a folder, not a list of paths
+    assert proc.stdout.startswith("rendered ") and f"into {tmp_path}/" in proc.stdout and "[" not in proc.stdout
 
 
 @pytest.mark.parametrize("text, needle", [

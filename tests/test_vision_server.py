@@ -442,13 +442,21 @@ def test_cli_robots_add_list_remove(tmp_path, capsys):
 
     db = str(tmp_path / "r.db")
     assert _run(["robots", "add", "--db", db, "--id", "2", "--ip", "172.16.1.2"], capsys)[0] == 0
+    from rain_twin.vision.markers import marker_views
+    from rain_twin.vision.recognizer import MIN_MARKER_FEATURES
+
     pngs = []
-    for k in range(2):
+    for k, (_, view) in enumerate(marker_views(5)[:2]):
         pngs += ["--marker", str(tmp_path / f"m{k}.png")]
-        cv2.imwrite(pngs[-1], np.full((10, 10), 50 * k, np.uint8))
+        cv2.imwrite(pngs[-1], view)
     code, out, _ = _run(["robots", "add", "--db", db, "--id", "5", "--ip", "172.16.1.5", *pngs,
                          "--orientations", "0,180"], capsys)
     assert code == 0 and "2 marker files" in out
+    # a blank marker can never be matched: refused with its feature count
+    cv2.imwrite(str(tmp_path / "blank.png"), np.full((96, 96), 255, np.uint8))
+    code, _, err = _run(["robots", "add", "--db", db, "--id", "7", "--ip", "172.16.1.7", "--marker",
+                         str(tmp_path / "blank.png"), "--orientations", "0"], capsys)
+    assert code == 2 and f"blank.png: 0 SIFT features; expected at least {MIN_MARKER_FEATURES}" in err
     code, out, _ = _run(["robots", "list", "--db", db], capsys)
     from rain_twin.vision.markers import VIEW_ANGLES_DEG
 
@@ -489,6 +497,7 @@ def test_cli_visual_server_prints_and_sends(lab):
         rx.close()
     lines = out.getvalue().splitlines()
     rows = [ln for ln in lines if ln.startswith("t=")]
+    assert all(" px sy=" in r and " deg cx=" in r for r in rows), rows       # the fields name their units
     assert [r.split()[0:4] for r in rows] == [
         ["t=", "0.000", "s", "id=3"],      # the typed goal, before the first frame
         # robots 1 and 3 in the database: each marker a half of the 100 ms frame
@@ -509,6 +518,7 @@ def test_cli_visual_server_prints_and_sends(lab):
     ("incomplete_cal", "calibration file .*: key 'camera_matrix' is missing"),
     ("garbage_cal", "--calibration .*: not an OpenCV FileStorage YAML calibration"),
     ("missing_db", "no such file"),
+    ("empty_db", "empty.db: the file is empty"),
     ("bad_db", "not an SQLite robot database"),
     ("bad_send", "expected udp://HOST:PORT"),
     ("size_mismatch", "calibrated for 640x480 px, but the frames are 320x240"),
@@ -540,6 +550,9 @@ def test_cli_visual_server_user_errors(lab, capsys, case, match):
         argv["cal"] = str(tmp / "bad.yaml")
     elif case == "missing_db":
         argv["db"] = str(tmp / "nope.db")
+    elif case == "empty_db":
+        (tmp / "empty.db").write_bytes(b"")
+        argv["db"] = str(tmp / "empty.db")
     elif case == "bad_db":
         (tmp / "bad.db").write_text("garbage " * 100)
         argv["db"] = str(tmp / "bad.db")

@@ -29,23 +29,23 @@ def _point_segment(p: tuple[float, float], a: tuple[float, float], b: tuple[floa
     return math.hypot(p[0] - a[0] - t * abx, p[1] - a[1] - t * aby)
 
 
-def _separated(pa: list[tuple[float, float]], pb: list[tuple[float, float]]) -> bool:
-    for poly in (pa, pb):
-        for k in range(2):                      # a rectangle has two edge directions
-            ex, ey = poly[k + 1][0] - poly[k][0], poly[k + 1][1] - poly[k][1]
-            nx, ny = -ey, ex
-            a = [x * nx + y * ny for x, y in pa]
-            b = [x * nx + y * ny for x, y in pb]
-            if max(a) < min(b) or max(b) < min(a):
+def _separated(a: Rect, b: Rect) -> bool:
+    """The separating-axis test on the unit axes of both rectangles (exact for tiny ones too)."""
+    pa, pb = corners(a), corners(b)
+    for yaw in (a[4], b[4]):
+        for nx, ny in ((math.cos(yaw), math.sin(yaw)), (-math.sin(yaw), math.cos(yaw))):
+            sa = [x * nx + y * ny for x, y in pa]
+            sb = [x * nx + y * ny for x, y in pb]
+            if max(sa) < min(sb) or max(sb) < min(sa):
                 return True
     return False
 
 
 def rect_distance(a: Rect, b: Rect) -> float:
     """Distance between two rectangles (a point is a rectangle of zero size); 0 if they overlap."""
-    pa, pb = corners(a), corners(b)
-    if not _separated(pa, pb):
+    if not _separated(a, b):
         return 0.0
+    pa, pb = corners(a), corners(b)
     return min(_point_segment(p, q[k], q[(k + 1) % 4]) for p_, q in ((pa, pb), (pb, pa)) for p in p_
                for k in range(4))
 

@@ -90,6 +90,8 @@ def parse_udp_target(url: str) -> tuple[str, int]:
 def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[float, np.ndarray]]:
     import cv2
 
+    from rain_twin.vision.recognizer import MIN_INLIERS, MIN_MARKER_FEATURES, sift_feature_count
+
     if orientations is None:
         raise UserError("--marker needs --orientations DEG,DEG,... (one angle per marker file)")
     try:
@@ -105,6 +107,11 @@ def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[flo
         img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
         if img is None:
             raise UserError(f"--marker {f}: not an image OpenCV can read")
+        n = sift_feature_count(img)
+        if n < MIN_MARKER_FEATURES:
+            raise UserError(f"--marker {f}: {n} SIFT feature{'s' if n != 1 else ''}; expected at least "
+                            f"{MIN_MARKER_FEATURES} (the recogniser needs {MIN_INLIERS} matched inliers to "
+                            f"recognise a marker): use a textured marker image")
         out.append((a, img))
     return out
 
@@ -253,10 +260,11 @@ def _sift_recognizer(markers_by_id, calibration):
 
 
 def format_emitted(em) -> str:
-    """One printed line: simulated time, decoded fields, and the 12 bytes in hex."""
+    """One printed line: simulated time, decoded fields with their units (floor-plane pixels and
+    degrees, the firmware frame of protocol.Localization), and the 12 bytes in hex."""
     loc = em.localization()
-    return (f"t={em.t_s:9.3f} s  id={loc.robot_id} {loc.mt.name:<12} sx={loc.sx:>3} sy={loc.sy:>3} "
-            f"or={loc.orientation:>3} cx={loc.cx:>3} cy={loc.cy:>3}  {em.datagram.hex(' ')}")
+    return (f"t={em.t_s:9.3f} s  id={loc.robot_id} {loc.mt.name:<12} sx={loc.sx:>3} px sy={loc.sy:>3} px "
+            f"or={loc.orientation:>3} deg cx={loc.cx:>3} px cy={loc.cy:>3} px  {em.datagram.hex(' ')}")
 
 
 def run_visual_server(args: argparse.Namespace,

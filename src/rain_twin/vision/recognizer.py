@@ -41,6 +41,11 @@ SIFT_CONTRAST_THRESHOLD = 0.04   # OpenCV's default; 0.02-0.03 found no more mar
 RATIO = 0.8                      # Lowe's ratio test
 RANSAC_PX = 2.0                  # RANSAC inlier threshold, in pixels at the marker plane
 MIN_INLIERS = 8                  # fewer inliers than this is no recognition
+# A marker view with fewer SIFT features than this is refused by `rain-twin robots add`: a fix
+# needs MIN_INLIERS RANSAC inliers among the features that also pass the ratio test, and the
+# camera's blur and noise lose some; twice MIN_INLIERS leaves that room. (Chosen; the
+# generated marker views hold 27-45 features each, a blank image none.)
+MIN_MARKER_FEATURES = 2 * MIN_INLIERS
 ROI_MARGIN_PX = 28               # ROI = marker's half-diagonal + this margin on every side
 # The marker-to-plane similarity is metric, so its scale must be 1: +-10 % covers the
 # calibration and feature noise; another robot's chance matches are far outside it.
@@ -176,6 +181,15 @@ class _MarkerModel:
     robot_id: int
     descriptors: np.ndarray   # N x 128 float32
     marker_xy: np.ndarray     # N x 2, metres, marker frame (x forward, y left)
+
+
+def sift_feature_count(image: np.ndarray, contrast_threshold: float = SIFT_CONTRAST_THRESHOLD) -> int:
+    """SIFT keypoints in a marker image (grayscale, BGR or BGRA), found as the recogniser finds them."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    gray = img if img.ndim == 2 else cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    return len(cv2.SIFT_create(contrastThreshold=contrast_threshold).detect(gray, None))
 
 
 class SiftRecognizer(Recognizer):

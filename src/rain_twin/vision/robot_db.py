@@ -99,6 +99,9 @@ class RobotDB:
             raise UserError(f"robot database {self.path}: is a directory, expected an SQLite file")
         exists = self.path.exists() and self.path.stat().st_size > 0
         if not exists and not create:
+            if self.path.exists():
+                raise UserError(f"robot database {self.path}: the file is empty (0 bytes), not a robot database "
+                                f"(add a robot to it with `rain-twin robots add`)")
             raise UserError(f"robot database {self.path}: no such file (create it with `rain-twin robots add`)")
         if not self.path.parent.is_dir():
             raise UserError(f"robot database {self.path}: folder {self.path.parent} does not exist")
