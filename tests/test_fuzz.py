@@ -25,6 +25,7 @@ import io
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -459,6 +460,227 @@ def test_cli_scenario_subprocess_on_bad_files_exits_2_without_traceback(name, tm
     proc = run_subprocess(["scenario", str(path), "--no-render", "--no-progress", "--out", str(tmp_path / "run")])
     assert proc.returncode == 2, proc.stderr
     assert_clean_error(proc.stderr, str(path))
+
+
+# --- what the floor cannot hold, absurd values, bounds, folder names ---------------------
+def _robot_file(data: dict) -> bool:
+    return "robots" in data and bool(data["robots"])
+
+
+@fuzz(120)
+@given(data=valid_scenarios().filter(_robot_file), pick=st.integers(0, 10 ** 6),
+       how=st.sampled_from(["start_on_obstacle", "start_on_robot", "goal_in_obstacle", "start_at_wall"]))
+def test_physically_impossible_scenarios_are_refused_naming_the_key(data, pick, how):
+    """Move one robot's start or goal where the chassis cannot be: refused, naming that robot's key."""
+    robots = data["robots"]
+    i = pick % len(robots)
+    if how == "start_on_obstacle" or how == "goal_in_obstacle":
+        assume(data["obstacles"])
+        ob = data["obstacles"][pick % len(data["obstacles"])]
+        if how == "start_on_obstacle":
+            robots[i]["start"][:2] = list(ob["center"])
+            key = f"robots[{i}].start"
+        else:
+            robots[i]["goal"] = list(ob["center"])
+            key = f"robots[{i}].goal"
+    elif how == "start_on_robot":
+        assume(len(robots) > 1)
+        j = (i + 1 + pick % (len(robots) - 1)) % len(robots)
+        robots[i]["start"][:2] = [robots[j]["start"][0] + 0.05, robots[j]["start"][1]]   # 5 cm apart
+        key = f"robots[{max(i, j)}].start"
+    else:
+        assume(data["arena"] == "lab")
+        robots[i]["start"] = [0.80, 0.55, 45.0]          # in bounds, but a corner 4 mm from the wall
+        key = f"robots[{i}].start"
+    with pytest.raises(UserError) as exc:
+        scenario.parse(data, "phys")
+    msg = str(exc.value)
+    assert msg.startswith("phys: ") and "\n" not in msg
+    assert f"key '{key}'" in msg or how == "start_on_robot" and "start" in msg, msg
+
+
+@fuzz(120)
+@given(data=valid_scenarios(), where=st.sampled_from(["heading", "yaw", "name", "obstacle_name", "shadow"]),
+       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True).filter(lambda v: not abs(v) <= 360),
+                       st.sampled_from(["", " ", "\t", "a\nb", "x" * 81])))
+def test_absurd_values_are_refused_naming_the_key(data, where, value):
+    if where in ("heading", "yaw", "shadow"):
+        assume(isinstance(value, float))
+    else:
+        assume(isinstance(value, str))
+    if where == "heading":
+        assume(_robot_file(data))
+        data["robots"][0]["start"][2] = value
+        key = "robots[0].start"
+    elif where == "yaw":
+        assume(data["obstacles"])
+        data["obstacles"][0]["yaw_deg"] = value
+        key = "obstacles[0].yaw_deg"
+    elif where == "shadow":
+        data["lighting"]["shadows"] = [{"center": [value, 0.0], "radius": 0.1}]
+        key = "lighting.shadows[0].center"
+    elif where == "name":
+        data["name"] = value
+        key = "name"
+    else:
+        assume(data["obstacles"])
+        data["obstacles"][0]["name"] = value
+        key = "obstacles[0].name"
+    with pytest.raises(UserError, match=re.escape(f"key '{key}'")):
+        scenario.parse(data, "absurd")
+
+
+@fuzz(40)
+@given(table=st.sampled_from(["obstacles", "events", "shadows"]), extra=st.integers(1, 10 ** 5))
+def test_lists_over_their_bound_are_refused_before_their_items_are_read(table, extra):
+    """Items are garbage: the count alone must refuse them, in one line naming the bound."""
+    limit = scenario.LIMITS[table]
+    data = dict(BUILTINS["gap_passage"])
+    items = [None] * int(limit.hi + extra)
+    if table == "shadows":
+        data["lighting"] = {"mode": "shadows", "shadows": items}
+        key = "lighting.shadows"
+    else:
+        data[table] = items
+        key = table
+    with pytest.raises(UserError, match=re.escape(f"key '{key}' holds {len(items)} {limit.unit}: expected")):
+        scenario.parse(data, "big")
+
+
+def test_a_file_over_the_size_bound_is_refused_unread(tmp_path):
+    """A 100,000-obstacle file (7 MB) is refused by its size, before any TOML is parsed."""
+    block = 'name = "b"\ncenter = [0.5, 0.5]\nsize = [0.01, 0.01]\n'
+    text = to_toml(BUILTINS["gap_passage"]) + "".join(f"[[obstacles]]\n{block}" for _ in range(100_000))
+    path = write(tmp_path, text, "huge.toml")
+    with pytest.raises(UserError, match=r"huge.toml: \d+ bytes: expected a scenario file of >= 1 and <= 262144 bytes"):
+        scenario.load(str(path))
+    rc, out, err = run_cli(["scenario", str(path), "--no-render", "--no-progress", "--out", str(tmp_path / "r")])
+    assert rc == 2 and not (tmp_path / "r").exists()
+    assert_clean_error(err, "huge.toml")
+
+
+@fuzz(300)
+@given(name=st.text(max_size=100))
+def test_a_scenario_name_becomes_one_safe_folder_name(name):
+    folder = scenario.folder_name(name)
+    assert folder and folder not in (".", "..") and ".." not in folder
+    assert "/" not in folder and "\\" not in folder and "\x00" not in folder
+    assert not folder.startswith(".") and len(folder) <= scenario.LIMITS["name_chars"].hi
+    assert (Path("runs") / folder).parent == Path("runs")
+
+
+@fuzz(60)
+@given(flag=st.sampled_from(["--duration", "--seed"]),
+       value=st.one_of(st.integers(-2 ** 80, 2 ** 80), st.floats(allow_nan=True, allow_infinity=True),
+                       st.sampled_from([0, 3600, 3600.5, 2 ** 63 - 1, 2 ** 63, -1, "1e3", "x"])))
+def test_cli_flags_take_the_scenario_bounds(flag, value, tmp_path_factory):
+    """--duration and --seed accept exactly what scenario.LIMITS accepts; the rest is exit 2."""
+    limit = scenario.LIMITS["duration_s" if flag == "--duration" else "seed"]
+    text = str(value)
+    try:
+        v = float(text) if flag == "--duration" else int(text)
+        ok = limit.ok(v) and (flag == "--seed" or math.isfinite(v))
+    except ValueError:
+        ok = False
+    parser = cli.build_parser()
+    if ok:
+        args = parser.parse_args(["scenario", "gap_passage", flag, text])
+        assert limit.ok(args.duration if flag == "--duration" else args.seed)
+    else:
+        with contextlib.redirect_stderr(io.StringIO()) as err, pytest.raises(SystemExit) as exc:
+            parser.parse_args(["scenario", "gap_passage", flag, text])
+        assert exc.value.code == 2 and f"argument {flag}: expected" in err.getvalue()
+
+
+@fuzz(60)
+@given(key=st.sampled_from(["localization_dropout", "faults.localization_dropout", "camera_hz",
+                            "localization.camera_hz", "duration_s", "touch_margin_cm", "robots", "coac"]),
+       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10 ** 4),
+                       st.sampled_from(["grp_apf", "true", "lab", "x"])))
+def test_sweep_params_are_accepted_exactly_when_the_file_would_be(key, value, tmp_path_factory):
+    from rain_twin import sweep
+
+    text = repr(value) if isinstance(value, float) else str(value)
+    data, source = sweep._base("roundabout")
+    try:
+        scenario.parse(scenario.with_overrides(data, {sweep.twin_path(key): sweep._scalar(text)}), source)
+        file_ok = True
+    except UserError:
+        file_ok = False
+    try:
+        sweep.plan("roundabout", [0], {key: [text]}, out_dir=tmp_path_factory.mktemp("sw"))
+        sweep_ok = True
+    except UserError as exc:
+        sweep_ok = False
+        assert str(exc).startswith(f"--param {key}"), exc
+    assert sweep_ok == file_ok
+
+
+_rects = st.tuples(*[st.floats(-1, 1)] * 2, st.floats(0.001, 0.5), st.floats(0.001, 0.5), st.floats(-4, 4))
+
+
+@fuzz(150)
+@given(a=_rects, b=_rects, p=st.tuples(st.floats(-1, 1), st.floats(-1, 1)))
+def test_the_scenario_checks_measure_distances_as_the_analysis_does(a, b, p):
+    from rain_twin import geometry
+    from rain_twin.analysis import rect_rect_distance
+
+    assert geometry.rect_distance(a, b) == pytest.approx(rect_rect_distance(a, b), abs=1e-9)
+    # a goal is a point: a rectangle of zero size, inside exactly when point_in_rect says so
+    d = geometry.rect_distance((*p, 0.0, 0.0, 0.0), a)
+    assert (d == 0.0) == geometry.point_in_rect(p, a) or d < 1e-12
+    assert d == pytest.approx(rect_rect_distance((*p, 1e-12, 1e-12, 0.0), a), abs=1e-9)
+
+
+def _make_run(folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    for name in ("run.mcap", "summary.json", "mosaic.png", "video.mp4", "calibration.yaml"):
+        (folder / name).write_text("old run")
+    (folder / "markers").mkdir()
+    (folder / "replay").mkdir()
+
+
+def test_out_onto_a_run_needs_force_which_removes_only_the_runs_files(tmp_path):
+    run = tmp_path / "run"
+    _make_run(run)
+    (run / "notes.txt").write_text("mine")
+    (run / "mine").mkdir()
+    argv = ["scenario", "gap_passage", "--localization", "truth", "--duration", "1", "--no-render",
+            "--no-progress", "--out", str(run)]
+    rc, out, err = run_cli(argv)
+    assert rc == 2 and (run / "mosaic.png").read_text() == "old run"
+    assert_clean_error(err, "--force")
+    rc, out, err = run_cli([*argv, "--force"])
+    assert rc == 0, err
+    assert not (run / "mosaic.png").exists() and not (run / "video.mp4").exists() and not (run / "replay").exists()
+    assert (run / "run.mcap").read_bytes() != b"old run" and (run / "notes.txt").read_text() == "mine"
+    assert (run / "mine").is_dir()
+    # a folder of other things is not a run: refused, with --force too, and left as it was
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "thesis.pdf").write_text("x")
+    for extra in ([], ["--force"]):
+        rc, out, err = run_cli([*argv[:-1], str(other), *extra])
+        assert rc == 2 and sorted(p.name for p in other.iterdir()) == ["thesis.pdf"]
+        assert_clean_error(err, "no run")
+
+
+def test_a_name_with_separators_stays_inside_runs(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    data = {**BUILTINS["gap_passage"], "name": "../../../../somewhere/escaped"}
+    path = write(tmp_path, to_toml(data), "escape.toml")
+    rc, out, err = run_cli(["scenario", str(path), "--localization", "truth", "--duration", "1", "--no-render",
+                            "--no-progress"])
+    assert rc == 0, err
+    made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_dir())
+    assert len(made) == 2 and made[0] == Path("runs") and made[1].parent == Path("runs"), made
+    assert made[1].name.endswith("-somewhere_escaped") and (tmp_path / made[1] / "run.mcap").is_file()
+
+
+def test_render_on_a_directory_names_it(tmp_path):
+    _make_run(tmp_path / "run")
+    rc, out, err = run_cli(["render", str(tmp_path / "run")])
+    assert rc == 2 and "is a directory, expected a run.mcap file" in err
 
 
 # =====================================================================================
