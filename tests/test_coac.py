@@ -37,24 +37,12 @@ from rain_twin.firmware.psoc_grp import PsocGrp
 from rain_twin.hardware.i2c import I2CBus, transfer_time
 from rain_twin.protocol import ApfReply, GrpStatus, I2CAddress, State
 
+from fakes import Recorder
+
 # robot 1 at pixel (400, 300), heading 90 deg, disc centre (450, 300)
 STATUS_1 = bytes.fromhex("01 01 0190 012c 005a 01c2 012c")
 # its goal: pixel (100, 200), 0 deg, goal disc centre (100, 150)
 GOAL_1 = bytes.fromhex("01 02 0064 00c8 0000 0064 0096")
-
-
-class Recorder:
-    """A PSoC stand-in on the bus: keeps every write, answers reads with ``answer``."""
-
-    def __init__(self, answer: bytes) -> None:
-        self.answer = answer
-        self.writes: list[bytes] = []
-
-    def on_write(self, data: bytes) -> None:
-        self.writes.append(bytes(data))
-
-    def on_read(self, n: int) -> bytes:
-        return self.answer[:n]
 
 
 class Rig:

@@ -69,7 +69,7 @@ from rain_twin.protocol import (
 )
 from rain_twin.runlog import scenario_goals
 
-from fakes import MotorRecorder
+from fakes import FakeAdc, FakeRegs, FakeTimer, MotorRecorder
 
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
@@ -735,28 +735,13 @@ def test_localization_encode_rejects_out_of_range_fields_with_protocol_error(rob
     assert len(raw) == DATAGRAM_LEN
 
 
-class FakeAdc:
-    """PSoC_APF's mux/ADC: codes cycling through a drawn list (-1024..1023)."""
-
-    def __init__(self, codes: list[int]) -> None:
-        self.codes = codes or [-1024]
-        self.n = 0
-
-    def select(self, channel: int) -> None:
-        pass
-
-    def read(self) -> int:
-        self.n += 1
-        return self.codes[self.n % len(self.codes)]
-
-
 class Firmware:
     """One robot's TMote program with the real stubs and GRP/APF programs on a bus."""
 
     def __init__(self, robot_id: int, adc_codes: list[int], clock=None) -> None:
         self.clock = clock or ProcessClock()
         self.bus = I2CBus(self.clock)
-        self.apf, self.grp, self.motor = PsocApf(FakeAdc(adc_codes)), PsocGrp(), MotorRecorder()
+        self.apf, self.grp, self.motor = PsocApf(FakeAdc.cycling(adc_codes)), PsocGrp(), MotorRecorder()
         self.bus.attach(I2CAddress.APF, self.apf)
         self.bus.attach(I2CAddress.GRP, self.grp)
         self.bus.attach(I2CAddress.MOTOR, self.motor)
@@ -900,7 +885,7 @@ def test_psoc_grp_never_raises_and_reads_keep_their_length(ops):
     apf_requests.map(ApfRequest.encode), apf_requests.map(ApfRequest.encode).flatmap(mutate_bytes),
     st.binary(max_size=20), read_sizes, st.just("pwm")), max_size=30))
 def test_psoc_apf_never_raises_and_reads_keep_their_length(codes, ops):
-    apf = PsocApf(FakeAdc(codes))
+    apf = PsocApf(FakeAdc.cycling(codes))
     for op in ops:
         if op == "pwm":
             apf.PWM_interrupt()
@@ -911,31 +896,6 @@ def test_psoc_apf_never_raises_and_reads_keep_their_length(codes, ops):
     reply = apf.on_read(APF_REPLY_LEN)
     assert len(reply) == APF_REPLY_LEN
     ApfReply.decode(reply)
-
-
-class FakeRegs:
-    """MotorRegisters: encoder counts drawn by the test; duties must stay 0..255 ints."""
-
-    def __init__(self) -> None:
-        self.counts = {"DX": 0, "SX": 0}
-
-    def read_encoder(self, side):
-        n, self.counts[side] = self.counts[side], 0
-        return n
-
-    def write_pins(self, side, a, b):
-        assert side in ("DX", "SX")
-
-    def write_pulse_width(self, side, duty):
-        assert isinstance(duty, int) and 0 <= duty <= 255, duty
-
-
-class FakeTimer:
-    def start(self):
-        pass
-
-    def stop(self):
-        pass
 
 
 @fuzz(200)

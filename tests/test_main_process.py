@@ -18,17 +18,7 @@ from rain_twin.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.world.robot import CC2420_RXFIFO_BYTES, TMote
 from rain_twin.world.scheduler import Scheduler
 
-from fakes import MotorRecorder
-
-
-class FarAdc:
-    """PSoC_APF's mux/ADC with nothing in range on any sensor."""
-
-    def select(self, channel: int) -> None:
-        pass
-
-    def read(self) -> int:
-        return -1024
+from fakes import FakeAdc, MotorRecorder
 
 
 def status(rid: int, u: int, v: int, th: int = 0, mt: MsgType = MsgType.STATUS) -> bytes:
@@ -46,7 +36,7 @@ class Firmware:
     def __init__(self, robot_id: int = 1, clock=None, **process_kw) -> None:
         self.clock = clock or ProcessClock()
         self.bus = I2CBus(self.clock)
-        self.apf = PsocApf(FarAdc())
+        self.apf = PsocApf(FakeAdc(lambda ch, n: -1024))   # nothing in range
         self.grp = PsocGrp()
         self.motor = MotorRecorder()
         self.bus.attach(I2CAddress.APF, self.apf)

@@ -10,24 +10,7 @@ from rain_twin.firmware import psoc_apf as apf
 from rain_twin.firmware.psoc_apf import PsocApf, adc_to_volts, ir_byte, ir_distance_cm
 from rain_twin.protocol import ApfReply, ApfRequest, State
 
-
-class FakeAdc:
-    """AdcMux fake: the code of the selected channel comes from ``code(channel, n_reads)``."""
-
-    def __init__(self, code=lambda ch, n: 0):
-        self.code = code
-        self.selected: int | None = None
-        self.selects: list[int] = []
-        self.reads: list[tuple[int, int]] = []   # (channel, code) per read
-
-    def select(self, channel: int) -> None:
-        self.selected = channel
-        self.selects.append(channel)
-
-    def read(self) -> int:
-        value = self.code(self.selected, len(self.reads))
-        self.reads.append((self.selected, value))
-        return value
+from fakes import FakeAdc
 
 
 def dist_of(code: int) -> float:

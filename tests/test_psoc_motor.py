@@ -10,45 +10,9 @@ from rain_twin.firmware import psoc_motor as pm
 from rain_twin.firmware.psoc_motor import PsocMotor
 from rain_twin.protocol import MotorCommand, MsgType
 
+from fakes import FakeRegs, FakeTimer
+
 FWD, REV, COAST, BRAKE = (True, False), (False, True), (False, False), (True, True)
-
-
-class FakeRegs:
-    """MotorRegisters fake: settable encoder counts (read-and-clear), last pins and duties."""
-
-    def __init__(self):
-        self.counts = {"DX": 0, "SX": 0}
-        self.pins = {"DX": None, "SX": None}
-        self.duty = {"DX": None, "SX": None}
-        self.pin_log: list[tuple[str, tuple[bool, bool]]] = []
-        self.signed: dict[str, list[float]] = {"DX": [], "SX": []}   # plant only: signed ticks
-
-    def read_encoder(self, side):
-        n, self.counts[side] = self.counts[side], 0
-        return n
-
-    def write_pins(self, side, a, b):
-        self.pins[side] = (a, b)
-        self.pin_log.append((side, (a, b)))
-
-    def write_pulse_width(self, side, duty):
-        assert isinstance(duty, int) and 0 <= duty <= 255
-        self.duty[side] = duty
-
-
-class FakeTimer:
-    def __init__(self):
-        self.running = False
-        self.starts = 0
-        self.stops = 0
-
-    def start(self):
-        self.running = True
-        self.starts += 1
-
-    def stop(self):
-        self.running = False
-        self.stops += 1
 
 
 def make(**kw):
