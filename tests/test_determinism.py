@@ -1,5 +1,11 @@
-"""Same scenario, same seed, same run: identical /rain*/truth/pose messages, byte for byte,
-twice in a row and in fresh processes, with vision and with truth localisation."""
+"""Same scenario, same seed, same run: one test per localisation mode (truth, vision).
+
+Each compares every /rain*/truth/pose message, byte for byte, of a run in a fresh process
+(PYTHONHASHSEED random) with the same run in this process (after whatever else the suite
+ran here: no state leaks between runs); the truth test also checks that another seed gives
+another run. Component-level determinism (MuJoCo stepping, the radio, the webcam model,
+the reference GRP, sweeps across workers) is tested beside each component.
+"""
 
 from __future__ import annotations
 
@@ -34,21 +40,12 @@ def _fresh_process_run(name: str, mode: str, out, seconds: float) -> list:
 
 @pytest.mark.parametrize("mode, name, seconds", [("truth", "two_agents_three_obstacles", 8.0),
                                                  ("vision", "gap_passage", 5.0)])
-def test_same_seed_gives_identical_truth_poses_in_fresh_processes(tmp_path, mode, name, seconds):
-    a = _fresh_process_run(name, mode, tmp_path / "a", seconds)
-    b = _fresh_process_run(name, mode, tmp_path / "b", seconds)
-    assert len(a) > 100
-    assert a == b
-    # and in this process, twice in a row, the same as the fresh ones
+def test_same_seed_same_run(tmp_path, mode, name, seconds):
+    fresh = _fresh_process_run(name, mode, tmp_path / "fresh", seconds)
+    assert len(fresh) > 100
     sc = replace(scenario.load(name), localization=mode, duration_s=seconds)
-    run_scenario(sc, tmp_path / "c", render=False, progress=False)
-    run_scenario(sc, tmp_path / "d", render=False, progress=False)
-    assert _pose_messages(tmp_path / "c" / "run.mcap") == a
-    assert _pose_messages(tmp_path / "d" / "run.mcap") == a
-
-
-def test_another_seed_gives_another_run(tmp_path):
-    sc = replace(scenario.load("gap_passage"), localization="truth", duration_s=4.0)
-    run_scenario(sc, tmp_path / "a", render=False, progress=False)
-    run_scenario(replace(sc, seed=sc.seed + 1), tmp_path / "b", render=False, progress=False)
-    assert _pose_messages(tmp_path / "a" / "run.mcap") != _pose_messages(tmp_path / "b" / "run.mcap")
+    run_scenario(sc, tmp_path / "here", render=False, progress=False)
+    assert _pose_messages(tmp_path / "here" / "run.mcap") == fresh
+    if mode == "truth":
+        run_scenario(replace(sc, seed=sc.seed + 1), tmp_path / "other", render=False, progress=False)
+        assert _pose_messages(tmp_path / "other" / "run.mcap") != fresh

@@ -84,16 +84,6 @@ def test_one_robot_reaches_a_goal_1p5_m_away():
                      (0x10, "r", 1), (0x12, "w", 5)}
 
 
-def test_same_seed_same_trajectory():
-    def trajectory():
-        scene = Scene([START], GOAL, loss=0.1, seed=7)
-        rows = []
-        scene.sched.every(0.05, lambda: rows.append(scene.world.data.qpos[:7].copy()), name="log")
-        scene.run(3.0, until_arrived=False)
-        return np.array(rows)
-    np.testing.assert_array_equal(trajectory(), trajectory())
-
-
 def test_rebinding_the_coac_mid_run_keeps_the_robot_driving():
     scene = Scene([START], GOAL)
     r = scene.robots[1]

@@ -216,17 +216,6 @@ def test_ctrl_c_finishes_the_log_and_says_interrupted(tmp_path):
     assert summarize(read_log(tmp_path / "run.mcap")) == s
 
 
-def test_same_seed_same_truth_poses(tmp_path):
-    def poses(out):
-        sc = replace(scenario.load("gap_passage"), duration_s=4.0, localization="truth")
-        run_scenario(sc, out, render=False, progress=False)
-        p = read_log(out / "run.mcap").poses[1]
-        return np.column_stack([p.t, p.x, p.y, p.theta])
-
-    a, b = poses(tmp_path / "a"), poses(tmp_path / "b")
-    np.testing.assert_array_equal(a, b)
-
-
 @pytest.mark.render
 def test_a_video_of_the_rendered_frames_gives_the_live_poses(tmp_path):
     """`rain-twin visual-server --video` on a run's own video.mp4 reproduces the live fixes."""
