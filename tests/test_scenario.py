@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import pytest
 
 from rain_twin import scenario
 from rain_twin.errors import UserError
+from rain_twin.protocol import MAX_ROBOTS
 
 GOOD = """
 name = "t"
@@ -178,3 +181,33 @@ def test_the_scenarios_listing_names_each_profile(capsys):
     assert set(lines) == set(scenario.builtin_names())
     assert lines["gap_passage"].split()[1] == "thesis"
     assert "twin + wheel_table=grp_radii" in lines["roundabout"]
+
+
+# --- what the floor can hold: every shipped layout passes the physical checks ---------------
+_LAYOUTS = sorted((Path(__file__).parent / "layouts").glob("*.toml"))
+
+
+@pytest.mark.parametrize("source", [*scenario.builtin_names(), *map(str, _LAYOUTS)],
+                         ids=[*scenario.builtin_names(), *(p.stem for p in _LAYOUTS)])
+def test_every_builtin_and_layout_passes_the_physical_checks(source):
+    sc = scenario.load(source)          # parse() runs check_physical
+    scenario.check_physical(sc, "roundabout" if sc.roundabout_radius_m is not None else "robots")
+
+
+def test_the_roundabout_at_every_size_and_random_layouts_pass_the_physical_checks():
+    import numpy as np
+
+    from rain_twin import validation
+
+    for n in range(2, MAX_ROBOTS + 1):
+        assert len(scenario.load("roundabout").with_robots(n).robots) == n
+    for k in range(100):
+        d = validation.random_layout(np.random.default_rng(k), k)
+        scenario.parse(d, d["name"])
+
+
+def test_robots_on_a_too_small_circle_are_refused_by_with_robots():
+    sc = scenario.load("roundabout")
+    small = dataclasses.replace(sc, roundabout_radius_m=0.2)
+    with pytest.raises(UserError, match=r"key 'roundabout' \(radius_m = 0.2, 8 robots\) .* overlaps robot"):
+        small.with_robots(8)
