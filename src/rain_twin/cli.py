@@ -178,7 +178,6 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from rain_twin import scenario
-    from rain_twin.run import run_scenario
 
     sc = scenario.load(args.name)
     if args.robots is not None:
@@ -193,6 +192,9 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     sc = replace(sc, **changes)
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
+    _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
+    from rain_twin.run import run_scenario
+
     out, made = _run_dir(args.out, sc.name, force=args.force)
     try:
         result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress)
@@ -340,7 +342,8 @@ def _import_mujoco() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_command(args, before=_import_mujoco)
+    # `scenario` imports MuJoCo itself, once its scenario has passed the checks
+    return run_command(args, before=None if args.func is cmd_scenario else _import_mujoco)
 
 
 if __name__ == "__main__":
