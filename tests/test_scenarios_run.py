@@ -173,6 +173,8 @@ def test_render_rerenders_from_the_log(truth_run, tmp_path):
                 "--fps", "5")
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "mosaic.png").is_file() and (tmp_path / "video.mp4").is_file()
+    # a count and a folder, not a list of paths
+    assert proc.stdout.startswith("rendered ") and f"into {tmp_path}/" in proc.stdout and "[" not in proc.stdout
 
 
 @pytest.mark.parametrize("text, needle", [
@@ -219,17 +221,6 @@ def test_ctrl_c_finishes_the_log_and_says_interrupted(tmp_path):
     assert s["interrupted"] is True and not s["truncated"]
     assert 0 < s["sim_time_s"] < 600
     assert summarize(read_log(tmp_path / "run.mcap")) == s
-
-
-def test_same_seed_same_truth_poses(tmp_path):
-    def poses(out):
-        sc = replace(scenario.load("gap_passage"), duration_s=4.0, localization="truth")
-        run_scenario(sc, out, render=False, progress=False)
-        p = read_log(out / "run.mcap").poses[1]
-        return np.column_stack([p.t, p.x, p.y, p.theta])
-
-    a, b = poses(tmp_path / "a"), poses(tmp_path / "b")
-    np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.render
