@@ -6,75 +6,34 @@
     obs, info = env.reset(seed=3)
     obs, reward, terminated, truncated, info = env.step(0)     # STRAIGHT
 
-The agent takes the place of the COAC's decision (Fig. 2.9, listing A.1.1) and nothing
-else: the firmware, the I2C bus, the three PSoCs, the radio and the localiser all stay in
-the loop. The env plugs an :class:`AgentCoac` into each robot's CRTK runtime, by dotted
-path, the way a scenario names a plug-in COAC. On every own localisation the TMote's main
-process calls its ``COAC_start``: the goal test (as every COAC does), the APF request and
-PSoC_APF's answer over I2C (pose, goal, the five IR bytes), then the *decision point*,
-where the agent's action is taken; the main process sends the returned state to the
-Motor stub, which writes the REMOTE frame to PSoC_MOTOR.
+The agent takes the place of the COAC's decision (Fig. 2.9, A.1.1) and nothing else: the
+main process, the I2C bus, the three PSoCs, the radio and the localiser stay in the loop.
+The env names :class:`AgentCoac` as the scenario's COAC (a plug-in by dotted path). Its
+``COAC_start`` runs the goal test, asks PSoC_APF over I2C, then stops at the *decision
+point*, where the agent's action is taken; the main process sends the state to the Motor
+stub, which writes the REMOTE frame to PSoC_MOTOR. docs/envs.md has the details.
 
-Ids (``gymnasium.register`` on import): ``rain_twin/<Name>-v0`` and
-``rain_twin/<Name>Wheels-v0`` for every built-in single-robot scenario
-(``rain_twin/GapPassage-v0``, ``rain_twin/CleanRun-v0``, ``rain_twin/LostLocalization-v0``
-and their ``Wheels`` variants). ``gym.make`` keyword arguments go to :class:`RainTwinEnv`.
-For several robots, :func:`parallel_env` (``"roundabout"``, ``"two_agents_grp_apf"``,
-``"two_agents_three_obstacles"``). docs/envs.md documents spaces and reward.
+* Ids: ``rain_twin/<Name>-v0`` and ``rain_twin/<Name>Wheels-v0`` for every built-in
+  single-robot scenario (GapPassage, CleanRun, LostLocalization); :func:`parallel_env` for
+  several robots (roundabout, two_agents_grp_apf, two_agents_three_obstacles).
+* Action ``"grp"``: ``Discrete(5)`` over :data:`GRP_ACTIONS` (STRAIGHT, HOLD, ROLL, ROLL2,
+  HALT). GOAL_REACHED is the firmware's goal test, run first as in every COAC, not an
+  action. ``"wheels"``: ``Box(0, 2550, (2,))``, DX and SX references in ticks per 100 ms,
+  sent as REMOTE's bytes (nearest 10 ticks) by an :class:`AgentMotorStub` the env binds
+  to the main process's ``rec1``.
+* Observation (what the TMote knows): ``pose`` SX, SY (cm), OR (deg) and ``goal`` GX, GY
+  (cm) as the COAC sends them to PSoC_APF, the five ``ir`` bytes of PSoC_APF's last reply,
+  PSoC_MOTOR's ``wheel_ticks``. The true pose is in ``info``.
+* Step: until the robot's next decision point (about 0.1 s), at most ``step_cap_s``.
+* Reward (:class:`Reward`): 10 x metres gained toward the goal, -5 x seconds in contact,
+  +10 on arrival, -10 on leaving the arena. Terminated: arrived (goal test passed, robot
+  stopped) or out of the arena; truncated: the scenario's ``duration_s``.
+* Seeds: ``reset(seed=s)`` builds the twin from seed ``s``; ``reset()`` draws the next seed
+  from a generator the last explicit seed (first: the scenario's) seeded.
 
-Action (``action="grp"``, the default): ``Discrete(5)``, an index into
-:data:`GRP_ACTIONS` = STRAIGHT, HOLD, ROLL, ROLL2, HALT -- the states the COAC may send the
-Motor stub. GOAL_REACHED is not an action: it is the firmware's goal test (within
-``goalThreshold`` = 10 cm of the goal), which :class:`AgentCoac` runs first, as every COAC
-variant does; while it passes the robot stops and the agent's action is ignored. (To the
-wheels GOAL_REACHED is HALT.)
-
-Action (``action="wheels"``): ``Box(0, 2550, (2,), float32)``, the wheel speed references
-(DX = right, SX = left, encoder ticks per 100 ms, the order of the REMOTE frame). PSoC_MOTOR
-takes one byte per wheel and follows ``byte * 10`` ticks: the action is rounded to the
-nearest 10 ticks, 0..2550 (forward only: the encoders carry no direction). The plant
-saturates near 1690 ticks (full duty); 800 is the thesis's 0.3 m/s. The env rebinds the
-main process's ``rec1`` receptacle to an :class:`AgentMotorStub`, which writes the agent's
-bytes in the same REMOTE frame over the same bus; the COAC's goal test still stops it.
-
-Observation (what the TMote knows), a ``Dict``:
-
-* ``pose`` -- SX, SY (cm), OR (deg 0..359): the own pose from the last own localisation
-  datagram, as the COAC stores it and sends it to PSoC_APF (firmware frame, units.py);
-* ``goal`` -- GX, GY (cm): the goal from the FINAL_STATUS datagram, likewise;
-* ``ir`` -- the five IR bytes S1..S5 PSoC_APF answered in the last cycle (0..255 = 0..50 cm
-  through the firmware's fit, 255 = nothing);
-* ``wheel_ticks`` -- DX, SX: PSoC_MOTOR's MisuraEncoder of its last 100 ms interrupt
-  (clipped to 0..65535). The one field the thesis's TMote could not read: PSoC_MOTOR
-  measures it but answers reads with ``05 06 07``.
-
-Before the first datagram the pose and goal read 0 and the IR bytes 255. The true pose
-goes in ``info`` (``pose``, ``goal_distance_m``), never in the observation.
-
-Step: the action is taken at the robot's next decision point; the step ends at the
-decision point after it (or after a goal-test cycle), or after ``step_cap_s`` (1 s) of
-simulated time without one -- a robot that is not localised runs no COAC cycle and keeps
-its last command, as the real one did (``info["decided"]`` is then False). With 10 Hz
-localisation a step is about 0.1 s. ``reset`` advances to the first decision point (the
-first localisation comes at 0.5 s). The decision itself takes :data:`DECISION_S` of
-simulated time, the busy wait in which the C's COAC gave PSoC_GRP time to decide: the
-agent takes the place of PSoC_GRP's answer, and the cycle keeps the thesis COAC's length.
-
-Reward (:class:`Reward`, per step): ``10 x`` (true distance to the goal at the start of
-the step - at its end, m) ``- 5 x`` seconds the chassis touched anything (walls,
-obstacles, other robots; sampled every 10 ms) ``+ 10`` on arrival ``- 10`` on leaving the
-arena. Terminated: arrived (the COAC's goal test passed in the last cycle and the robot
-is stopped: below 1 cm/s and 0.1 rad/s over the step, analysis.py's test) or left the
-arena (centre beyond scenario.ARENA_LIMITS_M plus 10 cm). Truncated: the scenario's
-``duration_s`` is over.
-
-Seeds: ``reset(seed=s)`` runs the twin with seed ``s`` (the CLI's run of that seed);
-``reset()`` draws the next episode's seed from the env's generator, which the last
-explicit seed (or, before any, the scenario's) seeded. Localisation defaults to the
-scenario's mode (``"vision"`` for the built-ins, rendering every frame); pass
-``localization="truth"`` for the fast mode (the recogniser's measured noise on the true
-pose). The scenario's ``[[events]]`` rebinds are dropped (they would unplug the agent).
-The twin writes nothing (``log=None``).
+Localisation defaults to the scenario's mode (``"vision"`` for the built-ins);
+``localization="truth"`` is the fast one. The scenario's ``[[events]]`` rebinds are
+dropped (they would unplug the agent); the twin writes nothing (``log=None``).
 """
 
 from __future__ import annotations
@@ -85,10 +44,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
-from pettingzoo import ParallelEnv
+
+try:
+    import gymnasium as gym
+    from gymnasium import spaces
+    from pettingzoo import ParallelEnv
+except ImportError as exc:          # the optional extra is not installed
+    raise ImportError(f"rain_twin.envs needs Gymnasium and PettingZoo ({exc}): "
+                      f"pip install 'rain-twin[gym]'") from exc
 
 from rain_twin import scenario as scenario_mod
 from rain_twin.analysis import STOPPED_SPEED_M_S, STOPPED_YAW_RATE_RAD_S
