@@ -152,6 +152,34 @@ def test_a_policy_on_the_observation_arrives():
     env.close()
 
 
+
+def test_a_wall_costs_contact_and_the_open_floor_edge_ends_the_episode():
+    """Lab: STRAIGHT past clean_run's goal meets the east wall, the contact penalty makes the
+    steps' rewards negative and the walls keep the robot in. Open floor: a robot driving
+    away from its goal leaves the arena, terminated with the -10."""
+    env = RainTwinEnv(short("clean_run", 8.0), localization="truth")
+    env.reset(seed=3)
+    contact, rewards, truncated = 0.0, [], False
+    while not truncated:
+        _, r, terminated, truncated, info = env.step(STRAIGHT)
+        assert not terminated
+        contact += info["contact_s"]
+        rewards.append((r, info["contact_s"]))
+    assert contact > 0.3
+    assert all(r < 0 for r, c in rewards[-10:] if c > 0.05)
+    env.close()
+
+    sc = short("roundabout", 6.0)
+    sc = replace(sc, robots=(scenario.RobotConfig(1, (0.5, 0.0, 0.0), (-0.5, 0.0)),))
+    env = RainTwinEnv(sc, localization="truth")
+    env.reset(seed=1)
+    terminated = truncated = False
+    while not (terminated or truncated):
+        _, r, terminated, truncated, info = env.step(STRAIGHT)
+    assert terminated and info["left_arena"] and not info["arrived"]
+    assert info["pose"][0] > 0.97 and r < -9.0
+    env.close()
+
 @pytest.mark.parametrize("name", ["two_agents_grp_apf", "roundabout"])
 def test_parallel_api(name):
     env = parallel_env(short(name, 3.0), localization="truth")
