@@ -101,6 +101,7 @@ class AgentCoac(CoacBase):
     and PSoC_APF's reply over I2C, then the decision point: ``decisions`` counts up, and
     after :data:`DECISION_S` the cycle returns :attr:`command` (set by the env). The
     environment stops the twin at the decision point and resumes it with the new action.
+    No IR veto and no stall test (``apf_veto``): they belong to the decision it replaces.
     """
 
     decision_s = DECISION_S
@@ -123,7 +124,9 @@ class AgentCoac(CoacBase):
         yield Wait(self.busy_wait_s)
         self.apf = ApfReply.decode((yield from self.bus.read(self.apf_addr, APF_REPLY_LEN)))
         self.decisions += 1
-        yield Wait(self.decision_s)             # the decision point: the env stops here
+        # The decision point: the env's ``until`` sees the count after this batch of tasks
+        # and stops the twin; a zero wait would resume in the same batch, before the poll.
+        yield Wait(self.decision_s)
         command = int(self.command)
         self.driving = command in MOTION_STATES
         self.last = CoacCycle(command, False, request, b"", self.apf)
