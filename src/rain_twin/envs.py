@@ -59,7 +59,7 @@ from rain_twin.analysis import STOPPED_SPEED_M_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.engine import Twin, TwinObserver, load_scenario
 from rain_twin.errors import UserError
 from rain_twin.firmware.coac import BUSY_WAIT_S, MOTION_STATES, CoacBase, CoacCycle
-from rain_twin.firmware.contiki import Wait
+from rain_twin.sim.contiki import Wait
 from rain_twin.firmware.motor_stub import STOP_WHEEL, MotorStub
 from rain_twin.protocol import APF_REPLY_LEN, ApfReply, ApfRequest, State
 from rain_twin.scenario import ARENA_LIMITS_M, Scenario
