@@ -1,0 +1,101 @@
+"""The twin beside its nearest peer on the same job: IR-SIM, N robots crossing a ring. Prints a table.
+
+    python benchmarks/bench_peers.py [--seconds S] [--robots 1 4 8 16]
+
+The job: N differential-drive robots (14 x 13 cm) start on a ring and drive to the
+antipodal point, for S simulated seconds, nothing drawn.
+* IR-SIM 2.12 (`pip install ir-sim`, optional): 2-D kinematics, 10 ms steps, a 5-beam lidar
+  per robot, its `dash` behaviour, no plotting (headless).
+* the twin: the roundabout scenario in truth mode with N robots -- 3-D contact physics at
+  1 ms, the firmware (PSoC_GRP, PSoC_APF, PSoC_MOTOR, the TMote's COAC), I2C, radio, MCAP
+  log -- its real-time factor from the running loop (set-up apart). The firmware's one-byte
+  robot masks hold 8 robots, so 16 has no twin row.
+Both are measured in this run, one after the other on one core; the ratio is twin / IR-SIM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
+from rain_twin import scenario
+from rain_twin.run import run_scenario
+from rain_twin.scenario import RobotConfig
+
+RING_M = 0.5
+MAX_FIRMWARE_ROBOTS = 8
+
+
+def irsim_rtf(n: int, seconds: float, tmp: Path) -> float:
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import irsim
+
+    robots = []
+    for k in range(n):
+        a = 2 * math.pi * k / n
+        x, y = RING_M * math.cos(a), RING_M * math.sin(a)
+        robots.append(
+            f"  - kinematics: {{name: 'diff'}}\n    shape: {{name: 'rectangle', length: 0.14, width: 0.13}}\n"
+            f"    state: [{x:.4f}, {y:.4f}, {a + math.pi:.4f}]\n    goal: [{-x:.4f}, {-y:.4f}, 0]\n"
+            f"    behavior: {{name: 'dash'}}\n    vel_min: [-0.3, -2.0]\n    vel_max: [0.3, 2.0]\n"
+            f"    sensors:\n      - {{name: 'lidar2d', range_min: 0.0, range_max: 0.8, angle_range: 3.1416, number: 5}}\n")
+    yaml = tmp / f"ring{n}.yaml"
+    yaml.write_text("world:\n  height: 1.5\n  width: 2.0\n  step_time: 0.01\n  sample_time: 0.01\n"
+                    "  offset: [-1.0, -0.75]\n  collision_mode: 'unobstructed'\n  control_mode: 'auto'\n"
+                    "robot:\n" + "".join(robots))
+    env = irsim.make(str(yaml), display=False, disable_all_plot=True, headless=True, log_level="ERROR")
+    steps = round(seconds / 0.01)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step()
+    wall = time.perf_counter() - t0
+    env.end(0) if hasattr(env, "end") else None
+    return seconds / wall
+
+
+def twin_rtf(n: int, seconds: float, tmp: Path) -> float | None:
+    if n > MAX_FIRMWARE_ROBOTS:
+        return None
+    ra = scenario.load("roundabout")
+    if n == 1:          # one robot across the ring (bench_loop.py's 1-robot roundabout)
+        sc = replace(ra, robots=(RobotConfig(1, (-0.4, 0.0, 0.0), (0.4, 0.0)),))
+    else:
+        sc = replace(ra, roundabout_radius_m=0.55).with_robots(n) if n == 8 else ra.with_robots(n)
+    sc = replace(sc, duration_s=seconds, localization="truth")
+    s = run_scenario(sc, tmp / f"twin{n}", render=False, progress=False).summary
+    return s["sim_time_s"] / s["loop_wall_s"]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--robots", type=int, nargs="+", default=[1, 4, 8, 16])
+    args = ap.parse_args()
+    try:
+        import irsim  # noqa: F401
+    except ImportError:
+        raise SystemExit("IR-SIM is not installed: pip install ir-sim (the peer this benchmark compares against)")
+    rows = []
+    with tempfile.TemporaryDirectory() as t:
+        tmp = Path(t)
+        for n in args.robots:
+            peer = irsim_rtf(n, args.seconds, tmp)
+            twin = twin_rtf(n, args.seconds, tmp)
+            rows.append((n, peer, twin))
+    print(f"{args.seconds:.0f} simulated s, robots crossing a ring; real-time factor (higher is faster)")
+    print("| robots | IR-SIM 2.12 | twin (truth mode) | twin / IR-SIM |")
+    print("| ---: | ---: | ---: | ---: |")
+    for n, peer, twin in rows:
+        t = "-" if twin is None else f"{twin:.1f}x"
+        r = "-" if twin is None else f"{twin / peer:.2f}"
+        print(f"| {n} | {peer:.1f}x | {t} | {r} |")
+
+
+if __name__ == "__main__":
+    main()
