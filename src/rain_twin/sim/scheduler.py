@@ -17,7 +17,7 @@ from __future__ import annotations
 import heapq
 import math
 import itertools
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable
 
 RATIO_TOLERANCE = 1e-9
@@ -27,14 +27,9 @@ class RateError(ValueError):
     """A period or time that is not an integer number of physics steps."""
 
 
-@dataclass(order=True)
-class _Entry:
-    step: int
-    priority: int
-    seq: int
-    task: "Task" = field(compare=False)
-
-
+# A heap entry is a plain tuple (step, priority, seq, task): tuples compare in C, and seq
+# is unique, so the task itself is never compared (a dataclass with order=True costs a
+# Python __lt__ per comparison, about 20 000 per simulated minute of one robot).
 @dataclass(eq=False)
 class Task:
     """A scheduled callback; ``period_steps`` is 0 for a one-shot event."""
@@ -73,7 +68,7 @@ class Scheduler:
         self._advance = step
         self.timestep = float(timestep)
         self.step = 0
-        self._heap: list[_Entry] = []
+        self._heap: list[tuple[int, int, int, Task]] = []
         self._seq = itertools.count()
 
     @property
@@ -87,7 +82,7 @@ class Scheduler:
         return round(self.step * self.timestep * 1e9)
 
     def _push(self, task: Task) -> Task:
-        heapq.heappush(self._heap, _Entry(task.next_step, task.priority, next(self._seq), task))
+        heapq.heappush(self._heap, (task.next_step, task.priority, next(self._seq), task))
         return task
 
     def every(self, period_s: float, callback: Callable[[], None], *, name: str,
@@ -119,19 +114,19 @@ class Scheduler:
         run ends early (at a task boundary) -- used for Ctrl-C and goal-reached stops.
         """
         end = steps_for(t_s, self.timestep, "run_until time") if t_s >= 0 else 0
+        heap, pop = self._heap, heapq.heappop
         while True:
-            while self._heap and self._heap[0].task.cancelled:
-                heapq.heappop(self._heap)
-            nxt = self._heap[0].step if self._heap else end
+            while heap and heap[0][3].cancelled:
+                pop(heap)
+            nxt = heap[0][0] if heap else end
             target = min(nxt, end)
             if target > self.step:
                 self._advance(target - self.step)
                 self.step = target
-            if not self._heap or self._heap[0].step > end:
+            if not heap or heap[0][0] > end:
                 return
-            while self._heap and self._heap[0].step == self.step:
-                entry = heapq.heappop(self._heap)
-                task = entry.task
+            while heap and heap[0][0] == self.step:
+                task = pop(heap)[3]
                 if task.cancelled:
                     continue
                 task.runs += 1
