@@ -28,12 +28,17 @@ from rain_twin import units
 from rain_twin.analysis import read_log
 from rain_twin.protocol import Localization, State
 from rain_twin.runlog import (
+    IMAGE_CODEC,
+    IMAGE_TOPIC,
+    POSE_CODEC,
     RESERVED_RADIUS_M,
     STATE_RGBA,
     RunLog,
+    codec_for_topic,
     localization_payload,
     pose_topic,
     reserved_disc_world,
+    split_robot_topic,
 )
 from rain_twin.world.assembly import Obstacle
 
@@ -211,6 +216,33 @@ def test_protobuf_messages_decode_to_the_values_written(run_file):
     assert (ring.color.r, ring.color.g, ring.color.b) == pytest.approx(STATE_RGBA["STRAIGHT"][:3])
     later = {e.id: e for e in scenes[5].entities}                        # k = 25: HOLD
     assert (later["rain1"].lines[0].color.g) == pytest.approx(STATE_RGBA["HOLD"][1])
+
+
+def test_one_codec_per_topic_is_what_the_file_holds(run_file):
+    """The writer encodes and the reader decodes with runlog's codec table: each message in the
+    file has the schema its codec names, decodes with it, and encodes back to the same bytes
+    (the pose to the same values: its yaw goes through a quaternion)."""
+    path, counts = run_file
+    seen = set()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            codec = codec_for_topic(channel.topic)
+            assert codec is not None, channel.topic
+            assert (schema.name, schema.encoding, schema.data, channel.message_encoding) == (
+                codec.schema_name, codec.schema_encoding, codec.schema_data, codec.message_encoding)
+            value = codec.decode(message.data)
+            if codec is POSE_CODEC:
+                assert codec.decode(codec.encode(message.log_time, value)) == pytest.approx(value, abs=1e-12)
+                assert value == pytest.approx(truth(split_robot_topic(channel.topic)[0], message.log_time / NS)[:2]
+                                              + (value[2],))
+            else:
+                assert codec.encode(message.log_time, value) == message.data, channel.topic
+            seen.add(channel.topic)
+    assert seen == set(counts)
+    lg = read_log(path, images=True)
+    with open(path, "rb") as f:
+        first_jpeg = next(m.data for _, _, m in make_reader(f).iter_messages(topics=[IMAGE_TOPIC]))
+    assert lg.images[0] == IMAGE_CODEC.decode(first_jpeg) and lg.images[0][:2] == b"\xff\xd8"
 
 
 def test_json_records_obey_their_schemas(run_file):

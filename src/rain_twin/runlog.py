@@ -21,7 +21,8 @@ import json as _json
 import math
 import re
 import threading
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +49,7 @@ from rain_twin.protocol import Localization, State
 CHUNK_SIZE = 64 * 1024          # small chunks: a killed run loses at most ~64 KiB of tail
 PROFILE = ""                    # no ROS profile: protobuf + json channels
 LIBRARY = "rain-twin runlog"
+RECOVERY_METADATA = "recovery"  # the metadata record `rain-twin recover` adds to a log it rewrote (rain_twin.recovery)
 
 # --- topics -----------------------------------------------------------------------------
 IMAGE_TOPIC = "/overhead/image"
@@ -319,6 +321,70 @@ def _best_compression() -> CompressionType:
         return CompressionType.NONE
 
 
+# --- one codec per topic: the writer encodes with it, the reader decodes with it -----------
+@dataclass(frozen=True)
+class Codec:
+    """How one topic's messages are bytes: its MCAP schema and message encoding, and the pair
+    ``encode(t_ns, value) -> bytes`` / ``decode(bytes) -> value`` (``decode(encode(t, v)) == v``).
+
+    Values: a JSON topic's dict; a pose ``(x, y, theta)`` (m, rad); an image's JPEG bytes;
+    the scene's ``SceneUpdate``. The MCAP ``log_time`` carries the time, so decode drops it.
+    """
+
+    schema_name: str
+    schema_encoding: str            # "jsonschema" | "protobuf"
+    schema_data: bytes
+    message_encoding: str           # "json" | "protobuf"
+    encode: Callable[[int, Any], bytes]
+    decode: Callable[[bytes], Any]
+    required: frozenset[str] = frozenset()     # JSON: the keys a record must have
+
+
+def _json_codec(schema_name: str, schema: dict) -> Codec:
+    required = frozenset(schema["required"])
+
+    def encode(t_ns: int, obj: Mapping[str, Any]) -> bytes:
+        missing = required.difference(obj)
+        if missing:
+            raise ValueError(f"record lacks {', '.join(sorted(missing))} (schema {schema_name})")
+        return dumps(obj).encode()
+
+    return Codec(schema_name, "jsonschema", _json.dumps(schema).encode(), "json", encode, _json.loads, required)
+
+
+def _proto_codec(message_class: Any, encode: Callable[[int, Any], Any], decode: Callable[[Any], Any]) -> Codec:
+    return Codec(message_class.DESCRIPTOR.full_name, "protobuf", _file_descriptor_set(message_class), "protobuf",
+                 lambda t_ns, value: encode(t_ns, value).SerializeToString(),
+                 lambda data: decode(message_class.FromString(data)))
+
+
+def _yaw(q: Quaternion) -> float:
+    return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
+
+
+POSE_CODEC = _proto_codec(
+    PoseInFrame,
+    lambda t_ns, v: PoseInFrame(timestamp=_stamp(t_ns), frame_id=WORLD_FRAME, pose=_pose(v[0], v[1], 0.0, v[2])),
+    lambda m: (m.pose.position.x, m.pose.position.y, _yaw(m.pose.orientation)))
+IMAGE_CODEC = _proto_codec(
+    CompressedImage,
+    lambda t_ns, jpeg: CompressedImage(timestamp=_stamp(t_ns), frame_id=IMAGE_FRAME, data=bytes(jpeg), format="jpeg"),
+    lambda m: m.data)
+SCENE_CODEC = _proto_codec(SceneUpdate, lambda t_ns, update: update, lambda m: m)
+JSON_CODEC = _json_codec("", {"type": "object", "required": []})   # a JSON topic this version does not know
+GLOBAL_CODECS: dict[str, Codec] = {IMAGE_TOPIC: IMAGE_CODEC, SCENE_TOPIC: SCENE_CODEC,
+                                   **{t: _json_codec(*v) for t, v in GLOBAL_SCHEMAS.items()}}
+ROBOT_CODECS: dict[str, Codec] = {"truth/pose": POSE_CODEC, **{k: _json_codec(*v) for k, v in ROBOT_SCHEMAS.items()}}
+
+
+def codec_for_topic(topic: str) -> Codec | None:
+    """The codec of a topic the log writes (None for one it does not know)."""
+    if topic in GLOBAL_CODECS:
+        return GLOBAL_CODECS[topic]
+    split = split_robot_topic(topic)
+    return ROBOT_CODECS.get(split[1]) if split is not None else None
+
+
 # --- the writer ---------------------------------------------------------------------------
 _RING = [(math.cos(a), math.sin(a)) for a in np.linspace(0.0, 2 * math.pi, 48, endpoint=False)]  # disc outline
 
@@ -338,9 +404,8 @@ class RunLog:
         self.scenario = dict(scenario)
         self._closed = False
         self._finished_run = False
-        self._channels: dict[str, int] = {}
+        self._channels: dict[str, tuple[int, Codec]] = {}
         self._schemas: dict[str, int] = {}
-        self._required: dict[str, frozenset[str]] = {}
         self.message_counts: dict[str, int] = {}
         self._scene_goals: dict | None = None
         self._scene_obstacles: tuple[tuple | None, list[dict]] = (None, [])
@@ -364,33 +429,36 @@ class RunLog:
             raise
 
     # --- channels ------------------------------------------------------------------
-    def _channel(self, topic: str, schema_name: str, encoding: str, data: bytes, message_encoding: str) -> int:
+    def _channel(self, topic: str) -> tuple[int, Codec]:
+        """The channel of a topic (registered, with its schema, on first use) and its codec."""
+        entry = self._channels.get(topic)
+        if entry is not None:
+            return entry
+        codec = codec_for_topic(topic)
+        if codec is None:
+            schema_for_topic(topic)                  # a ValueError that names the topics the log knows
         with self._lock:
-            return self._channel_locked(topic, schema_name, encoding, data, message_encoding)
+            entry = self._channels.get(topic)
+            if entry is None:
+                sid = self._schemas.get(codec.schema_name)
+                if sid is None:
+                    sid = self._writer.register_schema(name=codec.schema_name, encoding=codec.schema_encoding,
+                                                       data=codec.schema_data)
+                    self._schemas[codec.schema_name] = sid
+                cid = self._writer.register_channel(topic=topic, message_encoding=codec.message_encoding,
+                                                    schema_id=sid)
+                entry = self._channels[topic] = (cid, codec)
+        return entry
 
-    def _channel_locked(self, topic: str, schema_name: str, encoding: str, data: bytes,
-                        message_encoding: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            sid = self._schemas.get(schema_name)
-            if sid is None:
-                sid = self._writer.register_schema(name=schema_name, encoding=encoding, data=data)
-                self._schemas[schema_name] = sid
-            cid = self._writer.register_channel(topic=topic, message_encoding=message_encoding, schema_id=sid)
-            self._channels[topic] = cid
-        return cid
-
-    def _proto_channel(self, topic: str, message_class: Any) -> int:
-        cid = self._channels.get(topic)
-        if cid is None:
-            cid = self._channel(topic, message_class.DESCRIPTOR.full_name, "protobuf",
-                                _file_descriptor_set(message_class), "protobuf")
-        return cid
-
-    def _add(self, cid: int, topic: str, t_ns: int, data: bytes) -> None:
+    def _add(self, topic: str, t_ns: int, value: Any) -> None:
         t_ns = int(t_ns)
         if t_ns < 0:
             raise ValueError(f"{topic}: negative timestamp {t_ns} ns")
+        cid, codec = self._channel(topic)
+        try:
+            data = codec.encode(t_ns, value)
+        except ValueError as exc:
+            raise ValueError(f"{topic}: {exc}") from None
         with self._lock:
             if self._closed:
                 raise RuntimeError(f"{self.path}: the run log is closed")
@@ -404,14 +472,11 @@ class RunLog:
                                [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if not ok:
             raise ValueError("cv2.imencode could not encode the frame as JPEG")
-        msg = CompressedImage(timestamp=_stamp(t_ns), frame_id=IMAGE_FRAME, data=jpg.tobytes(), format="jpeg")
-        self._add(self._proto_channel(IMAGE_TOPIC, CompressedImage), IMAGE_TOPIC, t_ns, msg.SerializeToString())
+        self._add(IMAGE_TOPIC, t_ns, jpg.tobytes())
 
     def pose(self, t_ns: int, robot_id: int, x: float, y: float, theta: float) -> None:
         """A robot's true pose (world frame, m, rad CCW) on /rain<id>/truth/pose."""
-        topic = pose_topic(robot_id)
-        msg = PoseInFrame(timestamp=_stamp(t_ns), frame_id=WORLD_FRAME, pose=_pose(x, y, 0.0, theta))
-        self._add(self._proto_channel(topic, PoseInFrame), topic, t_ns, msg.SerializeToString())
+        self._add(pose_topic(robot_id), t_ns, (x, y, theta))
 
     def scene(self, t_ns: int, robots: Iterable[Mapping[str, Any]], obstacles: Iterable[Any] = ()) -> None:
         """The 3-D scene on /scene: obstacles, chassis, reserved discs coloured by state, goals.
@@ -460,7 +525,7 @@ class RunLog:
                             points=[Point3(x=gx - s, y=gy - s, z=0.004), Point3(x=gx + s, y=gy + s, z=0.004),
                                     Point3(x=gx - s, y=gy + s, z=0.004), Point3(x=gx + s, y=gy - s, z=0.004)],
                             color=Color(r=0.0, g=0.8, b=0.0, a=1.0))
-        self._add(self._proto_channel(SCENE_TOPIC, SceneUpdate), SCENE_TOPIC, t_ns, update.SerializeToString())
+        self._add(SCENE_TOPIC, t_ns, update)
 
     def json(self, topic: str, t_ns: int, obj: Mapping[str, Any]) -> None:
         """A record on a JSON topic (the table :data:`ROBOT_SCHEMAS` / :data:`GLOBAL_SCHEMAS`).
@@ -468,15 +533,9 @@ class RunLog:
         The required keys of the topic's schema must be present (ValueError otherwise),
         so a change of contract shows up at the first message rather than in analysis.
         """
-        cid = self._channels.get(topic)
-        if cid is None:
-            schema_name, schema = schema_for_topic(topic)
-            cid = self._channel(topic, schema_name, "jsonschema", _json.dumps(schema).encode(), "json")
-            self._required[topic] = frozenset(schema["required"])
-        missing = self._required[topic].difference(obj)
-        if missing:
-            raise ValueError(f"{topic}: record lacks {', '.join(sorted(missing))} (schema {schema_for_topic(topic)[0]})")
-        self._add(cid, topic, t_ns, dumps(obj).encode())
+        if self._channel(topic)[1].message_encoding != "json":
+            raise ValueError(f"{topic}: not a JSON topic")
+        self._add(topic, t_ns, obj)
 
     # --- end ------------------------------------------------------------------------
     def finish(self, stats: Mapping[str, Any]) -> None:

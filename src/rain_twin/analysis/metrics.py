@@ -1,60 +1,39 @@
-"""Read a run log back (even a truncated one), compute the run's metrics, draw its plots.
+"""A run's metrics from its :class:`~rain_twin.analysis.reader.Log`: geometry, outcome words, summary.json.
 
-:func:`read_log` streams the MCAP record by record (the mcap ``StreamReader``, no
-seeking), so a file without summary or footer -- a run killed outright -- still gives
-every chunk written before the cut; it reports ``truncated=True`` and raises
-:class:`~rain_twin.errors.UserError` only when nothing at all is readable.
 :func:`summarize` is *the* function that makes ``summary.json``: the runner calls it on
-the closed MCAP, so a live run and a replay of its log agree exactly.
-:func:`plots` writes the PNGs of a run. Geometry of the clearance metric:
-docs/firmware-notes.md part 8.
+the closed MCAP, so a live run and a replay of its log agree exactly. Each robot gets one
+outcome word (:data:`OUTCOMES`); the geometry of the clearance metric and the outcome
+rules are in docs/firmware-notes.md part 8.
 """
 
 from __future__ import annotations
 
-import json
 import math
 import xml.etree.ElementTree as ET
 from collections import Counter
 from collections.abc import Mapping
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-from mcap.exceptions import UnsupportedCompressionError
-from mcap.records import Channel, Chunk, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
 
 from rain_twin import names, units
-from rain_twin.errors import UserError
-from rain_twin.protocol import MsgType
-from rain_twin.scenario import POLICY_KEYS, twin_choices
-from rain_twin.runlog import (
-    FAULTS_TOPIC,
-    FIXES_TOPIC,
-    IMAGE_TOPIC,
-    RESERVED_RADIUS_M,
-    STATE_RGBA,
-    obstacle_dict,
-    reserved_disc_world,
+from rain_twin.analysis.reader import (
+    CONTACT_PERIOD_S,
+    CONTACT_REPEAT_S,
+    Log,
+    PoseTrack,
+    Series,
+    _f,
     scenario_goals,
-    split_robot_topic,
-    state_name,
+    scenario_obstacles,
 )
+from rain_twin.protocol import MsgType
+from rain_twin.runlog import FAULTS_TOPIC, RESERVED_RADIUS_M, reserved_disc_world, state_name
+from rain_twin.scenario import POLICY_KEYS, twin_choices
 
-GOAL_THRESHOLD_M = 0.10          # pisa.c: CAC_setGoalInt(..., 10, ...) cm; the runner logs it as ``goal_threshold_m``
 CONTACT_EPISODE_GAP_S = 0.25     # contact records further apart than this are two episodes
-NS = 1_000_000_000
 
 # --- outcomes: one word per robot (docs/firmware-notes.md part 8, "Outcomes") ---------------
-# How /rain<id>/contacts is sampled (the runner uses these and records them in the log's
-# scenario metadata as ``contact_period_s``, ``contact_repeat_s``): contacts are sampled
-# every 10 ms, a continuing one re-logged every 0.25 s, and a release (force 0) logged at
-# the first sample without it.
-CONTACT_PERIOD_S = 0.01
-CONTACT_REPEAT_S = 0.25
 # "Stopped": over the last STOPPED_WINDOW_S of the poses, no pose-to-pose speed of the
 # centre above STOPPED_SPEED_M_S and no turn rate above STOPPED_YAW_RATE_RAD_S. 1 cm/s is
 # 3 % of cruise (0.3 m/s, §6.1); a robot coasting to rest or pivoting in HOLD (its centre
@@ -81,256 +60,6 @@ MOVING_MIN_M = 0.10
 # The words, in order of precedence: the first that applies is the robot's outcome.
 OUTCOMES = ("arrived", "lost", "halted", "pinned", "deadlock", "local_minimum", "timeout")
 GRP_STATES = ("HOLD", "ROLL", "ROLL2")
-
-
-# --- what a log holds -------------------------------------------------------------------
-@dataclass
-class PoseTrack:
-    """A robot's true poses: time (s), x, y (m), theta (rad, unwrapped so it interpolates)."""
-
-    t: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    theta: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.t)
-
-    def at(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pose at time(s) ``t`` by linear interpolation, held constant outside the logged span."""
-        return (np.interp(t, self.t, self.x), np.interp(t, self.t, self.y), np.interp(t, self.t, self.theta))
-
-
-@dataclass
-class Series:
-    """The records of one JSON topic in time order: ``t`` (s) and the decoded dicts."""
-
-    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    rows: list[dict] = field(default_factory=list)
-
-    def __len__(self) -> int:
-        return len(self.rows)
-
-    def column(self, key: str, default: float = math.nan) -> np.ndarray:
-        """One field of every record as a float array (missing -> ``default``)."""
-        return np.array([float(r.get(key, default)) if r.get(key) is not None else default for r in self.rows])
-
-
-@dataclass
-class Log:
-    """A run log as read back: scenario and run metadata, poses, and every JSON topic."""
-
-    path: Path
-    scenario: dict
-    run: dict | None
-    truncated: bool
-    problem: str | None                    # what stopped the reader early, if anything
-    poses: dict[int, PoseTrack]
-    topics: dict[str, Series]              # every JSON topic
-    topic_counts: dict[str, int]
-    image_t: np.ndarray                    # times (s) of the overhead frames
-    images: list[bytes] | None             # their JPEG bytes, when read with images=True
-    t_end: float                           # last message time (s)
-
-    @property
-    def robot_ids(self) -> list[int]:
-        """Every robot the log knows: from the scenario, the poses and the per-robot topics."""
-        ids = set(self.poses) | set(scenario_goals(self.scenario)) | scenario_ids(self.scenario)
-        ids |= {s[0] for s in map(split_robot_topic, self.topics) if s is not None}
-        return sorted(ids)
-
-    def robot_series(self, robot_id: int, kind: str) -> Series:
-        """The JSON topic ``/rain<id>/<kind>`` (empty if never logged)."""
-        return self.topics.get(f"/{names.robot_prefix(robot_id)}/{kind}", Series())
-
-    def states(self, robot_id: int) -> Series:
-        """COAC state timeline (/rain<id>/coac/state)."""
-        return self.robot_series(robot_id, "coac/state")
-
-    def localizations(self, robot_id: int) -> Series:
-        """Localisation datagrams as robot ``robot_id``'s radio saw them."""
-        return self.robot_series(robot_id, "localization")
-
-    def ir(self, robot_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """IR bytes: times (s) and an (N, 5) array S1..S5."""
-        s = self.robot_series(robot_id, "ir")
-        return s.t, np.array([r["bytes"] for r in s.rows], dtype=float).reshape(-1, 5)
-
-    def wheels(self, robot_id: int) -> Series:
-        """PSoC_MOTOR samples: ref/ticks/duty for DX (right) and SX (left)."""
-        return self.robot_series(robot_id, "wheels")
-
-    def contacts(self, robot_id: int) -> Series:
-        """Contact records of the robot's chassis."""
-        return self.robot_series(robot_id, "contacts")
-
-    @property
-    def fixes(self) -> Series:
-        """Visual-server recognitions (/vision/fixes)."""
-        return self.topics.get(FIXES_TOPIC, Series())
-
-    @property
-    def contact_sampling(self) -> tuple[float, float]:
-        """How /rain<id>/contacts was sampled: (period, repeat) s, from the scenario metadata."""
-        return (float(self.scenario.get("contact_period_s", CONTACT_PERIOD_S)),
-                float(self.scenario.get("contact_repeat_s", CONTACT_REPEAT_S)))
-
-    @property
-    def goal_threshold_m(self) -> float:
-        """The scenario's ``goal_threshold_m`` (default 0.10 m)."""
-        return float(self.scenario.get("goal_threshold_m", GOAL_THRESHOLD_M))
-
-
-# --- reading ------------------------------------------------------------------------------
-def _metadata_json(rec: Metadata) -> dict:
-    """The record's ``json`` key decoded (or its plain keys); ValueError if it is not a JSON object."""
-    if "json" in rec.metadata:
-        value = json.loads(rec.metadata["json"])
-        if not isinstance(value, dict):
-            raise ValueError(f"a JSON {type(value).__name__}, not an object")
-        return value
-    return dict(rec.metadata)
-
-
-# What the analysis reads from the two metadata records, by key. Metadata sits outside the
-# CRC-checked chunks, so a damaged byte there can leave valid JSON of the wrong shape.
-_SCENARIO_PROBES: dict[str, Any] = {
-    "robots": lambda s: (scenario_ids(s), scenario_goals(s), scenario_starts(s)),
-    "obstacles": lambda s: scenario_obstacles(s),
-    "goal_threshold_m": lambda s: float(s["goal_threshold_m"]),
-    "contact_period_s": lambda s: float(s["contact_period_s"]),
-    "contact_repeat_s": lambda s: float(s["contact_repeat_s"]),
-}
-_RUN_PROBES: dict[str, Any] = {k: (lambda r, k=k: _f(r[k]))
-                               for k in ("sim_time_s", "wall_time_s", "setup_s", "loop_wall_s", "rtf", "real_time_factor")}
-
-
-def _drop_unreadable(meta: dict, record: str, probes: dict[str, Any]) -> list[str]:
-    """Remove (in place) the keys of a metadata record the analysis cannot read; their names."""
-    dropped = []
-    for key, probe in probes.items():
-        if key in meta:
-            try:
-                probe(meta)
-            except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError):
-                del meta[key]
-                dropped.append(f"{record}.{key}")
-    return dropped
-
-
-def read_log(path: Path | str, images: bool = False) -> Log:
-    """Read an MCAP run log, tolerating a missing footer or a cut/corrupt tail.
-
-    Reads sequentially and stops at the first unreadable record; what came before is
-    kept and ``truncated`` is True. Raises UserError (naming the file) only if neither
-    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: no such run log")
-    size = path.stat().st_size
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    scenario: dict | None = None
-    run: dict | None = None
-    footer = False
-    problem: str | None = None
-    pose_rows: dict[int, list[tuple[int, float, float, float]]] = {}
-    json_rows: dict[str, list[tuple[int, dict]]] = {}
-    counts: dict[str, int] = {}
-    image_rows: list[tuple[int, bytes]] = []
-    n_messages = 0
-
-    def handle(rec: Any) -> None:
-        nonlocal scenario, run, footer, n_messages, problem
-        if isinstance(rec, Schema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec
-        elif isinstance(rec, Metadata):
-            try:
-                if rec.name == "scenario":
-                    scenario = _metadata_json(rec)
-                elif rec.name == "run":
-                    run = _metadata_json(rec)
-            except ValueError as exc:   # a corrupt metadata record: keep reading the messages
-                problem = problem or f"metadata '{rec.name}' is unreadable ({exc})"
-        elif isinstance(rec, Footer):
-            footer = True
-        elif isinstance(rec, Message):
-            ch = channels.get(rec.channel_id)
-            if ch is None:
-                return
-            schema = schemas.get(ch.schema_id)
-            sname = schema.name if schema is not None else ""
-            try:
-                if ch.message_encoding == "json":
-                    json_rows.setdefault(ch.topic, []).append((rec.log_time, json.loads(rec.data)))
-                elif sname == "foxglove.PoseInFrame":
-                    split = split_robot_topic(ch.topic)
-                    if split is None:
-                        return
-                    p = PoseInFrame.FromString(rec.data).pose
-                    q = p.orientation
-                    th = math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
-                    pose_rows.setdefault(split[0], []).append((rec.log_time, p.position.x, p.position.y, th))
-                elif ch.topic == IMAGE_TOPIC:
-                    if images:
-                        from foxglove_schemas_protobuf.CompressedImage_pb2 import (
-                            CompressedImage,
-                        )
-                        image_rows.append((rec.log_time, CompressedImage.FromString(rec.data).data))
-                    else:
-                        image_rows.append((rec.log_time, b""))
-            except Exception:     # one undecodable message does not spoil the log
-                return
-            counts[ch.topic] = counts.get(ch.topic, 0) + 1
-            n_messages += 1
-
-    with open(path, "rb") as f:
-        # a record longer than the file is corruption: fail fast instead of reading 4 GiB
-        reader = StreamReader(f, emit_chunks=True, record_size_limit=max(size, 1))
-        records = reader.records
-        while True:
-            try:
-                rec = next(records)
-                recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]
-            except StopIteration:
-                break
-            except UnsupportedCompressionError as exc:
-                raise UserError(f"{path}: chunks use a compression this Python lacks ({exc}); "
-                                f"`pip install lz4 zstandard`") from None
-            except Exception as exc:  # noqa: BLE001 -- McapError, EndOfFile, CRC, struct, lz4/zstd errors
-                problem = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                break
-            for r in recs:
-                handle(r)
-
-    if scenario is None and n_messages == 0:
-        why = problem or "no scenario and no messages"
-        raise UserError(f"{path}: not a readable rain-twin run log ({why})")
-    dropped = (_drop_unreadable(scenario, "scenario", _SCENARIO_PROBES) if scenario is not None else []) \
-        + (_drop_unreadable(run, "run", _RUN_PROBES) if run is not None else [])
-    if dropped:
-        problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
-
-    poses: dict[int, PoseTrack] = {}
-    for rid, rows in pose_rows.items():
-        a = np.array(sorted(rows, key=lambda r: r[0]), dtype=float)
-        poses[rid] = PoseTrack(a[:, 0] / NS, a[:, 1], a[:, 2], np.unwrap(a[:, 3]))
-    topics: dict[str, Series] = {}
-    for topic, rows in json_rows.items():
-        rows.sort(key=lambda r: r[0])
-        topics[topic] = Series(np.array([r[0] for r in rows], dtype=float) / NS, [r[1] for r in rows])
-    image_rows.sort(key=lambda r: r[0])
-    all_t = [s.t[-1] for s in topics.values() if len(s)] + [p.t[-1] for p in poses.values() if len(p)]
-    if image_rows:
-        all_t.append(image_rows[-1][0] / NS)
-    return Log(path=path, scenario=scenario or {}, run=run, truncated=not footer or problem is not None,
-               problem=problem, poses=poses, topics=topics, topic_counts=counts,
-               image_t=np.array([r[0] for r in image_rows], dtype=float) / NS,
-               images=[r[1] for r in image_rows] if images else None,
-               t_end=max(all_t) if all_t else 0.0)
 
 
 # --- geometry -------------------------------------------------------------------------------
@@ -384,45 +113,6 @@ def rect_rect_distance(a: tuple[float, float, float, float, float],
 def chassis_corners(x: Any, y: Any, theta: Any) -> np.ndarray:
     """The 14 x 13 cm chassis outline (names.CHASSIS_*) at poses, (..., 4, 2)."""
     return rect_corners(x, y, names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M, theta)
-
-
-# --- scenario helpers -------------------------------------------------------------------------
-def scenario_obstacles(scenario: Mapping[str, Any]) -> list[dict]:
-    """Obstacles of a scenario as dicts name, cx, cy, size_x, size_y, yaw (m, rad); see runlog.obstacle_dict."""
-    return [obstacle_dict(ob, k) for k, ob in enumerate(scenario.get("obstacles", []) or [])]
-
-
-def scenario_ids(scenario: Mapping[str, Any]) -> set[int]:
-    """The ids of ``robots[i]`` (key ``id`` or ``robot_id``)."""
-    return {int(r.get("id", r.get("robot_id"))) for r in scenario.get("robots", []) or []
-            if r.get("id", r.get("robot_id")) is not None}
-
-
-def scenario_starts(scenario: Mapping[str, Any]) -> dict[int, tuple[float, float, float]]:
-    """Robot id -> start pose (x m, y m, theta rad) from ``robots[i].start``.
-
-    ``start`` is ``[x, y, heading_deg]`` as in scenario files (degrees CCW from east),
-    or a mapping ``{x, y, theta}`` with theta in radians.
-    """
-    out = {}
-    for r in scenario.get("robots", []) or []:
-        rid, s = r.get("id", r.get("robot_id")), r.get("start")
-        if rid is None or s is None:
-            continue
-        if isinstance(s, Mapping):
-            out[int(rid)] = (float(s["x"]), float(s["y"]), float(s.get("theta", 0.0)))
-        else:
-            out[int(rid)] = (float(s[0]), float(s[1]), math.radians(float(s[2])) if len(s) > 2 else 0.0)
-    return out
-
-
-# --- metrics ------------------------------------------------------------------------------------
-def _f(v: Any) -> float | None:
-    """A JSON-safe float (NaN/inf -> None)."""
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 def time_to_goal(track: PoseTrack, goal: tuple[float, float], threshold: float) -> float | None:
@@ -806,7 +496,7 @@ def summarize(log: Log) -> dict:
     obstacles = scenario_obstacles(log.scenario)
     thr = log.goal_threshold_m
     sim_time = _f(run.get("sim_time_s")) if run.get("sim_time_s") is not None else log.t_end
-    t_end = sim_time if sim_time is not None else log.t_end
+    t_end = log.duration_s
     from rain_twin.beams import visible_pushes
     pushes = visible_pushes(log)
     robots: dict[str, dict] = {}
@@ -836,7 +526,7 @@ def summarize(log: Log) -> dict:
             "localization_error_mean_m": _f(err[received].mean()) if received.any() else None,
             "rx_fifo_dropped": len(drops := log.robot_series(rid, "rx_fifo_drop").rows),
             "rx_fifo_dropped_from": dict(sorted(Counter(str(r.get("from_id")) for r in drops).items())),
-            "state_share": state_share(log.states(rid), sim_time if sim_time is not None else log.t_end),
+            "state_share": state_share(log.states(rid), t_end),
             **_push_fields(pushes, rid),
         }
     dmin, pair, when = reserved_disc_min_distance(log)
@@ -867,7 +557,7 @@ def summarize(log: Log) -> dict:
     }
 
 
-# --- plots ------------------------------------------------------------------------------------
+# --- the arena -------------------------------------------------------------------------------
 def arena_walls(arena: str = "lab") -> list[tuple[float, float, float, float]]:
     """The arena's walls as (cx, cy, size_x, size_y) boxes, read from its MJCF."""
     path = names.ARENAS.get(arena)
@@ -880,168 +570,3 @@ def arena_walls(arena: str = "lab") -> list[tuple[float, float, float, float]]:
             size = [float(v) for v in geom.get("size").split()]
             walls.append((pos[0], pos[1], 2 * size[0], 2 * size[1]))
     return walls
-
-
-def _rgb(state: str) -> tuple[float, float, float]:
-    return STATE_RGBA.get(state, STATE_RGBA["UNKNOWN"])[:3]
-
-
-def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> list[Path]:
-    """Write the run's PNGs into ``out_dir``; returns the files written.
-
-    trajectory.png (arena, obstacles, starts, goals as green X, paths, reserved discs and
-    chassis at intervals coloured by state), states.png, ir.png, wheels.png,
-    localization_error.png -- each only when the log has the data for it.
-    """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Patch, Polygon, Rectangle
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-    ids = log.robot_ids
-    colours = plt.get_cmap("tab10")
-    goals = scenario_goals(log.scenario)
-    starts = scenario_starts(log.scenario)
-
-    def save(fig: Any, name: str) -> None:
-        p = out / name
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
-
-    # trajectory over the arena
-    fig, ax = plt.subplots(figsize=(9, 7))
-    ax.add_patch(Rectangle((-units.FLOOR_W_CM / 200, -units.FLOOR_H_CM / 200), units.FLOOR_W_CM / 100,
-                           units.FLOOR_H_CM / 100, fill=False, ls=":", ec="0.5", label="camera view"))
-    for cx, cy, sx, sy in arena_walls(str(log.scenario.get("arena", "lab"))):
-        ax.add_patch(Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, color="0.55"))
-    for ob in scenario_obstacles(log.scenario):
-        ax.add_patch(Polygon(rect_corners(ob["cx"], ob["cy"], ob["size_x"], ob["size_y"], ob["yaw"]),
-                             closed=True, color=(0.55, 0.3, 0.2)))
-        ax.text(ob["cx"], ob["cy"], ob["name"], ha="center", va="center", fontsize=7, color="w")
-    span = max((p.t[-1] - p.t[0] for p in log.poses.values() if len(p)), default=0.0)
-    every = disc_every_s or max(span / 8.0, 0.5)
-    for k, rid in enumerate(ids):
-        c = colours(k % 10)
-        track = log.poses.get(rid)
-        if track is not None and len(track):
-            ax.plot(track.x, track.y, "-", color=c, lw=1.6, label=f"rain{rid} path")
-            times = np.arange(track.t[0], track.t[-1] + 1e-9, every)
-            x, y, th = track.at(times)
-            for ti, xi, yi, thi, st in zip(times, x, y, th, state_at(log.states(rid), times)):
-                cx, cy = reserved_disc_world(xi, yi, thi)
-                ax.add_patch(Circle((cx, cy), RESERVED_RADIUS_M, fill=False, ec=_rgb(st), lw=1.0, alpha=0.9))
-                ax.add_patch(Polygon(chassis_corners(xi, yi, thi), closed=True, fill=False, ec=c, lw=0.8))
-        s = starts.get(rid) or ((track.x[0], track.y[0], track.theta[0]) if track is not None and len(track) else None)
-        if s is not None:
-            ax.plot(s[0], s[1], "o", mfc="none", mec=c, ms=9, mew=2)
-            ax.annotate(f"start {rid}", (s[0], s[1]), textcoords="offset points", xytext=(6, 6), fontsize=8)
-        if rid in goals:
-            gx, gy = goals[rid]
-            ax.plot(gx, gy, "X", color=(0.0, 0.75, 0.0), ms=14, mec="k", mew=0.8)
-            ax.add_patch(Circle((gx, gy), log.goal_threshold_m, fill=False, ls="--", ec=(0.0, 0.6, 0.0)))
-            ax.annotate(f"goal {rid}", (gx, gy), textcoords="offset points", xytext=(8, -12), fontsize=8)
-        locs = log.localizations(rid)
-        recv = [(r["sx"], r["sy"]) for r in locs.rows
-                if r.get("received", True) and int(r.get("id", rid)) == rid and int(r.get("mt", 1)) == MsgType.STATUS]
-        if recv:
-            w = np.array([units.px_to_world(u, v) for u, v in recv])
-            ax.plot(w[:, 0], w[:, 1], ".", color=c, ms=2.5, alpha=0.6)
-    handles, _ = ax.get_legend_handles_labels()
-    handles += [Patch(fc="none", ec=_rgb(s), label=f"disc: {s.lower().replace('_', ' ')}")
-                for s in ("HOLD", "STRAIGHT", "ROLL", "ROLL2", "GOAL_REACHED", "HALT")]
-    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
-    ax.set_aspect("equal")
-    walls = arena_walls(str(log.scenario.get("arena", "lab")))
-    if walls:
-        ax.set_xlim(-1.0, 1.0)
-        ax.set_ylim(-0.76, 0.76)
-    else:
-        ax.autoscale_view()
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    title = log.scenario.get("name", log.path.stem)
-    ax.set_title(f"{title}: trajectories{' (truncated log)' if log.truncated else ''}")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    save(fig, "trajectory.png")
-
-    t_end = float((log.run or {}).get("sim_time_s", log.t_end) or log.t_end)
-    with_states = [rid for rid in ids if len(log.states(rid))]
-    if with_states:
-        fig, ax = plt.subplots(figsize=(10, 0.7 * len(with_states) + 1.4))
-        seen: set[str] = set()
-        for row, rid in enumerate(with_states):
-            s = log.states(rid)
-            t = np.append(s.t, max(t_end, s.t[-1]))
-            for i, r in enumerate(s.rows):
-                st = state_name(r.get("state"))
-                seen.add(st)
-                ax.broken_barh([(t[i], t[i + 1] - t[i])], (row - 0.4, 0.8), color=_rgb(st))
-        ax.set_yticks(range(len(with_states)), [f"rain{r}" for r in with_states])
-        ax.set_xlabel("simulated time (s)")
-        ax.set_title("COAC state", loc="left")
-        ax.legend(handles=[Patch(color=_rgb(s), label=s.lower()) for s in STATE_RGBA if s in seen],
-                  loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=6, fontsize=8, frameon=False)
-        ax.set_ylim(-0.6, len(with_states) - 0.4)
-        fig.tight_layout()
-        save(fig, "states.png")
-
-    def per_robot_panels(robot_ids: list[int], row_height: float, title: str, name: str, draw) -> None:
-        """One panel per robot, stacked on a shared time axis; ``draw(ax, rid)`` fills one."""
-        if not robot_ids:
-            return
-        fig, axes = plt.subplots(len(robot_ids), 1, figsize=(10, row_height * len(robot_ids)), sharex=True,
-                                 squeeze=False)
-        for ax, rid in zip(axes[:, 0], robot_ids):
-            draw(ax, rid)
-            ax.grid(alpha=0.3)
-        axes[-1, 0].set_xlabel("simulated time (s)")
-        axes[0, 0].set_title(title)
-        fig.tight_layout()
-        save(fig, name)
-
-    def draw_ir(ax, rid: int) -> None:
-        t, b = log.ir(rid)
-        for i in range(5):
-            ax.step(t, b[:, i], where="post", label=f"S{i + 1}")
-        ax.set_ylim(-5, 260)
-        ax.set_ylabel(f"rain{rid} IR byte")
-        ax.legend(loc="lower left", ncol=5, fontsize=7)
-
-    def draw_wheels(ax, rid: int) -> None:
-        w = log.wheels(rid)
-        for side, c in (("dx", "tab:red"), ("sx", "tab:blue")):
-            ax.step(w.t, w.column(f"ref_{side}"), where="post", color=c, ls="--", label=f"ref {side.upper()}")
-            ax.plot(w.t, w.column(f"ticks_{side}"), ".-", color=c, ms=3, lw=1, label=f"measured {side.upper()}")
-        ax.set_ylabel(f"rain{rid} ticks / 100 ms")
-        ax.legend(loc="lower right", ncol=4, fontsize=7)
-
-    per_robot_panels([rid for rid in ids if len(log.robot_series(rid, "ir"))], 2.6,
-                     "PSoC_APF IR bytes (255 = nothing within 50 cm)", "ir.png", draw_ir)
-    per_robot_panels([rid for rid in ids if len(log.wheels(rid))], 2.8,
-                     "PSoC_MOTOR: speed reference vs measured (DX right, SX left)", "wheels.png", draw_wheels)
-
-    errs = {rid: localization_errors(log, rid) for rid in ids}
-    errs = {rid: e for rid, e in errs.items() if len(e[0])}
-    if errs:
-        fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
-        for k, (rid, (t, dp, dth, rec)) in enumerate(errs.items()):
-            c = colours(ids.index(rid) % 10)
-            a1.plot(t[rec], 100 * dp[rec], ".", color=c, ms=3, label=f"rain{rid} received")
-            a2.plot(t[rec], np.degrees(dth[rec]), ".", color=c, ms=3)
-            if (~rec).any():
-                a1.plot(t[~rec], 100 * dp[~rec], "x", color=c, ms=4, label=f"rain{rid} dropped")
-        a1.set_ylabel("position error (cm)")
-        a2.set_ylabel("heading error (deg)")
-        a2.set_xlabel("simulated time (s)")
-        a1.set_title("localisation datagrams vs true pose")
-        a1.legend(fontsize=7, ncol=4)
-        a1.grid(alpha=0.3)
-        a2.grid(alpha=0.3)
-        fig.tight_layout()
-        save(fig, "localization_error.png")
-    return written

@@ -1,0 +1,64 @@
+"""Read a run log back, compute the run's metrics, draw its plots.
+
+Three parts: :mod:`.reader` (``read_log`` and the :class:`Log` it gives, even from a
+truncated file), :mod:`.metrics` (geometry, outcome words, ``summarize`` -> summary.json)
+and :mod:`.plots` (the PNGs of ``rain-twin replay``). The names below are re-exported so
+``from rain_twin.analysis import read_log, summarize`` keeps working.
+"""
+
+from rain_twin.analysis.metrics import (
+    APF_SHARE_MIN,
+    CONTACT_EPISODE_GAP_S,
+    GRP_SHARE_MIN,
+    GRP_STATES,
+    MOVING_MIN_M,
+    OUTCOMES,
+    PINNED_MIN_S,
+    PINNED_WINDOW_S,
+    PROGRESS_MIN_M,
+    PROGRESS_WINDOW_S,
+    STOPPED_SPEED_M_S,
+    STOPPED_WINDOW_S,
+    STOPPED_YAW_RATE_RAD_S,
+    arena_bounds,
+    arena_walls,
+    camera_view_bounds,
+    chassis_corners,
+    chassis_obstacle_distances,
+    contact_episodes,
+    contact_intervals,
+    control_shares,
+    convex_quad_distance,
+    localization_errors,
+    obstacle_clearance,
+    path_length,
+    policy_summary,
+    rect_corners,
+    rect_rect_distance,
+    reserved_disc_min_distance,
+    robot_outcome,
+    state_at,
+    state_share,
+    step_rates,
+    stopped_at_end,
+    summarize,
+    time_to_goal,
+    true_runs,
+)
+from rain_twin.analysis.plots import plots
+from rain_twin.analysis.reader import (
+    CONTACT_PERIOD_S,
+    CONTACT_REPEAT_S,
+    GOAL_THRESHOLD_M,
+    NS,
+    Log,
+    PoseTrack,
+    Series,
+    Walk,
+    read_log,
+    readable_records,
+    scenario_ids,
+    scenario_obstacles,
+    scenario_starts,
+)
+from rain_twin.runlog import scenario_goals

@@ -1,0 +1,390 @@
+"""Read a run log back, even a truncated one: :func:`read_log` gives a :class:`Log`.
+
+The reader streams the MCAP record by record (the mcap ``StreamReader``, no seeking),
+so a file without summary or footer -- a run killed outright -- still gives every chunk
+written before the cut; it reports ``truncated=True`` and raises
+:class:`~rain_twin.errors.UserError` only when nothing at all is readable. Messages are
+decoded by the topic's codec in :mod:`rain_twin.runlog` (the same table the writer
+encodes with). :func:`readable_records` is that tolerant walk, for
+:mod:`rain_twin.recovery` too.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
+from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+from rain_twin import names
+from rain_twin.errors import UserError
+from rain_twin.runlog import (
+    FIXES_TOPIC,
+    IMAGE_TOPIC,
+    JSON_CODEC,
+    RECOVERY_METADATA,
+    codec_for_topic,
+    obstacle_dict,
+    scenario_goals,
+    split_robot_topic,
+)
+
+NS = 1_000_000_000
+GOAL_THRESHOLD_M = 0.10          # pisa.c: CAC_setGoalInt(..., 10, ...) cm; the runner logs it as ``goal_threshold_m``
+# How /rain<id>/contacts is sampled (the runner uses these and records them in the log's
+# scenario metadata as ``contact_period_s``, ``contact_repeat_s``): contacts are sampled
+# every 10 ms, a continuing one re-logged every 0.25 s, and a release (force 0) logged at
+# the first sample without it.
+CONTACT_PERIOD_S = 0.01
+CONTACT_REPEAT_S = 0.25
+
+
+# --- what a log holds -------------------------------------------------------------------
+@dataclass
+class PoseTrack:
+    """A robot's true poses: time (s), x, y (m), theta (rad, unwrapped so it interpolates)."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def at(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose at time(s) ``t`` by linear interpolation, held constant outside the logged span."""
+        return (np.interp(t, self.t, self.x), np.interp(t, self.t, self.y), np.interp(t, self.t, self.theta))
+
+
+@dataclass
+class Series:
+    """The records of one JSON topic in time order: ``t`` (s) and the decoded dicts."""
+
+    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    rows: list[dict] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def column(self, key: str, default: float = math.nan) -> np.ndarray:
+        """One field of every record as a float array (missing -> ``default``)."""
+        return np.array([float(r.get(key, default)) if r.get(key) is not None else default for r in self.rows])
+
+
+@dataclass
+class Log:
+    """A run log as read back: scenario and run metadata, poses, and every JSON topic."""
+
+    path: Path
+    scenario: dict
+    run: dict | None
+    truncated: bool
+    problem: str | None                    # why the log is incomplete (a cut, a CRC error...), if it is
+    footer: bool                           # the file ends with its footer (a closed or recovered log)
+    recovered: dict | None                 # the metadata record `recovery` of a log `rain-twin recover` rewrote
+    poses: dict[int, PoseTrack]
+    topics: dict[str, Series]              # every JSON topic
+    topic_counts: dict[str, int]
+    image_t: np.ndarray                    # times (s) of the overhead frames
+    images: list[bytes] | None             # their JPEG bytes, when read with images=True
+    t_end: float                           # last message time (s)
+
+    @property
+    def robot_ids(self) -> list[int]:
+        """Every robot the log knows: from the scenario, the poses and the per-robot topics."""
+        ids = set(self.poses) | set(scenario_goals(self.scenario)) | scenario_ids(self.scenario)
+        ids |= {s[0] for s in map(split_robot_topic, self.topics) if s is not None}
+        return sorted(ids)
+
+    def robot_series(self, robot_id: int, kind: str) -> Series:
+        """The JSON topic ``/rain<id>/<kind>`` (empty if never logged)."""
+        return self.topics.get(f"/{names.robot_prefix(robot_id)}/{kind}", Series())
+
+    def states(self, robot_id: int) -> Series:
+        """COAC state timeline (/rain<id>/coac/state)."""
+        return self.robot_series(robot_id, "coac/state")
+
+    def localizations(self, robot_id: int) -> Series:
+        """Localisation datagrams as robot ``robot_id``'s radio saw them."""
+        return self.robot_series(robot_id, "localization")
+
+    def ir(self, robot_id: int) -> tuple[np.ndarray, np.ndarray]:
+        """IR bytes: times (s) and an (N, 5) array S1..S5."""
+        s = self.robot_series(robot_id, "ir")
+        return s.t, np.array([r["bytes"] for r in s.rows], dtype=float).reshape(-1, 5)
+
+    def wheels(self, robot_id: int) -> Series:
+        """PSoC_MOTOR samples: ref/ticks/duty for DX (right) and SX (left)."""
+        return self.robot_series(robot_id, "wheels")
+
+    def contacts(self, robot_id: int) -> Series:
+        """Contact records of the robot's chassis."""
+        return self.robot_series(robot_id, "contacts")
+
+    @property
+    def fixes(self) -> Series:
+        """Visual-server recognitions (/vision/fixes)."""
+        return self.topics.get(FIXES_TOPIC, Series())
+
+    @property
+    def contact_sampling(self) -> tuple[float, float]:
+        """How /rain<id>/contacts was sampled: (period, repeat) s, from the scenario metadata."""
+        return (float(self.scenario.get("contact_period_s", CONTACT_PERIOD_S)),
+                float(self.scenario.get("contact_repeat_s", CONTACT_REPEAT_S)))
+
+    @property
+    def duration_s(self) -> float:
+        """How long the run ran (simulated s): the run record's ``sim_time_s``, else (a log
+        cut before its end) the last message's time. Every time axis spans this."""
+        sim = _f((self.run or {}).get("sim_time_s"))
+        return sim if sim is not None else self.t_end
+
+    @property
+    def goal_threshold_m(self) -> float:
+        """The scenario's ``goal_threshold_m`` (default 0.10 m)."""
+        return float(self.scenario.get("goal_threshold_m", GOAL_THRESHOLD_M))
+
+
+# --- small helpers ----------------------------------------------------------------------------
+def _f(v: Any) -> float | None:
+    """A JSON-safe float (NaN/inf -> None)."""
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+# --- scenario helpers -------------------------------------------------------------------------
+def scenario_obstacles(scenario: Mapping[str, Any]) -> list[dict]:
+    """Obstacles of a scenario as dicts name, cx, cy, size_x, size_y, yaw (m, rad); see runlog.obstacle_dict."""
+    return [obstacle_dict(ob, k) for k, ob in enumerate(scenario.get("obstacles", []) or [])]
+
+
+def scenario_ids(scenario: Mapping[str, Any]) -> set[int]:
+    """The ids of ``robots[i]`` (key ``id`` or ``robot_id``)."""
+    return {int(r.get("id", r.get("robot_id"))) for r in scenario.get("robots", []) or []
+            if r.get("id", r.get("robot_id")) is not None}
+
+
+def scenario_starts(scenario: Mapping[str, Any]) -> dict[int, tuple[float, float, float]]:
+    """Robot id -> start pose (x m, y m, theta rad) from ``robots[i].start``.
+
+    ``start`` is ``[x, y, heading_deg]`` as in scenario files (degrees CCW from east),
+    or a mapping ``{x, y, theta}`` with theta in radians.
+    """
+    out = {}
+    for r in scenario.get("robots", []) or []:
+        rid, s = r.get("id", r.get("robot_id")), r.get("start")
+        if rid is None or s is None:
+            continue
+        if isinstance(s, Mapping):
+            out[int(rid)] = (float(s["x"]), float(s["y"]), float(s.get("theta", 0.0)))
+        else:
+            out[int(rid)] = (float(s[0]), float(s[1]), math.radians(float(s[2])) if len(s) > 2 else 0.0)
+    return out
+
+
+
+
+# --- reading ------------------------------------------------------------------------------
+def _metadata_json(rec: Metadata) -> dict:
+    """The record's ``json`` key decoded (or its plain keys); ValueError if it is not a JSON object."""
+    if "json" in rec.metadata:
+        value = json.loads(rec.metadata["json"])
+        if not isinstance(value, dict):
+            raise ValueError(f"a JSON {type(value).__name__}, not an object")
+        return value
+    return dict(rec.metadata)
+
+
+# What the analysis reads from the two metadata records, by key. Metadata sits outside the
+# CRC-checked chunks, so a damaged byte there can leave valid JSON of the wrong shape.
+_SCENARIO_PROBES: dict[str, Any] = {
+    "robots": lambda s: (scenario_ids(s), scenario_goals(s), scenario_starts(s)),
+    "obstacles": lambda s: scenario_obstacles(s),
+    "goal_threshold_m": lambda s: float(s["goal_threshold_m"]),
+    "contact_period_s": lambda s: float(s["contact_period_s"]),
+    "contact_repeat_s": lambda s: float(s["contact_repeat_s"]),
+}
+_RUN_PROBES: dict[str, Any] = {k: (lambda r, k=k: _f(r[k]))
+                               for k in ("sim_time_s", "wall_time_s", "setup_s", "loop_wall_s", "rtf", "real_time_factor")}
+
+
+def _drop_unreadable(meta: dict, record: str, probes: dict[str, Any]) -> list[str]:
+    """Remove (in place) the keys of a metadata record the analysis cannot read; their names."""
+    dropped = []
+    for key, probe in probes.items():
+        if key in meta:
+            try:
+                probe(meta)
+            except (KeyError, IndexError, TypeError, ValueError, AttributeError, OverflowError):
+                del meta[key]
+                dropped.append(f"{record}.{key}")
+    return dropped
+
+
+@dataclass
+class Walk:
+    """What a walk over a file's records learnt besides the records (:func:`readable_records`)."""
+
+    size: int                       # bytes in the file
+    end: int = 8                    # offset just past the last record read whole (or the magic)
+    footer: bool = False            # it reached the footer
+    problem: str | None = None      # why it stopped before the footer, if it did
+    cut: bool = False               # ... because the file ends inside a record
+
+
+def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
+    """Every record of an MCAP file up to the first unreadable one, chunks broken up (CRC
+    checked); ``walk`` says afterwards where and why it stopped. A file that ends inside a
+    record (a cut, a killed run) is ``walk.cut``. UserError for a compression this Python lacks."""
+    with open(path, "rb") as f:
+        # a record longer than the file cannot be whole: stop there instead of reading 4 GiB
+        records = StreamReader(f, emit_chunks=True, record_size_limit=max(walk.size, 1)).records
+        while True:
+            try:
+                rec = next(records)
+                recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]
+            except StopIteration:
+                return
+            except UnsupportedCompressionError as exc:
+                raise UserError(f"{path}: chunks use a compression this Python lacks ({exc}); "
+                                f"`pip install lz4 zstandard`") from None
+            except Exception as exc:  # noqa: BLE001 -- McapError, EndOfFile, CRC, struct, lz4/zstd errors
+                # cut: a known record that claims more bytes than the file has, or a read past its end
+                walk.cut = ((isinstance(exc, RecordLengthLimitExceeded) and not str(exc).startswith("unknown"))
+                            or (isinstance(exc, (EndOfFile, struct.error)) and f.tell() >= walk.size))
+                if walk.cut:
+                    walk.problem = (f"truncated: the file ends inside the record at byte {walk.end} "
+                                    f"({walk.size} bytes in all)")
+                elif isinstance(exc, InvalidMagic):
+                    walk.problem = "not an MCAP file (it does not start with the MCAP magic)"
+                else:
+                    walk.problem = (f"unreadable after byte {walk.end} "
+                                    f"({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
+                return
+            walk.end = f.tell()
+            for r in recs:
+                if isinstance(r, Footer):
+                    walk.footer = True
+                yield r
+
+
+def _decoder(channel: Channel, schema: Schema | None) -> Any:
+    """The codec to decode a channel's messages with: the topic's own (runlog's table) when the
+    channel matches it, any JSON topic as JSON, and None (count, do not decode) otherwise."""
+    codec = codec_for_topic(channel.topic)
+    if channel.message_encoding == "json":
+        return codec if codec is not None and codec.message_encoding == "json" else JSON_CODEC
+    if (codec is not None and schema is not None and schema.name == codec.schema_name
+            and channel.message_encoding == codec.message_encoding):
+        return codec
+    return None
+
+
+def read_log(path: Path | str, images: bool = False) -> Log:
+    """Read an MCAP run log, tolerating a missing footer or a cut/corrupt tail.
+
+    Reads sequentially and stops at the first unreadable record; what came before is
+    kept and ``truncated`` is True. Raises UserError (naming the file) only if neither
+    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise UserError(f"{path}: a directory, not a run log (give its run.mcap)")
+    if not path.is_file():
+        raise UserError(f"{path}: no such run log")
+    walk = Walk(size=path.stat().st_size)
+    if walk.size == 0:
+        raise UserError(f"{path}: an empty file, not a run log")
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    decoders: dict[int, Any] = {}
+    scenario: dict | None = None
+    run: dict | None = None
+    recovered: dict | None = None
+    problem: str | None = None
+    pose_rows: dict[int, list[tuple[int, float, float, float]]] = {}
+    json_rows: dict[str, list[tuple[int, dict]]] = {}
+    counts: dict[str, int] = {}
+    image_rows: list[tuple[int, bytes]] = []
+    n_messages = 0
+
+    for rec in readable_records(path, walk):
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            channels[rec.id] = rec
+            decoders.pop(rec.id, None)
+        elif isinstance(rec, Metadata):
+            try:
+                if rec.name == "scenario":
+                    scenario = _metadata_json(rec)
+                elif rec.name == "run":
+                    run = _metadata_json(rec)
+                elif rec.name == RECOVERY_METADATA:
+                    recovered = _metadata_json(rec)
+            except ValueError as exc:   # a corrupt metadata record: keep reading the messages
+                problem = problem or f"metadata '{rec.name}' is unreadable ({exc})"
+        elif isinstance(rec, Message):
+            ch = channels.get(rec.channel_id)
+            if ch is None:
+                continue
+            if rec.channel_id not in decoders:
+                decoders[rec.channel_id] = _decoder(ch, schemas.get(ch.schema_id))
+            codec = decoders[rec.channel_id]
+            try:
+                if ch.topic == IMAGE_TOPIC:
+                    image_rows.append((rec.log_time, codec.decode(rec.data) if images and codec else b""))
+                elif codec is not None and codec.message_encoding == "json":
+                    json_rows.setdefault(ch.topic, []).append((rec.log_time, codec.decode(rec.data)))
+                elif codec is not None and codec.schema_name == "foxglove.PoseInFrame":
+                    x, y, th = codec.decode(rec.data)
+                    pose_rows.setdefault(split_robot_topic(ch.topic)[0], []).append((rec.log_time, x, y, th))
+            except Exception:     # noqa: BLE001 -- one undecodable message does not spoil the log
+                continue
+            counts[ch.topic] = counts.get(ch.topic, 0) + 1
+            n_messages += 1
+
+    if scenario is None and n_messages == 0:
+        if walk.cut:
+            raise UserError(f"{path}: truncated: the file ({walk.size} bytes) ends before its first "
+                            f"complete record; nothing to read")
+        why = walk.problem or problem or "no scenario and no messages"
+        raise UserError(f"{path}: not a readable rain-twin run log ({why})")
+    problem = walk.problem or problem
+    if problem is None and not walk.footer:
+        problem = "truncated: no footer (the run did not close its log)"
+    if recovered is not None:
+        problem = problem or f"recovered by `rain-twin recover` ({recovered.get('problem', 'the log had no footer')})"
+    dropped = (_drop_unreadable(scenario, "scenario", _SCENARIO_PROBES) if scenario is not None else []) \
+        + (_drop_unreadable(run, "run", _RUN_PROBES) if run is not None else [])
+    if dropped:
+        problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
+
+    poses: dict[int, PoseTrack] = {}
+    for rid, rows in pose_rows.items():
+        a = np.array(sorted(rows, key=lambda r: r[0]), dtype=float)
+        poses[rid] = PoseTrack(a[:, 0] / NS, a[:, 1], a[:, 2], np.unwrap(a[:, 3]))
+    topics: dict[str, Series] = {}
+    for topic, rows in json_rows.items():
+        rows.sort(key=lambda r: r[0])
+        topics[topic] = Series(np.array([r[0] for r in rows], dtype=float) / NS, [r[1] for r in rows])
+    image_rows.sort(key=lambda r: r[0])
+    all_t = [s.t[-1] for s in topics.values() if len(s)] + [p.t[-1] for p in poses.values() if len(p)]
+    if image_rows:
+        all_t.append(image_rows[-1][0] / NS)
+    return Log(path=path, scenario=scenario or {}, run=run, truncated=problem is not None, problem=problem,
+               footer=walk.footer, recovered=recovered, poses=poses, topics=topics, topic_counts=counts,
+               image_t=np.array([r[0] for r in image_rows], dtype=float) / NS,
+               images=[r[1] for r in image_rows] if images else None,
+               t_end=max(all_t) if all_t else 0.0)
