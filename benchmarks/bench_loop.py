@@ -88,7 +88,7 @@ def _area(filename: str, func: str) -> str:
     if "rain_twin/" in filename:
         part = filename.split("rain_twin/", 1)[1]
         sub = part.split("/", 1)[0] if "/" in part else part
-        return {"runlog.py": "MCAP logging (runlog.py)", "analysis.py": "summary from the closed log",
+        return {"runlog.py": "MCAP logging (runlog.py)", "analysis": "summary from the closed log (analysis/)",
                 "firmware": "firmware ports", "hardware": "hardware models (I2C, radio, IR, motors)",
                 "world": "world (scheduler, robot, TMote)", "run.py": "scenario runner (run.py)"}.get(sub, f"rain_twin/{sub}")
     if any(k in filename for k in ("mcap", "foxglove", "google", "protobuf")):
