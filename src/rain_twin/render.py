@@ -5,13 +5,15 @@ overhead frames in time order, left to right, top to bottom, with the goal as a 
 :func:`mosaic` and :func:`annotate` make those from any frames (the runner's live
 frames); :func:`render_log` rebuilds the world from a log's scenario and re-renders the
 run from its logged true poses, from the overhead webcam or a free orbiting camera,
-into a mosaic and an mp4. Rendering is a consumer of states: nothing here steps physics.
+into a mosaic and an mp4; :class:`VideoWriter` writes every mp4 of the twin (fragmented, so
+a killed run leaves a playable file). Rendering is a consumer of states: nothing here steps physics.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
+from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -32,6 +34,81 @@ TILE_GAP_PX = 4
 GAP_RGB = (255, 255, 255)
 
 WorldToPixel = Callable[[float, float], tuple[float, float]]
+
+
+# --- video -----------------------------------------------------------------------------------
+class VideoWriter:
+    """An H.264 MP4 that a killed process leaves playable: ``VideoWriter(path, fps, (w, h))``,
+    :meth:`write` RGB frames, :meth:`close` (idempotent; also a context manager).
+
+    The file is a fragmented MP4 (``movflags=frag_keyframe+empty_moov``): a keyframe every
+    second of video starts a fragment, and every packet is flushed to the OS at once, so
+    after a SIGKILL the file plays up to its last whole fragment (at most ~1 s lost; the run's
+    MCAP holds every frame anyway, and ``rain-twin recover`` rebuilds the video from it).
+    x264 with ``tune=zerolatency`` holds no frames back. Frames of odd width or height are
+    cropped by one pixel (4:2:0 needs even sizes).
+    """
+
+    def __init__(self, path: Path | str, fps: float, size: tuple[int, int]) -> None:
+        try:
+            import av
+        except ImportError:
+            raise UserError("writing video needs PyAV: `pip install av` (a dependency of rain-twin)") from None
+        self.path = Path(path)
+        self.frames = 0
+        self._w, self._h = int(size[0]) // 2 * 2, int(size[1]) // 2 * 2
+        if self._w < 2 or self._h < 2 or not (math.isfinite(fps) and fps > 0):
+            raise UserError(f"{self.path}: cannot write a {size[0]}x{size[1]} video at {fps} fps")
+        rate = Fraction(fps).limit_denominator(1001)
+        try:
+            self._container = av.open(str(self.path), "w", format="mp4", options={
+                "movflags": "frag_keyframe+empty_moov+default_base_moof", "flush_packets": "1"})
+        except OSError as exc:
+            raise UserError(f"{self.path}: cannot create the video ({exc.strerror or exc})") from None
+        self._stream = self._container.add_stream("libx264", rate=rate)
+        self._stream.width, self._stream.height, self._stream.pix_fmt = self._w, self._h, "yuv420p"
+        self._stream.gop_size = max(1, round(fps))            # one fragment per second of video
+        self._stream.options = {"preset": "veryfast", "tune": "zerolatency", "crf": "23"}
+        self._closed = False
+
+    def write(self, rgb: np.ndarray) -> None:
+        """Append one HxWx3 RGB uint8 frame (cropped to the writer's even size)."""
+        import av
+        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb[:self._h, :self._w, :3], dtype=np.uint8),
+                                           format="rgb24")
+        frame.pts = self.frames
+        for packet in self._stream.encode(frame):
+            self._container.mux(packet)
+        self.frames += 1
+
+    def close(self) -> None:
+        """Flush the encoder and close the file."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            for packet in self._stream.encode():
+                self._container.mux(packet)
+        finally:
+            self._container.close()
+
+    def __enter__(self) -> VideoWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def count_video_frames(path: Path | str) -> int:
+    """How many frames OpenCV decodes from a video file (0 if it cannot open it)."""
+    cap = cv2.VideoCapture(str(path))
+    try:
+        n = 0
+        while cap.isOpened() and cap.grab():
+            n += 1
+        return n
+    finally:
+        cap.release()
 
 
 # --- mosaics and annotations ---------------------------------------------------------------
@@ -295,9 +372,7 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     cam = OverheadCamera(world.model, named, width, height)
     try:
         if video:
-            writer = cv2.VideoWriter(str(video_path), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (width, height))
-            if not writer.isOpened():
-                raise UserError(f"{video_path}: OpenCV cannot open an mp4v video writer")
+            writer = VideoWriter(video_path, float(fps), (width, height))
         for k, t in enumerate(times):
             for rid, tr in tracks.items():
                 x, y, th = tr.at(t)
@@ -312,10 +387,10 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
                     paths.append(np.vstack([np.column_stack([tr.x[sel], tr.y[sel]]), [[x, y]]]))
                 add_scene_overlays(cam.renderer.scene, paths, [goals[r] for r in tracks if r in goals])
             img = cam.renderer.render()
-            bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
             if writer is not None:
-                writer.write(bgr)
+                writer.write(img)
             if frames:
+                bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
                 p = frames_dir / f"frame_{k:05d}.png"
                 cv2.imwrite(str(p), bgr)
                 result["frames"].append(p)
@@ -325,7 +400,7 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     finally:
         cam.close()
         if writer is not None:
-            writer.release()
+            writer.close()
 
     if video:
         cap = cv2.VideoCapture(str(video_path))

@@ -41,7 +41,7 @@ from rain_twin.analysis import (
 from rain_twin.errors import UserError
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, RadioMedium
 from rain_twin.protocol import I2CAddress, Localization, MsgType, State
-from rain_twin.render import annotate, camera_projector, mosaic, pick_frames
+from rain_twin.render import VideoWriter, annotate, camera_projector, mosaic, pick_frames
 from rain_twin.runlog import GUARD_NAMES, RunLog, localization_payload, robot_topic
 from rain_twin.scenario import Scenario
 from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
@@ -159,7 +159,7 @@ class ScenarioRun:
         self.log: RunLog | None = None
         self.camera = None
         self.server = None
-        self.video: cv2.VideoWriter | None = None
+        self.video: VideoWriter | None = None
         self.keyframes: list[tuple[float, bytes]] = []
         self._touching: dict[tuple[int, int], float] = {}
         self._goal_since: float | None = None      # start of the current all-settled stretch
@@ -345,7 +345,7 @@ class ScenarioRun:
             if self.write_media:
                 self.log.image(self.sched.now_ns, frame, JPEG_QUALITY)
                 if self.video is not None:
-                    self.video.write(cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+                    self.video.write(frame)
                 if not self.keyframes or now - self.keyframes[-1][0] >= MOSAIC_KEEP_PERIOD_S - 1e-9:
                     ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
                     self.keyframes.append((now, jpg.tobytes()))
@@ -502,8 +502,8 @@ class ScenarioRun:
                 from rain_twin.world.camera import OverheadCamera
                 self.camera = OverheadCamera(self.world.model)
                 if self.write_media:
-                    self.video = cv2.VideoWriter(str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                                 self.sc.camera_hz, (units.RESOLUTION_X, units.RESOLUTION_Y))
+                    self.video = VideoWriter(self.out_dir / "video.mp4", self.sc.camera_hz,
+                                             (units.RESOLUTION_X, units.RESOLUTION_Y))
             if self.sc.localization == "vision":
                 self._start_vision()
             self._schedule()
@@ -533,7 +533,7 @@ class ScenarioRun:
             if bar is not None:
                 bar.close()
             if self.video is not None:
-                self.video.release()
+                self.video.close()
             if self.camera is not None:
                 self.camera.close()
             if self.log is not None:
