@@ -188,42 +188,79 @@ def test_one_robot_has_no_disc_distance(tmp_path):
     assert s["min_reserved_disc_distance_m"] is None and s["min_reserved_disc_gap_m"] is None
     assert s["robots"]["1"]["goal_reached"] is False and s["robots"]["1"]["time_to_goal_s"] is None
     assert s["robots"]["1"]["min_obstacle_clearance_m"] is None
-    assert s["interrupted"] is True                                # closed without finish(): no run record
+    assert s["interrupted"] is None                                # closed without finish(): unknown
     assert s["robots"]["1"]["path_length_m"] == pytest.approx(0.9)
 
 
+# --- truncated logs: the one set (a killed run's log is in test_recovery.py) ------------------
 def test_truncated_copy_gives_poses_up_to_the_cut(known, tmp_path):
     full = read_log(known)
     data = known.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(0.6 * len(data))])
     lg = read_log(cut)
-    assert lg.truncated and lg.problem and lg.run is None
-    assert lg.scenario == SCENARIO
+    assert lg.truncated and lg.problem.startswith("truncated: the file ends inside the record at byte")
+    assert lg.run is None and not lg.footer and lg.scenario == SCENARIO
     n = len(lg.poses[1])
     assert 0 < n < len(full.poses[1])
     np.testing.assert_array_equal(lg.poses[1].x, full.poses[1].x[:n])     # a prefix, value for value
     assert lg.poses[1].t[-1] < 4.0
     s = summarize(lg)
-    assert s["truncated"] is True and s["interrupted"] is True
+    assert s["truncated"] is True and s["interrupted"] is None and s["wall_time_s"] is None
     assert s["robots"]["1"]["path_length_m"] == pytest.approx(0.3 * lg.poses[1].t[-1])
 
 
-def test_every_cut_of_a_file_reads_or_fails_cleanly(known, tmp_path):
+def test_every_cut_of_a_file_says_truncated_and_keeps_a_prefix(known, tmp_path):
+    """Cut anywhere -- in the magic, the header, the scenario record, a chunk, the summary --
+    a log reads as truncated, or (nothing whole yet) fails with one line saying truncated."""
     data = known.read_bytes()
     cut = tmp_path / "c.mcap"
     last = -1
-    for frac in np.linspace(0.0, 1.0, 23):
-        cut.write_bytes(data[: int(frac * len(data))])
+    for n in sorted({*range(1, 60, 7), *np.linspace(0, len(data) - 1, 29).astype(int)[1:]}):
+        cut.write_bytes(data[:n])
         try:
             lg = read_log(cut)
         except UserError as exc:
-            assert str(cut) in str(exc) and frac < 0.1
+            assert str(exc).startswith(f"{cut}: truncated: the file ({n} bytes) ends before its first complete record")
+            assert n < 0.1 * len(data)
             continue
-        n = len(lg.poses.get(1, ()))
-        assert n >= last                                                  # more file, never fewer poses
-        last = n
+        assert lg.truncated and lg.problem.startswith("truncated:"), (n, lg.problem)
+        k = len(lg.poses.get(1, ()))
+        assert k >= last                                                  # more file, never fewer poses
+        last = k
     assert last == 201
+    cut.write_bytes(b"")
+    with pytest.raises(UserError, match="an empty file"):
+        read_log(cut)
+
+
+def test_replay_of_a_cut_log_says_truncated_and_recovers_it(known, tmp_path, capsys):
+    """`replay` names the cut, not an interruption; an unknown wall time is unknown; the log
+    is rewritten complete (the indexed reader opens it) with the original kept beside it."""
+    from mcap.reader import make_reader
+
+    from rain_twin.cli import main
+
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(known.read_bytes()[: int(0.6 * known.stat().st_size)])
+    n_poses = len(read_log(cut).poses[1])
+    assert main(["replay", str(cut), "--out", str(tmp_path / "replay")]) == 0
+    out, err = capsys.readouterr()
+    assert "truncated: the file ends inside the record at byte" in err and "Traceback" not in err
+    assert "INTERRUPTED" not in out and "in an unknown wall time" in out and "log TRUNCATED" in out
+    assert f"recover  {cut}: recovered" in err and (tmp_path / "cut.mcap.partial").is_file()
+    with open(cut, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary() is not None
+        assert sum(1 for _ in reader.iter_messages(topics=["/rain1/truth/pose"])) == n_poses
+    s = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    assert s["truncated"] is True and s["interrupted"] is None and s["robots"]["1"]["pose_samples"] == n_poses
+    # a file cut inside its first record: one line, exit 2, says truncated
+    first = tmp_path / "first.mcap"
+    first.write_bytes(known.read_bytes()[:100])
+    assert main(["replay", str(first)]) == 2
+    err = capsys.readouterr().err
+    assert err.strip().count("\n") == 0 and "truncated" in err and "RecordLength" not in err
 
 
 def test_garbage_and_empty_files_are_user_errors(tmp_path):
@@ -239,6 +276,8 @@ def test_garbage_and_empty_files_are_user_errors(tmp_path):
     magic_then_junk.write_bytes(b"\x89MCAP0\r\n" + b"\xff" * 300)
     with pytest.raises(UserError, match="mj.mcap: not a readable"):
         read_log(magic_then_junk)
+    with pytest.raises(UserError, match="a directory, not a run log"):
+        read_log(tmp_path)
     with pytest.raises(UserError, match="no such run log"):
         read_log(tmp_path / "nope.mcap")
 

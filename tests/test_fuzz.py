@@ -1,7 +1,7 @@
 """Fuzzing every input a user or a peer can get wrong (STYLE.md: a clear error, never a
 traceback, never a hang, never losing what was recorded).
 
-Five fronts, each with hypothesis (derandomised, so CI sees the same examples):
+Four fronts, each with hypothesis (derandomised, so CI sees the same examples):
 
 1. scenario files -- mutated built-ins, made-up structures and raw bytes into
    ``scenario.load``: only :class:`UserError`, one line, naming the file; the CLI exits 2;
@@ -10,9 +10,11 @@ Five fronts, each with hypothesis (derandomised, so CI sees the same examples):
    main process, alone and behind the TMote's RX FIFO (never raises, counts every drop);
 3. I2C frames -- into the three PSoC programs (never raise, replies keep their length),
    and every protocol.py message round-trips; mutated frames raise only ProtocolError;
-4. MCAP logs -- truncated, bit-flipped, spliced: ``read_log`` returns a Log or raises
-   UserError naming the file, within a timeout; ``rain-twin replay`` exits 0 or 2;
-5. a run killed with SIGKILL leaves a log that reads (truncated) and replays.
+4. MCAP logs -- bit-flipped, spliced, cut: ``read_log`` returns a Log or raises
+   UserError naming the file, within a timeout; ``rain-twin replay`` exits 0 or 2.
+
+Truncated logs as such are tested once, in test_analysis.py; a run killed with SIGKILL
+and its recovery in test_recovery.py.
 
 docs/firmware-notes.md part 10 lists what this found and fixed.
 """
@@ -25,11 +27,9 @@ import io
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import threading
-import time
 import tomllib
 from dataclasses import replace
 from importlib import resources
@@ -816,27 +816,6 @@ def test_mutated_logs_read_or_raise_user_error(which, request, tmp_path_factory)
     check()
 
 
-@pytest.mark.parametrize("which", ["real_log", "small_log"])
-def test_truncated_logs_keep_everything_before_the_cut(which, request, tmp_path_factory):
-    raw = request.getfixturevalue(which)
-    tmp = tmp_path_factory.mktemp("cut")
-    whole = read_log(write(tmp, raw, "whole.mcap"))
-    assert not whole.truncated and whole.problem is None
-
-    @fuzz(60)
-    @given(a=st.integers(0, len(raw)), b=st.integers(0, len(raw)))
-    def check(a, b):
-        a, b = sorted((a, b))
-        logs = [read_or_user_error(write(tmp, raw[:n], f"cut{k}.mcap")) for k, n in enumerate((a, b))]
-        n_poses = [0 if lg is None else sum(len(p) for p in lg.poses.values()) for lg in logs]
-        assert n_poses[0] <= n_poses[1] <= sum(len(p) for p in whole.poses.values())
-        for n, lg in zip((a, b), logs):
-            if lg is not None and n < len(raw):
-                assert lg.truncated, n
-
-    check()
-
-
 def test_corrupt_scenario_metadata_keeps_the_messages(small_log, tmp_path):
     """A damaged byte in the (CRC-less) scenario metadata: the poses are still read."""
     i = small_log.index(b'"robots"')
@@ -850,11 +829,9 @@ def test_corrupt_scenario_metadata_keeps_the_messages(small_log, tmp_path):
         summarize(log)
 
 
-@pytest.mark.parametrize("seed_ops", [
-    [("cut", 0.5)],
+@pytest.mark.parametrize("seed_ops", [          # cuts: test_analysis.py's truncated-log set
     [("flip", 0.3, 3), ("splice", 0.6, b"\x00garbage\xff" * 4)],
     [("flip_head", 120, 5)],
-    [("cut", 0.001)],
 ])
 def test_cli_replay_on_mutated_logs_exits_0_or_2_without_traceback(real_log, seed_ops, tmp_path):
     path = write(tmp_path, apply_mutations(real_log, seed_ops), "run.mcap")
@@ -874,41 +851,3 @@ def test_cli_replay_subprocess_on_a_spliced_log(real_log, tmp_path):
     proc = run_subprocess(["replay", str(garbage_path)])
     assert proc.returncode == 2
     assert_clean_error(proc.stderr, str(garbage_path))
-
-
-# =====================================================================================
-# 5. a run killed mid-way
-# =====================================================================================
-def test_a_run_killed_with_sigkill_leaves_a_readable_log(tmp_path):
-    # A run that cannot end before the kill: gap_passage stops 1 s after its goal (9 s
-    # simulated, 0.2 s of wall in truth mode), so the kill could land after the log was
-    # finished. Six robots in the roundabout (seed 5) never all arrive and run the whole
-    # 600 s; 300 kB is about 3 simulated s of their log.
-    out = tmp_path / "killed"
-    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--robots", "6",
-                             "--seed", "5", "--localization", "truth", "--no-render", "--no-progress",
-                             "--duration", "600", "--out", str(out)],
-                            env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    mcap = out / "run.mcap"
-    try:
-        deadline = time.monotonic() + 60.0
-        while not (mcap.exists() and mcap.stat().st_size > 300_000):
-            assert proc.poll() is None, f"the run ended early: {proc.stderr.read().decode()}"
-            assert time.monotonic() < deadline, "run.mcap did not reach 300 kB in 60 s"
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-        proc.wait(timeout=10)
-        proc.stderr.close()
-    assert proc.returncode == -signal.SIGKILL
-    log = within(20.0, read_log, mcap)
-    assert log.truncated and log.run is None
-    assert len(log.poses[1]) > 100
-    assert log.scenario["name"] == "roundabout"
-    replay = run_subprocess(["replay", str(mcap), "--out", str(tmp_path / "replay")])
-    assert replay.returncode == 0, replay.stderr
-    assert "Traceback" not in replay.stderr and "truncated" in replay.stderr
-    summary = json.loads((tmp_path / "replay" / "summary.json").read_text())
-    assert summary["truncated"] is True and summary["robots"]["1"]["pose_samples"] == len(log.poses[1])

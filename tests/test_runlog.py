@@ -2,7 +2,7 @@
 
 The file has its summary, the channels and schemas the contract names, the message
 counts written; protobuf messages decode to the values written; JSON records obey their
-jsonschemas; a log left by an exception, a Ctrl-C or a killed process is still readable.
+jsonschemas; a log left by an exception or a Ctrl-C is complete (a killed run: test_recovery.py).
 """
 
 from __future__ import annotations
@@ -11,9 +11,6 @@ import json
 import math
 import os
 import re
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +18,6 @@ import pytest
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from rain_twin import units
@@ -298,29 +294,6 @@ def test_a_log_closed_by_an_exception_is_complete(tmp_path):
         finally:
             log.close()
     assert not read_log(p2).truncated
-
-
-def test_a_killed_process_leaves_readable_chunks(tmp_path):
-    p = tmp_path / "killed.mcap"
-    script = f"""
-import os, signal, numpy as np
-from rain_twin.runlog import RunLog
-log = RunLog({str(p)!r}, {{"name": "killed", "robots": [{{"robot_id": 1, "goal": [0, 0]}}]}})
-rng = np.random.default_rng(1)
-for k in range(400):
-    log.pose(k * 20_000_000, 1, 0.001 * k, 0.0, 0.0)
-    if k % 10 == 0:
-        log.image(k * 20_000_000, rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
-os.kill(os.getpid(), signal.SIGKILL)
-"""
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
-    with open(p, "rb") as f, pytest.raises(McapError):
-        make_reader(f).get_summary()                         # no footer: the seeking reader gives up
-    lg = read_log(p)
-    assert lg.truncated and lg.scenario["name"] == "killed"
-    t = lg.poses[1].t
-    assert 100 < len(t) < 400 and np.allclose(lg.poses[1].x, 0.001 * np.arange(len(t)))
 
 
 def test_flushing_means_bytes_reach_the_os_before_close(tmp_path):

@@ -146,21 +146,6 @@ def test_replay_reproduces_summary_json(truth_run, tmp_path):
     assert {p.name for p in tmp_path.glob("*.png")} >= {"trajectory.png", "states.png"}
 
 
-def test_truncated_mcap_replays_what_is_readable(truth_run, tmp_path):
-    data = (truth_run / "run.mcap").read_bytes()
-    cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: int(len(data) * 0.6)])
-    proc = _cli("replay", str(cut), "--out", str(tmp_path / "replay"))
-    assert proc.returncode == 0, proc.stderr
-    assert "truncated" in proc.stderr and "Traceback" not in proc.stderr
-    s = json.loads((tmp_path / "replay" / "summary.json").read_text())
-    assert s["truncated"] and s["robots"]["1"]["pose_samples"] > 50
-    garbage = tmp_path / "garbage.mcap"
-    garbage.write_bytes(b"not an mcap file at all" * 10)
-    proc = _cli("replay", str(garbage))
-    assert proc.returncode == 2 and "garbage.mcap" in proc.stderr and "Traceback" not in proc.stderr
-
-
 def test_render_rerenders_from_the_log(truth_run, tmp_path):
     proc = _cli("render", str(truth_run / "run.mcap"), "--out", str(tmp_path), "--width", "320", "--height", "240",
                 "--fps", "5")

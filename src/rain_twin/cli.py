@@ -115,10 +115,12 @@ def _print_table(summary: dict) -> None:
     if md is not None:
         print(f"min reserved-disc centre distance {md:.3f} m (discs touch below "
               f"{2 * summary.get('reserved_disc_radius_m', 0.25):.2f} m)")
-    rtf = summary.get("real_time_factor")
-    print(f"simulated {summary.get('sim_time_s', 0):.1f} s in {summary.get('wall_time_s') or 0:.1f} s"
+    rtf, wall = summary.get("real_time_factor"), summary.get("wall_time_s")
+    print(f"simulated {summary.get('sim_time_s') or 0:.1f} s in "
+          f"{'an unknown wall time' if wall is None else f'{wall:.1f} s'}"
           f"{'' if rtf is None else f' ({rtf:.1f}x real time)'}, seed {summary.get('seed')}"
-          f"{', INTERRUPTED' if summary.get('interrupted') else ''}")
+          f"{', INTERRUPTED' if summary.get('interrupted') else ''}"
+          f"{', log TRUNCATED (see the warning above)' if summary.get('truncated') else ''}")
 
 
 def cmd_scenario(args: argparse.Namespace) -> int:
@@ -165,6 +167,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from rain_twin.analysis import plots, read_log, summarize
 
     log = read_log(args.mcap)
+    if not log.footer and log.recovered is None:       # a killed run: complete its log first
+        from rain_twin.recovery import recover_mcap, recover_run
+        try:
+            rec = recover_run(args.mcap) if args.mcap.name == "run.mcap" else recover_mcap(args.mcap)
+        except (UserError, OSError) as exc:
+            print(f"warning: not recovered: {exc}", file=sys.stderr)
+        else:
+            for line in rec.report():
+                print(f"recover  {line}", file=sys.stderr)
+            log = read_log(args.mcap)
     summary = summarize(log)
     out = args.out or args.mcap.parent / "replay"
     try:
@@ -173,11 +185,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
         raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
     if log.truncated:
-        print(f"warning: {args.mcap} is truncated ({log.problem}); analysed what was readable", file=sys.stderr)
+        print(f"warning: {args.mcap}: {log.problem}; analysed what was readable", file=sys.stderr)
     _print_table(summary)
     for path in plots(log, out):
         print(f"plot     {path}")
     print(f"summary  {out / 'summary.json'}")
+    return 0
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    """Complete a killed run's MCAP (indexed, with its footer) and rebuild its video.mp4."""
+    from rain_twin.recovery import recover_run
+
+    for line in recover_run(args.run).report():
+        print(line)
     return 0
 
 
@@ -226,6 +247,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")
     p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/replay)")
     p.set_defaults(func=cmd_replay)
+    p = sub.add_parser("recover", help="after a crash or kill: complete run.mcap (indexed) and rebuild video.mp4")
+    p.add_argument("run", type=Path, help="a run folder (or its run.mcap)")
+    p.set_defaults(func=cmd_recover)
     p = sub.add_parser("render", help="re-render a run offscreen from its logged poses")
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")
     p.add_argument("--camera", default="overhead", help="overhead (default), free, or a named camera")

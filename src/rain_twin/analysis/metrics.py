@@ -489,7 +489,8 @@ def summarize(log: Log) -> dict:
     RX FIFO dropped), state_share. Overall: policy (the scenario's profile and resolved
     [policy] keys, and which of them are twin choices), outcomes (robots per word),
     min_reserved_disc_distance_m and _gap_m (null for one robot), sim_time_s,
-    wall_time_s, real_time_factor, seed, interrupted, truncated.
+    wall_time_s, real_time_factor, seed, interrupted (null when the log has no run record, as
+    a truncated one), truncated.
     """
     run = log.run or {}
     goals = scenario_goals(log.scenario)
@@ -550,7 +551,8 @@ def summarize(log: Log) -> dict:
         "real_time_factor": _f(rtf),
         "seed": run.get("seed", log.scenario.get("seed")),
         "mujoco_warnings": dict(run.get("mujoco_warnings", {}) or {}),
-        "interrupted": bool(run.get("interrupted", False)) if log.run is not None else True,
+        # unknown (null) without the run record: a log cut before its end cannot say how the run ended
+        "interrupted": bool(run.get("interrupted", False)) if log.run is not None else None,
         "truncated": bool(log.truncated),
         "faults": _fault_counts(log),
         "messages": dict(sorted(log.topic_counts.items())),

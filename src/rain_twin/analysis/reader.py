@@ -238,6 +238,7 @@ class Walk:
 
     size: int                       # bytes in the file
     end: int = 8                    # offset just past the last record read whole (or the magic)
+    records: int = 0                # records read whole (a chunk counts once)
     footer: bool = False            # it reached the footer
     problem: str | None = None      # why it stopped before the footer, if it did
     cut: bool = False               # ... because the file ends inside a record
@@ -263,7 +264,10 @@ def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
                 # cut: a known record that claims more bytes than the file has, or a read past its end
                 walk.cut = ((isinstance(exc, RecordLengthLimitExceeded) and not str(exc).startswith("unknown"))
                             or (isinstance(exc, (EndOfFile, struct.error)) and f.tell() >= walk.size))
-                if walk.cut:
+                if walk.cut and walk.records and walk.end >= walk.size:    # nothing after the last whole record
+                    walk.cut = False
+                    walk.problem = f"truncated: no footer after the last record (byte {walk.end})"
+                elif walk.cut:
                     walk.problem = (f"truncated: the file ends inside the record at byte {walk.end} "
                                     f"({walk.size} bytes in all)")
                 elif isinstance(exc, InvalidMagic):
@@ -273,6 +277,7 @@ def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
                                     f"({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
                 return
             walk.end = f.tell()
+            walk.records += 1
             for r in recs:
                 if isinstance(r, Footer):
                     walk.footer = True
@@ -363,9 +368,9 @@ def read_log(path: Path | str, images: bool = False) -> Log:
         raise UserError(f"{path}: not a readable rain-twin run log ({why})")
     problem = walk.problem or problem
     if problem is None and not walk.footer:
-        problem = "truncated: no footer (the run did not close its log)"
+        problem = f"truncated: no footer after the last record (byte {walk.end})"
     if recovered is not None:
-        problem = problem or f"recovered by `rain-twin recover` ({recovered.get('problem', 'the log had no footer')})"
+        problem = problem or f"recovered from a log left without its footer ({recovered.get('problem', '?')})"
     dropped = (_drop_unreadable(scenario, "scenario", _SCENARIO_PROBES) if scenario is not None else []) \
         + (_drop_unreadable(run, "run", _RUN_PROBES) if run is not None else [])
     if dropped:

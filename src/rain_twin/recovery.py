@@ -1,0 +1,232 @@
+"""Recover a run that was killed outright (SIGKILL, OOM, power cut): ``rain-twin recover RUN_DIR``.
+
+Such a run leaves a run.mcap without its summary and footer: :func:`~rain_twin.analysis.read_log`
+streams it, but indexed readers (Foxglove's, mcap's ``make_reader``) refuse it.
+:func:`recover_mcap` copies every readable record -- schemas, channels, metadata, messages,
+byte for byte -- into a complete, indexed MCAP, adds a metadata record ``recovery`` saying
+what was recovered, and keeps the original beside it as ``run.mcap.partial``.
+:func:`recover_run` also rebuilds video.mp4 from the logged frames (the /overhead/image
+JPEGs) and writes summary.json if the run never did. ``rain-twin replay`` recovers a
+footerless log in the same way before it analyses it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from mcap.records import Channel, Header, Message, Metadata, Schema
+from mcap.writer import Writer
+
+from rain_twin.analysis.reader import NS, Walk, readable_records
+from rain_twin.errors import UserError
+from rain_twin.runlog import (
+    CHUNK_SIZE,
+    IMAGE_CODEC,
+    IMAGE_TOPIC,
+    LIBRARY,
+    RECOVERY_METADATA,
+    _best_compression,
+    dumps,
+)
+
+PARTIAL_SUFFIX = ".partial"       # the original file, kept beside its recovered copy
+DEFAULT_FPS = 10.0                # a log whose scenario lacks camera_hz: the thesis's webcam rate
+
+
+@dataclass
+class Recovery:
+    """What :func:`recover_mcap` / :func:`recover_run` did."""
+
+    mcap: Path
+    recovered: bool                   # False: the log was complete, nothing rewritten
+    messages: int = 0
+    t_end_s: float = 0.0              # the last message kept (simulated s)
+    problem: str | None = None        # why the original stopped where it did
+    original: Path | None = None      # the original, kept as <name>.partial
+    video: Path | None = None
+    video_frames: int = 0
+    summary: Path | None = None
+
+    def report(self) -> list[str]:
+        """One line per thing done, for the CLI."""
+        if not self.recovered:
+            lines = [f"{self.mcap}: complete (it has its footer); nothing to recover"]
+        else:
+            lines = [f"{self.mcap}: recovered {self.messages} messages up to t = {self.t_end_s:.1f} s "
+                     f"({self.problem}); the original is kept as {self.original}"]
+        if self.video is not None:
+            lines.append(f"{self.video}: rebuilt from the log's {self.video_frames} frames")
+        if self.summary is not None:
+            lines.append(f"{self.summary}: written from the recovered log")
+        return lines
+
+
+def _free_name(path: Path) -> Path:
+    """``path`` + .partial, or .partial.1, .partial.2 ... if that exists: never overwrite a kept original."""
+    candidate, k = path.with_name(path.name + PARTIAL_SUFFIX), 0
+    while candidate.exists():
+        k += 1
+        candidate = path.with_name(f"{path.name}{PARTIAL_SUFFIX}.{k}")
+    return candidate
+
+
+def _needs_recovery(path: Path) -> bool:
+    """True when the file does not end in a footer (read sequentially, so a long log costs a pass)."""
+    walk = Walk(size=path.stat().st_size)
+    for _ in readable_records(path, walk):
+        pass
+    return not walk.footer
+
+
+class _FrameSink:
+    """Decodes the logged JPEGs into a video at the camera's rate, opened at the first frame."""
+
+    def __init__(self, path: Path | None, fps: float) -> None:
+        self.path, self.fps = path, fps
+        self.tmp = path.with_name(path.name + ".recovering") if path is not None else None
+        self.writer = None
+        self.frames = 0
+
+    def add(self, data: bytes) -> None:
+        if self.tmp is None:
+            return
+        bgr = cv2.imdecode(np.frombuffer(IMAGE_CODEC.decode(data), np.uint8), cv2.IMREAD_COLOR)
+        if bgr is None:
+            return                                   # an undecodable frame: skip it, keep the rest
+        if self.writer is None:
+            from rain_twin.render import VideoWriter
+            self.writer = VideoWriter(self.tmp, self.fps, (bgr.shape[1], bgr.shape[0]))
+        self.writer.write(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        self.frames += 1
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def _camera_fps(scenario_json: str | None) -> float:
+    try:
+        fps = float(json.loads(scenario_json or "{}").get("camera_hz", DEFAULT_FPS))
+    except (ValueError, TypeError, AttributeError):
+        return DEFAULT_FPS
+    return fps if math.isfinite(fps) and 0 < fps <= 1000 else DEFAULT_FPS
+
+
+def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
+    """Rewrite a footerless MCAP into a complete, indexed one holding every readable record.
+
+    The messages keep their bytes, channels, topics and times; the summary, indexes and
+    footer are written anew. The original is renamed to ``<name>.partial`` (never
+    overwritten). With ``video``, the /overhead/image frames become that mp4 (replacing
+    it, the old one kept as ``<video>.partial``). A complete log is left alone.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such run log")
+    if not _needs_recovery(path):
+        return Recovery(path, recovered=False)
+    walk = Walk(size=path.stat().st_size)
+    tmp = path.with_name(path.name + ".recovering")
+    schemas: dict[int, Schema] = {}
+    channel_ids: dict[int, int] = {}            # old channel id -> new one
+    schema_ids: dict[int, int] = {}             # old schema id -> new one
+    image_channels: set[int] = set()
+    n = 0
+    t_end = 0
+    frames: _FrameSink | None = None
+    try:
+        out = open(tmp, "wb")                   # noqa: SIM115 -- closed in finally
+    except OSError as exc:
+        raise UserError(f"{tmp}: cannot write the recovered log ({exc.strerror or exc})") from None
+    try:
+        writer = Writer(out, chunk_size=CHUNK_SIZE, compression=_best_compression())
+        started = False
+        for rec in readable_records(path, walk):
+            if isinstance(rec, Header):
+                writer.start(profile=rec.profile, library=rec.library or LIBRARY)
+                started = True
+                continue
+            if not started:
+                writer.start(library=LIBRARY)
+                started = True
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+                schema_ids[rec.id] = writer.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel):
+                if rec.id in channel_ids or (rec.schema_id and rec.schema_id not in schema_ids):
+                    continue
+                channel_ids[rec.id] = writer.register_channel(rec.topic, rec.message_encoding,
+                                                              schema_ids.get(rec.schema_id, 0), rec.metadata)
+                schema = schemas.get(rec.schema_id)
+                if rec.topic == IMAGE_TOPIC and schema is not None and schema.name == IMAGE_CODEC.schema_name:
+                    image_channels.add(rec.id)
+            elif isinstance(rec, Metadata):
+                writer.add_metadata(rec.name, rec.metadata)
+                if rec.name == "scenario" and frames is None:
+                    frames = _FrameSink(Path(video) if video is not None else None,
+                                        _camera_fps(rec.metadata.get("json")))
+            elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+                writer.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data, rec.publish_time,
+                                   rec.sequence)
+                n += 1
+                t_end = max(t_end, rec.log_time)
+                if rec.channel_id in image_channels:
+                    if frames is None:
+                        frames = _FrameSink(Path(video) if video is not None else None, DEFAULT_FPS)
+                    try:
+                        frames.add(rec.data)
+                    except Exception:        # noqa: BLE001 -- a bad frame does not stop the recovery
+                        pass
+        if not started:
+            writer.start(library=LIBRARY)
+        problem = walk.problem or f"truncated: no footer after the last record (byte {walk.end})"
+        writer.add_metadata(RECOVERY_METADATA, {"json": dumps({
+            "problem": problem, "messages": n, "t_end_s": t_end / NS, "original_bytes": walk.size,
+            "readable_bytes": walk.end}), "problem": problem})
+        writer.finish()
+    except BaseException:
+        out.close()
+        tmp.unlink(missing_ok=True)
+        if frames is not None:
+            frames.close()
+            if frames.tmp is not None:
+                frames.tmp.unlink(missing_ok=True)
+        raise
+    out.close()
+    original = _free_name(path)
+    os.replace(path, original)
+    os.replace(tmp, path)
+    result = Recovery(path, recovered=True, messages=n, t_end_s=t_end / NS, problem=problem, original=original)
+    if frames is not None:
+        frames.close()
+        if frames.frames and frames.path is not None:
+            if frames.path.exists():
+                os.replace(frames.path, _free_name(frames.path))
+            os.replace(frames.tmp, frames.path)
+            result.video, result.video_frames = frames.path, frames.frames
+    return result
+
+
+def recover_run(run: Path | str) -> Recovery:
+    """Recover a run folder (or its run.mcap): the MCAP completed, video.mp4 rebuilt from the
+    logged frames, and summary.json written if the run did not get to write it."""
+    run = Path(run)
+    mcap = run / "run.mcap" if run.is_dir() else run
+    if not mcap.is_file():
+        raise UserError(f"{run}: no run.mcap there (give a run folder or its run.mcap)")
+    try:
+        result = recover_mcap(mcap, mcap.parent / "video.mp4")
+        summary = mcap.parent / "summary.json"
+        if result.recovered and not summary.exists():
+            from rain_twin.analysis import read_log, summarize
+            summary.write_text(json.dumps(summarize(read_log(mcap)), indent=2, default=str))
+            result.summary = summary
+    except OSError as exc:
+        raise UserError(f"{mcap}: cannot recover it ({exc.strerror or exc})") from None
+    return result
