@@ -297,6 +297,46 @@ def test_plots_are_written(known, tmp_path):
         assert p.stat().st_size > 10_000
 
 
+def test_plots_share_the_run_s_time_axis_and_keep_labels_readable(tmp_path, monkeypatch):
+    """Wheels that stop at 2 s of a 6 s run still plot over 0..6 s like the states; the
+    trajectory's legend sits right of the arena; obstacle names are dark, above their block."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    p = tmp_path / "stops.mcap"
+    with RunLog(p, SCENARIO) as log:
+        for k in range(6 * HZ + 1):
+            t_ns = k * NS // HZ
+            log.pose(t_ns, 1, -0.6 + 0.05 * k / HZ, -0.3, 0.0)
+            if k % 5 == 0 and k <= 2 * HZ:
+                log.json("/rain1/wheels", t_ns, {"ref_dx": 800, "ref_sx": 800, "ticks_dx": 790, "ticks_sx": 790,
+                                                  "duty_dx": 100, "duty_sx": 100})
+                log.json("/rain1/ir", t_ns, {"bytes": [255] * 5})
+        log.json("/rain1/coac/state", 0, {"state": "STRAIGHT", "apf_state": None, "grp_state": None, "halted": False})
+        log.finish({"wall_time_s": 1.0, "sim_time_s": 6.0, "interrupted": False, "seed": 11})
+    kept = []
+    monkeypatch.setattr(plt, "close", kept.append)                  # keep the figures to look at them
+    names = [q.name for q in analysis.plots(read_log(p), tmp_path / "plots")]
+    figs = dict(zip(names, kept))
+    assert {"trajectory.png", "states.png", "ir.png", "wheels.png"} <= set(figs)
+    for name in ("states.png", "ir.png", "wheels.png"):
+        for ax in figs[name].axes:
+            assert ax.get_xlim() == pytest.approx((0.0, 6.0)), name
+    traj = figs["trajectory.png"]
+    ax = traj.axes[0]
+    traj.canvas.draw()
+    assert ax.get_legend().get_window_extent().x0 >= ax.get_window_extent().x1     # outside the arena
+    labels = {t.get_text(): t for t in ax.texts}
+    for ob in SCENARIO["obstacles"]:
+        t = labels[ob["name"]]
+        assert matplotlib.colors.to_rgb(t.get_color()) != (1.0, 1.0, 1.0)
+        assert t.xy[1] >= ob["center"][1]                                         # at the block's top edge
+    monkeypatch.undo()
+    for f in kept:
+        plt.close(f)
+
+
 def test_scenario_helpers_read_scenario_files_conventions():
     obs = analysis.scenario_obstacles(SCENARIO)
     assert obs[1]["yaw"] == pytest.approx(math.pi / 4) and obs[0]["size_x"] == 0.1

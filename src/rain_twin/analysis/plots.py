@@ -31,9 +31,10 @@ def _rgb(state: str) -> tuple[float, float, float]:
 def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> list[Path]:
     """Write the run's PNGs into ``out_dir``; returns the files written.
 
-    trajectory.png (arena, obstacles, starts, goals as green X, paths, reserved discs and
-    chassis at intervals coloured by state), states.png, ir.png, wheels.png,
-    localization_error.png -- each only when the log has the data for it.
+    trajectory.png (arena, obstacles named above them, starts, goals as green X, paths,
+    reserved discs and chassis at intervals coloured by state; the legend to the right of
+    the arena), states.png, ir.png, wheels.png, localization_error.png -- each only when the
+    log has the data for it, the time plots all from 0 to the run's duration (``Log.duration_s``).
     """
     import matplotlib
     matplotlib.use("Agg")
@@ -48,14 +49,20 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
     goals = scenario_goals(log.scenario)
     starts = scenario_starts(log.scenario)
 
+    t_end = log.duration_s
+
+    def time_axis(ax: Any) -> None:
+        """The run's own time axis, whatever topic stopped early (wheels stop with the motors)."""
+        ax.set_xlim(0.0, max(t_end, 1e-3))
+
     def save(fig: Any, name: str) -> None:
         p = out / name
-        fig.savefig(p, dpi=110)
+        fig.savefig(p, dpi=110, bbox_inches="tight")      # "tight": the legend outside stays in
         plt.close(fig)
         written.append(p)
 
     # trajectory over the arena
-    fig, ax = plt.subplots(figsize=(9, 7))
+    fig, ax = plt.subplots(figsize=(10.5, 7))
     ax.add_patch(Rectangle((-units.FLOOR_W_CM / 200, -units.FLOOR_H_CM / 200), units.FLOOR_W_CM / 100,
                            units.FLOOR_H_CM / 100, fill=False, ls=":", ec="0.5", label="camera view"))
     for cx, cy, sx, sy in arena_walls(str(log.scenario.get("arena", "lab"))):
@@ -63,7 +70,10 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
     for ob in scenario_obstacles(log.scenario):
         ax.add_patch(Polygon(rect_corners(ob["cx"], ob["cy"], ob["size_x"], ob["size_y"], ob["yaw"]),
                              closed=True, color=(0.55, 0.3, 0.2)))
-        ax.text(ob["cx"], ob["cy"], ob["name"], ha="center", va="center", fontsize=7, color="w")
+        top = float(rect_corners(ob["cx"], ob["cy"], ob["size_x"], ob["size_y"], ob["yaw"])[:, 1].max())
+        ax.annotate(ob["name"], (ob["cx"], top), textcoords="offset points", xytext=(0, 3), ha="center",
+                    va="bottom", fontsize=7, color="0.1", zorder=5,
+                    bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.8})
     span = max((p.t[-1] - p.t[0] for p in log.poses.values() if len(p)), default=0.0)
     every = disc_every_s or max(span / 8.0, 0.5)
     for k, rid in enumerate(ids):
@@ -85,7 +95,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
             gx, gy = goals[rid]
             ax.plot(gx, gy, "X", color=(0.0, 0.75, 0.0), ms=14, mec="k", mew=0.8)
             ax.add_patch(Circle((gx, gy), log.goal_threshold_m, fill=False, ls="--", ec=(0.0, 0.6, 0.0)))
-            ax.annotate(f"goal {rid}", (gx, gy), textcoords="offset points", xytext=(8, -12), fontsize=8)
+            ax.annotate(f"goal {rid}", (gx, gy), textcoords="offset points", xytext=(11, -14), fontsize=8)
         locs = log.localizations(rid)
         recv = [(r["sx"], r["sy"]) for r in locs.rows
                 if r.get("received", True) and int(r.get("id", rid)) == rid and int(r.get("mt", 1)) == MsgType.STATUS]
@@ -95,7 +105,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
     handles, _ = ax.get_legend_handles_labels()
     handles += [Patch(fc="none", ec=_rgb(s), label=f"disc: {s.lower().replace('_', ' ')}")
                 for s in ("HOLD", "STRAIGHT", "ROLL", "ROLL2", "GOAL_REACHED", "HALT")]
-    ax.legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.85)
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=8)
     ax.set_aspect("equal")
     walls = arena_walls(str(log.scenario.get("arena", "lab")))
     if walls:
@@ -111,7 +121,6 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
     fig.tight_layout()
     save(fig, "trajectory.png")
 
-    t_end = log.duration_s
     with_states = [rid for rid in ids if len(log.states(rid))]
     if with_states:
         fig, ax = plt.subplots(figsize=(10, 0.7 * len(with_states) + 1.4))
@@ -124,6 +133,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
                 seen.add(st)
                 ax.broken_barh([(t[i], t[i + 1] - t[i])], (row - 0.4, 0.8), color=_rgb(st))
         ax.set_yticks(range(len(with_states)), [f"rain{r}" for r in with_states])
+        time_axis(ax)
         ax.set_xlabel("simulated time (s)")
         ax.set_title("COAC state", loc="left")
         ax.legend(handles=[Patch(color=_rgb(s), label=s.lower()) for s in STATE_RGBA if s in seen],
@@ -141,6 +151,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
         for ax, rid in zip(axes[:, 0], robot_ids):
             draw(ax, rid)
             ax.grid(alpha=0.3)
+        time_axis(axes[-1, 0])                       # shared: every panel
         axes[-1, 0].set_xlabel("simulated time (s)")
         axes[0, 0].set_title(title)
         fig.tight_layout()
@@ -180,6 +191,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
         a1.set_ylabel("position error (cm)")
         a2.set_ylabel("heading error (deg)")
         a2.set_xlabel("simulated time (s)")
+        time_axis(a2)
         a1.set_title("localisation datagrams vs true pose")
         a1.legend(fontsize=7, ncol=4)
         a1.grid(alpha=0.3)
