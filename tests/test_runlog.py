@@ -2,7 +2,7 @@
 
 The file has its summary, the channels and schemas the contract names, the message
 counts written; protobuf messages decode to the values written; JSON records obey their
-jsonschemas; a log left by an exception, a Ctrl-C or a killed process is still readable.
+jsonschemas; a log left by an exception or a Ctrl-C is complete (a killed run: test_recovery.py).
 """
 
 from __future__ import annotations
@@ -11,9 +11,6 @@ import json
 import math
 import os
 import re
-import signal
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,19 +18,23 @@ import pytest
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from rain_twin import units
 from rain_twin.analysis import read_log
 from rain_twin.protocol import Localization, State
 from rain_twin.runlog import (
+    IMAGE_CODEC,
+    IMAGE_TOPIC,
+    POSE_CODEC,
     RESERVED_RADIUS_M,
     STATE_RGBA,
     RunLog,
+    codec_for_topic,
     localization_payload,
     pose_topic,
     reserved_disc_world,
+    split_robot_topic,
 )
 from rain_twin.world.assembly import Obstacle
 
@@ -213,6 +214,33 @@ def test_protobuf_messages_decode_to_the_values_written(run_file):
     assert (later["rain1"].lines[0].color.g) == pytest.approx(STATE_RGBA["HOLD"][1])
 
 
+def test_one_codec_per_topic_is_what_the_file_holds(run_file):
+    """The writer encodes and the reader decodes with runlog's codec table: each message in the
+    file has the schema its codec names, decodes with it, and encodes back to the same bytes
+    (the pose to the same values: its yaw goes through a quaternion)."""
+    path, counts = run_file
+    seen = set()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            codec = codec_for_topic(channel.topic)
+            assert codec is not None, channel.topic
+            assert (schema.name, schema.encoding, schema.data, channel.message_encoding) == (
+                codec.schema_name, codec.schema_encoding, codec.schema_data, codec.message_encoding)
+            value = codec.decode(message.data)
+            if codec is POSE_CODEC:
+                assert codec.decode(codec.encode(message.log_time, value)) == pytest.approx(value, abs=1e-12)
+                assert value == pytest.approx(truth(split_robot_topic(channel.topic)[0], message.log_time / NS)[:2]
+                                              + (value[2],))
+            else:
+                assert codec.encode(message.log_time, value) == message.data, channel.topic
+            seen.add(channel.topic)
+    assert seen == set(counts)
+    lg = read_log(path, images=True)
+    with open(path, "rb") as f:
+        first_jpeg = next(m.data for _, _, m in make_reader(f).iter_messages(topics=[IMAGE_TOPIC]))
+    assert lg.images[0] == IMAGE_CODEC.decode(first_jpeg) and lg.images[0][:2] == b"\xff\xd8"
+
+
 def test_json_records_obey_their_schemas(run_file):
     path, _ = run_file
     n = 0
@@ -266,29 +294,6 @@ def test_a_log_closed_by_an_exception_is_complete(tmp_path):
         finally:
             log.close()
     assert not read_log(p2).truncated
-
-
-def test_a_killed_process_leaves_readable_chunks(tmp_path):
-    p = tmp_path / "killed.mcap"
-    script = f"""
-import os, signal, numpy as np
-from rain_twin.runlog import RunLog
-log = RunLog({str(p)!r}, {{"name": "killed", "robots": [{{"robot_id": 1, "goal": [0, 0]}}]}})
-rng = np.random.default_rng(1)
-for k in range(400):
-    log.pose(k * 20_000_000, 1, 0.001 * k, 0.0, 0.0)
-    if k % 10 == 0:
-        log.image(k * 20_000_000, rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
-os.kill(os.getpid(), signal.SIGKILL)
-"""
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == -signal.SIGKILL, proc.stderr
-    with open(p, "rb") as f, pytest.raises(McapError):
-        make_reader(f).get_summary()                         # no footer: the seeking reader gives up
-    lg = read_log(p)
-    assert lg.truncated and lg.scenario["name"] == "killed"
-    t = lg.poses[1].t
-    assert 100 < len(t) < 400 and np.allclose(lg.poses[1].x, 0.001 * np.arange(len(t)))
 
 
 def test_flushing_means_bytes_reach_the_os_before_close(tmp_path):

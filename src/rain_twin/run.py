@@ -29,7 +29,7 @@ from rain_twin.analysis import CONTACT_PERIOD_S, CONTACT_REPEAT_S, GOAL_THRESHOL
 from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, state_name
 from rain_twin.errors import UserError
 from rain_twin.protocol import State
-from rain_twin.render import annotate, camera_projector, mosaic, pick_frames
+from rain_twin.render import VideoWriter, annotate, camera_projector, mosaic, pick_frames
 from rain_twin.runlog import GUARD_NAMES, RunLog, localization_payload, robot_topic
 from rain_twin.scenario import Scenario
 
@@ -164,22 +164,21 @@ class MediaRecorder(TwinObserver):
     def __init__(self, out_dir: Path, *, video: bool = True) -> None:
         self.out_dir = Path(out_dir)
         self.with_video = video
-        self.video: cv2.VideoWriter | None = None
+        self.video: VideoWriter | None = None
         self.keyframes: list[tuple[float, bytes]] = []
         self.keep_period = MOSAIC_KEEP_PERIOD_S
 
     def on_start(self, twin: Twin) -> None:
-        if self.with_video:
-            self.video = cv2.VideoWriter(str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         twin.sc.camera_hz, (units.RESOLUTION_X, units.RESOLUTION_Y))
+        if self.with_video:     # fragmented MP4: a killed run leaves a playable file (render.VideoWriter)
+            self.video = VideoWriter(self.out_dir / "video.mp4", twin.sc.camera_hz,
+                                     (units.RESOLUTION_X, units.RESOLUTION_Y))
 
     def on_frame(self, twin: Twin, frame: np.ndarray) -> None:
         now = twin.now
-        bgr = cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
         if self.video is not None:
-            self.video.write(bgr)
+            self.video.write(frame)
         if not self.keyframes or now - self.keyframes[-1][0] >= self.keep_period - 1e-9:
-            ok, jpg = cv2.imencode(".jpg", bgr)
+            ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
             self.keyframes.append((now, jpg.tobytes()))
             if len(self.keyframes) > MOSAIC_KEEP_MAX:
                 self.keyframes = self.keyframes[::2]
@@ -187,7 +186,7 @@ class MediaRecorder(TwinObserver):
 
     def on_close(self, twin: Twin, end: dict) -> None:
         if self.video is not None:
-            self.video.release()
+            self.video.close()
             self.video = None
         self.model, self.data = twin.world.model, twin.world.data
         self.goals = dict(twin.goals)
