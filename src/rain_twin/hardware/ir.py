@@ -98,6 +98,10 @@ BEAM_FULL_ANGLE_DEG = 3.0
 BEAM_RAYS = 5
 _BEAM_U = np.linspace(-1.0, 1.0, BEAM_RAYS)                 # position across the beam, -1..1
 _BEAM_WEIGHT = np.where(np.abs(_BEAM_U) == 1.0, 0.5, 1.0)
+# per ray: its origin's offset across the aperture (m), and cos / sin of its angle off the axis
+_BEAM_RAY_GEOMETRY = tuple((float(u) * (BEAM_APERTURE_M / 2),
+                            math.cos(u * (math.radians(BEAM_FULL_ANGLE_DEG) / 2)),
+                            math.sin(u * (math.radians(BEAM_FULL_ANGLE_DEG) / 2))) for u in _BEAM_U)
 # What the beam sees: walls, obstacles (group 0) and robots (visual 2, collision 3); not the
 # shadow occluders hung over the floor (group 1, world/lighting.py).
 IR_GEOMGROUP = np.array([1, 0, 1, 1, 0, 0], dtype=np.uint8)
@@ -181,17 +185,17 @@ class IrArray:
     def ray_ranges_m(self, index: int) -> np.ndarray:
         """The ``BEAM_RAYS`` ranges (m) across sensor ``index``'s beam now, -1 for no hit."""
         sid = self._sites[index]
-        p = self.data.site_xpos[sid]
-        axis = self.data.site_xmat[sid].reshape(3, 3)[:, 2]
-        lateral = np.cross((0.0, 0.0, 1.0), axis)
-        lateral /= np.linalg.norm(lateral)
-        half = math.radians(BEAM_FULL_ANGLE_DEG) / 2
+        px, py, pz = self.data.site_xpos[sid].tolist()
+        m = self.data.site_xmat[sid].tolist()           # row-major 3x3; the beam axis is its z column
+        ax, ay, az = m[2], m[5], m[8]
+        n = math.sqrt(ay * ay + ax * ax)
+        lx, ly = -ay / n, ax / n                         # z x axis, normalised: the beam's lateral
         out = np.empty(BEAM_RAYS)
-        for k, u in enumerate(_BEAM_U):
-            origin = p + u * (BEAM_APERTURE_M / 2) * lateral
-            vec = math.cos(u * half) * axis + math.sin(u * half) * lateral
-            out[k] = mujoco.mj_ray(self.model, self.data, origin, vec, IR_GEOMGROUP, 1,
-                                   self._body, self._geomid)
+        model, data, body, gid = self.model, self.data, self._body, self._geomid
+        for k, (off, c, s_) in enumerate(_BEAM_RAY_GEOMETRY):   # plain floats: 3-vectors in numpy cost more
+            out[k] = mujoco.mj_ray(model, data, np.array((px + off * lx, py + off * ly, pz)),
+                                   np.array((c * ax + s_ * lx, c * ay + s_ * ly, c * az)), IR_GEOMGROUP, 1,
+                                   body, gid)
         return out
 
     def range_m(self, index: int) -> float:
