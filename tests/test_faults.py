@@ -28,7 +28,7 @@ def _run(tmp_path, **faults):
     sc = replace(GAP, **faults)
     run = ScenarioRun(sc, tmp_path, render=False, progress=False)
     result = run.run()
-    return run, result, read_log(result.mcap)
+    return run, result, read_log(result.mcap, bulk=True)
 
 
 def _faults(log, kind):

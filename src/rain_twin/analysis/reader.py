@@ -284,6 +284,9 @@ def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
                 yield r
 
 
+_SKIP = object()      # the decoder slot of a topic that is counted, not kept
+
+
 def _decoder(channel: Channel, schema: Schema | None) -> Any:
     """The codec to decode a channel's messages with: the topic's own (runlog's table) when the
     channel matches it, any JSON topic as JSON, and None (count, do not decode) otherwise."""
@@ -296,12 +299,20 @@ def _decoder(channel: Channel, schema: Schema | None) -> Any:
     return None
 
 
-def read_log(path: Path | str, images: bool = False) -> Log:
+# Topics kept as decoded rows only when asked (``read_log(..., bulk=True)``): the I2C
+# transfers are about half of a run's messages and nothing in the summary reads them, so a
+# long run's analysis does not hold them in memory (benchmarks/bench_memory.py). They are
+# still counted in ``topic_counts``.
+BULK_KINDS = ("i2c",)
+
+
+def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
     """Read an MCAP run log, tolerating a missing footer or a cut/corrupt tail.
 
     Reads sequentially and stops at the first unreadable record; what came before is
     kept and ``truncated`` is True. Raises UserError (naming the file) only if neither
-    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs.
+    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs;
+    ``bulk=True`` keeps the BULK_KINDS topics' rows too (the I2C transfers).
     """
     path = Path(path)
     if path.is_dir():
@@ -345,8 +356,13 @@ def read_log(path: Path | str, images: bool = False) -> Log:
             if ch is None:
                 continue
             if rec.channel_id not in decoders:
-                decoders[rec.channel_id] = _decoder(ch, schemas.get(ch.schema_id))
+                skip = not bulk and (split := split_robot_topic(ch.topic)) is not None and split[1] in BULK_KINDS
+                decoders[rec.channel_id] = _SKIP if skip else _decoder(ch, schemas.get(ch.schema_id))
             codec = decoders[rec.channel_id]
+            if codec is _SKIP:
+                counts[ch.topic] = counts.get(ch.topic, 0) + 1
+                n_messages += 1
+                continue
             try:
                 if ch.topic == IMAGE_TOPIC:
                     image_rows.append((rec.log_time, codec.decode(rec.data) if images and codec else b""))
