@@ -23,6 +23,19 @@ _SEED = integer(0, None, "an integer")
 _POSES = integer(12, 200, "a number of board poses")
 _ROBOTS = integer(None, None, "an integer number of robots")
 _PIXELS = integer(16, 4096, "pixels")
+_PORT = integer(0, 65535, "a TCP port (0: a free one)")
+_RATE = number(non_negative=True)
+
+
+def _add_live_flags(p: argparse.ArgumentParser, what: str) -> None:
+    """--live and its options (rain_twin.live): the same on `scenario` and `replay`."""
+    p.add_argument("--live", action="store_true",
+                   help=f"stream {what} to Foxglove over its WebSocket protocol (Open connection -> Foxglove WebSocket)")
+    p.add_argument("--port", type=_PORT, default=8765, help="--live: the WebSocket port (default 8765)")
+    p.add_argument("--live-rate", type=_RATE, default=1.0,
+                   help="--live: simulated seconds per wall second (default 1 = real time; 0 = as fast as possible)")
+    p.add_argument("--live-wait", type=_RATE, default=0.0,
+                   help="--live: wait up to this many wall seconds for a viewer to subscribe before going on")
 
 
 def _run_dir(out: Path | None, name: str) -> Path:
@@ -142,7 +155,12 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
     out = _run_dir(args.out, sc.name)
-    result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video)
+    observers = ()
+    if args.live:
+        from rain_twin.live import LiveView
+        observers = (LiveView(args.port, rate=args.live_rate, wait_s=args.live_wait, announce=print),)
+    result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
+                          observers=observers)
     _print_table(result.summary)
     for kind, path in result.files.items():
         print(f"{kind:8s} {path}")
@@ -161,7 +179,12 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Recompute the summary and write plots from a run's MCAP alone."""
+    """Recompute the summary and write plots from a run's MCAP alone (or, --live, play it to Foxglove)."""
+    if args.live:
+        from rain_twin.live import replay_live
+        n = replay_live(args.mcap, port=args.port, rate=args.live_rate, wait_s=args.live_wait)
+        print(f"played {n} messages of {args.mcap}")
+        return 0
     from rain_twin.analysis import plots, read_log, summarize
 
     log = read_log(args.mcap)
@@ -221,12 +244,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--video", action=argparse.BooleanOptionalAction, default=None,
                    help="write video.mp4 (default: in vision mode only; a truth run then renders every frame)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_live_flags(p, "every topic while the run goes")
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("scenarios", help="list the built-in scenarios, each with the policy profile it runs")
     p.set_defaults(func=cmd_scenarios)
     p = sub.add_parser("replay", help="summary and plots from a run's MCAP alone")
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")
     p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/replay)")
+    _add_live_flags(p, "the log, each message at its log time,")
     p.set_defaults(func=cmd_replay)
     p = sub.add_parser("render", help="re-render a run offscreen from its logged poses")
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")

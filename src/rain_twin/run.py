@@ -66,11 +66,15 @@ class McapRecorder(TwinObserver):
         # how /rain<id>/contacts is sampled, for analysis.contact_intervals
         meta["contact_period_s"], meta["contact_repeat_s"] = CONTACT_PERIOD_S, CONTACT_REPEAT_S
         meta["robots"] = [{"id": r.robot_id, "start": list(r.start), "goal": list(r.goal)} for r in sc.robots]
-        self.log = RunLog(self.path, meta)
+        self.log = self.open_log(meta)
         self.vision = twin.vision
         self.obstacles = sc.obstacles
         self.loop0 = time.perf_counter()
         self.setup_s = self.loop0 - self.wall0
+
+    def open_log(self, meta: dict) -> RunLog:
+        """The log this recorder writes to (a subclass may write elsewhere: rain_twin.live.LiveView)."""
+        return RunLog(self.path, meta)
 
     def on_datagram(self, twin: Twin, rid: int, payload: bytes) -> None:
         if len(payload) >= 1 and payload[0] == rid:
@@ -326,9 +330,9 @@ class ScenarioRun:
 
 
 def run_scenario(sc: Scenario, out_dir: Path, *, render: bool = True, progress: bool = True,
-                 video: bool | None = None) -> RunResult:
+                 video: bool | None = None, observers: tuple = ()) -> RunResult:
     """Assemble, run and log one scenario into ``out_dir`` (see :class:`ScenarioRun`)."""
-    return ScenarioRun(sc, out_dir, render=render, progress=progress, video=video).run()
+    return ScenarioRun(sc, out_dir, render=render, progress=progress, video=video, observers=observers).run()
 
 
 def _mosaic_from_log(mcap: Path, out_dir: Path) -> Path | None:

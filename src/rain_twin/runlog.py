@@ -304,6 +304,13 @@ class _FlushingFile:
         return self._f.closed
 
 
+class _NoFile:
+    """The stream of a RunLog that writes through another writer (nothing to close)."""
+
+    def close(self) -> None:
+        pass
+
+
 def _best_compression() -> CompressionType:
     """LZ4 first: the cheapest per chunk on the simulation's thread (JPEG payloads do not
     shrink further anyway); zstd if only it is installed; none as the last resort."""
@@ -333,7 +340,12 @@ class RunLog:
     """
 
     def __init__(self, path: Path | str, scenario: Mapping[str, Any], chunk_size: int = CHUNK_SIZE,
-                 compression: CompressionType | None = None) -> None:
+                 compression: CompressionType | None = None, *, writer: Any = None) -> None:
+        """``writer``: something with the mcap ``Writer`` calls this class makes (``start``,
+        ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``, ``finish``)
+        to write through instead of a file of its own, e.g. rain_twin.live.FoxgloveWriter
+        (the same topics, schemas and bytes to a Foxglove WebSocket server); ``path`` then
+        only names the log in messages."""
         self.path = Path(path)
         self.scenario = dict(scenario)
         self._closed = False
@@ -347,12 +359,13 @@ class RunLog:
         # the visual server's threads may log too: one writer call at a time
         self._lock = threading.RLock()
         try:
-            self._stream = _FlushingFile(self.path)
+            self._stream = _FlushingFile(self.path) if writer is None else _NoFile()
         except OSError as exc:
             raise UserError(f"{self.path}: cannot create the run log ({exc.strerror})") from None
         try:
             self.compression = compression if compression is not None else _best_compression()
-            self._writer = Writer(self._stream, chunk_size=chunk_size, compression=self.compression)
+            self._writer = writer if writer is not None else Writer(self._stream, chunk_size=chunk_size,
+                                                                    compression=self.compression)
             self._writer.start(profile=PROFILE, library=LIBRARY)
             meta = {"json": dumps(self.scenario)}
             for key in ("name", "seed", "policy", "coac", "arena", "localization", "recognizer"):

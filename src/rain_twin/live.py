@@ -1,0 +1,266 @@
+"""The live view: a run, or a logged run played back, streamed to Foxglove over its WebSocket protocol.
+
+:class:`LiveView` is a Twin observer. It encodes what :class:`~rain_twin.run.McapRecorder`
+encodes, with the same code (:class:`~rain_twin.runlog.RunLog`: the same topics, protobuf
+foxglove schemas and JSON schemas, the same bytes), but writes through
+:class:`FoxgloveWriter` to the channels of a foxglove-sdk ``Context`` served by the SDK's
+WebSocket server instead of to a file. It paces the run on simulated time: at every pose
+tick (50 Hz) it sleeps until the wall clock has caught up with ``sim time / rate``
+(``rate`` 0: as fast as it goes). Sleeping changes nothing in the run: the scheduler runs
+on simulated time, and the hook is one the twin calls anyway.
+
+    from rain_twin import Twin
+    from rain_twin.live import LiveView
+
+    with Twin("gap_passage", localization="truth", observers=[LiveView(port=8765)]) as twin:
+        twin.run()          # open ws://127.0.0.1:8765 in Foxglove (Open connection -> Foxglove WebSocket)
+
+:func:`replay_live` reads a run.mcap with the mcap reader and publishes each message at its
+log time, paced the same way. The run.mcap file itself is still written by runlog's mcap
+writer: benchmarks/bench_logging.py and docs/firmware-notes.md part 12 say why.
+
+The SDK (0.30) speaks the ``foxglove.sdk.v1`` WebSocket subprotocol; the Foxglove app
+negotiates it itself.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from rain_twin.errors import UserError
+from rain_twin.run import McapRecorder
+from rain_twin.runlog import RunLog
+
+DEFAULT_HOST = "127.0.0.1"
+DEFAULT_PORT = 8765                 # the Foxglove app's default connection string
+SERVER_NAME = "rain-twin"
+SUBPROTOCOL = "foxglove.sdk.v1"     # what foxglove-sdk 0.30's server accepts (it refuses foxglove.websocket.v1)
+# A client subscribes channel by channel: after the first subscription, this long for the rest
+# (--live-wait). The SDK's server has no flush: it stays up this long after the last message so
+# what is queued for a client reaches it.
+SUBSCRIBE_SETTLE_S = 0.25
+LINGER_S = 1.0
+
+
+def _foxglove():
+    try:
+        import foxglove
+    except ImportError:
+        raise UserError("--live needs foxglove-sdk: pip install 'rain-twin[live]'") from None
+    return foxglove
+
+
+class FoxgloveWriter:
+    """The mcap ``Writer`` calls :class:`~rain_twin.runlog.RunLog` makes, on foxglove-sdk channels.
+
+    Each registered channel becomes a ``foxglove.Channel`` of ``context`` with the schema's
+    own name, encoding and bytes; each message is logged on it with its log time. Every sink
+    of the context gets it: a WebSocket server, or an SDK MCAP file (``foxglove.open_mcap``
+    on the same context, passed as ``mcap`` so metadata records reach it too; that is how
+    benchmarks/bench_logging.py measures the SDK as a file writer).
+    """
+
+    def __init__(self, context: Any, mcap: Any = None) -> None:
+        self.context = context
+        self.mcap = mcap
+        self._schemas: dict[int, Any] = {}
+        self._channels: dict[int, Any] = {}
+
+    def start(self, profile: str = "", library: str = "") -> None:
+        pass                                   # the SDK's MCAP sink writes its own header
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        fg = _foxglove()
+        sid = len(self._schemas) + 1
+        self._schemas[sid] = fg.Schema(name=name, encoding=encoding, data=bytes(data))
+        return sid
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
+                         metadata: dict[str, str] | None = None) -> int:
+        ch = _foxglove().Channel(topic, schema=self._schemas[schema_id], message_encoding=message_encoding,
+                                 context=self.context, metadata=metadata)
+        self._channels[ch.id()] = ch
+        return ch.id()
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+                    sequence: int = 0) -> None:
+        self._channels[channel_id].log(data, log_time=int(log_time))
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        if self.mcap is not None:
+            self.mcap.write_metadata(name, data)
+
+    def finish(self) -> None:
+        if self.mcap is not None:
+            self.mcap.close()
+        # the channels stay advertised until the server stops: a viewer keeps the last state
+
+
+def start_server(context: Any, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+                 listener: Any = None, playback_range: tuple[int, int] | None = None) -> Any:
+    """The SDK's WebSocket server on ``context`` (port 0: a free one), with the Time capability so
+    Foxglove's clock follows simulated time. A port in use is a UserError."""
+    fg = _foxglove()
+    from foxglove.websocket import Capability
+    try:
+        return fg.start_server(name=SERVER_NAME, host=host, port=port, context=context,
+                               capabilities=[Capability.Time], server_listener=listener,
+                               playback_time_range=playback_range)
+    except RuntimeError as exc:
+        raise UserError(f"--port {port}: cannot start the Foxglove WebSocket server on {host} ({exc})") from None
+
+
+def _first_subscriber() -> Any:
+    """A ServerListener whose ``subscribed`` event is set by the first subscription of any client."""
+    _foxglove()
+    from foxglove.websocket import ServerListener
+
+    class FirstSubscriber(ServerListener):
+        def __init__(self) -> None:
+            self.subscribed = threading.Event()
+
+        def on_subscribe(self, client: Any, channel: Any) -> None:
+            self.subscribed.set()
+
+    return FirstSubscriber()
+
+
+def _wait_for_viewer(listener: Any, wait_s: float) -> None:
+    if wait_s > 0 and listener.subscribed.wait(wait_s):
+        time.sleep(SUBSCRIBE_SETTLE_S)
+
+
+class Pacer:
+    """Holds a loop at ``rate`` x real time: :meth:`wait` sleeps until the wall clock has reached
+    ``t_s / rate`` since the first call (``rate`` 0: never sleeps)."""
+
+    def __init__(self, rate: float, clock: Callable[[], float] = time.perf_counter,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
+        if not rate >= 0:
+            raise UserError(f"--live-rate {rate}: expected a number >= 0 (0 = as fast as possible)")
+        self.rate = float(rate)
+        self.clock, self.sleep = clock, sleep
+        self._origin: tuple[float, float] | None = None   # (t_s, wall) of the first call
+
+    def wait(self, t_s: float) -> None:
+        if self.rate == 0:
+            return
+        if self._origin is None:
+            self._origin = (t_s, self.clock())
+            return
+        due = self._origin[1] + (t_s - self._origin[0]) / self.rate
+        ahead = due - self.clock()
+        if ahead > 0:
+            self.sleep(ahead)
+
+
+class LiveView(McapRecorder):
+    """Streams every topic of a run to Foxglove while it goes (see the module docstring).
+
+    ``port`` 0 picks a free port (:attr:`port` says which once the episode has started);
+    ``rate`` paces the run (1 = real time, 0 = as fast as possible); ``wait_s`` holds the run
+    at its first poses until a client subscribes to something (at most that long), so a
+    viewer opened after the start misses nothing.
+    """
+
+    def __init__(self, port: int = DEFAULT_PORT, *, host: str = DEFAULT_HOST, rate: float = 1.0,
+                 wait_s: float = 0.0, announce: Callable[[str], None] | None = None) -> None:
+        super().__init__(Path("live"))
+        self.host, self.requested_port = host, int(port)
+        self.pacer = Pacer(rate)
+        self.wait_s = float(wait_s)
+        self.announce = announce
+        self.server: Any = None
+        self.port: int | None = None
+        self._waited = False
+
+    def open_log(self, meta: dict) -> RunLog:
+        fg = _foxglove()
+        self.context = fg.Context()
+        self.listener = _first_subscriber()
+        self.server = start_server(self.context, self.host, self.requested_port, self.listener)
+        self.port = self.server.port
+        if self.announce is not None:
+            self.announce(f"live     ws://{self.host}:{self.port} (Foxglove: Open connection -> Foxglove WebSocket)")
+        return RunLog(f"ws://{self.host}:{self.port}", meta, writer=FoxgloveWriter(self.context))
+
+    def on_poses(self, twin: Any, poses: Any) -> None:
+        super().on_poses(twin, poses)
+        if not self._waited:
+            self._waited = True
+            _wait_for_viewer(self.listener, self.wait_s)
+        self.pacer.wait(twin.now)
+        self.server.broadcast_time(twin.now_ns)
+
+    def on_close(self, twin: Any, end: dict) -> None:
+        try:
+            super().on_close(twin, end)
+        finally:
+            if self.server is not None:
+                time.sleep(LINGER_S)
+                self.server.stop()
+                self.server = None
+
+
+def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, rate: float = 1.0,
+                wait_s: float = 0.0, announce: Callable[[str], None] | None = print) -> int:
+    """Publish every message of a run.mcap at its log time (paced by ``rate``) on a Foxglove
+    WebSocket server, with the file's own channels and schemas. Returns the messages published."""
+    from mcap.exceptions import McapError
+    from mcap.reader import make_reader
+
+    fg = _foxglove()
+    pacer = Pacer(rate)
+    context = fg.Context()
+    listener = _first_subscriber()
+    try:
+        f = open(path, "rb")  # noqa: SIM115 -- closed in finally
+    except OSError as exc:
+        raise UserError(f"{path}: cannot open the run log ({exc.strerror})") from None
+    server = None
+    n = 0
+    try:
+        reader = make_reader(f)
+        try:
+            summary = reader.get_summary()
+        except McapError:
+            summary = None
+        stats = summary.statistics if summary is not None else None
+        span = (stats.message_start_time, stats.message_end_time) if stats is not None else None
+        server = start_server(context, host, port, listener, span)
+        if announce is not None:
+            announce(f"live     ws://{host}:{server.port} (Foxglove: Open connection -> Foxglove WebSocket)")
+        channels: dict[int, Any] = {}
+
+        def channel(schema: Any, ch: Any) -> Any:
+            out = channels.get(ch.id)
+            if out is None:
+                sch = fg.Schema(name=schema.name, encoding=schema.encoding, data=bytes(schema.data)) \
+                    if schema is not None else None
+                out = fg.Channel(ch.topic, schema=sch, message_encoding=ch.message_encoding, context=context)
+                channels[ch.id] = out
+            return out
+
+        if summary is not None:                 # every channel advertised before the first message
+            for ch in summary.channels.values():
+                channel(summary.schemas.get(ch.schema_id), ch)
+        _wait_for_viewer(listener, wait_s)
+        try:
+            for schema, ch, msg in reader.iter_messages(log_time_order=summary is not None):
+                pacer.wait(msg.log_time / 1e9)
+                channel(schema, ch).log(msg.data, log_time=msg.log_time)
+                server.broadcast_time(msg.log_time)
+                n += 1
+        except McapError as exc:               # a truncated log: what was readable has gone out
+            if announce is not None:
+                announce(f"warning: {path} is truncated ({exc}); played what was readable")
+    finally:
+        if server is not None:
+            time.sleep(LINGER_S)
+            server.stop()
+        f.close()
+    return n

@@ -1,0 +1,154 @@
+"""The live view: a WebSocket client speaking Foxglove's subprotocol sees a run's channels and messages.
+
+`rain-twin scenario ... --live` and `rain-twin replay RUN.mcap --live` are run in-process (a
+short truth run, --live-rate 0, on a free port); a client in a thread subscribes to every
+channel it is advertised. The advertisements must be the run.mcap's channels (topic,
+schema name, encodings), and messages must arrive with their simulated log times.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import socket
+import struct
+import threading
+
+import pytest
+from mcap.reader import make_reader
+
+websockets = pytest.importorskip("websockets")
+pytest.importorskip("foxglove")
+
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame  # noqa: E402
+
+from rain_twin.cli import main  # noqa: E402
+from rain_twin.live import SUBPROTOCOL, Pacer  # noqa: E402
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Client:
+    """Connects (retrying until the server is up), subscribes to every advertised channel, and
+    records the advertisements and the messages (subscription's topic, log time, payload)."""
+
+    def __init__(self, port: int) -> None:
+        self.port = port
+        self.channels: dict[int, dict] = {}
+        self.messages: list[tuple[str, int, bytes]] = []
+        self.error: BaseException | None = None
+        self.thread = threading.Thread(target=self._main, daemon=True)
+        self.thread.start()
+
+    def _main(self) -> None:
+        try:
+            asyncio.run(self._run())
+        except BaseException as exc:  # noqa: BLE001 -- reported by the test
+            self.error = exc
+
+    async def _run(self) -> None:
+        for _ in range(600):                     # the server starts after the world is built
+            try:
+                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=[SUBPROTOCOL],
+                                              max_size=None)
+                break
+            except OSError:
+                await asyncio.sleep(0.05)
+        else:
+            raise TimeoutError(f"no server on port {self.port}")
+        topic_of: dict[int, str] = {}
+        try:
+            async for m in ws:
+                if isinstance(m, str):
+                    d = json.loads(m)
+                    if d["op"] == "advertise":
+                        subs = []
+                        for c in d["channels"]:
+                            self.channels[c["id"]] = c
+                            topic_of[len(topic_of) + 1] = c["topic"]
+                            subs.append({"id": len(topic_of), "channelId": c["id"]})
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+                elif m[0] == 0x01:               # messageData: op, u32 subscription, u64 log time, payload
+                    sub, t = struct.unpack_from("<IQ", m, 1)
+                    self.messages.append((topic_of[sub], t, bytes(m[13:])))
+        except websockets.ConnectionClosed:
+            pass
+
+    def join(self) -> None:
+        self.thread.join(30)
+        assert not self.thread.is_alive(), "the server did not close the connection at the end"
+        if self.error is not None:
+            raise self.error
+
+
+def file_channels(path) -> set[tuple[str, str, str, str]]:
+    with open(path, "rb") as f:
+        s = make_reader(f).get_summary()
+    return {(c.topic, s.schemas[c.schema_id].name, s.schemas[c.schema_id].encoding, c.message_encoding)
+            for c in s.channels.values()}
+
+
+def advertised(client: Client) -> set[tuple[str, str, str, str]]:
+    return {(c["topic"], c["schemaName"], c["schemaEncoding"], c["encoding"]) for c in client.channels.values()}
+
+
+@pytest.fixture(scope="module")
+def live_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("live") / "run"
+    port = free_port()
+    client = Client(port)
+    rc = main(["scenario", "gap_passage", "--localization", "truth", "--duration", "2", "--no-render",
+               "--no-progress", "--out", str(out), "--live", "--port", str(port), "--live-rate", "0",
+               "--live-wait", "30"])
+    client.join()
+    assert rc == 0
+    return out / "run.mcap", client
+
+
+def test_a_live_run_advertises_the_logs_channels_and_streams_them(live_run):
+    mcap, client = live_run
+    assert advertised(client) == file_channels(mcap)
+    topics = {t for t, _, _ in client.messages}
+    assert {"/rain1/truth/pose", "/scene", "/rain1/coac/state", "/rain1/ir", "/rain1/wheels"} <= topics
+    t, data = next((t, d) for topic, t, d in client.messages if topic == "/rain1/truth/pose")
+    pose = PoseInFrame.FromString(data)
+    assert pose.frame_id == "world"
+    assert t == pose.timestamp.seconds * 1_000_000_000 + pose.timestamp.nanos    # simulated time, ns
+    assert all(0 <= t <= 2_000_000_000 for _, t, _ in client.messages)
+
+
+def test_replay_live_plays_the_log_back_on_its_channels(live_run):
+    mcap, _ = live_run
+    port = free_port()
+    client = Client(port)
+    assert main(["replay", str(mcap), "--live", "--port", str(port), "--live-rate", "0", "--live-wait", "30"]) == 0
+    client.join()
+    assert advertised(client) == file_channels(mcap)
+    with open(mcap, "rb") as f:
+        logged = {(c.topic, m.log_time, m.data) for _, c, m in make_reader(f).iter_messages()}
+    assert client.messages and set(client.messages) <= logged
+
+
+def test_the_pacer_holds_simulated_time_to_the_wall_clock():
+    wall = [0.0]
+    slept = []
+
+    def sleep(s: float) -> None:
+        slept.append(s)
+        wall[0] += s
+
+    pacer = Pacer(2.0, clock=lambda: wall[0], sleep=sleep)
+    for k in range(11):                  # 0.1 simulated s a tick, no time spent computing
+        pacer.wait(10.0 + 0.1 * k)
+    assert wall[0] == pytest.approx(0.5)             # 1 simulated s at 2x real time
+    wall[0] += 1.0                                   # a slow stretch: no sleeping until caught up
+    pacer.wait(11.1)
+    assert wall[0] == pytest.approx(1.5)
+    fast = Pacer(0.0, clock=lambda: wall[0], sleep=sleep)
+    fast.wait(0.0)
+    fast.wait(100.0)
+    assert wall[0] == pytest.approx(1.5)
