@@ -152,3 +152,17 @@ def test_the_pacer_holds_simulated_time_to_the_wall_clock():
     fast.wait(0.0)
     fast.wait(100.0)
     assert wall[0] == pytest.approx(1.5)
+
+
+def test_the_ready_layout_is_the_generated_one_and_names_logged_topics(live_run):
+    from pathlib import Path
+
+    from rain_twin.live import layout_json
+    from rain_twin.runlog import IMAGE_TOPIC
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
+    assert doc.read_text() == layout_json(), "regenerate: python -m rain_twin.live > docs/foxglove-layout.json"
+    text = json.dumps(json.loads(doc.read_text()))
+    logged = {t for t, *_ in file_channels(live_run[0])} | {IMAGE_TOPIC}   # truth runs render no image
+    for topic in ("/scene", "/rain1/truth/pose", "/overhead/image", "/rain1/coac/state", "/rain1/ir", "/rain1/wheels"):
+        assert f'"{topic}' in text and topic in logged

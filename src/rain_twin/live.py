@@ -264,3 +264,50 @@ def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
             server.stop()
         f.close()
     return n
+
+
+LAYOUT_ROBOT = 1          # the robot whose state, IR and wheels the ready layout plots
+
+
+def foxglove_layout(robot_id: int = LAYOUT_ROBOT) -> Any:
+    """The ready Foxglove layout (docs/foxglove-layout.json), built with foxglove-sdk's layout
+    types: the 3-D scene with the true pose, the overhead image; the COAC state timeline, the
+    five IR bytes, the wheels' reference and measured ticks of ``robot_id``."""
+    import foxglove.layouts as fl
+
+    from rain_twin.runlog import IMAGE_TOPIC, SCENE_TOPIC, WORLD_FRAME, pose_topic, robot_topic
+
+    state, ir, wheels = (robot_topic(robot_id, k) for k in ("coac/state", "ir", "wheels"))
+    scene = fl.ThreeDeePanel(title="arena (/scene)", config=fl.ThreeDeeConfig(
+        follow_tf=WORLD_FRAME,
+        camera_state=fl.ThreeDeeCameraState(distance=2.6, phi=40.0, theta_offset=0.0, perspective=True,
+                                            target=(0.0, 0.0, 0.0)),
+        topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True),
+                pose_topic(robot_id): fl.BaseRendererPoseTopicSettings(visible=True, type="arrow")}))
+    image = fl.ImagePanel(title="overhead webcam", config=fl.ImageConfig(
+        image_mode=fl.ImageModeConfig(image_topic=IMAGE_TOPIC)))
+    timeline = fl.StateTransitionsPanel(title=f"rain{robot_id} COAC state", config=fl.StateTransitionsConfig(
+        paths=[fl.StateTransitionsSeries(value=f"{state}.state", label="COAC"),
+               fl.StateTransitionsSeries(value=f"{state}.apf_state", label="APF"),
+               fl.StateTransitionsSeries(value=f"{state}.grp_state", label="GRP")]))
+    ir_plot = fl.PlotPanel(title=f"rain{robot_id} IR bytes (255 = nothing within 50 cm)", config=fl.PlotConfig(
+        paths=[fl.PlotSeries(value=f"{ir}.bytes[{k}]", label=f"S{k + 1}") for k in range(5)]))
+    wheel_plot = fl.PlotPanel(title=f"rain{robot_id} wheels (ticks per 100 ms)", config=fl.PlotConfig(
+        paths=[fl.PlotSeries(value=f"{wheels}.{key}", label=key)
+               for key in ("ref_dx", "ticks_dx", "ref_sx", "ticks_sx")]))
+    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
+        fl.SplitItem(proportion=3, content=fl.SplitContainer(direction="column", items=[
+            fl.SplitItem(proportion=3, content=scene), fl.SplitItem(proportion=2, content=image)])),
+        fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[
+            fl.SplitItem(content=timeline), fl.SplitItem(content=ir_plot), fl.SplitItem(content=wheel_plot)])),
+    ]))
+
+
+def layout_json(robot_id: int = LAYOUT_ROBOT) -> str:
+    """:func:`foxglove_layout` as the indented JSON of docs/foxglove-layout.json."""
+    import json
+    return json.dumps(json.loads(foxglove_layout(robot_id).to_json()), indent=2) + "\n"
+
+
+if __name__ == "__main__":        # python -m rain_twin.live > docs/foxglove-layout.json
+    print(layout_json(), end="")
