@@ -1,23 +1,32 @@
 # The two set-up commands of the README: `make run` and `make test`.
-# Each creates the virtual environment on first use and installs the project into it.
+# Each creates the virtual environment on first use. `make run` installs only what a run
+# needs (the project's dependencies); `make test` adds the extras the tests use (test, ray;
+# test brings the live view's foxglove-sdk and a WebSocket client). Sizes: README.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
 
-$(VENV)/.installed: pyproject.toml
+$(VENV)/.venv:
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
+	touch $@
+
+$(VENV)/.installed-run: pyproject.toml $(VENV)/.venv
+	$(PY) -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.installed-test: pyproject.toml $(VENV)/.venv
 	$(PY) -m pip install --quiet -e ".[test,ray]"
 	touch $@
 
 .PHONY: run test bench
-run: $(VENV)/.installed
+run: $(VENV)/.installed-run
 	MUJOCO_GL=egl $(VENV)/bin/rain-twin scenario gap_passage
 
-test: $(VENV)/.installed
+test: $(VENV)/.installed-test
 	MUJOCO_GL=egl $(PY) -m pytest -m "not slow"
 
-bench: $(VENV)/.installed
+bench: $(VENV)/.installed-test
 	MUJOCO_GL=egl $(PY) benchmarks/bench_physics.py
 	MUJOCO_GL=egl $(PY) benchmarks/bench_loop.py
 	MUJOCO_GL=egl $(PY) benchmarks/bench_vision.py
