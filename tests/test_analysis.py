@@ -538,3 +538,20 @@ def test_summary_json_is_the_replay_of_its_log(tmp_path):
     # it stopped early (the run's test: settled on its goal for 1 s) and the summary agrees
     assert written["sim_time_s"] < sc.duration_s
     assert r["outcome"] == "arrived" and r["stopped"] and r["final_distance_m"] <= 0.10
+
+
+def test_obstacle_clearance_in_blocks_is_the_whole_runs_minimum():
+    """obstacle_clearance works through the poses in POSE_BLOCK blocks (a long run's memory);
+    the minimum and the obstacle are the ones of the whole track at once."""
+    from rain_twin.analysis import PoseTrack, chassis_obstacle_distances, obstacle_clearance
+    from rain_twin.analysis.metrics import POSE_BLOCK
+
+    n = 2 * POSE_BLOCK + 77
+    rng = np.random.default_rng(3)
+    t = np.arange(n) * 0.02
+    x, y, th = rng.uniform(-0.6, 0.6, n), rng.uniform(-0.5, 0.5, n), rng.uniform(-3, 3, n)
+    obs = [{"name": f"b{k}", "cx": cx, "cy": cy, "size_x": 0.1, "size_y": 0.3, "yaw": 0.2 * k}
+           for k, (cx, cy) in enumerate([(0.3, 0.1), (-0.2, -0.3), (0.0, 0.4)])]
+    whole = chassis_obstacle_distances(x, y, th, obs).min(axis=1)
+    d, name = obstacle_clearance(PoseTrack(t, x, y, th), obs)
+    assert d == float(whole.min()) and name == obs[int(np.argmin(whole))]["name"]

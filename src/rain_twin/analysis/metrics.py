@@ -140,6 +140,9 @@ def path_length(track: PoseTrack) -> float:
     return float(np.sum(np.hypot(np.diff(track.x), np.diff(track.y)))) if len(track) > 1 else 0.0
 
 
+POSE_BLOCK = 2048        # poses per block where a metric builds per-pose geometry arrays
+
+
 def chassis_obstacle_distances(x: Any, y: Any, theta: Any, obstacles: list[dict]) -> np.ndarray:
     """Distance (m) of the chassis rectangle at each pose to each obstacle rectangle, (n_obstacles, N)."""
     chassis = chassis_corners(x, y, theta)                              # (N, 4, 2)
@@ -151,7 +154,11 @@ def obstacle_clearance(track: PoseTrack, obstacles: list[dict]) -> tuple[float |
     """Minimum over the logged poses of the chassis-rectangle to obstacle-rectangle distance, and which."""
     if len(track) == 0 or not obstacles:
         return None, None
-    per_obstacle = chassis_obstacle_distances(track.x, track.y, track.theta, obstacles).min(axis=1)
+    # in blocks of poses: the pairwise corner arrays of a whole long run would be a transient
+    # of ~100 bytes per pose per obstacle (benchmarks/bench_memory.py)
+    per_obstacle = np.min([chassis_obstacle_distances(track.x[i:i + POSE_BLOCK], track.y[i:i + POSE_BLOCK],
+                                                      track.theta[i:i + POSE_BLOCK], obstacles).min(axis=1)
+                           for i in range(0, len(track), POSE_BLOCK)], axis=0)
     k = int(np.argmin(per_obstacle))
     return float(per_obstacle[k]), obstacles[k]["name"]
 
