@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import mujoco
 import numpy as np
@@ -18,6 +18,7 @@ from dm_control import mjcf
 
 from rain_twin import names
 from rain_twin.sim.scheduler import Scheduler
+from rain_twin.world.camera import CameraMount, add_camera
 
 MAX_ROBOT_ID = 16   # the firmware's bit masks stop at 8; the twin also runs 16 for scaling
 OBSTACLE_HEIGHT_M = 0.12
@@ -111,8 +112,9 @@ def _robot_mjcf(spec: RobotSpec) -> mjcf.RootElement:
 
 def build_mjcf(robots: tuple[RobotSpec, ...] | list[RobotSpec],
                obstacles: tuple[Obstacle, ...] | list[Obstacle] = (),
-               arena: str = "lab") -> mjcf.RootElement:
-    """The arena (``names.ARENAS``) with obstacles added and robots attached at their start poses."""
+               arena: str = "lab", cameras: Sequence[CameraMount] = ()) -> mjcf.RootElement:
+    """The arena (``names.ARENAS``) with obstacles added, robots attached at their start poses,
+    and ``cameras`` (a scenario's [[cameras]]) added beside the arena's ``overhead``."""
     if arena not in names.ARENAS:
         raise ValueError(f"unknown arena {arena!r}; known: {', '.join(names.ARENAS)}")
     ids = [r.robot_id for r in robots]
@@ -132,18 +134,23 @@ def build_mjcf(robots: tuple[RobotSpec, ...] | list[RobotSpec],
         frame.pos = [spec.x, spec.y, 0.0]
         frame.euler = [0.0, 0.0, spec.theta]
         frame.add("freejoint", name=names.ROOT_JOINT)
+    for mount in cameras:
+        if mount.name == names.OVERHEAD_CAMERA:
+            continue                       # the arena's own camera is already there
+        add_camera(root, mount)
     return root
 
 
 def compile_world(robots: tuple[RobotSpec, ...] | list[RobotSpec],
                   obstacles: tuple[Obstacle, ...] | list[Obstacle] = (),
                   arena: str = "lab",
-                  decorate: Callable[[mjcf.RootElement], object] | None = None) -> World:
+                  decorate: Callable[[mjcf.RootElement], object] | None = None,
+                  cameras: Sequence[CameraMount] = ()) -> World:
     """Build and compile; the returned World is at its initial state (mj_forward done).
 
     ``decorate`` may edit the MJCF before compiling (lighting, calibration boards).
     """
-    root = build_mjcf(robots, obstacles, arena)
+    root = build_mjcf(robots, obstacles, arena, cameras)
     if decorate is not None:
         decorate(root)
     model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())

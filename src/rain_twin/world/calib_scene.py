@@ -25,7 +25,8 @@ from dm_control import mjcf
 from rain_twin import names, units
 from rain_twin.vision import calibration as vcal
 from rain_twin.vision.calibration import BOARD_INNER_CORNERS, BOARD_SQUARE_M, Calibration
-from rain_twin.world.camera import OverheadCamera, pinhole_intrinsics, project_world
+from rain_twin.world.camera import OVERHEAD_MOUNT, CameraMount, OverheadCamera, add_camera, pinhole_intrinsics, \
+    project_world
 
 BOARD_BODY = "calib_board"
 BOARD_GEOM = "calib_board"
@@ -41,6 +42,26 @@ _TEX_PX_PER_SQUARE = 32
 DEFAULT_N_POSES = 20
 
 FLOOR_PLACES: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (-0.55, 0.32, 0.25), (0.55, -0.32, -0.2))
+
+
+# Half the floor a held board needs in view at its highest (m): the board's half-diagonal
+# tilted (0.48 x 0.40 m -> ~0.3 m) and a margin; the 2 m camera has 0.33 m there.
+HELD_MIN_VIEW_M = 0.32
+
+
+def floor_places(mount: CameraMount = OVERHEAD_MOUNT) -> list[tuple[float, float, float]]:
+    """:data:`FLOOR_PLACES` (laid out for the 2 m overhead camera) moved under ``mount``, scaled to its
+    footprint and turned with it: the same three places in its image (exactly FLOOR_PLACES for the
+    overhead camera)."""
+    ref_u, ref_v = OVERHEAD_MOUNT.half_extent_m()
+    hu, hv = mount.half_extent_m()
+    a = math.radians(mount.yaw_deg)
+    c, s = math.cos(a), math.sin(a)
+    out = []
+    for x0, y0, yaw in FLOOR_PLACES:
+        du, dv = x0 * (hu / ref_u), y0 * (hv / ref_v)
+        out.append((mount.x + (c * du - s * dv), mount.y + (s * du + c * dv), yaw + a))
+    return out
 
 
 def _board_dims() -> tuple[int, int]:
@@ -113,10 +134,14 @@ class BoardPose:
 
 
 class CalibrationRig:
-    """The arena with a checkerboard on a mocap body, and the overhead camera to render it."""
+    """The arena with a checkerboard on a mocap body, and the camera ``mount`` to render it
+    (the arena's ``overhead`` by default; another mount is added to the arena as the twin adds it)."""
 
-    def __init__(self, arena: str = "lab") -> None:
+    def __init__(self, arena: str = "lab", mount: CameraMount = OVERHEAD_MOUNT) -> None:
         root = mjcf.from_path(str(names.ARENAS[arena]))
+        if mount.name != names.OVERHEAD_CAMERA:
+            add_camera(root, mount)
+        self.mount = mount
         root.asset.add("texture", name=BOARD_TEXTURE, type="2d",
                        file=mjcf.Asset(checkerboard_png(), ".png"))
         root.asset.add("material", name=BOARD_TEXTURE, texture=BOARD_TEXTURE, texuniform=False,
@@ -128,7 +153,7 @@ class CalibrationRig:
         self.model = mujoco.MjModel.from_xml_string(root.to_xml_string(), root.get_assets())
         self.data = mujoco.MjData(self.model)
         self._mocap = int(self.model.body_mocapid[self.model.body(BOARD_BODY).id])
-        self.camera = OverheadCamera(self.model)
+        self.camera = OverheadCamera(self.model, mount.name, mount.width, mount.height)
 
     def close(self) -> None:
         self.camera.close()
@@ -153,32 +178,40 @@ class CalibrationRig:
         self.data.mocap_pos[self._mocap] = pose.pos
         mujoco.mj_forward(self.model, self.data)
         for p in outer @ pose.rot.T + pose.pos:
-            u, v = project_world(self.model, self.data, p)
-            if not (margin_px <= u <= units.RESOLUTION_X - 1 - margin_px
-                    and margin_px <= v <= units.RESOLUTION_Y - 1 - margin_px):
+            mt = self.mount
+            u, v = project_world(self.model, self.data, p, mt.name, mt.width, mt.height)
+            if not (margin_px <= u <= mt.width - 1 - margin_px and margin_px <= v <= mt.height - 1 - margin_px):
                 return False
         return True
 
     def held_poses(self, n: int, seed: int = 0) -> list[BoardPose]:
-        """``n`` hand-held board poses: tilted 15-45 deg about varied axes, 0.15-1.1 m up.
+        """``n`` hand-held board poses: tilted 15-45 deg about varied axes, 0.15-1.1 m up under
+        the 2 m overhead camera (the same fraction of the way up under another mount).
 
         Heights and tilts are spread evenly and the rest drawn from ``seed``; a pose whose
         board leaves the frame is drawn again, as a user would move the board back into view.
         """
         rng = np.random.default_rng(seed)
         poses: list[BoardPose] = []
-        heights = np.linspace(0.15, 1.1, n)
+        mt = self.mount
+        # the highest board: 0.45 of the way down from the camera (1.1 m under the 2 m camera),
+        # or lower where a narrow or low camera could not hold the whole board in view there
+        top = min(0.55 * mt.height_m, mt.height_m - HELD_MIN_VIEW_M / math.tan(math.radians(mt.fovy_deg / 2)))
+        heights = np.linspace(0.15, top, n)
         tilts = np.radians(np.linspace(15.0, 45.0, n))
         rng.shuffle(tilts)
         for k in range(n):
             for _ in range(200):
                 tilt_axis_angle = rng.uniform(0, 2 * np.pi)
                 axis = np.array([math.cos(tilt_axis_angle), math.sin(tilt_axis_angle), 0.0])
-                rot = _rot_axis_angle(axis, tilts[k]) @ _rot_axis_angle(np.array([0, 0, 1.0]), rng.uniform(-0.6, 0.6))
+                turn = rng.uniform(-0.6, 0.6) + math.radians(mt.yaw_deg)      # as it looks in the image
+                rot = _rot_axis_angle(axis, tilts[k]) @ _rot_axis_angle(np.array([0, 0, 1.0]), turn)
                 # half the height of the view at this distance: the board may go to the edges
-                reach = (units.CAMERA_HEIGHT_M - heights[k]) * math.tan(math.radians(units.CAMERA_FOVY_DEG / 2))
-                pos = np.array([rng.uniform(-reach, reach) * units.RESOLUTION_X / units.RESOLUTION_Y,
-                                rng.uniform(-reach, reach), heights[k]])
+                reach = (mt.height_m - heights[k]) * math.tan(math.radians(mt.fovy_deg / 2))
+                du, dv = rng.uniform(-reach, reach) * mt.width / mt.height, rng.uniform(-reach, reach)
+                a = math.radians(mt.yaw_deg)
+                pos = np.array([mt.x + (math.cos(a) * du - math.sin(a) * dv),
+                                mt.y + (math.sin(a) * du + math.cos(a) * dv), heights[k]])
                 pose = BoardPose(pos, rot)
                 if self.fully_visible(pose):
                     poses.append(pose)
@@ -211,21 +244,23 @@ class CalibrationResult:
                 f"{1000 * self.camera_position_error_m:.1f} mm; wrote {self.path}")
 
 
-def calibrate(out_path: Path | str, n_poses: int = DEFAULT_N_POSES, seed: int = 0, arena: str = "lab") -> CalibrationResult:
-    """Render the checkerboard at ``n_poses`` held poses and 3 floor places, calibrate, save YAML.
+def calibrate(out_path: Path | str, n_poses: int = DEFAULT_N_POSES, seed: int = 0, arena: str = "lab",
+              mount: CameraMount = OVERHEAD_MOUNT) -> CalibrationResult:
+    """Render the checkerboard at ``n_poses`` held poses and 3 floor places under the camera
+    ``mount`` (the arena's ``overhead`` by default), calibrate, save YAML.
 
     Intrinsics from the held views (``cv2.calibrateCamera``), extrinsics from the floor
     views (``cv2.solvePnP``); the result is written with ``cv2.FileStorage`` to ``out_path``.
     """
     if n_poses < 6:
         raise ValueError(f"n_poses={n_poses}: calibrateCamera needs at least 6 views")
-    size = (units.RESOLUTION_X, units.RESOLUTION_Y)
-    with CalibrationRig(arena) as rig:
+    size = (mount.width, mount.height)
+    with CalibrationRig(arena, mount) as rig:
         held = [rig.render(p) for p in rig.held_poses(n_poses, seed)]
-        floor_poses = [BoardPose.on_floor(*p) for p in FLOOR_PLACES]
+        floor_poses = [BoardPose.on_floor(*p) for p in floor_places(mount)]
         floor = [(rig.render(p), p.corners_world()) for p in floor_poses]
-        K_true = pinhole_intrinsics(rig.model)
-        cam_true = rig.data.cam_xpos[rig.model.camera(names.OVERHEAD_CAMERA).id].copy()
+        K_true = pinhole_intrinsics(rig.model, mount.name, mount.width, mount.height)
+        cam_true = rig.data.cam_xpos[rig.model.camera(mount.name).id].copy()
     K, dist, rms, n_used = vcal.calibrate_intrinsics(held, size)
     rvec, tvec, ext_rms = vcal.calibrate_extrinsics(floor, K, dist)
     cal = Calibration(K, dist, rvec, tvec, size, rms_px=rms, extrinsic_rms_px=ext_rms, n_views=n_used)

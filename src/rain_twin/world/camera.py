@@ -9,12 +9,59 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
 from rain_twin import names, units
 from rain_twin.errors import EGL_HELP, UserError
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """Where a webcam hangs: a name (the MJCF camera's), the floor point under it (m, world frame),
+    its height above the floor (m), vertical field of view (deg), resolution (px) and a turn about
+    the vertical (deg CCW; 0: image u along +x, v along -y, as the arena's ``overhead``).
+
+    Every mount looks straight down, as the thesis's camera does (R = diag(1, -1, -1), §5.2): a
+    tilted camera would see the floor at a varying scale, which the planar recogniser takes from
+    the calibration but the coverage checks would not (a twin choice, README "Several cameras").
+    """
+
+    name: str
+    x: float = 0.0
+    y: float = 0.0
+    height_m: float = units.CAMERA_HEIGHT_M
+    fovy_deg: float = units.CAMERA_FOVY_DEG
+    width: int = units.RESOLUTION_X
+    height: int = units.RESOLUTION_Y
+    yaw_deg: float = 0.0
+
+    def half_extent_m(self, z: float = 0.0) -> tuple[float, float]:
+        """Half the floor the image spans at height ``z``, along the image's u and v axes (m)."""
+        half_v = (self.height_m - z) * math.tan(math.radians(self.fovy_deg) / 2)
+        return half_v * self.width / self.height, half_v
+
+    def sees(self, x: float, y: float, z: float = 0.0, margin_m: float = 0.0) -> bool:
+        """The world point (x, y, z) is at least ``margin_m`` inside the image's footprint at z."""
+        hu, hv = self.half_extent_m(z)
+        a = math.radians(self.yaw_deg)
+        dx, dy = x - self.x, y - self.y
+        u = math.cos(a) * dx + math.sin(a) * dy          # along the image's u axis
+        v = -math.sin(a) * dx + math.cos(a) * dy
+        return abs(u) <= hu - margin_m and abs(v) <= hv - margin_m
+
+
+# The arena's own camera (models/arena/arena.xml): 2 m up, 40 deg, VGA (§6.1).
+OVERHEAD_MOUNT = CameraMount(names.OVERHEAD_CAMERA)
+
+
+def add_camera(root, mount: CameraMount):
+    """Add ``mount`` to an MJCF root (dm_control.mjcf) as a camera looking straight down."""
+    return root.worldbody.add("camera", name=mount.name, pos=[mount.x, mount.y, mount.height_m],
+                              euler=[0.0, 0.0, math.radians(mount.yaw_deg)], fovy=mount.fovy_deg,
+                              resolution=[mount.width, mount.height])
 
 
 class RenderUnavailable(UserError):
