@@ -77,7 +77,7 @@ GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "
 CHASSIS_HALF_DIAGONAL_M = 0.5 * math.hypot(names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M)   # §4.1
 
 HOOKS = ("on_start", "on_datagram", "on_drop", "on_cycle", "on_pid", "on_i2c", "on_poses", "on_scene",
-         "on_contact", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
+         "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
 
 
 class TwinObserver:
@@ -116,8 +116,13 @@ class TwinObserver:
     def on_contact(self, twin: "Twin", robot_id: int, other: str, force_n: float) -> None:
         """A chassis contact began, continues (every CONTACT_REPEAT_S) or ended (``force_n`` 0)."""
 
+    def on_camera_frame(self, twin: "Twin", camera: str, frame: np.ndarray) -> None:
+        """One camera's rendered frame (after its webcam model), RGB at its resolution: every
+        camera of the run (``twin.channels``) in turn, ``overhead`` alone without [[cameras]]."""
+
     def on_frame(self, twin: "Twin", frame: np.ndarray) -> None:
-        """A rendered overhead frame (after the webcam model), RGB 640 x 480."""
+        """The run's rendered frame (after the webcam model), RGB 640 x 480; with [[cameras]], the
+        cameras' frames side by side (``twin.frame_tiles`` says where each one is)."""
 
     def on_fix(self, twin: "Twin", fix: Any) -> None:
         """The localiser recognised a robot (a vision/recognizer.Fix-like object)."""
@@ -245,8 +250,11 @@ class ScenarioFaults(TwinObserver):
         return bad
 
 
-def webcam_spec(sc: Scenario):
-    """The world/webcam.WebcamSpec of a scenario: the sourced figures, with its [camera] overrides."""
+def webcam_spec(sc: Scenario, mount: Any = None):
+    """The world/webcam.WebcamSpec of a scenario: the sourced figures, with its [camera] overrides.
+
+    For a camera ``mount`` of another resolution than the thesis's 640 x 480 the USB frame budget
+    scales with the pixel count (a twin choice: the pwc driver's table covers only its own modes)."""
     from rain_twin.world.webcam import WebcamSpec, pwc_mode_fps
     cam = sc.camera
     kw: dict[str, Any] = {"frame_rate_hz": cam.frame_rate_hz if cam.frame_rate_hz is not None
@@ -257,6 +265,11 @@ def webcam_spec(sc: Scenario):
             kw[key] = getattr(cam, key)
     if cam.max_gain_db is not None:
         kw["max_gain"] = 10 ** (cam.max_gain_db / 20)
+    if (mount is not None and (mount.width, mount.height) != (units.RESOLUTION_X, units.RESOLUTION_Y)
+            and cam.compression_bytes is None):
+        from rain_twin.world.webcam import pwc_frame_budget_bytes
+        kw["compression_bytes"] = round(pwc_frame_budget_bytes(kw["frame_rate_hz"]) * mount.width * mount.height
+                                        / (units.RESOLUTION_X * units.RESOLUTION_Y))
     return WebcamSpec(**kw)
 
 
@@ -379,13 +392,19 @@ class Twin:
         self.loc_rng = np.random.default_rng(loc_seq)
         self.vision = sc.localization == "vision"
         self.renders = self.render_frames or self.vision
-        self.webcam = None
+        mounts = camera_mounts(sc)
+        webcams: list[Any] = [None] * len(mounts)
         if self.vision and sc.camera.model == "webcam":
             from rain_twin.world.webcam import Webcam
-            self.webcam = Webcam(webcam_spec(sc), np.random.default_rng(loc_seq.spawn(1)[0]))
+            # the first camera's noise is the localiser's first child, as with one camera; each
+            # further camera's is a child of that one, so adding a camera changes no other stream
+            first = loc_seq.spawn(1)[0]
+            webcams = [Webcam(webcam_spec(sc, m), np.random.default_rng(q))
+                       for m, q in zip(mounts, [first, *first.spawn(len(mounts) - 1)])]
+        self.webcam = webcams[0]
         marker_dir = self.out_dir / "markers" if self.renders else None
         self.world: World = compile_world(_robot_specs(sc, marker_dir), _obstacles(sc), sc.arena,
-                                          decorate=_decorate(sc))
+                                          decorate=_decorate(sc), cameras=mounts if sc.cameras else ())
         self.scheduler = mujoco_scheduler(self.world.model, self.world.data)
         self.radio = RadioMedium(self.scheduler, seed=np.random.default_rng(radio_seq))
         base_dir = scenario_base_dir(sc)
@@ -409,7 +428,7 @@ class Twin:
         self.localiser: Any = None
         self.frames = 0
         self.last_frame: np.ndarray | None = None
-        self.exposures = _Stats()
+        self.last_frames: list[np.ndarray] = []
         self._last_datagram: dict[int, tuple[float, bytes]] = {}
         self._touching: dict[tuple[int, int], float] = {}
         self._contacts_now: dict[int, tuple[str, ...]] = {rid: () for rid in self.robots}
@@ -419,13 +438,20 @@ class Twin:
         self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
         m = self.world.model
         self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
-        cid = m.camera(names.OVERHEAD_CAMERA).id
-        # the patch that moves with a robot: its chassis' half-diagonal (14 x 13 cm, §4.1) in pixels
-        self._chassis_px = CHASSIS_HALF_DIAGONAL_M * units.RESOLUTION_Y / (
-            2.0 * math.tan(math.radians(float(m.cam_fovy[cid])) / 2.0) * (float(m.cam_pos[cid][2]) - names.MARKER_TOP_Z_M))
+        self.channels: list[CameraChannel] = []
+        for mount, webcam in zip(mounts, webcams):
+            cid = m.camera(mount.name).id
+            # the patch that moves with a robot: its chassis' half-diagonal (14 x 13 cm, §4.1) in pixels
+            chassis_px = CHASSIS_HALF_DIAGONAL_M * mount.height / (
+                2.0 * math.tan(math.radians(float(m.cam_fovy[cid])) / 2.0)
+                * (float(m.cam_pos[cid][2]) - names.MARKER_TOP_Z_M))
+            self.channels.append(CameraChannel(mount, webcam, chassis_px))
+        self.exposures = self.channels[0].exposures
         if self.renders:
             from rain_twin.world.camera import OverheadCamera
-            self.camera = OverheadCamera(self.world.model)
+            for ch in self.channels:
+                ch.renderer = OverheadCamera(self.world.model, ch.name, ch.mount.width, ch.mount.height)
+            self.camera = self.channels[0].renderer
         self._start_localiser(loc_seq)
 
     def _wire(self, rid: int, robot: Robot) -> None:
@@ -456,7 +482,9 @@ class Twin:
         from rain_twin.vision.server import VisualServer
         from rain_twin.world.calib_scene import calibrate
 
-        calib = calibrate(self.out_dir / "calibration.yaml", seed=sc.seed).calibration
+        single = len(self.channels) == 1
+        calibs = [calibrate(self.out_dir / ("calibration.yaml" if single else f"calibration-{ch.name}.yaml"),
+                            seed=sc.seed, mount=ch.mount).calibration for ch in self.channels]
         with RobotDB(self.out_dir / "robots.sqlite") as db:
             for rid in self.robots:
                 db.add_robot(rid, f"172.16.0.{rid}", marker_views(rid))
@@ -465,15 +493,21 @@ class Twin:
             if not callable(getattr(plugin, "detect", None)):
                 raise UserError(f"localization.recognizer = {sc.recognizer!r}: {plugin.__name__} has no "
                                 f"detect(image, predicted), so it cannot localise from frames (mode vision)")
-            recognizer = build_localiser(plugin, LocaliserSetup(ids, calib, markers,
-                                                                np.random.default_rng(loc_seq.spawn(1)[0])),
-                                         sc.recognizer)
+            first = loc_seq.spawn(1)[0]          # one child, as with one camera; more cameras: its children
+            recognizers = [build_localiser(plugin, LocaliserSetup(ids, calib, markers, np.random.default_rng(q)),
+                                           sc.recognizer)
+                           for calib, q in zip(calibs, [first, *first.spawn(len(calibs) - 1)])]
         elif sc.recognizer == "sift":
             from rain_twin.vision.recognizer import SiftRecognizer
-            recognizer = SiftRecognizer(markers, calib)
+            recognizers = [SiftRecognizer(markers, calib) for calib in calibs]
         else:
             from rain_twin.vision.recognizer import ArucoRecognizer
-            recognizer = ArucoRecognizer(calib, robot_ids=ids)
+            recognizers = [ArucoRecognizer(calib, robot_ids=ids) for calib in calibs]
+        if single:
+            recognizer = recognizers[0]
+        else:
+            from rain_twin.vision.multicam import MultiCameraRecognizer
+            recognizer = MultiCameraRecognizer([(ch.name, r) for ch, r in zip(self.channels, recognizers)])
         self.localiser = recognizer
         self.server = VisualServer(_FixTap(recognizer, self), ids)
 
@@ -604,13 +638,17 @@ class Twin:
                "frames_rendered": self.frames, "mujoco_warnings": self.mujoco_warnings()}
         if self.webcam is not None:
             end["webcam"] = self.webcam_stats()
+            if len(self.channels) > 1:
+                end["webcams"] = {ch.name: self.webcam_stats(ch) for ch in self.channels}
         try:
             for fn in self._hooks["on_close"]:
                 fn(self, end)
         finally:
-            if self.camera is not None:
-                self.camera.close()
-                self.camera = None
+            for ch in self.channels:
+                if ch.renderer is not None:
+                    ch.renderer.close()
+                    ch.renderer = None
+            self.camera = None
             if self._tmp is not None:
                 shutil.rmtree(self._tmp, ignore_errors=True)
                 self._tmp = None
@@ -644,17 +682,24 @@ class Twin:
     def _localise(self) -> None:
         now = self.now
         frame = None
+        frames: list[np.ndarray] = []
         if self.renders:
-            frame = self.camera.render(self.world.data)
-            if self.webcam is not None:
-                frame = self.webcam.capture(frame, self._blur_paths)
-                self.exposures.add(self.webcam.last)
+            for ch in self.channels:
+                f = ch.renderer.render(self.world.data)
+                if ch.webcam is not None:
+                    f = ch.webcam.capture(f, lambda t, ch=ch: self._blur_paths(t, ch))
+                    ch.exposures.add(ch.webcam.last)
+                frames.append(f)
+                for fn in self._hooks["on_camera_frame"]:
+                    fn(self, ch.name, f)
+            frame = frames[0] if len(frames) == 1 else compose_frames(frames)
             self.frames += 1
             self.last_frame = frame
+            self.last_frames = frames
             for fn in self._hooks["on_frame"]:
                 fn(self, frame)
         if self.server is not None:
-            for e in self.server.step(frame, now):
+            for e in self.server.step(frames[0] if len(frames) == 1 else tuple(frames), now):
                 self._broadcast_at(e.t_s, e.datagram)
             return
         from rain_twin.vision.server import marker_recognised_at
@@ -674,15 +719,16 @@ class Twin:
                 self._broadcast_at(marker_recognised_at(now, ids.index(rid), len(ids)),
                                    Localization.from_world_pose(rid, f.x_m, f.y_m, f.theta_rad).encode())
 
-    def _blur_paths(self, exposure_s: float) -> list:
+    def _blur_paths(self, exposure_s: float, channel: "CameraChannel") -> list:
         """Each robot's marker in the image now and ``exposure_s`` ago (from its velocities), for
-        the webcam's motion blur: the centre's path and the plate's turn about it (a pivot on a
+        the webcam of ``channel``'s motion blur: the centre's path and the plate's turn about it (a pivot on a
         wheel at HOLD's 1.9 rad/s turns the plate's corners ~1 px in 18 ms, as far as the centre
         moves; a spin at 5.5 rad/s ~3 px)."""
         from rain_twin.world.camera import project_world
         from rain_twin.world.webcam import BlurPath
         m, d = self.world.model, self.world.data
         z = names.MARKER_TOP_Z_M
+        cam, w, h = channel.name, channel.mount.width, channel.mount.height
         ahead = names.MARKER_SIZE_M / 2          # a point on the marker's forward axis, for the image turn
         paths = []
         for rid in self.robots:
@@ -691,13 +737,13 @@ class Twin:
             vx, vy = float(d.qvel[dof]), float(d.qvel[dof + 1])   # a free joint's linear velocity: world frame
             wz = float(d.qvel[dof + 5])          # its angular velocity (body frame; the chassis is level)
             x0, y0, th0 = x - vx * exposure_s, y - vy * exposure_s, th - wz * exposure_s
-            uv = project_world(m, d, [x, y, z])
-            uv0 = project_world(m, d, [x0, y0, z])
-            fw = project_world(m, d, [x + ahead * math.cos(th), y + ahead * math.sin(th), z])
-            fw0 = project_world(m, d, [x0 + ahead * math.cos(th0), y0 + ahead * math.sin(th0), z])
+            uv = project_world(m, d, [x, y, z], cam, w, h)
+            uv0 = project_world(m, d, [x0, y0, z], cam, w, h)
+            fw = project_world(m, d, [x + ahead * math.cos(th), y + ahead * math.sin(th), z], cam, w, h)
+            fw0 = project_world(m, d, [x0 + ahead * math.cos(th0), y0 + ahead * math.sin(th0), z], cam, w, h)
             turn = math.remainder(math.atan2(fw[1] - uv[1], fw[0] - uv[0])
                                   - math.atan2(fw0[1] - uv0[1], fw0[0] - uv0[0]), 2 * math.pi)
-            paths.append(BlurPath(float(uv[0]), float(uv[1]), float(uv0[0]), float(uv0[1]), self._chassis_px,
+            paths.append(BlurPath(float(uv[0]), float(uv[1]), float(uv0[0]), float(uv0[1]), channel.chassis_px,
                                   float(turn)))
         return paths
 
@@ -766,12 +812,23 @@ class Twin:
         self._contacts_now = {rid: tuple(v) for rid, v in now_by_robot.items()}
 
     # --- what the end of an episode reports --------------------------------------------------
-    def webcam_stats(self) -> dict[str, Any]:
-        """What the webcam's auto-exposure and encoder chose over the episode (min / mean / max)."""
-        s = self.exposures
+    def webcam_stats(self, channel: "CameraChannel | None" = None) -> dict[str, Any]:
+        """What a camera's (default: the first's) auto-exposure and encoder chose over the episode
+        (min / mean / max)."""
+        ch = channel if channel is not None else self.channels[0]
+        s = ch.exposures
         if not s.n:
             return {"frames": 0}
-        return {"frames": s.n, **s.summary(), "spec": {k: v for k, v in vars(self.webcam.spec).items()}}
+        return {"frames": s.n, **s.summary(), "spec": {k: v for k, v in vars(ch.webcam.spec).items()}}
+
+    @property
+    def frame_tiles(self) -> list[tuple[str, int, int, int]]:
+        """Where each camera's image lies in the frame ``on_frame`` gets: (name, x0, width, height)."""
+        out, x0 = [], 0
+        for ch in self.channels:
+            out.append((ch.name, x0, ch.mount.width, ch.mount.height))
+            x0 += ch.mount.width + (FRAME_TILE_GAP_PX if len(self.channels) > 1 else 0)
+        return out
 
     def mujoco_warnings(self) -> dict[str, int]:
         """MuJoCo's warning counters now (instability, contact overflow, ...)."""
@@ -807,6 +864,47 @@ class _Stats:
             a = self.acc.get(key)
             out[key] = [a[0], a[1] / a[3], a[2]] if a else []
         return out
+
+
+@dataclass
+class CameraChannel:
+    """One webcam of the run: where it hangs, its webcam model (None: the clean render), its renderer
+    (in a rendering run) and what its auto-exposure chose."""
+
+    mount: Any                      # world/camera.CameraMount
+    webcam: Any = None              # world/webcam.Webcam
+    chassis_px: float = 0.0         # a chassis' half-diagonal in its image (the blur patch)
+    renderer: Any = None            # world/camera.OverheadCamera
+    exposures: _Stats = field(default_factory=_Stats)
+
+    @property
+    def name(self) -> str:
+        return self.mount.name
+
+
+FRAME_TILE_GAP_PX = 4               # between the cameras' images in the frame on_frame gets
+
+
+def compose_frames(frames: list[np.ndarray]) -> np.ndarray:
+    """The cameras' frames side by side, top-aligned, FRAME_TILE_GAP_PX of black between them."""
+    h = max(f.shape[0] for f in frames)
+    w = sum(f.shape[1] for f in frames) + FRAME_TILE_GAP_PX * (len(frames) - 1)
+    out = np.zeros((h, w, 3), np.uint8)
+    x0 = 0
+    for f in frames:
+        out[:f.shape[0], x0:x0 + f.shape[1]] = f[..., :3]
+        x0 += f.shape[1] + FRAME_TILE_GAP_PX
+    return out
+
+
+def camera_mounts(sc: Scenario) -> list:
+    """The world/camera.CameraMount of each of a scenario's cameras: its [[cameras]], or the arena's
+    ``overhead`` alone (the thesis) when it has none."""
+    from rain_twin.world.camera import OVERHEAD_MOUNT, CameraMount
+    if not sc.cameras:
+        return [OVERHEAD_MOUNT]
+    return [CameraMount(c.name, c.position[0], c.position[1], c.height_m, c.fovy_deg, c.resolution[0],
+                        c.resolution[1], c.yaw_deg) for c in sc.cameras]
 
 
 class _FixTap:

@@ -56,3 +56,22 @@ def point_in_rect(p: tuple[float, float], r: Rect) -> bool:
     dx, dy = p[0] - cx, p[1] - cy
     c, s = math.cos(yaw), math.sin(yaw)
     return abs(c * dx + s * dy) <= length / 2 and abs(-s * dx + c * dy) <= width / 2
+
+
+def camera_half_extent(height_m: float, fovy_deg: float, width_px: int, height_px: int,
+                       z: float = 0.0) -> tuple[float, float]:
+    """Half the floor a straight-down pinhole camera ``height_m`` up spans at height ``z``: along
+    its image's u (width) and v (height) axes, in metres."""
+    half_v = (height_m - z) * math.tan(math.radians(fovy_deg) / 2)
+    return half_v * width_px / height_px, half_v
+
+
+def camera_sees(cam_xy: tuple[float, float], yaw_deg: float, half_uv: tuple[float, float],
+                xy: tuple[float, float], margin_m: float = 0.0) -> bool:
+    """The point ``xy`` lies at least ``margin_m`` inside the footprint (``half_uv``, from
+    :func:`camera_half_extent`) of a straight-down camera over ``cam_xy`` turned ``yaw_deg``."""
+    a = math.radians(yaw_deg)
+    dx, dy = xy[0] - cam_xy[0], xy[1] - cam_xy[1]
+    u = math.cos(a) * dx + math.sin(a) * dy
+    v = -math.sin(a) * dx + math.cos(a) * dy
+    return abs(u) <= half_uv[0] - margin_m and abs(v) <= half_uv[1] - margin_m

@@ -24,7 +24,6 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rain_twin import units
 from rain_twin.analysis import CONTACT_PERIOD_S, CONTACT_REPEAT_S, GOAL_THRESHOLD_M, read_log, summarize
 from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, state_name
 from rain_twin.errors import UserError
@@ -129,14 +128,16 @@ class McapRecorder(TwinObserver):
     def on_contact(self, twin: Twin, rid: int, other: str, force_n: float) -> None:
         self.log.json(robot_topic(rid, "contacts"), twin.now_ns, {"other": other, "force_n": force_n})
 
-    def on_frame(self, twin: Twin, frame: np.ndarray) -> None:
-        self.log.image(twin.now_ns, frame, JPEG_QUALITY)
+    def on_camera_frame(self, twin: Twin, camera: str, frame: np.ndarray) -> None:
+        self.log.image(twin.now_ns, frame, JPEG_QUALITY, camera=camera)
 
     def on_fix(self, twin: Twin, f: Any) -> None:
         if self.vision:
-            self.log.json("/vision/fixes", twin.now_ns, {
-                "robot_id": int(f.robot_id), "x": float(f.x_m), "y": float(f.y_m), "theta": float(f.theta_rad),
-                "inliers": int(getattr(f, "inliers", 0))})
+            rec = {"robot_id": int(f.robot_id), "x": float(f.x_m), "y": float(f.y_m), "theta": float(f.theta_rad),
+                   "inliers": int(getattr(f, "inliers", 0))}
+            if getattr(f, "camera", ""):
+                rec["camera"] = f.camera          # with [[cameras]]: which one's frame
+            self.log.json("/vision/fixes", twin.now_ns, rec)
 
     def on_fault(self, twin: Twin, record: dict) -> None:
         self.log.json("/faults", twin.now_ns, record)
@@ -170,8 +171,10 @@ class MediaRecorder(TwinObserver):
 
     def on_start(self, twin: Twin) -> None:
         if self.with_video:
+            _, x0, w, h = twin.frame_tiles[-1]       # the cameras side by side (one: 640 x 480)
+            size = (x0 + w, max(t[3] for t in twin.frame_tiles))
             self.video = cv2.VideoWriter(str(self.out_dir / "video.mp4"), cv2.VideoWriter_fourcc(*"mp4v"),
-                                         twin.sc.camera_hz, (units.RESOLUTION_X, units.RESOLUTION_Y))
+                                         twin.sc.camera_hz, size)
 
     def on_frame(self, twin: Twin, frame: np.ndarray) -> None:
         now = twin.now
@@ -191,12 +194,13 @@ class MediaRecorder(TwinObserver):
             self.video = None
         self.model, self.data = twin.world.model, twin.world.data
         self.goals = dict(twin.goals)
+        self.tiles = twin.frame_tiles
 
     def write_mosaic(self, log) -> Path | None:
         """A 3x4 mosaic of the kept frames in time order, goal X and path drawn (Fig. 6.1-6.3 style)."""
         if not self.keyframes:
             return None
-        proj = camera_projector(self.model, self.data)
+        projs = [(x0, w, h, camera_projector(self.model, self.data, name, w, h)) for name, x0, w, h in self.tiles]
         tiles, labels = [], []
         for k in pick_frames(len(self.keyframes), 12):
             t, jpg = self.keyframes[k]
@@ -207,7 +211,8 @@ class MediaRecorder(TwinObserver):
                 if p is not None and len(p.t):
                     sel = p.t <= t + 1e-9
                     path = np.column_stack([p.x[sel], p.y[sel]])
-                frame = annotate(frame, proj, (gx, gy), path)
+                for x0, w, h, proj in projs:      # each camera's part of the frame with its own projection
+                    frame[:h, x0:x0 + w] = annotate(frame[:h, x0:x0 + w], proj, (gx, gy), path)
             tiles.append(frame)
             labels.append(f"t = {t:.1f} s")
         out = self.out_dir / "mosaic.png"

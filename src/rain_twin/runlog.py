@@ -59,6 +59,12 @@ IMAGE_FRAME = "overhead"
 WORLD_FRAME = "world"
 
 
+def camera_image_topic(camera: str) -> str:
+    """A camera's image topic: /overhead/image for the arena's camera (the one-camera run),
+    /camera/<name>/image for a scenario's [[cameras]]."""
+    return IMAGE_TOPIC if camera == IMAGE_FRAME else f"/camera/{camera}/image"
+
+
 def pose_topic(robot_id: int) -> str:
     """``/rain<id>/truth/pose``: the chassis centre's true pose (foxglove.PoseInFrame)."""
     return f"/{names.robot_prefix(robot_id)}/truth/pose"
@@ -398,14 +404,15 @@ class RunLog:
             self.message_counts[topic] = self.message_counts.get(topic, 0) + 1
 
     # --- messages ------------------------------------------------------------------
-    def image(self, t_ns: int, rgb: np.ndarray, quality: int = 80) -> None:
-        """An overhead webcam frame (HxWx3 RGB uint8) as JPEG on /overhead/image."""
+    def image(self, t_ns: int, rgb: np.ndarray, quality: int = 80, camera: str = IMAGE_FRAME) -> None:
+        """A webcam frame (HxWx3 RGB uint8) as JPEG on :func:`camera_image_topic` (/overhead/image)."""
         ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if not ok:
             raise ValueError("cv2.imencode could not encode the frame as JPEG")
-        msg = CompressedImage(timestamp=_stamp(t_ns), frame_id=IMAGE_FRAME, data=jpg.tobytes(), format="jpeg")
-        self._add(self._proto_channel(IMAGE_TOPIC, CompressedImage), IMAGE_TOPIC, t_ns, msg.SerializeToString())
+        msg = CompressedImage(timestamp=_stamp(t_ns), frame_id=camera, data=jpg.tobytes(), format="jpeg")
+        topic = camera_image_topic(camera)
+        self._add(self._proto_channel(topic, CompressedImage), topic, t_ns, msg.SerializeToString())
 
     def pose(self, t_ns: int, robot_id: int, x: float, y: float, theta: float) -> None:
         """A robot's true pose (world frame, m, rad CCW) on /rain<id>/truth/pose."""

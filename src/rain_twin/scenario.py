@@ -76,6 +76,17 @@ LIMITS: dict[str, Limit] = {
     "seed": Limit(0, 2 ** 63 - 1, "", "numpy's SeedSequence takes it whole"),
     "name_chars": Limit(1, 80, "characters", "a scenario or obstacle name"),
     "description_chars": Limit(0, 500, "characters", "one line for `rain-twin scenarios`"),
+    # [[cameras]]: each camera is rendered, put through the webcam model and searched by SIFT
+    # on every frame (about 0.1 s of CPU per camera per frame on the 2-core machine)
+    "cameras": Limit(0, 8, "cameras", "webcams in one scenario, each rendered and searched every frame"),
+    "camera_height_m": Limit(0.5, 2.4, "m", "a camera's height: above the robots (markers at 0.087 m) "
+                             "and well clear of them, below the shadow occluders at 2.5 m"),
+    "camera_offset_m": Limit(0.0, 3.0, "m", "|x| and |y| of a camera: over the 6 x 6 m open floor"),
+    "camera_fovy_deg": Limit(10.0, 100.0, "deg", "a camera's vertical field of view: a pinhole lens "
+                             "(the renderer has no distortion to model a wider one)"),
+    "camera_width_px": Limit(160, 1280, "px", "a camera's image width (the thesis's is 640)"),
+    "camera_height_px": Limit(120, 960, "px", "a camera's image height (the thesis's is 480)"),
+    "camera_name_chars": Limit(1, 32, "characters", "a camera name: letters, digits, _ (it names a topic)"),
 }
 MAX_DURATION_S = LIMITS["duration_s"].hi
 HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degrees either way
@@ -187,6 +198,29 @@ class CameraConfig:
 
 
 @dataclass(frozen=True)
+class CameraPlacement:
+    """One ``[[cameras]]`` table: a webcam hung straight down over ``position`` (world/camera.CameraMount).
+
+    No [[cameras]] is the thesis's one camera, the arena's ``overhead`` (2 m, 40 deg, 640 x 480);
+    the defaults below are its figures. Each camera gets the ``[camera]`` webcam model with its own
+    auto-exposure and noise stream.
+    """
+
+    name: str
+    position: tuple[float, float] = (0.0, 0.0)
+    height_m: float = units.CAMERA_HEIGHT_M
+    fovy_deg: float = units.CAMERA_FOVY_DEG
+    resolution: tuple[int, int] = (units.RESOLUTION_X, units.RESOLUTION_Y)
+    yaw_deg: float = 0.0
+
+    def half_extent_m(self, z: float = 0.0) -> tuple[float, float]:
+        return geometry.camera_half_extent(self.height_m, self.fovy_deg, *self.resolution, z)
+
+    def sees(self, xy: tuple[float, float], z: float = 0.0, margin_m: float = 0.0) -> bool:
+        return geometry.camera_sees(self.position, self.yaw_deg, self.half_extent_m(z), xy, margin_m)
+
+
+@dataclass(frozen=True)
 class EventConfig:
     at_s: float
     kind: str
@@ -222,6 +256,7 @@ class Scenario:
     shadows: tuple[ShadowPatch, ...] = ()
     shadow_level: float = 0.15
     camera: CameraConfig = CameraConfig()
+    cameras: tuple[CameraPlacement, ...] = ()    # [[cameras]]; () = the arena's overhead camera alone
     # faults (SPEC §6.1's failures and the hardware's): see the [faults] table
     localization_dropout: float = 0.0       # long-run fraction of localisation datagrams lost
     localization_burst_s: float = 0.0       # mean length of a loss burst (0: independent losses)
@@ -402,7 +437,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     """Validate parsed TOML data into a :class:`Scenario`."""
     c = _Ctx(source)
     c.unknown(data, "", {"name", "description", "seed", "duration_s", "arena", "policy", "localization",
-                         "lighting", "camera", "faults", "robots", "obstacles", "events", "roundabout"})
+                         "lighting", "camera", "cameras", "faults", "robots", "obstacles", "events",
+                         "roundabout"})
     name = c.text(data, "name", "", LIMITS["name_chars"])
     description = c.text(data, "description", "", LIMITS["description_chars"], default="")
     seed = c.get(data, "seed", "", int, expected="a non-negative integer")
@@ -450,6 +486,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         raise c.fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
 
     camera = _camera(c, c.get(data, "camera", "", dict, default={}))
+    cameras = _cameras(c, data)
 
     faults = c.get(data, "faults", "", dict, default={})
     c.unknown(faults, "faults.", {"localization_dropout", "localization_burst_s", "radio_loss", "radio_latency_s",
@@ -555,11 +592,75 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
                   robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
                   profile=profile, **resolved, policy_explicit=explicit, localization=mode,
                   camera_hz=camera_hz, recognizer=recognizer, lighting=lighting, shadows=tuple(shadows),
-                  shadow_level=shadow_level, camera=camera, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
+                  shadow_level=shadow_level, camera=camera, cameras=cameras, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
                   events=tuple(events), roundabout_radius_m=radius,
                   source=source)
     check_physical(sc, "roundabout" if radius is not None else "robots")
+    check_coverage(sc, "roundabout" if radius is not None else "robots")
     return sc
+
+
+def _cameras(c: _Ctx, data: dict) -> tuple[CameraPlacement, ...]:
+    """The [[cameras]] tables, each key in its LIMITS bounds."""
+    import re
+
+    out: list[CameraPlacement] = []
+    for i, cam in enumerate(c.items(data, "cameras", "", LIMITS["cameras"])):
+        p = f"cameras[{i}]."
+        if not isinstance(cam, dict):
+            raise c.fail(p[:-1], cam, "a table {name, position, height_m, fovy_deg, resolution, yaw_deg}")
+        c.unknown(cam, p, {"name", "position", "height_m", "fovy_deg", "resolution", "yaw_deg"})
+        name = c.text(cam, "name", p, LIMITS["camera_name_chars"])
+        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+            raise c.fail(f"{p}name", name, "letters, digits and _ only (it names the MJCF camera and a log topic)")
+        if name == names.OVERHEAD_CAMERA:
+            raise c.fail(f"{p}name", name, f"another name: '{names.OVERHEAD_CAMERA}' is the arena's own 2 m "
+                                           f"camera, used when there is no [[cameras]]")
+        pos = c.vector(cam, "position", p, 2, "x, y in m") if "position" in cam else (0.0, 0.0)
+        off = LIMITS["camera_offset_m"]
+        if not (off.ok(abs(pos[0])) and off.ok(abs(pos[1]))):
+            raise c.fail(f"{p}position", list(pos), f"|x| and |y| {off.expected()}")
+        kw: dict[str, Any] = {}
+        for key, limit in (("height_m", "camera_height_m"), ("fovy_deg", "camera_fovy_deg")):
+            if key in cam:
+                kw[key] = c.get(cam, key, p, float)
+                c.within(f"{p}{key}", kw[key], LIMITS[limit], "a number")
+        if "yaw_deg" in cam:
+            kw["yaw_deg"] = c.number(cam, "yaw_deg", p, -HEADING_LIMIT_DEG, HEADING_LIMIT_DEG)
+        if "resolution" in cam:
+            res = c.get(cam, "resolution", p, list, expected="a list of 2 integers (width, height in px)")
+            if len(res) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in res):
+                raise c.fail(f"{p}resolution", res, "a list of 2 integers (width, height in px)")
+            for v, limit in zip(res, ("camera_width_px", "camera_height_px")):
+                if not LIMITS[limit].ok(v):
+                    raise c.fail(f"{p}resolution", res, f"width, height with {limit[7:-3]} "
+                                                        f"{LIMITS[limit].expected()}")
+            kw["resolution"] = (int(res[0]), int(res[1]))
+        out.append(CameraPlacement(name, pos, **kw))  # type: ignore[arg-type]
+    seen = [cam.name for cam in out]
+    if len(set(seen)) != len(seen):
+        raise c.fail("cameras[].name", seen, "unique camera names")
+    return tuple(out)
+
+
+def check_coverage(sc: Scenario, robots_key: str = "robots") -> None:
+    """With [[cameras]], every robot's start and goal must lie in some camera's view: the whole
+    marker plate (its half-diagonal inside the footprint at the marker's height), or the visual
+    server could never localise the robot there."""
+    if not sc.cameras:
+        return
+    margin = names.MARKER_SIZE_M / math.sqrt(2.0)
+    for i, r in enumerate(sc.robots):
+        for what in ("start", "goal"):
+            xy = tuple(getattr(r, what)[:2])
+            if not any(cam.sees(xy, names.MARKER_TOP_Z_M, margin) for cam in sc.cameras):
+                where = f"'robots[{i}].{what}'" if robots_key == "robots" else f"'roundabout' robot {r.robot_id}'s {what}"
+                views = "; ".join(
+                    f"{cam.name}: {cam.position[0]:+.2f}, {cam.position[1]:+.2f} m +- "
+                    f"{cam.half_extent_m(names.MARKER_TOP_Z_M)[0]:.2f} x {cam.half_extent_m(names.MARKER_TOP_Z_M)[1]:.2f} m"
+                    f"{f' turned {cam.yaw_deg:g} deg' if cam.yaw_deg else ''}" for cam in sc.cameras)
+                raise UserError(f"{sc.source}: key 'cameras': {where} = {list(xy)} is in no camera's view "
+                                f"(with the whole 12 cm marker); expected a camera over it ({views})")
 
 
 def _camera(c: _Ctx, cam: dict) -> CameraConfig:

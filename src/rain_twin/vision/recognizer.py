@@ -69,6 +69,7 @@ class Fix:
     v_px: float
     residual_m: float = 0.0   # RMS residual of the rigid fit on the marker plane
     source: str = "full"      # "full" (full-frame search) or "roi" (tracked in a region of interest)
+    camera: str = ""          # which camera's frame (vision/multicam.py); "" with one camera
 
     @property
     def pose(self) -> Pose:

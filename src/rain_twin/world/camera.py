@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from rain_twin import names, units
+from rain_twin import geometry, names, units
 from rain_twin.errors import EGL_HELP, UserError
 
 
@@ -40,17 +40,11 @@ class CameraMount:
 
     def half_extent_m(self, z: float = 0.0) -> tuple[float, float]:
         """Half the floor the image spans at height ``z``, along the image's u and v axes (m)."""
-        half_v = (self.height_m - z) * math.tan(math.radians(self.fovy_deg) / 2)
-        return half_v * self.width / self.height, half_v
+        return geometry.camera_half_extent(self.height_m, self.fovy_deg, self.width, self.height, z)
 
     def sees(self, x: float, y: float, z: float = 0.0, margin_m: float = 0.0) -> bool:
         """The world point (x, y, z) is at least ``margin_m`` inside the image's footprint at z."""
-        hu, hv = self.half_extent_m(z)
-        a = math.radians(self.yaw_deg)
-        dx, dy = x - self.x, y - self.y
-        u = math.cos(a) * dx + math.sin(a) * dy          # along the image's u axis
-        v = -math.sin(a) * dx + math.cos(a) * dy
-        return abs(u) <= hu - margin_m and abs(v) <= hv - margin_m
+        return geometry.camera_sees((self.x, self.y), self.yaw_deg, self.half_extent_m(z), (x, y), margin_m)
 
 
 # The arena's own camera (models/arena/arena.xml): 2 m up, 40 deg, VGA (§6.1).
