@@ -121,16 +121,41 @@ def cmd_drive(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    """Render a checkerboard at many poses, calibrate the overhead camera, write FileStorage YAML."""
+    """Render a checkerboard at many poses, calibrate a camera (the overhead, or a scenario's), write FileStorage YAML."""
     from rain_twin.world.calib_scene import calibrate
 
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {args.out}: cannot create its folder ({exc.strerror})") from None
-    result = calibrate(args.out, n_poses=args.poses, seed=args.seed)
-    print(result.summary())          # its last words are "wrote <file>"
+    for mount, out in _calibration_targets(args):
+        result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
+        print(f"{mount.name}: {result.summary()}")          # its last words are "wrote <file>"
     return 0
+
+
+def _calibration_targets(args: argparse.Namespace) -> list:
+    """(camera mount, YAML path) to calibrate: the arena's overhead camera, or a scenario's
+    [[cameras]] (``--camera NAME`` one of them; all of them, to <out>-<name>.yaml, without it)."""
+    from rain_twin import scenario
+    from rain_twin.engine import camera_mounts
+
+    if args.scenario is None:
+        if args.camera not in (None, "overhead"):
+            raise UserError(f"--camera {args.camera}: name the scenario whose camera it is with --scenario "
+                            f"(without --scenario only the arena's 'overhead' camera exists)")
+        from rain_twin.world.camera import OVERHEAD_MOUNT
+        return [(OVERHEAD_MOUNT, args.out)]
+    mounts = camera_mounts(scenario.load(str(args.scenario)))
+    if args.camera is not None:
+        chosen = [m for m in mounts if m.name == args.camera]
+        if not chosen:
+            raise UserError(f"--camera {args.camera}: scenario {args.scenario} has no such camera (its cameras: "
+                            f"{', '.join(m.name for m in mounts)})")
+        return [(chosen[0], args.out)]
+    if len(mounts) == 1:
+        return [(mounts[0], args.out)]
+    return [(m, args.out.with_name(f"{args.out.stem}-{m.name}{args.out.suffix}")) for m in mounts]
 
 
 def _fmt(v, spec: str) -> str:
@@ -316,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="FileStorage YAML to write (default runs/calibration.yaml)")
     p.add_argument("--poses", type=_POSES, default=20, help="board poses to render (12..200, default 20)")
     p.add_argument("--seed", type=_SEED, default=0, help="seed of the board poses (default 0)")
+    p.add_argument("--scenario", default=None, help="calibrate this scenario's [[cameras]] (built-in name or .toml)")
+    p.add_argument("--camera", default=None,
+                   help="only this camera of --scenario (default: every one, to <out>-<name>.yaml)")
     p.set_defaults(func=cmd_calibrate)
     from rain_twin.vision_cli import add_vision_commands
 

@@ -8,10 +8,11 @@ camera behind the interface the visual server (vision/server.py) already calls:
 at most one fix per robot, so the server still sends one datagram per robot per cycle.
 
 Which fix, when two cameras see a robot (the views overlap): the one with the most RANSAC
-inliers (ties: the smaller rigid-fit residual, then the first camera). Not a fusion: the two
-fixes of a marker in the overlap are of one pose from two calibrations, and an average would
-mix a good match with a marginal one at the edge of the other view; the README ("Several
-cameras") has the measurement behind the choice.
+inliers (ties: the smaller rigid-fit residual, then the first camera), not a fusion. Measured
+(benchmarks/bench_cameras.py, a standing robot in the overlap): an inlier-weighted mean is
+0.04 mm closer to the truth (0.15 vs 0.19 mm), 1/75 of the datagram's floor pixel (3.0 mm),
+so no robot could tell; the best camera's fix is one image's measurement, logged with that
+camera's name, and a robot seen by one camera gets the same kind of fix as one seen by two.
 
 A robot is searched in a camera only where that camera could see it: near its predicted pose
 when the prediction falls inside the camera's image, in every camera's full frame when it
