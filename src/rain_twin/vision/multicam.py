@@ -9,10 +9,11 @@ at most one fix per robot, so the server still sends one datagram per robot per 
 
 Which fix, when two cameras see a robot (the views overlap): the one with the most RANSAC
 inliers (ties: the smaller rigid-fit residual, then the first camera), not a fusion. Measured
-(benchmarks/bench_cameras.py, a standing robot in the overlap): an inlier-weighted mean is
-0.04 mm closer to the truth (0.15 vs 0.19 mm), 1/75 of the datagram's floor pixel (3.0 mm),
-so no robot could tell; the best camera's fix is one image's measurement, logged with that
-camera's name, and a robot seen by one camera gets the same kind of fix as one seen by two.
+(benchmarks/bench_cameras.py): on a standing robot in the overlap an inlier-weighted mean of
+both fixes is 0.04 mm closer to the truth (0.15 vs 0.19 mm), on the moving robot of the runs
+0.2 mm further (2.13 vs 1.93 mm); either way far below what the datagram carries (a floor pixel
+is 3.0 mm, the heading whole degrees), so no robot could tell. The best camera's fix is one
+image's measurement, logged with that camera's name.
 
 A robot is searched in a camera only where that camera could see it: near its predicted pose
 when the prediction falls inside the camera's image, in every camera's full frame when it
