@@ -178,7 +178,8 @@ KNOWN_KEYS = ["name", "description", "seed", "duration_s", "arena", "policy", "l
               "goal", "center", "size", "yaw_deg", "radius", "radius_m", "at_s", "kind", "robot",
               "localization_burst_s", "radio_loss", "radio_latency_s", "ir_noise_v", "ir_dead", "i2c_nack",
               "motor_imbalance", "tyre_friction", "sensor", "slave", "wheel_table", "coac_cycle_on", "profile",
-              "zero_reference_brake", "clear_counters_on_start", "brake_on_zero_remote"]
+              "zero_reference_brake", "clear_counters_on_start", "brake_on_zero_remote",
+              "cameras", "position", "height_m", "fovy_deg", "resolution"]
 
 scalars = st.one_of(
     st.booleans(),
@@ -283,6 +284,10 @@ def toml_data_of(sc: scenario.Scenario) -> dict:
             "obstacles": [{"name": o.name, "center": list(o.center), "size": list(o.size), "yaw_deg": o.yaw_deg}
                           for o in sc.obstacles],
             "events": [{"at_s": e.at_s, "kind": e.kind, "robot": e.robot_id, "coac": e.coac} for e in sc.events]}
+    if sc.cameras:
+        data["cameras"] = [{"name": c.name, "position": list(c.position), "height_m": c.height_m,
+                            "fovy_deg": c.fovy_deg, "resolution": list(c.resolution), "yaw_deg": c.yaw_deg}
+                           for c in sc.cameras]
     if sc.roundabout_radius_m is not None:
         data["roundabout"] = {"radius_m": sc.roundabout_radius_m, "robots": len(sc.robots)}
     else:

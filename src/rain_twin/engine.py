@@ -719,14 +719,15 @@ class Twin:
                 self._broadcast_at(marker_recognised_at(now, ids.index(rid), len(ids)),
                                    Localization.from_world_pose(rid, f.x_m, f.y_m, f.theta_rad).encode())
 
-    def _blur_paths(self, exposure_s: float, channel: "CameraChannel") -> list:
+    def _blur_paths(self, exposure_s: float, channel: "CameraChannel | None" = None) -> list:
         """Each robot's marker in the image now and ``exposure_s`` ago (from its velocities), for
-        the webcam of ``channel``'s motion blur: the centre's path and the plate's turn about it (a pivot on a
+        the motion blur of ``channel``'s webcam (default: the first camera): the centre's path and the plate's turn about it (a pivot on a
         wheel at HOLD's 1.9 rad/s turns the plate's corners ~1 px in 18 ms, as far as the centre
         moves; a spin at 5.5 rad/s ~3 px)."""
         from rain_twin.world.camera import project_world
         from rain_twin.world.webcam import BlurPath
         m, d = self.world.model, self.world.data
+        channel = channel if channel is not None else self.channels[0]
         z = names.MARKER_TOP_Z_M
         cam, w, h = channel.name, channel.mount.width, channel.mount.height
         ahead = names.MARKER_SIZE_M / 2          # a point on the marker's forward axis, for the image turn
