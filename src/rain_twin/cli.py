@@ -34,13 +34,15 @@ RUN_FILES = ("run.mcap", "summary.json", "mosaic.png", "video.mp4", "calibration
              "robots.sqlite-journal", "overhead.png")
 RUN_DIRS = ("markers", "replay", "plots", "frames")
 RUN_DIR_PREFIXES = ("render-",)
+RUN_FILE_PREFIXES = ("calibration-",)     # calibration-<camera>.yaml of a run with [[cameras]]
 RUN_SIGNS = ("run.mcap", "summary.json")
 
 
 def _run_files(folder: Path) -> list[Path]:
-    """The entries of ``folder`` that a run made (RUN_FILES, RUN_DIRS, render-*/)."""
+    """The entries of ``folder`` that a run made (RUN_FILES, calibration-*.yaml, RUN_DIRS, render-*/)."""
     return sorted(p for p in folder.iterdir()
-                  if (p.name in RUN_FILES and not p.is_dir())
+                  if (not p.is_dir() and (p.name in RUN_FILES
+                                          or (p.name.startswith(RUN_FILE_PREFIXES) and p.suffix == ".yaml")))
                   or (p.is_dir() and (p.name in RUN_DIRS or p.name.startswith(RUN_DIR_PREFIXES))))
 
 
