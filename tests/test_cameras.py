@@ -219,3 +219,29 @@ def test_each_camera_has_its_calibration_and_its_image_topic_in_the_run_folder(f
     end = fig_6_2_runs[TWO][1].run
     assert set(end["webcams"]) == {"west", "east"}
     assert all(w["frames"] == end["frames_rendered"] for w in end["webcams"].values())
+
+
+@pytest.mark.render
+def test_two_cameras_same_seed_same_run():
+    """Two cameras, seed 1, 1.6 s of vision twice: the same fixes (pose, inliers, camera) and the same
+    true poses, array-equal."""
+    from rain_twin.engine import Twin, TwinObserver
+
+    class Rec(TwinObserver):
+        def __init__(self):
+            self.fixes, self.poses = [], []
+
+        def on_fix(self, twin, f):
+            self.fixes.append((twin.now, f.robot_id, f.x_m, f.y_m, f.theta_rad, f.inliers, f.camera))
+
+        def on_poses(self, twin, poses):
+            self.poses.append([twin.now, *poses[1]])
+
+    got = []
+    for _ in range(2):
+        rec = Rec()
+        with Twin(replace(scenario.load(TWO), seed=1, duration_s=1.6), observers=[rec]) as tw:
+            tw.run()
+        got.append(rec)
+    assert len(got[0].fixes) >= 8 and got[0].fixes == got[1].fixes
+    np.testing.assert_array_equal(np.array(got[0].poses), np.array(got[1].poses))

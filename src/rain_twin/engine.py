@@ -14,12 +14,14 @@ and mosaic, the progress bar, and whatever a user attaches. A Twin with no obser
 but its faults writes nothing.
 
 Randomness: one ``np.random.SeedSequence(seed)`` is split into the radio, the localiser
-(truth noise, dropouts; it spawns the webcam's noise), and one child per robot (IR
-noise, radio loss and jitter). ``reset(seed)`` rebuilds everything from that tree, so
+(truth noise, dropouts; it spawns the webcam's noise: the first camera's, whose own
+children are the noise of any further [[cameras]]), and one child per robot (IR noise,
+radio loss and jitter). ``reset(seed)`` rebuilds everything from that tree, so
 the same seed gives the same run through ``reset`` as through the CLI.
 
-Localisation: in vision mode every rendered frame goes through the webcam model
-(``[camera]``) and then the visual server (vision/server.py) with the scenario's
+Localisation: in vision mode every camera's rendered frame (the arena's ``overhead``, or the
+scenario's ``[[cameras]]``, each with its own calibration; vision/multicam.py picks the best
+camera's fix per robot) goes through the webcam model (``[camera]``) and then the visual server (vision/server.py) with the scenario's
 recogniser, a built-in (``sift``, ``aruco``) or a plug-in (rain_twin.plugins); in truth
 mode a :class:`~rain_twin.plugins.PoseLocaliser` gets the true poses (the built-in
 :class:`NoisyTruth` adds the recogniser's measured noise), and its fixes leave at the
