@@ -61,6 +61,12 @@ IMAGE_FRAME = "overhead"
 WORLD_FRAME = "world"
 
 
+def camera_image_topic(camera: str) -> str:
+    """A camera's image topic: /overhead/image for the arena's camera (the one-camera run),
+    /camera/<name>/image for a scenario's [[cameras]]."""
+    return IMAGE_TOPIC if camera == IMAGE_FRAME else f"/camera/{camera}/image"
+
+
 def pose_topic(robot_id: int) -> str:
     """``/rain<id>/truth/pose``: the chassis centre's true pose (foxglove.PoseInFrame)."""
     return f"/{names.robot_prefix(robot_id)}/truth/pose"
@@ -373,10 +379,15 @@ POSE_CODEC = _proto_codec(
     PoseInFrame,
     lambda t_ns, v: PoseInFrame(timestamp=_stamp(t_ns), frame_id=WORLD_FRAME, pose=_pose(v[0], v[1], 0.0, v[2])),
     lambda m: (m.pose.position.x, m.pose.position.y, _yaw(m.pose.orientation)))
-IMAGE_CODEC = _proto_codec(
-    CompressedImage,
-    lambda t_ns, jpeg: CompressedImage(timestamp=_stamp(t_ns), frame_id=IMAGE_FRAME, data=bytes(jpeg), format="jpeg"),
-    lambda m: m.data)
+def image_codec(camera: str = IMAGE_FRAME) -> Codec:
+    """A camera's JPEG frames as foxglove.CompressedImage, ``frame_id`` the camera's name."""
+    return _proto_codec(
+        CompressedImage,
+        lambda t_ns, jpeg: CompressedImage(timestamp=_stamp(t_ns), frame_id=camera, data=bytes(jpeg), format="jpeg"),
+        lambda m: m.data)
+
+
+IMAGE_CODEC = image_codec(IMAGE_FRAME)
 SCENE_CODEC = _proto_codec(SceneUpdate, lambda t_ns, update: update, lambda m: m)
 JSON_CODEC = _json_codec("", {"type": "object", "required": []})   # a JSON topic this version does not know
 GLOBAL_CODECS: dict[str, Codec] = {IMAGE_TOPIC: IMAGE_CODEC, SCENE_TOPIC: SCENE_CODEC,
@@ -388,6 +399,9 @@ def codec_for_topic(topic: str) -> Codec | None:
     """The codec of a topic the log writes (None for one it does not know)."""
     if topic in GLOBAL_CODECS:
         return GLOBAL_CODECS[topic]
+    parts = topic.split("/")
+    if len(parts) == 4 and parts[1] == "camera" and parts[3] == "image" and parts[2]:   # /camera/<name>/image
+        return GLOBAL_CODECS.setdefault(topic, image_codec(parts[2]))
     split = split_robot_topic(topic)
     return ROBOT_CODECS.get(split[1]) if split is not None else None
 
@@ -479,13 +493,13 @@ class RunLog:
             self.message_counts[topic] = self.message_counts.get(topic, 0) + 1
 
     # --- messages ------------------------------------------------------------------
-    def image(self, t_ns: int, rgb: np.ndarray, quality: int = 80) -> None:
-        """An overhead webcam frame (HxWx3 RGB uint8) as JPEG on /overhead/image."""
+    def image(self, t_ns: int, rgb: np.ndarray, quality: int = 80, camera: str = IMAGE_FRAME) -> None:
+        """A webcam frame (HxWx3 RGB uint8) as JPEG on :func:`camera_image_topic` (/overhead/image)."""
         ok, jpg = cv2.imencode(".jpg", cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR),
                                [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if not ok:
             raise ValueError("cv2.imencode could not encode the frame as JPEG")
-        self._add(IMAGE_TOPIC, t_ns, jpg.tobytes())
+        self._add(camera_image_topic(camera), t_ns, jpg.tobytes())
 
     def pose(self, t_ns: int, robot_id: int, x: float, y: float, theta: float) -> None:
         """A robot's true pose (world frame, m, rad CCW) on /rain<id>/truth/pose."""
