@@ -211,3 +211,23 @@ def test_robots_on_a_too_small_circle_are_refused_by_with_robots():
     small = dataclasses.replace(sc, roundabout_radius_m=0.2)
     with pytest.raises(UserError, match=r"key 'roundabout' \(radius_m = 0.2, 8 robots\) .* overlaps robot"):
         small.with_robots(8)
+
+
+def test_the_readme_documents_every_scenario_key():
+    """Every key scenario.parse accepts (the sets it checks unknown keys against, and the
+    [camera] table's fields) is named in the README's scenario file section."""
+    import re
+
+    from rain_twin.scenario import POLICY_KEYS, CameraConfig
+
+    root = Path(__file__).resolve().parents[1]
+    src = (root / "src" / "rain_twin" / "scenario.py").read_text()
+    keys = set()
+    for body in re.findall(r"c\.unknown\([^,]+,\s*[^,]+,\s*\{([^}]*)\}", src):
+        keys |= set(re.findall(r'"([a-z_0-9]+)"', body))
+    keys |= set(CameraConfig.__dataclass_fields__) | set(POLICY_KEYS)
+    assert len(keys) > 50, sorted(keys)            # the regex found the parser's tables
+    readme = (root / "README.md").read_text()
+    section = readme[readme.index("## Scenario files"):]
+    missing = sorted(k for k in keys if not re.search(rf"\b{k}\b", section))
+    assert not missing, f"README's scenario section does not name: {missing}"

@@ -55,7 +55,7 @@ def test_every_builtin_runs_a_short_segment_clean(name, tmp_path):
 
 
 @pytest.mark.render
-@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("seed", [2])   # seed 1 is Fig. 6.1 (test_figures); 1-5 in benchmarks/validate.py
 def test_gap_passage_with_vision_reaches_the_goal_without_collision(seed, tmp_path):
     sc = replace(scenario.load("gap_passage"), seed=seed)
     assert sc.localization == "vision"
