@@ -1057,3 +1057,43 @@ def test_cli_replay_subprocess_on_a_spliced_log(real_log, tmp_path):
     proc = run_subprocess(["replay", str(garbage_path)])
     assert proc.returncode == 2
     assert_clean_error(proc.stderr, str(garbage_path))
+
+
+def test_recover_on_mutated_logs_gives_an_indexed_log_or_one_user_error(small_log, tmp_path_factory):
+    """`rain-twin recover` on any damaged log: either one UserError naming the file, or a
+    complete log that mcap's indexed reader and ours open, keeping every pose the damaged
+    file's readable part held."""
+    from mcap.reader import make_reader
+
+    from rain_twin.recovery import recover_mcap
+
+    tmp = tmp_path_factory.mktemp("recover")
+
+    @fuzz(60)
+    @given(ops=mcap_mutations())
+    def check(ops):
+        bad = apply_mutations(small_log, ops)
+        for p in tmp.iterdir():
+            p.unlink()
+        path = tmp / "run.mcap"
+        path.write_bytes(bad)
+        try:
+            before = read_log(path)
+        except UserError:
+            before = None
+        try:
+            res = within(20.0, recover_mcap, path)
+        except UserError as exc:
+            assert str(path) in str(exc) and "\n" not in str(exc), str(exc)
+            return
+        if not res.recovered:
+            return                             # already complete: left alone
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary is not None and summary.statistics is not None
+        after = read_log(path)                  # and our own reader: whole, with its footer
+        assert after.footer and after.recovered is not None
+        if before is not None:
+            assert len(after.poses.get(1, ())) == len(before.poses.get(1, ()))   # every readable pose kept
+
+    check()

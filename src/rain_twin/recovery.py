@@ -139,6 +139,7 @@ def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
     image_channels: set[int] = set()
     n = 0
     t_end = 0
+    scenario_ok = False                         # a scenario record that decodes
     frames: _FrameSink | None = None
     try:
         out = open(tmp, "wb")                   # noqa: SIM115 -- closed in finally
@@ -168,6 +169,11 @@ def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
                     image_channels.add(rec.id)
             elif isinstance(rec, Metadata):
                 writer.add_metadata(rec.name, rec.metadata)
+                if rec.name == "scenario":
+                    try:
+                        scenario_ok = scenario_ok or isinstance(json.loads(rec.metadata.get("json", "")), dict)
+                    except ValueError:
+                        pass
                 if rec.name == "scenario" and frames is None:
                     frames = _FrameSink(Path(video) if video is not None else None,
                                         _camera_fps(rec.metadata.get("json")))
@@ -183,6 +189,11 @@ def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
                         frames.add(rec.data)
                     except Exception:        # noqa: BLE001 -- a bad frame does not stop the recovery
                         pass
+        if n == 0 and not scenario_ok:
+            # no scenario and no message: nothing a replay could read (a run killed before its
+            # first record, or not a run log); leave the file as it is
+            raise UserError(f"{path}: nothing readable to recover ({walk.size} bytes"
+                            f"{'' if not walk.problem else '; ' + walk.problem})")
         if not started:
             writer.start(library=LIBRARY)
         problem = walk.problem or f"truncated: no footer after the last record (byte {walk.end})"
