@@ -34,12 +34,21 @@ from rain_twin.scenario import RobotConfig
 def _loop(sc, tmp: Path, render: bool) -> tuple[float, float, ScenarioRun, float]:
     """(simulated s, wall s of the running loop, the run, set-up wall s) -- set-up is
     compiling, calibrating the camera, the robot DB and the renderer, before t = 0."""
-    run = ScenarioRun(sc, tmp, render=render, progress=False)
     t0 = time.perf_counter()
+    run = ScenarioRun(sc, tmp, render=render, progress=False)
     result = run.run()
     total = time.perf_counter() - t0
     s = result.summary
     return s["sim_time_s"], s["loop_wall_s"], run, total - s["loop_wall_s"]
+
+
+def _bare_twin(sc, seconds: float) -> float:
+    """Wall s of the truth loop with no observer but the scenario's faults (no log)."""
+    from rain_twin.engine import Twin
+    with Twin(replace(sc, duration_s=seconds)) as twin:
+        t0 = time.perf_counter()
+        twin.run()
+        return time.perf_counter() - t0
 
 
 def _physics_floor(run: ScenarioRun, seconds: float) -> float:
@@ -141,10 +150,12 @@ def main() -> None:
         sim_v, wall_v, run_v, setup_v = _loop(replace(base, localization="vision"), tmp / "v", render=True)
         sim_t, wall_t, run_t, setup_t = _loop(replace(base, localization="truth"), tmp / "t", render=False)
         wall_phys = _physics_floor(run_t, sim_t)
-        frames = run_v.frames
+        wall_bare = _bare_twin(replace(base, localization="truth"), sim_t)
+        frames = run_v.twin.frames
         wall_vis = _vision_floor(run_v, frames)
         rows = [("full loop, vision (render 10 fps + SIFT + firmware + MCAP)", sim_v, wall_v),
                 ("full loop, truth localisation", sim_t, wall_t),
+                ("the same, a bare Twin (log=None: no MCAP, no summary)", sim_t, wall_bare),
                 ("floor: MuJoCo stepping alone (same model, robot at rest)", sim_t, wall_phys),
                 (f"floor: render + SIFT of the same {frames} frames alone", sim_v, wall_vis)]
         ref = sim_v / wall_v
@@ -153,6 +164,10 @@ def main() -> None:
         print("| --- | ---: | ---: | ---: | ---: |")
         for name, sim, wall in rows:
             print(f"| {name} | {sim:.1f} | {wall:.2f} | {sim / wall:.1f}x | {sim / wall / ref:.1f} |")
+        print(f"truth loop at {100 * wall_phys / wall_t:.0f} % of its floor (MuJoCo alone), "
+              f"{100 * wall_phys / wall_bare:.0f} % without the log; "
+              f"vision loop at {100 * wall_vis / wall_v:.0f} % of render + SIFT alone "
+              "(issue 15's targets: 80 % each)")
         print(f"set-up before t = 0 (not in the loop's wall time): vision {setup_v:.2f} s (compile, camera "
               f"calibration, robot DB, renderer, closing and summarising the log), truth {setup_t:.2f} s")
 
