@@ -14,7 +14,8 @@ from __future__ import annotations
 import json
 import math
 import struct
-from collections.abc import Iterator, Mapping
+from array import array
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -65,19 +66,135 @@ class PoseTrack:
         return (np.interp(t, self.t, self.x), np.interp(t, self.t, self.y), np.interp(t, self.t, self.theta))
 
 
+class Rows(Sequence):
+    """The records of a compact :class:`Series`, read back as dicts: each access builds a fresh
+    dict from the columns (the columns are what the log's reader keeps in memory: a long
+    run's records cost a few bytes per field, not a dict each)."""
+
+    def __init__(self, keys: tuple[str, ...], cols: list[tuple[str, Any]], n: int) -> None:
+        self._keys, self._cols, self._n = keys, cols, n
+
+    def __len__(self) -> int:
+        return self._n
+
+    def _row(self, i: int) -> dict:
+        return {k: _value(kind, col, i) for k, (kind, col) in zip(self._keys, self._cols)}
+
+    def __getitem__(self, i):  # type: ignore[override]
+        if isinstance(i, slice):
+            return [self._row(j) for j in range(*i.indices(self._n))]
+        if i < 0:
+            i += self._n
+        if not 0 <= i < self._n:
+            raise IndexError(i)
+        return self._row(i)
+
+    def __iter__(self) -> Iterator[dict]:
+        return (self._row(i) for i in range(self._n))
+
+
+def _value(kind: str, col: Any, i: int) -> Any:
+    if kind == "i":
+        return int(col[i])
+    if kind == "f":
+        return float(col[i])
+    if kind == "b":
+        return bool(col[i])
+    if kind == "l":
+        return col[i].tolist()
+    return col[i]                      # "o": the decoded object itself (a str, None, ...)
+
+
+def _column(values: list) -> tuple[str, Any]:
+    """The compact form of one field's values: int64 / float64 / bool arrays, a 2-D int array
+    for equal-length integer lists (the IR bytes), else the list itself (strings are the
+    decoder's objects, shared)."""
+    kinds = {type(v) for v in values}
+    if kinds == {bool}:
+        return "b", np.array(values, dtype=bool)
+    if kinds == {int} and all(-2 ** 62 < v < 2 ** 62 for v in values):
+        return "i", np.array(values, dtype=np.int64)
+    if kinds <= {float} and kinds:
+        return "f", np.array(values, dtype=float)
+    if kinds == {list} and len({len(v) for v in values}) == 1 and values[0] \
+            and all(type(x) is int and -2 ** 62 < x < 2 ** 62 for v in values for x in v):
+        return "l", np.array(values, dtype=np.int64)
+    return "o", values
+
+
+class _SeriesBuilder:
+    """Collects one JSON topic while the log is read: columns while every record has the same
+    keys (the log's topics do), dicts for a topic whose records differ (faults, events)."""
+
+    def __init__(self) -> None:
+        self.t: list[int] = []
+        self.keys: tuple[str, ...] | None = None
+        self.cols: list[list] = []
+        self.dicts: list[dict] | None = None
+
+    def add(self, t_ns: int, row: dict) -> None:
+        self.t.append(t_ns)
+        if self.dicts is not None:
+            self.dicts.append(row)
+            return
+        keys = tuple(row)
+        if self.keys is None:
+            self.keys, self.cols = keys, [[] for _ in keys]
+        elif keys != self.keys:
+            n = len(self.t) - 1
+            self.dicts = [dict(zip(self.keys, vals)) for vals in zip(*self.cols)] if self.cols else [{}] * n
+            self.dicts.append(row)
+            self.cols = []
+            return
+        for col, v in zip(self.cols, row.values()):
+            col.append(v)
+
+    def series(self) -> "Series":
+        t = np.array(self.t, dtype=np.int64)
+        order = np.argsort(t, kind="stable")         # records in log-time order, ties as logged
+        in_order = bool(np.all(order == np.arange(len(t))))
+        ts = t[order].astype(float) / NS
+        if self.dicts is not None or self.keys is None:
+            rows = self.dicts or []
+            return Series(ts, rows if in_order else [rows[i] for i in order])
+        cols = []
+        for values in self.cols:
+            if not in_order:
+                values = [values[i] for i in order]
+            cols.append(_column(values))
+        return Series(ts, Rows(self.keys, cols, len(t)))
+
+
 @dataclass
 class Series:
-    """The records of one JSON topic in time order: ``t`` (s) and the decoded dicts."""
+    """The records of one JSON topic in time order: ``t`` (s) and the decoded records
+    (``rows``: a list of dicts, or the reader's compact :class:`Rows` with the same face)."""
 
     t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    rows: list[dict] = field(default_factory=list)
+    rows: Sequence = field(default_factory=list)
 
     def __len__(self) -> int:
         return len(self.rows)
 
     def column(self, key: str, default: float = math.nan) -> np.ndarray:
         """One field of every record as a float array (missing -> ``default``)."""
-        return np.array([float(r.get(key, default)) if r.get(key) is not None else default for r in self.rows])
+        rows = self.rows
+        if isinstance(rows, Rows):
+            if key not in rows._keys:
+                return np.full(len(rows), default, dtype=float)
+            kind, col = rows._cols[rows._keys.index(key)]
+            if kind in ("i", "f", "b"):
+                return np.asarray(col, dtype=float)
+        return np.array([float(r.get(key, default)) if r.get(key) is not None else default for r in rows])
+
+    def matrix(self, key: str, width: int) -> np.ndarray:
+        """A field holding equal-length number lists (the IR bytes) as an (N, width) float array."""
+        rows = self.rows
+        if isinstance(rows, Rows) and key in rows._keys:
+            kind, col = rows._cols[rows._keys.index(key)]
+            if kind == "l":
+                return np.asarray(col, dtype=float).reshape(-1, width)
+        return np.array([r[key] for r in rows], dtype=float).reshape(-1, width)
 
 
 @dataclass
@@ -120,7 +237,7 @@ class Log:
     def ir(self, robot_id: int) -> tuple[np.ndarray, np.ndarray]:
         """IR bytes: times (s) and an (N, 5) array S1..S5."""
         s = self.robot_series(robot_id, "ir")
-        return s.t, np.array([r["bytes"] for r in s.rows], dtype=float).reshape(-1, 5)
+        return s.t, s.matrix("bytes", 5)
 
     def wheels(self, robot_id: int) -> Series:
         """PSoC_MOTOR samples: ref/ticks/duty for DX (right) and SX (left)."""
@@ -329,8 +446,8 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
     run: dict | None = None
     recovered: dict | None = None
     problem: str | None = None
-    pose_rows: dict[int, list[tuple[int, float, float, float]]] = {}
-    json_rows: dict[str, list[tuple[int, dict]]] = {}
+    pose_rows: dict[int, tuple[array, array]] = {}       # robot -> (t ns, x y theta interleaved)
+    json_rows: dict[str, _SeriesBuilder] = {}
     counts: dict[str, int] = {}
     image_rows: list[tuple[int, bytes]] = []
     n_messages = 0
@@ -367,10 +484,18 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
                 if ch.topic == IMAGE_TOPIC:
                     image_rows.append((rec.log_time, codec.decode(rec.data) if images and codec else b""))
                 elif codec is not None and codec.message_encoding == "json":
-                    json_rows.setdefault(ch.topic, []).append((rec.log_time, codec.decode(rec.data)))
+                    builder = json_rows.get(ch.topic)
+                    if builder is None:
+                        builder = json_rows[ch.topic] = _SeriesBuilder()
+                    builder.add(rec.log_time, codec.decode(rec.data))
                 elif codec is not None and codec.schema_name == "foxglove.PoseInFrame":
                     x, y, th = codec.decode(rec.data)
-                    pose_rows.setdefault(split_robot_topic(ch.topic)[0], []).append((rec.log_time, x, y, th))
+                    rid = split_robot_topic(ch.topic)[0]
+                    buf = pose_rows.get(rid)
+                    if buf is None:
+                        buf = pose_rows[rid] = (array("q"), array("d"))
+                    buf[0].append(rec.log_time)
+                    buf[1].extend((x, y, th))
             except Exception:     # noqa: BLE001 -- one undecodable message does not spoil the log
                 continue
             counts[ch.topic] = counts.get(ch.topic, 0) + 1
@@ -393,13 +518,13 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
         problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
 
     poses: dict[int, PoseTrack] = {}
-    for rid, rows in pose_rows.items():
-        a = np.array(sorted(rows, key=lambda r: r[0]), dtype=float)
-        poses[rid] = PoseTrack(a[:, 0] / NS, a[:, 1], a[:, 2], np.unwrap(a[:, 3]))
-    topics: dict[str, Series] = {}
-    for topic, rows in json_rows.items():
-        rows.sort(key=lambda r: r[0])
-        topics[topic] = Series(np.array([r[0] for r in rows], dtype=float) / NS, [r[1] for r in rows])
+    for rid, (tb, xyz) in pose_rows.items():
+        t = np.frombuffer(tb, dtype=np.int64)
+        order = np.argsort(t, kind="stable")       # log-time order, ties as logged
+        v = np.frombuffer(xyz, dtype=float).reshape(-1, 3)[order]
+        poses[rid] = PoseTrack(t[order].astype(float) / NS, v[:, 0].copy(), v[:, 1].copy(), np.unwrap(v[:, 2]))
+    topics: dict[str, Series] = {topic: b.series() for topic, b in json_rows.items()}
+    json_rows.clear()
     image_rows.sort(key=lambda r: r[0])
     all_t = [s.t[-1] for s in topics.values() if len(s)] + [p.t[-1] for p in poses.values() if len(p)]
     if image_rows:
