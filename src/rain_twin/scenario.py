@@ -124,8 +124,9 @@ PROFILES = ("thesis", "twin")
 # The twin's touching margin for reserved discs: discs count as touching below
 # 2(R_C+R_s) + margin, in the COAC's neighbour test and PSoC_GRP alike, to cover the
 # ~0.45 s reaction delay at 10 Hz localisation. 25 cm: the roundabout sweep's choice (no
-# overlap at 2, 4, 5 robots on 20 seeds; 20 cm overlaps, 30 cm stalls 5 robots), and
-# two_agents_three_obstacles arrives without contact at 20-30 cm (notes part 5).
+# overlap at 2, 4, 5 robots on 20 seeds; 20 cm overlaps, 30 cm stalls 5 robots; notes
+# part 5). two_agents_three_obstacles (grp_obstacle) names its own 40 cm: at 0-20 cm its
+# robots end pressed on a block (notes part 4, which also gives what 40 cm costs it).
 THESIS_TOUCH_MARGIN_CM = 0.0      # §2.1: discs touch at 2(R_C+R_s)
 TWIN_TOUCH_MARGIN_CM = 25.0
 POLICY_PROFILES: dict[str, dict[str, Any]] = {

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import math
 import struct
+import sys
 from array import array
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -119,6 +120,8 @@ def _column(values: list) -> tuple[str, Any]:
     if kinds == {list} and len({len(v) for v in values}) == 1 and values[0] \
             and all(type(x) is int and -2 ** 62 < x < 2 ** 62 for v in values for x in v):
         return "l", np.array(values, dtype=np.int64)
+    if kinds <= {str, type(None)}:
+        return "o", [sys.intern(v) if v is not None else None for v in values]   # a few state names, shared
     return "o", values
 
 
