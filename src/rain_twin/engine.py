@@ -437,6 +437,9 @@ class Twin:
         self._goal_since: float | None = None
         self._last_pose: dict[int, tuple[float, float, float, float]] = {}
         self._geom_robot = self._map_geoms()
+        self._geom_owner = np.full(self.world.model.ngeom, -1, dtype=np.int64)   # geom id -> robot id, or -1
+        for gid, rid in self._geom_robot.items():
+            self._geom_owner[gid] = rid
         self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
         m = self.world.model
         self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
@@ -788,10 +791,17 @@ class Twin:
         now = self.now
         seen: dict[tuple[int, int], float] = {}
         f6 = np.zeros(6)
-        floor = self._floor_geom
-        for i, (g1, g2) in enumerate(d.contact.geom.tolist()):   # one (ncon, 2) copy, no per-contact view
-            if floor in (g1, g2):
-                continue
+        if d.ncon:
+            g = d.contact.geom                                   # (ncon, 2): one copy, no per-contact view
+            owner = self._geom_owner[g]                          # robot id per side, -1 for the world
+            # a chassis against anything but the floor and its own robot; most steps have none
+            hit = ((owner[:, 0] >= 0) | (owner[:, 1] >= 0)) & (owner[:, 0] != owner[:, 1]) \
+                & (g[:, 0] != self._floor_geom) & (g[:, 1] != self._floor_geom)
+            candidates = np.flatnonzero(hit).tolist()
+        else:
+            candidates = []
+        geom_pairs = d.contact.geom[candidates].tolist() if candidates else []
+        for i, (g1, g2) in zip(candidates, geom_pairs):
             for mine, other in ((g1, g2), (g2, g1)):
                 rid = self._geom_robot.get(mine)
                 if rid is None or self._geom_robot.get(other) == rid:
