@@ -331,3 +331,53 @@ def test_threads_may_log_concurrently(tmp_path):
         th.join()
     lg = read_log(p)
     assert not lg.truncated and len(lg.poses[1]) == 2000 and len(lg.fixes) == 2000
+
+
+def test_the_pose_codec_gives_the_bytes_of_a_freshly_built_message():
+    """POSE_CODEC fills one reusable message in place; its bytes are those of building the
+    PoseInFrame afresh, for zero, negative-zero, whole-second and ordinary values."""
+    import math as _math
+
+    from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+    from rain_twin.runlog import POSE_CODEC, WORLD_FRAME, _pose, _stamp
+
+    rng = np.random.default_rng(0)
+    cases = [(0, (0.0, 0.0, 0.0)), (5, (1.0, -0.0, 3.0)), (1_000_000_000, (-0.3, 0.2, -1.0)),
+             (20_000_000, (0.0, 1e-300, _math.pi))]
+    cases += [(int(rng.integers(0, 4 * 10 ** 12)), tuple(rng.uniform(-2, 2, 3))) for _ in range(200)]
+    for t, (x, y, th) in cases:
+        fresh = PoseInFrame(timestamp=_stamp(t), frame_id=WORLD_FRAME, pose=_pose(x, y, 0.0, th)).SerializeToString()
+        assert POSE_CODEC.encode(t, (x, y, th)) == fresh, (t, x, y, th)
+        assert POSE_CODEC.decode(fresh)[:2] == (x, y)
+
+
+def test_scene_entities_built_once_carry_each_scenes_own_timestamp(tmp_path):
+    """/scene copies the static obstacle and goal entities from templates: every scene's
+    copies carry that scene's timestamp, and their bytes are a freshly built entity's."""
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from mcap.reader import make_reader
+
+    from rain_twin.runlog import WORLD_FRAME, RunLog, _pose, _stamp
+
+    obstacles = ({"name": "b", "cx": 0.1, "cy": -0.2, "size_x": 0.1, "size_y": 0.3, "yaw": 0.4},)
+    scen = {"robots": [{"id": 1, "start": [0, 0, 0], "goal": [0.5, 0.2]}]}
+    path = tmp_path / "s.mcap"
+    log = RunLog(path, scen)
+    try:
+        for t in (100_000_000, 2_300_000_000):
+            log.scene(t, [{"robot_id": 1, "x": 0.0, "y": 0.0, "theta": 0.0, "state": 1}], obstacles)
+    finally:
+        log.close()
+    with open(path, "rb") as f:
+        scenes = [(m.log_time, SceneUpdate.FromString(m.data)) for _, ch, m in make_reader(f).iter_messages()
+                  if ch.topic == "/scene"]
+    assert len(scenes) == 2
+    for t, upd in scenes:
+        ob = next(e for e in upd.entities if e.id == "obstacle/b")
+        fresh = SceneEntity(timestamp=_stamp(t), frame_id=WORLD_FRAME, id="obstacle/b")
+        fresh.cubes.add(pose=_pose(0.1, -0.2, 0.06, 0.4), size=ob.cubes[0].size, color=ob.cubes[0].color)
+        assert ob.SerializeToString() == fresh.SerializeToString()
+        goal = next(e for e in upd.entities if e.id == "goal/1")
+        assert goal.timestamp.seconds * 10 ** 9 + goal.timestamp.nanos == t

@@ -22,7 +22,7 @@ import math
 import re
 import threading
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ from foxglove_schemas_protobuf.Point3_pb2 import Point3
 from foxglove_schemas_protobuf.Pose_pb2 import Pose
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.descriptor import FileDescriptor
@@ -375,10 +376,29 @@ def _yaw(q: Quaternion) -> float:
     return math.atan2(2.0 * (q.w * q.z + q.x * q.y), 1.0 - 2.0 * (q.y * q.y + q.z * q.z))
 
 
-POSE_CODEC = _proto_codec(
+_POSE_MSG = threading.local()       # one reusable PoseInFrame per thread (see _encode_pose)
+
+
+def _encode_pose(t_ns: int, v: Any) -> bytes:
+    """A pose as PoseInFrame bytes: the same bytes as building the message afresh
+    (``PoseInFrame(timestamp=_stamp(t), frame_id=WORLD_FRAME, pose=_pose(x, y, 0, yaw))``, which
+    tests/test_runlog.py checks), three times faster by filling one message in place."""
+    msg = getattr(_POSE_MSG, "msg", None)
+    if msg is None:
+        msg = _POSE_MSG.msg = PoseInFrame(frame_id=WORLD_FRAME)
+    t_ns = int(t_ns)
+    msg.timestamp.seconds, msg.timestamp.nanos = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z = float(v[0]), float(v[1]), 0.0
+    half = float(v[2]) / 2.0
+    o.x, o.y, o.z, o.w = 0.0, 0.0, math.sin(half), math.cos(half)
+    return msg.SerializeToString()
+
+
+POSE_CODEC = replace(_proto_codec(
     PoseInFrame,
     lambda t_ns, v: PoseInFrame(timestamp=_stamp(t_ns), frame_id=WORLD_FRAME, pose=_pose(v[0], v[1], 0.0, v[2])),
-    lambda m: (m.pose.position.x, m.pose.position.y, _yaw(m.pose.orientation)))
+    lambda m: (m.pose.position.x, m.pose.position.y, _yaw(m.pose.orientation))), encode=_encode_pose)
 def image_codec(camera: str = IMAGE_FRAME) -> Codec:
     """A camera's JPEG frames as foxglove.CompressedImage, ``frame_id`` the camera's name."""
     return _proto_codec(
@@ -435,6 +455,7 @@ class RunLog:
         self.message_counts: dict[str, int] = {}
         self._scene_goals: dict | None = None
         self._scene_obstacles: tuple[tuple | None, list[dict]] = (None, [])
+        self._scene_templates: dict[tuple, Any] = {}
         # the visual server's threads may log too: one writer call at a time
         self._lock = threading.RLock()
         try:
@@ -520,13 +541,24 @@ class RunLog:
         if not isinstance(obstacles, tuple) or obstacles is not self._scene_obstacles[0]:
             obstacles = tuple(obstacles)       # the runner passes the same tuple each time: converted once
             self._scene_obstacles = (obstacles, [obstacle_dict(o, k) for k, o in enumerate(obstacles)])
+            self._scene_templates = {}
         update = SceneUpdate()
+        # Obstacles and goals do not move: each entity is built once, without its timestamp,
+        # and copied into every scene (serialisation is by field number, so the bytes are
+        # those of building it afresh; tests/test_runlog.py checks).
         for ob in self._scene_obstacles[1]:
-            h = float(ob.get("height", 0.12))
-            e = update.entities.add(timestamp=stamp, frame_id=WORLD_FRAME, id=f"obstacle/{ob['name']}")
-            e.cubes.add(pose=_pose(ob["cx"], ob["cy"], h / 2, float(ob.get("yaw", 0.0))),
-                        size=Vector3(x=float(ob["size_x"]), y=float(ob["size_y"]), z=h),
-                        color=Color(r=0.55, g=0.3, b=0.2, a=1.0))
+            key = ("obstacle", ob["name"])
+            tmpl = self._scene_templates.get(key)
+            if tmpl is None:
+                h = float(ob.get("height", 0.12))
+                tmpl = SceneEntity(frame_id=WORLD_FRAME, id=f"obstacle/{ob['name']}")
+                tmpl.cubes.add(pose=_pose(ob["cx"], ob["cy"], h / 2, float(ob.get("yaw", 0.0))),
+                               size=Vector3(x=float(ob["size_x"]), y=float(ob["size_y"]), z=h),
+                               color=Color(r=0.55, g=0.3, b=0.2, a=1.0))
+                self._scene_templates[key] = tmpl
+            e = update.entities.add()
+            e.CopyFrom(tmpl)
+            e.timestamp.CopyFrom(stamp)
         for r in robots:
             rid = int(r["robot_id"])
             x, y, th = float(r["x"]), float(r["y"]), float(r["theta"])
@@ -547,11 +579,18 @@ class RunLog:
             goal = r.get("goal", goals.get(rid))
             if goal is not None:
                 gx, gy, s = float(goal[0]), float(goal[1]), 0.05
-                g = update.entities.add(timestamp=stamp, frame_id=WORLD_FRAME, id=f"goal/{rid}")
-                g.lines.add(type=LinePrimitive.LINE_LIST, pose=_pose(0, 0), thickness=0.012,
-                            points=[Point3(x=gx - s, y=gy - s, z=0.004), Point3(x=gx + s, y=gy + s, z=0.004),
-                                    Point3(x=gx - s, y=gy + s, z=0.004), Point3(x=gx + s, y=gy - s, z=0.004)],
-                            color=Color(r=0.0, g=0.8, b=0.0, a=1.0))
+                key = ("goal", rid, gx, gy)
+                tmpl = self._scene_templates.get(key)
+                if tmpl is None:
+                    tmpl = SceneEntity(frame_id=WORLD_FRAME, id=f"goal/{rid}")
+                    tmpl.lines.add(type=LinePrimitive.LINE_LIST, pose=_pose(0, 0), thickness=0.012,
+                                   points=[Point3(x=gx - s, y=gy - s, z=0.004), Point3(x=gx + s, y=gy + s, z=0.004),
+                                           Point3(x=gx - s, y=gy + s, z=0.004), Point3(x=gx + s, y=gy - s, z=0.004)],
+                                   color=Color(r=0.0, g=0.8, b=0.0, a=1.0))
+                    self._scene_templates[key] = tmpl
+                g = update.entities.add()
+                g.CopyFrom(tmpl)
+                g.timestamp.CopyFrom(stamp)
         self._add(SCENE_TOPIC, t_ns, update)
 
     def json(self, topic: str, t_ns: int, obj: Mapping[str, Any]) -> None:
