@@ -260,9 +260,13 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
+# json.dumps with keyword arguments builds a new encoder on every call; one is enough
+_ENCODER = _json.JSONEncoder(default=_json_default, allow_nan=False, separators=(",", ":"))
+
+
 def dumps(obj: Any) -> str:
     """JSON with numpy scalars/arrays, bytes (as hex), paths and dataclasses allowed."""
-    return _json.dumps(obj, default=_json_default, allow_nan=False, separators=(",", ":"))
+    return _ENCODER.encode(obj)
 
 
 def obstacle_dict(ob: Any, index: int = 0) -> dict:
