@@ -148,6 +148,9 @@ def _touch_intervals(log, robot_id: int, other: str) -> list[tuple[float, float]
     return merged
 
 
+SAMPLE_BLOCK = 4096        # samples per block of beam geometry in visible_pushes
+
+
 def visible_pushes(log) -> list[Push]:
     """Every stretch where a robot pushed a static geom its beams could see (see the module doc)."""
     from rain_twin.analysis import state_at, true_runs
@@ -168,10 +171,20 @@ def visible_pushes(log) -> list[Push]:
                 t = np.arange(a, b + 1e-9, SAMPLE_S)
                 if len(t) == 0:
                     continue
-                x, y, th = track.at(t)
-                seen, who = beams_see(x, y, th, rects[other], sites)
+                # in blocks of samples: a pinned robot's hour-long contact would otherwise build
+                # per-sample lists for the whole hour (benchmarks/bench_memory.py)
+                seen = np.zeros(len(t), dtype=bool)
+                mask = np.zeros(len(t), dtype=np.uint8)          # bit k: sites[k] saw it
+                bit = {site.name: 1 << k for k, site in enumerate(sites)}
+                for i0 in range(0, len(t), SAMPLE_BLOCK):
+                    tb = t[i0:i0 + SAMPLE_BLOCK]
+                    x, y, th = track.at(tb)
+                    sb, who = beams_see(x, y, th, rects[other], sites)
+                    seen[i0:i0 + len(tb)] = sb
+                    mask[i0:i0 + len(tb)] = [sum(bit[n] for n in set(w)) for w in who]
                 driven = np.array([s not in NOT_DRIVEN for s in state_at(log.states(rid), t)])
                 for i, j in true_runs(seen & driven):
-                    sensors = tuple(sorted({n for k in range(i, j + 1) for n in who[k]}))
+                    m = int(np.bitwise_or.reduce(mask[i:j + 1]))
+                    sensors = tuple(sorted(site.name for site in sites if m & bit[site.name]))
                     out.append(Push(rid, other, float(t[i]), float(t[j] - t[i] + SAMPLE_S), sensors))
     return out

@@ -9,6 +9,7 @@ rules are in docs/firmware-notes.md part 8.
 from __future__ import annotations
 
 import math
+from array import array
 import xml.etree.ElementTree as ET
 from collections import Counter
 from collections.abc import Mapping
@@ -225,17 +226,24 @@ def localization_errors(log: Log, robot_id: int) -> tuple[np.ndarray, np.ndarray
     with ``units.heading_fw_deg_to_world``; truth is the logged pose interpolated at t.
     """
     s, track = log.localizations(robot_id), log.poses.get(robot_id)
-    keep = [(t, r) for t, r in zip(s.t, s.rows)
-            if int(r.get("id", robot_id)) == robot_id and int(r.get("mt", MsgType.STATUS)) == MsgType.STATUS]
-    if not keep or track is None or len(track) == 0:
+    # one record at a time into typed arrays: a long run's records are never all dicts at once
+    ts, wx, wy, th, rec = array("d"), array("d"), array("d"), array("d"), array("b")
+    for t, r in zip(s.t, s.rows):
+        if int(r.get("id", robot_id)) == robot_id and int(r.get("mt", MsgType.STATUS)) == MsgType.STATUS:
+            ts.append(t)
+            px, py = units.px_to_world(r["sx"], r["sy"])
+            wx.append(px)
+            wy.append(py)
+            th.append(units.heading_fw_deg_to_world(r["or"]))
+            rec.append(bool(r.get("received", True)))
+    if not ts or track is None or len(track) == 0:
         z = np.zeros(0)
         return z, z, z, np.zeros(0, dtype=bool)
-    t = np.array([k[0] for k in keep])
-    xy = np.array([units.px_to_world(k[1]["sx"], k[1]["sy"]) for k in keep])
-    th = np.array([units.heading_fw_deg_to_world(k[1]["or"]) for k in keep])
+    t = np.frombuffer(ts, dtype=float)
     x, y, tht = track.at(t)
-    dth = np.angle(np.exp(1j * (th - tht)))
-    return t, np.hypot(xy[:, 0] - x, xy[:, 1] - y), dth, np.array([bool(k[1].get("received", True)) for k in keep])
+    dth = np.angle(np.exp(1j * (np.frombuffer(th, dtype=float) - tht)))
+    return (t, np.hypot(np.frombuffer(wx, dtype=float) - x, np.frombuffer(wy, dtype=float) - y), dth,
+            np.frombuffer(rec, dtype=np.int8).astype(bool))
 
 
 def reserved_disc_min_distance(log: Log) -> tuple[float | None, tuple[int, int] | None, float | None]:
@@ -514,8 +522,11 @@ def summarize(log: Log) -> dict:
         oc = robot_outcome(log, rid, goal, t_end)
         clear, closest = obstacle_clearance(track, obstacles)
         eps = contact_episodes(log.contacts(rid), rid)
-        loc = log.localizations(rid)
-        mine = [r for r in loc.rows if int(r.get("id", rid)) == rid]
+        n_logged = n_received = 0             # one record at a time (a long run's records are many)
+        for r in log.localizations(rid).rows:
+            if int(r.get("id", rid)) == rid:
+                n_logged += 1
+                n_received += bool(r.get("received", True))
         _, err, _, received = localization_errors(log, rid)
         robots[str(rid)] = {
             "goal": list(goal) if goal is not None else None,
@@ -529,8 +540,8 @@ def summarize(log: Log) -> dict:
             "closest_obstacle": closest,
             "collisions": int(sum(eps.values())),
             "collisions_by_geom": eps,
-            "localizations_received": int(sum(bool(r.get("received", True)) for r in mine)),
-            "localizations_logged": len(mine),
+            "localizations_received": int(n_received),
+            "localizations_logged": n_logged,
             "localization_error_mean_m": _f(err[received].mean()) if received.any() else None,
             "rx_fifo_dropped": len(drops := log.robot_series(rid, "rx_fifo_drop").rows),
             "rx_fifo_dropped_from": dict(sorted(Counter(str(r.get("from_id")) for r in drops).items())),

@@ -106,33 +106,63 @@ def _value(kind: str, col: Any, i: int) -> Any:
     return col[i]                      # "o": the decoded object itself (a str, None, ...)
 
 
+def _int_array(values: Any) -> np.ndarray:
+    """Integers in the narrowest dtype that holds them all (the IR bytes fit in one byte)."""
+    a = np.array(values, dtype=np.int64)
+    if a.size:
+        lo, hi = int(a.min()), int(a.max())
+        for dt in (np.uint8, np.int16, np.int32):
+            info = np.iinfo(dt)
+            if info.min <= lo and hi <= info.max:
+                return a.astype(dt)
+    return a
+
+
 def _column(values: list) -> tuple[str, Any]:
-    """The compact form of one field's values: int64 / float64 / bool arrays, a 2-D int array
-    for equal-length integer lists (the IR bytes), else the list itself (strings are the
-    decoder's objects, shared)."""
+    """The compact form of one field's values: integer (narrowest dtype), float64 and bool
+    arrays, a 2-D integer array for equal-length integer lists (the IR bytes), else a list
+    (strings interned: a few state names, shared)."""
     kinds = {type(v) for v in values}
     if kinds == {bool}:
         return "b", np.array(values, dtype=bool)
     if kinds == {int} and all(-2 ** 62 < v < 2 ** 62 for v in values):
-        return "i", np.array(values, dtype=np.int64)
+        return "i", _int_array(values)
     if kinds <= {float} and kinds:
         return "f", np.array(values, dtype=float)
     if kinds == {list} and len({len(v) for v in values}) == 1 and values[0] \
             and all(type(x) is int and -2 ** 62 < x < 2 ** 62 for v in values for x in v):
-        return "l", np.array(values, dtype=np.int64)
+        return "l", _int_array(values)
     if kinds <= {str, type(None)}:
-        return "o", [sys.intern(v) if v is not None else None for v in values]   # a few state names, shared
+        return "o", [sys.intern(v) if v is not None else None for v in values]
     return "o", values
+
+
+def _concat(parts: list[tuple[str, Any]]) -> tuple[str, Any]:
+    """One column from the compact blocks of a long topic (the blocks' kinds may differ)."""
+    kinds = {k for k, _ in parts}
+    if len(kinds) == 1 and kinds <= {"i", "l"}:
+        return parts[0][0], _int_array(np.concatenate([np.asarray(c, dtype=np.int64) for _, c in parts]))
+    if len(kinds) == 1 and kinds <= {"f", "b"}:
+        return parts[0][0], np.concatenate([c for _, c in parts])
+    values: list = []
+    for k, c in parts:
+        values.extend(_value(k, c, i) for i in range(len(c)))
+    return _column(values)
 
 
 class _SeriesBuilder:
     """Collects one JSON topic while the log is read: columns while every record has the same
-    keys (the log's topics do), dicts for a topic whose records differ (faults, events)."""
+    keys (the log's topics do), dicts for a topic whose records differ (faults, events).
+    Every BLOCK records the columns so far are packed into arrays, so a long log never holds
+    its records as Python objects."""
+
+    BLOCK = 4096
 
     def __init__(self) -> None:
-        self.t: list[int] = []
+        self.t = array("q")
         self.keys: tuple[str, ...] | None = None
         self.cols: list[list] = []
+        self.blocks: list[list[tuple[str, Any]]] = []      # packed columns, one list per block
         self.dicts: list[dict] | None = None
 
     def add(self, t_ns: int, row: dict) -> None:
@@ -145,12 +175,26 @@ class _SeriesBuilder:
             self.keys, self.cols = keys, [[] for _ in keys]
         elif keys != self.keys:
             n = len(self.t) - 1
-            self.dicts = [dict(zip(self.keys, vals)) for vals in zip(*self.cols)] if self.cols else [{}] * n
+            packed = self._unpacked()
+            self.dicts = [dict(zip(self.keys, vals)) for vals in zip(*packed)] if self.keys else [{}] * n
             self.dicts.append(row)
-            self.cols = []
+            self.cols, self.blocks = [], []
             return
         for col, v in zip(self.cols, row.values()):
             col.append(v)
+        if self.cols and len(self.cols[0]) >= self.BLOCK:
+            self.blocks.append([_column(c) for c in self.cols])
+            self.cols = [[] for _ in self.keys]
+
+    def _unpacked(self) -> list[list]:
+        """Every column as a list of values again (a topic found irregular after some blocks)."""
+        out = [[] for _ in (self.keys or ())]
+        for block in self.blocks:
+            for col, (kind, c) in zip(out, block):
+                col.extend(_value(kind, c, i) for i in range(len(c)))
+        for col, c in zip(out, self.cols):
+            col.extend(c)
+        return out
 
     def series(self) -> "Series":
         t = np.array(self.t, dtype=np.int64)
@@ -160,11 +204,18 @@ class _SeriesBuilder:
         if self.dicts is not None or self.keys is None:
             rows = self.dicts or []
             return Series(ts, rows if in_order else [rows[i] for i in order])
+        if self.cols and self.cols[0]:
+            self.blocks.append([_column(c) for c in self.cols])
+            self.cols = [[] for _ in self.keys]
         cols = []
-        for values in self.cols:
+        for k in range(len(self.keys)):
+            kind, col = _concat([block[k] for block in self.blocks]) if len(self.blocks) != 1 else self.blocks[0][k]
             if not in_order:
-                values = [values[i] for i in order]
-            cols.append(_column(values))
+                if kind == "o":
+                    col = [col[i] for i in order]
+                else:
+                    col = col[order]
+            cols.append((kind, col))
         return Series(ts, Rows(self.keys, cols, len(t)))
 
 
