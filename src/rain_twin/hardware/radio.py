@@ -137,6 +137,9 @@ class _Source:
     failures: int = 0
 
 
+LOG_FRAMES = 4096
+
+
 class RadioMedium:
     """The shared channel: CSMA-CA senders, seeded lossy receivers, an optional UDP mirror."""
 
@@ -157,7 +160,9 @@ class RadioMedium:
         self._fseq = itertools.count()
         self._wake_at: float | None = None
         self._reserved: list[tuple[float, float]] = []   # channel reservations (CCA end, frame end)
-        self.log: list[FrameRecord] = []
+        # the last frames on the air, for tests and quick looks (the MCAP log holds what a run
+        # needs): bounded, so an hour's run does not keep every frame
+        self.log: deque[FrameRecord] = deque(maxlen=LOG_FRAMES)
         self._observers: list[Callable[[FrameRecord], None]] = []
         self.udp_mirror = udp_mirror
         self.mirror_errors = 0
