@@ -134,10 +134,9 @@ def static_rects(log) -> dict[str, tuple[float, float, float, float, float]]:
 def _touch_intervals(log, robot_id: int, other: str) -> list[tuple[float, float]]:
     """Contact with ``other`` as intervals (analysis.contact_intervals on that geom's records),
     releases shorter than :data:`MERGE_GAP_S` bridged: a chassis rocking on a block keeps pushing."""
-    from rain_twin.analysis import Series, contact_intervals
+    from rain_twin.analysis import contact_intervals
     c = log.contacts(robot_id)
-    keep = [i for i, r in enumerate(c.rows) if str(r.get("other", "")) == other]
-    sub = Series(c.t[keep], [c.rows[i] for i in keep])
+    sub = c.take([i for i, o in enumerate(c.values("other", "")) if str(o) == other])
     spans = contact_intervals(sub, robot_id, float(log.t_end), *log.contact_sampling)
     merged: list[tuple[float, float]] = []
     for a, b in spans:
@@ -164,7 +163,7 @@ def visible_pushes(log) -> list[Push]:
         track = log.poses.get(rid)
         if track is None or len(track) == 0:
             continue
-        others = {str(r.get("other", "")) for r in log.contacts(rid).rows} & set(rects)
+        others = {str(o) for o in log.contacts(rid).values("other", "")} & set(rects)
         for other in sorted(others):
             for a, b in _touch_intervals(log, rid, other):
                 b = min(b, float(track.t[-1]))

@@ -241,6 +241,26 @@ class Series:
                 return np.asarray(col, dtype=float)
         return np.array([float(r.get(key, default)) if r.get(key) is not None else default for r in rows])
 
+    def take(self, index: Sequence[int] | np.ndarray) -> "Series":
+        """The records at ``index`` (in that order) as a Series of their own; a compact one
+        stays compact (no dict per record)."""
+        idx = np.asarray(index, dtype=np.int64)
+        rows = self.rows
+        if isinstance(rows, Rows):
+            cols = [(kind, [col[i] for i in idx.tolist()] if kind == "o" else col[idx]) for kind, col in rows._cols]
+            return Series(self.t[idx], Rows(rows._keys, cols, len(idx)))
+        return Series(self.t[idx], [rows[i] for i in idx.tolist()])
+
+    def values(self, key: str, default: Any = None) -> list:
+        """One field of every record, as the records hold it (``default`` where a record lacks it)."""
+        rows = self.rows
+        if isinstance(rows, Rows):
+            if key not in rows._keys:
+                return [default] * len(rows)
+            kind, col = rows._cols[rows._keys.index(key)]
+            return [_value(kind, col, i) for i in range(len(rows))]
+        return [r.get(key, default) for r in rows]
+
     def matrix(self, key: str, width: int) -> np.ndarray:
         """A field holding equal-length number lists (the IR bytes) as an (N, width) float array."""
         rows = self.rows
@@ -572,11 +592,15 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
         problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
 
     poses: dict[int, PoseTrack] = {}
-    for rid, (tb, xyz) in pose_rows.items():
+    for rid, (tb, xyz) in list(pose_rows.items()):
         t = np.frombuffer(tb, dtype=np.int64)
-        order = np.argsort(t, kind="stable")       # log-time order, ties as logged
-        v = np.frombuffer(xyz, dtype=float).reshape(-1, 3)[order]
-        poses[rid] = PoseTrack(t[order].astype(float) / NS, v[:, 0].copy(), v[:, 1].copy(), np.unwrap(v[:, 2]))
+        v = np.frombuffer(xyz, dtype=float).reshape(-1, 3)
+        if len(t) > 1 and not bool(np.all(t[1:] >= t[:-1])):
+            order = np.argsort(t, kind="stable")   # log-time order, ties as logged
+            t, v = t[order], v[order]
+        x, y, th = v[:, 0].copy(), v[:, 1].copy(), v[:, 2].copy()
+        del pose_rows[rid], v                      # the read buffers go before the next robot's arrays
+        poses[rid] = PoseTrack(t.astype(float) / NS, x, y, np.unwrap(th))
     topics: dict[str, Series] = {topic: b.series() for topic, b in json_rows.items()}
     json_rows.clear()
     image_rows.sort(key=lambda r: r[0])
