@@ -6,8 +6,8 @@ every own localisation; it talks to PSoC_APF over the I2C bus it was given, as t
 """
 
 from rain_twin.firmware.coac import CoacBase, CoacCycle
-from rain_twin.sim.contiki import Wait
 from rain_twin.protocol import APF_REPLY_LEN, ApfReply, State
+from rain_twin.sim.contiki import Wait
 
 FRONT_NEAR = 200         # an IR byte below this (about 39 cm) on S2, S3 or S4: something ahead
 KEEP_CYCLES = 5          # keep turning for 5 more cycles (about 0.5 s) after the front is clear

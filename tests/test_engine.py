@@ -172,3 +172,10 @@ def test_a_frame_only_localiser_in_truth_mode_and_vice_versa(tmp_path):
                  'recognizer = "locs:OnlyLocate"\n[[robots]]\nid = 1\nstart = [0.0, 0.0, 0.0]\ngoal = [0.3, 0.0]\n')
     with pytest.raises(UserError, match="cannot localise from frames"):
         Twin(f)
+
+
+def test_docs_api_shows_the_example_coac_as_it_is():
+    """docs/api.md prints examples/left_hand_coac.py's body (its docstring aside), verbatim."""
+    doc = (ROOT / "docs" / "api.md").read_text()
+    body = (EXAMPLES / "left_hand_coac.py").read_text().split('"""', 2)[2].strip()
+    assert f"```python\n{body}\n```" in doc
