@@ -172,17 +172,18 @@ def visible_pushes(log) -> list[Push]:
                     continue
                 # in blocks of samples: a pinned robot's hour-long contact would otherwise build
                 # per-sample lists for the whole hour (benchmarks/bench_memory.py)
-                seen = np.zeros(len(t), dtype=bool)
+                seen = np.zeros(len(t), dtype=bool)             # ... and driven
                 mask = np.zeros(len(t), dtype=np.uint8)          # bit k: sites[k] saw it
                 bit = {site.name: 1 << k for k, site in enumerate(sites)}
+                states = log.states(rid)
                 for i0 in range(0, len(t), SAMPLE_BLOCK):
                     tb = t[i0:i0 + SAMPLE_BLOCK]
                     x, y, th = track.at(tb)
                     sb, who = beams_see(x, y, th, rects[other], sites)
-                    seen[i0:i0 + len(tb)] = sb
+                    driven = np.array([st not in NOT_DRIVEN for st in state_at(states, tb)], dtype=bool)
+                    seen[i0:i0 + len(tb)] = sb & driven
                     mask[i0:i0 + len(tb)] = [sum(bit[n] for n in set(w)) for w in who]
-                driven = np.array([s not in NOT_DRIVEN for s in state_at(log.states(rid), t)])
-                for i, j in true_runs(seen & driven):
+                for i, j in true_runs(seen):
                     m = int(np.bitwise_or.reduce(mask[i:j + 1]))
                     sensors = tuple(sorted(site.name for site in sites if m & bit[site.name]))
                     out.append(Push(rid, other, float(t[i]), float(t[j] - t[i] + SAMPLE_S), sensors))

@@ -520,7 +520,7 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
     run: dict | None = None
     recovered: dict | None = None
     problem: str | None = None
-    pose_rows: dict[int, tuple[array, array]] = {}       # robot -> (t ns, x y theta interleaved)
+    pose_rows: dict[int, tuple[array, array, array, array]] = {}    # robot -> t (ns), x, y, theta
     json_rows: dict[str, _SeriesBuilder] = {}
     counts: dict[str, int] = {}
     image_rows: list[tuple[int, bytes]] = []
@@ -567,9 +567,11 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
                     rid = split_robot_topic(ch.topic)[0]
                     buf = pose_rows.get(rid)
                     if buf is None:
-                        buf = pose_rows[rid] = (array("q"), array("d"))
+                        buf = pose_rows[rid] = (array("q"), array("d"), array("d"), array("d"))
                     buf[0].append(rec.log_time)
-                    buf[1].extend((x, y, th))
+                    buf[1].append(x)
+                    buf[2].append(y)
+                    buf[3].append(th)
             except Exception:     # noqa: BLE001 -- one undecodable message does not spoil the log
                 continue
             counts[ch.topic] = counts.get(ch.topic, 0) + 1
@@ -592,14 +594,13 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
         problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
 
     poses: dict[int, PoseTrack] = {}
-    for rid, (tb, xyz) in list(pose_rows.items()):
-        t = np.frombuffer(tb, dtype=np.int64)
-        v = np.frombuffer(xyz, dtype=float).reshape(-1, 3)
+    for rid, (tb, xb, yb, thb) in list(pose_rows.items()):
+        # views on the read buffers (no copy), in log-time order (a sort only if the log is not)
+        t, x, y, th = (np.frombuffer(b, dtype=d) for b, d in ((tb, np.int64), (xb, float), (yb, float), (thb, float)))
         if len(t) > 1 and not bool(np.all(t[1:] >= t[:-1])):
-            order = np.argsort(t, kind="stable")   # log-time order, ties as logged
-            t, v = t[order], v[order]
-        x, y, th = v[:, 0].copy(), v[:, 1].copy(), v[:, 2].copy()
-        del pose_rows[rid], v                      # the read buffers go before the next robot's arrays
+            order = np.argsort(t, kind="stable")   # ties as logged
+            t, x, y, th = t[order], x[order], y[order], th[order]
+        del pose_rows[rid]
         poses[rid] = PoseTrack(t.astype(float) / NS, x, y, np.unwrap(th))
     topics: dict[str, Series] = {topic: b.series() for topic, b in json_rows.items()}
     json_rows.clear()
