@@ -364,7 +364,30 @@ class _Seeds:
         return int(self.rng.integers(0, 2**63 - 1))
 
 
-class RainTwinEnv(gym.Env):
+class _OnRobots:
+    """What both envs share around their :class:`_Robots` (``_robots``): the render mode,
+    rendering, closing, and the running Twin."""
+
+    def _set_render_mode(self, render_mode: str | None) -> None:
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise UserError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
+        self.render_mode = render_mode
+
+    @property
+    def twin(self) -> Twin | None:
+        """The running :class:`~rain_twin.engine.Twin` (None before the first reset)."""
+        return self._robots.twin
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode == "rgb_array":
+            return self._robots.render()
+        return None
+
+    def close(self) -> None:
+        self._robots.close()
+
+
+class RainTwinEnv(_OnRobots, gym.Env):
     """One robot of a single-robot scenario, its COAC decision (or wheel references) the
     agent's. See the module docstring for action, observation, reward and ends.
 
@@ -384,19 +407,12 @@ class RainTwinEnv(gym.Env):
         if len(self._robots.ids) != 1:
             raise UserError(f"scenario {self._robots.sc.name!r} has {len(self._robots.ids)} robots: "
                             f"RainTwinEnv takes one (use rain_twin.envs.parallel_env)")
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise UserError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
-        self.render_mode = render_mode
+        self._set_render_mode(render_mode)
         self.robot_id = self._robots.ids[0]
         self.action_space = self._robots.action_space
         self.observation_space = observation_space()
         self._seeds = _Seeds(self._robots.sc.seed)
         self._done = True
-
-    @property
-    def twin(self) -> Twin | None:
-        """The running :class:`~rain_twin.engine.Twin` (None before the first reset)."""
-        return self._robots.twin
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         episode_seed = self._seeds.next(seed)
@@ -418,16 +434,8 @@ class RainTwinEnv(gym.Env):
         self._done = res["terminated"] or res["truncated"]
         return self._robots.observation(rid), res["reward"], res["terminated"], res["truncated"], res["info"]
 
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array":
-            return self._robots.render()
-        return None
 
-    def close(self) -> None:
-        self._robots.close()
-
-
-class RainTwinParallelEnv(ParallelEnv):
+class RainTwinParallelEnv(_OnRobots, ParallelEnv):
     """Every robot of a scenario an agent (``"rain1"``, ``"rain2"``, ...), each with the
     single-robot env's action, observation and reward. One step sets each live agent's
     action and advances until every live agent has reached a decision point (or
@@ -446,9 +454,7 @@ class RainTwinParallelEnv(ParallelEnv):
                  render_mode: str | None = None) -> None:
         self._robots = _Robots(scenario, action=action, localization=localization, reward=reward,
                                step_cap_s=step_cap_s)
-        if render_mode not in (None, *self.metadata["render_modes"]):
-            raise UserError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
-        self.render_mode = render_mode
+        self._set_render_mode(render_mode)
         self.max_cycles = max_cycles
         self._ids = {f"rain{rid}": rid for rid in self._robots.ids}
         self.possible_agents = list(self._ids)
@@ -457,10 +463,6 @@ class RainTwinParallelEnv(ParallelEnv):
         self._action_spaces = {a: action_space(action) for a in self.possible_agents}
         self._seeds = _Seeds(self._robots.sc.seed)
         self._steps = 0
-
-    @property
-    def twin(self) -> Twin | None:
-        return self._robots.twin
 
     def observation_space(self, agent: str) -> spaces.Space:
         return self._observation_spaces[agent]
@@ -500,14 +502,6 @@ class RainTwinParallelEnv(ParallelEnv):
                 self._robots.stop(rid)
         self.agents = [a for a in self.agents if not (terms[a] or truncs[a])]
         return obs, rewards, terms, truncs, infos
-
-    def render(self) -> np.ndarray | None:
-        if self.render_mode == "rgb_array":
-            return self._robots.render()
-        return None
-
-    def close(self) -> None:
-        self._robots.close()
 
 
 def parallel_env(scenario: "Scenario | str | Path" = "two_agents_grp_apf", **kwargs: Any) -> RainTwinParallelEnv:
