@@ -797,11 +797,11 @@ class Twin:
             # a chassis against anything but the floor and its own robot; most steps have none
             hit = ((owner[:, 0] >= 0) | (owner[:, 1] >= 0)) & (owner[:, 0] != owner[:, 1]) \
                 & (g[:, 0] != self._floor_geom) & (g[:, 1] != self._floor_geom)
-            candidates = np.flatnonzero(hit).tolist()
+            candidates = np.flatnonzero(hit)
+            pairs = zip(candidates.tolist(), g[candidates].tolist())
         else:
-            candidates = []
-        geom_pairs = d.contact.geom[candidates].tolist() if candidates else []
-        for i, (g1, g2) in zip(candidates, geom_pairs):
+            pairs = iter(())
+        for i, (g1, g2) in pairs:
             for mine, other in ((g1, g2), (g2, g1)):
                 rid = self._geom_robot.get(mine)
                 if rid is None or self._geom_robot.get(other) == rid:
