@@ -15,7 +15,7 @@ import math
 from collections.abc import Callable, Iterable, Sequence
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -312,8 +312,11 @@ def _marker_png(robot: dict, default_kind: str, folder: Path) -> Path | None:
 def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhead",
                width: int = units.RESOLUTION_X, height: int = units.RESOLUTION_Y, fps: float = 10.0,
                mosaic: bool = True, video: bool = True, frames: bool = False,
-               grid: tuple[int, int] = (3, 4), annotate_frames: bool = True) -> dict:
+               grid: tuple[int, int] = (3, 4), annotate_frames: bool = True, log: Any = None) -> dict:
     """Re-render a logged run offscreen from its true poses: mosaic.png, video.mp4, frames/.
+
+    ``log``: the run's log as :func:`rain_twin.analysis.read_log` gave it, when the caller has
+    read it already (it is read from ``mcap_path`` otherwise).
 
     The world is rebuilt from the scenario metadata (arena, obstacles; robots at their
     first logged poses) with ``compile_world``; every output frame at ``fps`` places each
@@ -332,7 +335,7 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
         raise UserError(f"fps={fps}: expected a positive number of frames per second")
     if width < 16 or height < 16:
         raise UserError(f"resolution {width}x{height}: expected at least 16x16")
-    log = analysis.read_log(mcap_path)
+    log = log if log is not None else analysis.read_log(mcap_path)
     tracks = {rid: tr for rid, tr in log.poses.items() if len(tr)}
     if not tracks:
         raise UserError(f"{mcap_path}: no /rain<id>/truth/pose messages to re-render")

@@ -326,7 +326,7 @@ class ScenarioRun:
             if media.with_video:
                 files["video"] = out_dir / "video.mp4"
         elif self.render:
-            mosaic_path = _mosaic_from_log(mcap, out_dir)
+            mosaic_path = _mosaic_from_log(mcap, out_dir, log)
             if mosaic_path is not None:
                 files["mosaic"] = mosaic_path
         return RunResult(out_dir, mcap, summary, stop.requested, files)
@@ -338,8 +338,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, render: bool = True, progress: 
     return ScenarioRun(sc, out_dir, render=render, progress=progress, video=video, observers=observers).run()
 
 
-def _mosaic_from_log(mcap: Path, out_dir: Path) -> Path | None:
+def _mosaic_from_log(mcap: Path, out_dir: Path, log: Any) -> Path | None:
     """The mosaic of a run that rendered no frames: 12 overhead views re-rendered from its logged poses."""
     from rain_twin.render import render_log
-    res = render_log(mcap, out_dir, video=False, mosaic=True)
+    res = render_log(mcap, out_dir, video=False, mosaic=True, log=log)   # the log the summary read
     return res.get("mosaic")
