@@ -441,6 +441,13 @@ class Twin:
         for gid, rid in self._geom_robot.items():
             self._geom_owner[gid] = rid
         self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
+        # geom pair -> "a chassis against anything but the floor and its own robot", flattened
+        # (i * ngeom + j), so a step's contacts are judged with one gather
+        owner, ng = self._geom_owner, self.world.model.ngeom
+        pair = ((owner[:, None] >= 0) | (owner[None, :] >= 0)) & (owner[:, None] != owner[None, :])
+        pair[self._floor_geom, :] = pair[:, self._floor_geom] = False
+        self._pair_hit = pair.ravel()
+        self._no_contacts = {rid: () for rid in self.robots}
         m = self.world.model
         self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
         self.channels: list[CameraChannel] = []
@@ -788,20 +795,19 @@ class Twin:
     def _contacts(self) -> None:
         import mujoco
         m, d = self.world.model, self.world.data
+        candidates: list[int] = []
+        if d.ncon:
+            g = d.contact.geom                                   # (ncon, 2): one copy, no per-contact view
+            hit = self._pair_hit[g[:, 0] * m.ngeom + g[:, 1]]    # most steps have none
+            if hit.any():
+                candidates = np.flatnonzero(hit).tolist()
+        if not candidates and not self._touching:
+            self._contacts_now = self._no_contacts               # nothing touches, nothing ended
+            return
         now = self.now
         seen: dict[tuple[int, int], float] = {}
         f6 = np.zeros(6)
-        if d.ncon:
-            g = d.contact.geom                                   # (ncon, 2): one copy, no per-contact view
-            owner = self._geom_owner[g]                          # robot id per side, -1 for the world
-            # a chassis against anything but the floor and its own robot; most steps have none
-            hit = ((owner[:, 0] >= 0) | (owner[:, 1] >= 0)) & (owner[:, 0] != owner[:, 1]) \
-                & (g[:, 0] != self._floor_geom) & (g[:, 1] != self._floor_geom)
-            candidates = np.flatnonzero(hit)
-            pairs = zip(candidates.tolist(), g[candidates].tolist())
-        else:
-            pairs = iter(())
-        for i, (g1, g2) in pairs:
+        for i, (g1, g2) in zip(candidates, d.contact.geom[candidates].tolist()):
             for mine, other in ((g1, g2), (g2, g1)):
                 rid = self._geom_robot.get(mine)
                 if rid is None or self._geom_robot.get(other) == rid:
