@@ -183,6 +183,40 @@ def test_same_seed_same_frames_and_another_seed_other_frames():
         assert np.any(fa != fc)
 
 
+def _capture_in_line(cam: Webcam, rng: np.random.Generator, frame: np.ndarray, paths=None) -> np.ndarray:
+    """The chain written out plainly, drawing its noise in line: what Webcam.capture must equal."""
+    s = cam.spec
+    radiance = frame.astype(np.float32) * (1.0 / 255.0)
+    t, gain = cam.auto_exposure(radiance)
+    if paths is not None:
+        radiance = Webcam.blur(radiance, paths)
+    electrons = radiance * np.float32(s.white_rate_e_per_s * t)
+    sigma = np.sqrt(electrons + np.float32(s.read_noise_e ** 2))
+    electrons += sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
+    e = np.clip(electrons, 0.0, s.full_well_e)
+    levels = 2 ** s.adc_bits - 1
+    codes = np.minimum(np.rint(e * np.float32(gain * levels / s.full_well_e)), levels).astype(np.int32)
+    return cam._gamma_lut[codes]
+
+
+def test_capture_equals_the_chain_drawn_in_line_frame_after_frame():
+    """The in-place chain and the noise drawn a frame ahead in a thread give, frame after frame,
+    the bytes of the plain chain drawing in line from the same seed -- also when the frame size
+    changes between frames (the draws are one stream, however they are split)."""
+    rng = np.random.default_rng(7)
+    frames = [(rng.random((H, W, 3)) * 255).astype(np.uint8) for _ in range(3)]
+    frames.append((rng.random((H // 2, W, 3)) * 255).astype(np.uint8))
+    frames.append(frames[0])
+    cam = Webcam(WebcamSpec(compression_bytes=0), np.random.default_rng(3))
+    ref = Webcam(WebcamSpec(compression_bytes=0), np.random.default_rng(0))
+    ref_rng = np.random.default_rng(3)
+    path = [BlurPath(80.0, 60.0, 70.0, 55.0, 12.0, 0.2)]
+    for k, f in enumerate(frames):
+        paths = path if k % 2 else None
+        got = cam.capture(f, (lambda t: paths) if paths else None)
+        assert np.array_equal(got, _capture_in_line(ref, ref_rng, f, paths)), k
+
+
 def test_compression_keeps_each_frame_within_the_usb_budget():
     """pwc's VGA medium compression at 10 fps: 776 B per 1 ms USB frame -> 77,600 B per frame.
     A noisy frame that would need more is squeezed into it by lowering the JPEG quality."""

@@ -34,6 +34,7 @@ frames.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -154,6 +155,43 @@ class Exposure:
     jpeg_bytes: int | None = None
 
 
+class NoiseAhead:
+    """The webcam's standard-normal draws, one frame ahead in a worker thread.
+
+    :meth:`take` returns the next ``n`` values of ``rng``'s float32 standard-normal stream,
+    exactly as ``rng.standard_normal(shape, dtype=np.float32)`` would (the stream does not
+    depend on how its draws are split into calls), then starts drawing as many again in a
+    thread: numpy fills the array without the GIL, so the next frame's 0.9 M draws (~8 ms)
+    overlap the physics and firmware between frames. Only this object touches ``rng``, and
+    only after the pending draw has finished, so the values are those of drawing in line.
+    """
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self._carry = np.empty(0, np.float32)          # drawn, not yet handed out
+        self._thread: threading.Thread | None = None
+        self._ahead: list[np.ndarray] = []
+
+    def _drawn(self) -> np.ndarray:
+        if self._thread is not None:
+            self._thread.join()
+            self._thread = None
+            self._carry = self._ahead.pop() if not len(self._carry) else np.concatenate([self._carry, self._ahead.pop()])
+        return self._carry
+
+    def take(self, shape: tuple[int, ...]) -> np.ndarray:
+        n = math.prod(shape)
+        have = self._drawn()
+        if len(have) < n:
+            more = self.rng.standard_normal(n - len(have), dtype=np.float32)
+            have = more if not len(have) else np.concatenate([have, more])
+        out, self._carry = have[:n], have[n:]
+        self._thread = threading.Thread(target=lambda: self._ahead.append(
+            self.rng.standard_normal(n, dtype=np.float32)), name="webcam-noise", daemon=True)
+        self._thread.start()
+        return out.reshape(shape)
+
+
 class Webcam:
     """The webcam's image chain (see the module docstring); one instance per camera, it keeps the
     rate controller's JPEG quality from frame to frame as the camera's encoder does."""
@@ -161,6 +199,7 @@ class Webcam:
     def __init__(self, spec: WebcamSpec, rng: np.random.Generator) -> None:
         self.spec = spec
         self.rng = rng
+        self.noise = NoiseAhead(rng)
         self.quality = JPEG_QUALITY_START
         self.last: Exposure | None = None
         levels = 2 ** spec.adc_bits
@@ -245,27 +284,33 @@ class Webcam:
         of that length (the runner knows the robots' velocities); None: nothing moves.
         """
         s = self.spec
-        radiance = frame.astype(np.float32) * (1.0 / 255.0)
+        radiance = np.multiply(frame, np.float32(1.0 / 255.0), dtype=np.float32)
         t, gain = self.auto_exposure(radiance)
         if s.motion_blur and paths_for is not None:
             radiance = self.blur(radiance, paths_for(t))
-        electrons = radiance * np.float32(s.white_rate_e_per_s * t)
-        sigma = np.sqrt(electrons + np.float32(s.read_noise_e ** 2))
-        electrons += sigma * self.rng.standard_normal(electrons.shape, dtype=np.float32)
-        out = self.digitise(electrons, gain)
+        # in place from here: each step is the expression it replaces, element for element
+        electrons = np.multiply(radiance, np.float32(s.white_rate_e_per_s * t), out=radiance)
+        sigma = np.add(electrons, np.float32(s.read_noise_e ** 2))
+        np.sqrt(sigma, out=sigma)
+        noise = self.noise.take(electrons.shape)
+        electrons += np.multiply(sigma, noise, out=noise)
+        out = self.digitise(electrons, gain, in_place=True)
         quality = size = None
         if s.budget_bytes:
             out, quality, size = self._compress(out)
         self.last = Exposure(t, gain, quality, size)
         return out
 
-    def digitise(self, electrons: np.ndarray, gain: float) -> np.ndarray:
-        """Electrons -> 8-bit output: clip at the full well, gain, the 10-bit ADC, the gamma table."""
+    def digitise(self, electrons: np.ndarray, gain: float, *, in_place: bool = False) -> np.ndarray:
+        """Electrons -> 8-bit output: clip at the full well, gain, the 10-bit ADC, the gamma table.
+        ``in_place``: ``electrons`` (float32) may be overwritten."""
         s = self.spec
-        e = np.clip(electrons, 0.0, s.full_well_e)
+        e = np.clip(electrons, 0.0, s.full_well_e, out=electrons if in_place else None)
         levels = 2 ** s.adc_bits - 1
-        codes = np.minimum(np.rint(e * np.float32(gain * levels / s.full_well_e)), levels).astype(np.int32)
-        return self._gamma_lut[codes]
+        np.multiply(e, np.float32(gain * levels / s.full_well_e), out=e)
+        np.rint(e, out=e)
+        np.minimum(e, levels, out=e)
+        return np.take(self._gamma_lut, e.astype(np.intp))
 
     def _compress(self, rgb: np.ndarray) -> tuple[np.ndarray, int, int]:
         """JPEG at the highest quality (in steps of 5) that the frame budget allows, as a rate
