@@ -352,6 +352,59 @@ def test_the_pose_codec_gives_the_bytes_of_a_freshly_built_message():
         assert POSE_CODEC.decode(fresh)[:2] == (x, y)
 
 
+def test_scene_robot_entities_filled_from_templates_are_the_bytes_of_building_them_afresh(tmp_path):
+    """A robot's /scene entity is copied from its template and filled in place; its bytes are
+    those of building it field by field, scene after scene (states, colours, zero and negative
+    zero coordinates, two robots)."""
+    from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+    from foxglove_schemas_protobuf.Point3_pb2 import Point3
+    from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+    from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    from mcap.reader import make_reader
+
+    from rain_twin import names
+    from rain_twin.runlog import (_RING, RESERVED_RADIUS_M, WORLD_FRAME, Color, RunLog, _color, _pose, _stamp,
+                                  reserved_disc_world, state_name, state_rgba)
+
+    def fresh(t, r):
+        rid, x, y, th = r["robot_id"], r["x"], r["y"], r["theta"]
+        rgba = state_rgba(r.get("state"), bool(r.get("near_obstacle", False)))
+        e = SceneEntity(timestamp=_stamp(t), frame_id=WORLD_FRAME, id=names.robot_prefix(rid))
+        e.metadata.add(key="state", value=state_name(r.get("state")))
+        e.cubes.add(pose=_pose(x, y, names.CHASSIS_HEIGHT_M / 2 + 0.005, th),
+                    size=Vector3(x=names.CHASSIS_LENGTH_M, y=names.CHASSIS_WIDTH_M, z=names.CHASSIS_HEIGHT_M),
+                    color=Color(r=0.25, g=0.35, b=0.55, a=1.0))
+        cx, cy = reserved_disc_world(x, y, th)
+        d = 2 * RESERVED_RADIUS_M
+        e.cylinders.add(pose=_pose(cx, cy, 0.001), size=Vector3(x=d, y=d, z=0.002), color=_color(rgba, 0.25))
+        ring = [Point3(x=cx + RESERVED_RADIUS_M * c, y=cy + RESERVED_RADIUS_M * s, z=0.003) for c, s in _RING]
+        e.lines.add(type=LinePrimitive.LINE_LOOP, pose=_pose(0, 0), thickness=0.006, points=ring, color=_color(rgba))
+        e.texts.add(pose=_pose(x, y, 0.15), billboard=True, font_size=14.0, scale_invariant=True,
+                    color=Color(r=1, g=1, b=1, a=1), text=f"{rid} {state_name(r.get('state'))}")
+        return e.SerializeToString()
+
+    scenes = [(100_000_000, [{"robot_id": 1, "x": 0.0, "y": 0.0, "theta": 0.0, "state": 1},
+                             {"robot_id": 2, "x": -0.0, "y": 0.3, "theta": -0.0, "state": None}]),
+              (2_300_000_000, [{"robot_id": 1, "x": 0.41, "y": -0.2, "theta": 3.0, "state": 4, "near_obstacle": True},
+                               {"robot_id": 2, "x": 1e-9, "y": -0.7, "theta": -2.5, "state": 2}]),
+              (5_000_000_000, [{"robot_id": 1, "x": -0.5, "y": 0.25, "theta": 1.0, "state": 0}])]
+    path = tmp_path / "r.mcap"
+    log = RunLog(path, {"robots": []})
+    try:
+        for t, robots in scenes:
+            log.scene(t, robots)
+    finally:
+        log.close()
+    with open(path, "rb") as f:
+        got = [SceneUpdate.FromString(m.data) for _, ch, m in make_reader(f).iter_messages() if ch.topic == "/scene"]
+    assert len(got) == len(scenes)
+    for upd, (t, robots) in zip(got, scenes):
+        ents = {e.id: e.SerializeToString() for e in upd.entities}
+        for r in robots:
+            assert ents[names.robot_prefix(r["robot_id"])] == fresh(t, r), (t, r)
+
+
 def test_scene_entities_built_once_carry_each_scenes_own_timestamp(tmp_path):
     """/scene copies the static obstacle and goal entities from templates: every scene's
     copies carry that scene's timestamp, and their bytes are a freshly built entity's."""

@@ -434,6 +434,36 @@ def codec_for_topic(topic: str) -> Codec | None:
 _RING = [(math.cos(a), math.sin(a)) for a in np.linspace(0.0, 2 * math.pi, 48, endpoint=False)]  # disc outline
 
 
+def _robot_template(rid: int) -> SceneEntity:
+    """A robot's /scene entity with every part that does not move (what RunLog.scene fills in:
+    timestamp, state, the chassis' pose, the disc's pose, colour and outline, the label)."""
+    d = 2 * RESERVED_RADIUS_M
+    e = SceneEntity(frame_id=WORLD_FRAME, id=names.robot_prefix(rid))
+    e.metadata.add(key="state", value="")
+    e.cubes.add(pose=_pose(0, 0), size=Vector3(x=names.CHASSIS_LENGTH_M, y=names.CHASSIS_WIDTH_M,
+                                                 z=names.CHASSIS_HEIGHT_M), color=Color(r=0.25, g=0.35, b=0.55, a=1.0))
+    e.cylinders.add(pose=_pose(0, 0), size=Vector3(x=d, y=d, z=0.002), color=Color())
+    e.lines.add(type=LinePrimitive.LINE_LOOP, pose=_pose(0, 0), thickness=0.006,
+                points=[Point3(z=0.003) for _ in _RING], color=Color())
+    e.texts.add(pose=_pose(0, 0), billboard=True, font_size=14.0, scale_invariant=True,
+                color=Color(r=1, g=1, b=1, a=1), text="")
+    return e
+
+
+def _set_pose(p: Pose, x: float, y: float, z: float, yaw: float = 0.0) -> None:
+    """Fill a Pose in place as :func:`_pose` builds it."""
+    p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
+    yaw = float(yaw)
+    p.orientation.x, p.orientation.y = 0.0, 0.0
+    p.orientation.z, p.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def _set_color(c: Color, rgba: tuple[float, float, float, float], alpha: float | None = None) -> None:
+    """Fill a Color in place as :func:`_color` builds it."""
+    c.r, c.g, c.b, a = rgba
+    c.a = a if alpha is None else alpha
+
+
 class RunLog:
     """An MCAP run log: ``RunLog(path, scenario)``, then messages, then :meth:`finish` (or :meth:`close`).
 
@@ -567,19 +597,31 @@ class RunLog:
             rid = int(r["robot_id"])
             x, y, th = float(r["x"]), float(r["y"]), float(r["theta"])
             rgba = state_rgba(r.get("state"), bool(r.get("near_obstacle", False)))
-            e = update.entities.add(timestamp=stamp, frame_id=WORLD_FRAME, id=names.robot_prefix(rid))
-            e.metadata.add(key="state", value=state_name(r.get("state")))
-            e.cubes.add(pose=_pose(x, y, names.CHASSIS_HEIGHT_M / 2 + 0.005, th),
-                        size=Vector3(x=names.CHASSIS_LENGTH_M, y=names.CHASSIS_WIDTH_M, z=names.CHASSIS_HEIGHT_M),
-                        color=Color(r=0.25, g=0.35, b=0.55, a=1.0))
+            name = state_name(r.get("state"))
+            # A robot's entity is copied from its template and filled in place: the bytes of
+            # building it afresh (tests/test_runlog.py checks), at a third of the cost (the
+            # disc's 48-point outline is most of it).
+            key = ("robot", rid)
+            tmpl = self._scene_templates.get(key)
+            if tmpl is None:
+                tmpl = self._scene_templates[key] = _robot_template(rid)
+            e = update.entities.add()
+            e.CopyFrom(tmpl)
+            e.timestamp.CopyFrom(stamp)
+            e.metadata[0].value = name
+            _set_pose(e.cubes[0].pose, x, y, names.CHASSIS_HEIGHT_M / 2 + 0.005, th)
             cx, cy = reserved_disc_world(x, y, th)
-            d = 2 * RESERVED_RADIUS_M
-            e.cylinders.add(pose=_pose(cx, cy, 0.001), size=Vector3(x=d, y=d, z=0.002), color=_color(rgba, 0.25))
-            ring = [Point3(x=cx + RESERVED_RADIUS_M * c, y=cy + RESERVED_RADIUS_M * s, z=0.003) for c, s in _RING]
-            e.lines.add(type=LinePrimitive.LINE_LOOP, pose=_pose(0, 0), thickness=0.006, points=ring,
-                        color=_color(rgba))
-            e.texts.add(pose=_pose(x, y, 0.15), billboard=True, font_size=14.0, scale_invariant=True,
-                        color=Color(r=1, g=1, b=1, a=1), text=f"{rid} {state_name(r.get('state'))}")
+            cyl = e.cylinders[0]
+            _set_pose(cyl.pose, cx, cy, 0.001)
+            _set_color(cyl.color, rgba, 0.25)
+            line = e.lines[0]
+            for pt, (c, s) in zip(line.points, _RING):
+                pt.x = cx + RESERVED_RADIUS_M * c
+                pt.y = cy + RESERVED_RADIUS_M * s
+            _set_color(line.color, rgba)
+            text = e.texts[0]
+            _set_pose(text.pose, x, y, 0.15)
+            text.text = f"{rid} {name}"
             goal = r.get("goal", goals.get(rid))
             if goal is not None:
                 gx, gy, s = float(goal[0]), float(goal[1]), 0.05
