@@ -560,9 +560,10 @@ class Twin:
     def arrived(self) -> bool:
         """Every robot settled on its goal (COAC GOAL_REACHED, within the threshold, still) for
         STOP_AFTER_GOAL_S: what the summary will call arrived."""
+        if self._goal_since is None:         # polled after every batch of tasks: the usual answer first
+            return False
         last = next(iter(self._last_pose.values()), None)
-        return (self._goal_since is not None and last is not None
-                and last[0] - self._goal_since >= STOP_AFTER_GOAL_S - 1e-9)
+        return last is not None and last[0] - self._goal_since >= STOP_AFTER_GOAL_S - 1e-9
 
     @property
     def done(self) -> bool:

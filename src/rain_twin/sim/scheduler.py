@@ -30,7 +30,7 @@ class RateError(ValueError):
 # A heap entry is a plain tuple (step, priority, seq, task): tuples compare in C, and seq
 # is unique, so the task itself is never compared (a dataclass with order=True costs a
 # Python __lt__ per comparison, about 20 000 per simulated minute of one robot).
-@dataclass(eq=False)
+@dataclass(eq=False, slots=True)
 class Task:
     """A scheduled callback; ``period_steps`` is 0 for a one-shot event."""
 
