@@ -51,6 +51,28 @@ def _bare_twin(sc, seconds: float) -> float:
         return time.perf_counter() - t0
 
 
+def event_budget(sc, seconds: float) -> tuple[float, float, float, float]:
+    """A bare Twin with its physics calls timed: (task runs per simulated s, physics ms per
+    simulated s, everything else ms per simulated s, wall s). The timer's own cost (two
+    perf_counter calls per physics call) is in "everything else"."""
+    from rain_twin.engine import Twin
+    with Twin(replace(sc, duration_s=seconds)) as twin:
+        s = twin.scheduler
+        inner, spent = s._advance, [0.0]
+
+        def timed(n: int) -> None:
+            t = time.perf_counter()
+            inner(n)
+            spent[0] += time.perf_counter() - t
+
+        s._advance = timed
+        t0 = time.perf_counter()
+        twin.run()
+        wall = time.perf_counter() - t0
+        sim = twin.now
+        return s.tasks_run / sim, 1000 * spent[0] / sim, 1000 * (wall - spent[0]) / sim, wall
+
+
 def _physics_floor(run: ScenarioRun, seconds: float) -> float:
     m = run.world.model
     d = mujoco.MjData(m)
@@ -170,6 +192,19 @@ def main() -> None:
               "(issue 15's targets: 80 % each)")
         print(f"set-up before t = 0 (not in the loop's wall time): vision {setup_v:.2f} s (compile, camera "
               f"calibration, robot DB, renderer, closing and summarising the log), truth {setup_t:.2f} s")
+
+        print("\nwhere a bare Twin's time goes (truth mode, physics calls timed; an event is one scheduled "
+              "callback: a firmware loop, an I2C or radio step, a TMote resume, a pose or contact sample)")
+        print("| world | events per sim s | physics ms per sim s | the rest, ms per sim s | the rest, us per event "
+              "| us per event for 80 % of the floor |")
+        print("| :--- | ---: | ---: | ---: | ---: | ---: |")
+        ra = scenario.load("roundabout")
+        for label, sc in (("gap_passage, 1 robot", replace(base, localization="truth")),
+                          ("roundabout, 8 robots", replace(replace(ra, roundabout_radius_m=0.55).with_robots(8),
+                                                           localization="truth"))):
+            ev, phys, rest, _ = event_budget(sc, 10.0)
+            print(f"| {label} | {ev:.0f} | {phys:.1f} | {rest:.1f} | {1000 * rest / ev:.1f} | "
+                  f"{1000 * phys * 0.25 / ev:.1f} |")
 
         print("\nroundabout, truth localisation, no rendering, 10 simulated s")
         print("| robots | wall s | real-time factor | wall ms per sim s per robot | per-robot cost vs 1 robot "

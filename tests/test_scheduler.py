@@ -45,6 +45,7 @@ def test_one_shot_events_and_order(sched):
     ev.cancel()
     sched.run_until(1.0)
     assert log == ["c", "b", "a"]
+    assert sched.tasks_run == 3          # the cancelled one never ran
 
 
 def test_steps_in_batches_between_due_tasks(sched, monkeypatch):

@@ -70,6 +70,7 @@ class Scheduler:
         self.step = 0
         self._heap: list[tuple[int, int, int, Task]] = []
         self._seq = itertools.count()
+        self.tasks_run = 0       # callbacks run so far (benchmarks/bench_loop.py: the cost per event)
 
     @property
     def now(self) -> float:
@@ -130,6 +131,7 @@ class Scheduler:
                 if task.cancelled:
                     continue
                 task.runs += 1
+                self.tasks_run += 1
                 task.callback()
                 if task.period_steps and not task.cancelled:
                     task.next_step = self.step + task.period_steps
