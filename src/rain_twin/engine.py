@@ -609,9 +609,9 @@ class Twin:
             out[rid] = RobotObservation(
                 robot_id=rid, pose=pose, goal=(gx, gy), goal_distance_m=math.hypot(pose[0] - gx, pose[1] - gy),
                 datagram=loc, datagram_t=last[0] if last else None,
-                state=state_name(robot.last_command),
-                apf_state=state_name(cyc.apf_reply.state) if cyc is not None and cyc.apf_reply is not None else None,
-                grp_state=state_name(cyc.grp_state) if cyc is not None else None,
+                state=known_state_name(robot.last_command),
+                apf_state=known_state_name(cyc.apf_reply.state) if cyc is not None and cyc.apf_reply is not None else None,
+                grp_state=known_state_name(cyc.grp_state) if cyc is not None else None,
                 guards=({a: bool(getattr(g, a)) for a in GUARD_ATTRS} if g is not None else None),
                 ir_bytes=robot.ir_bytes,
                 wheel_ref=(robot.motor.DX.RifVel, robot.motor.SX.RifVel),
@@ -942,7 +942,9 @@ class _FixTap:
         return fixes
 
 
-def state_name(state: int | None) -> str | None:
+def known_state_name(state: int | None) -> str | None:
+    """A COAC state's name, or None for no state or a code that is no State (what an
+    Observation holds; the log's runlog.state_name writes "UNKNOWN" instead)."""
     if state is None:
         return None
     try:

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from rain_twin.analysis import CONTACT_PERIOD_S, CONTACT_REPEAT_S, GOAL_THRESHOLD_M, read_log, summarize
-from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, state_name
+from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, known_state_name
 from rain_twin.errors import UserError
 from rain_twin.protocol import State
 from rain_twin.render import VideoWriter, annotate, camera_projector, mosaic, pick_frames
@@ -91,12 +91,12 @@ class McapRecorder(TwinObserver):
         cyc = robot.coac.last
         apf_state = grp_state = None
         if cyc is not None:
-            apf_state = state_name(cyc.apf_reply.state) if cyc.apf_reply is not None else None
-            grp_state = state_name(cyc.grp_state)
+            apf_state = known_state_name(cyc.apf_reply.state) if cyc.apf_reply is not None else None
+            grp_state = known_state_name(cyc.grp_state)
         t = twin.now_ns
         log = self.log
         log.json(robot_topic(rid, "coac/state"), t, {
-            "state": state_name(cmd) or "HALT", "apf_state": apf_state, "grp_state": grp_state,
+            "state": known_state_name(cmd) or "HALT", "apf_state": apf_state, "grp_state": grp_state,
             "halted": cmd == State.HALT})
         g = robot.grp.last_guards
         if g is not None:
