@@ -118,6 +118,20 @@ def test_vectorised_distance_agrees_with_scalar():
     assert (vec == 0).any() and (vec > 0).any()
 
 
+def test_the_scenario_checks_distance_is_the_analysis_distance():
+    """geometry.rect_distance (the scenario's start and goal checks, plain floats) and
+    analysis' numpy distance are two codes for one quantity: they agree, points (zero-size
+    rectangles) included, so a layout the checks accept is measured the same way after."""
+    from rain_twin.geometry import rect_distance
+    rng = np.random.default_rng(11)
+    for _ in range(400):
+        a = tuple(float(v) for v in rng.uniform([-1, -1, 0.0, 0.0, -3], [1, 1, 0.5, 0.5, 3]))
+        if rng.random() < 0.3:
+            a = (a[0], a[1], 0.0, 0.0, 0.0)
+        b = tuple(float(v) for v in rng.uniform([-1, -1, 0.02, 0.02, -3], [1, 1, 0.5, 0.5, 3]))
+        assert rect_distance(a, b) == pytest.approx(rect_rect_distance(a, b), abs=1e-12), (a, b)
+
+
 # --- the known run ------------------------------------------------------------------------------
 def test_read_log_holds_everything(known):
     lg = read_log(known)
