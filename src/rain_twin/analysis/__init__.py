@@ -52,6 +52,7 @@ from rain_twin.analysis.reader import (
     GOAL_THRESHOLD_M,
     NS,
     Log,
+    LogSink,
     PoseTrack,
     Series,
     Walk,
@@ -60,5 +61,6 @@ from rain_twin.analysis.reader import (
     scenario_ids,
     scenario_obstacles,
     scenario_starts,
+    walk_log,
 )
 from rain_twin.runlog import scenario_goals

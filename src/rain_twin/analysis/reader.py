@@ -497,13 +497,47 @@ def _decoder(channel: Channel, schema: Schema | None) -> Any:
 BULK_KINDS = ("i2c",)
 
 
-def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
-    """Read an MCAP run log, tolerating a missing footer or a cut/corrupt tail.
+class LogSink:
+    """Where :func:`walk_log` hands what it decodes, record by record in file order (a topic's
+    records in log-time order only as far as the file is): the :class:`Log` that
+    :func:`read_log` builds, or the summary folded as the file is read (analysis.summary).
+    Times are the MCAP ``log_time`` (ns)."""
 
-    Reads sequentially and stops at the first unreadable record; what came before is
-    kept and ``truncated`` is True. Raises UserError (naming the file) only if neither
-    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs;
-    ``bulk=True`` keeps the BULK_KINDS topics' rows too (the I2C transfers).
+    def scenario(self, scenario: dict) -> None:
+        """The scenario metadata record (its unreadable keys already dropped)."""
+
+    def json_topic(self, topic: str) -> None:
+        """A JSON topic's first message, before it is decoded: a log whose records on a topic
+        all fail to decode still has the topic (its robot is one of the log's robots)."""
+
+    def json(self, topic: str, t_ns: int, row: dict) -> None:
+        """A decoded record of a JSON topic (always a JSON object)."""
+
+    def pose(self, robot_id: int, t_ns: int, x: float, y: float, theta: float) -> None:
+        """A true pose, theta as logged (wrapped)."""
+
+    def image(self, t_ns: int, jpeg: bytes) -> None:
+        """An overhead frame (its JPEG only when read with ``images=True``, else b"")."""
+
+
+@dataclass
+class Walked:
+    """What :func:`walk_log` learnt besides the messages it handed on."""
+
+    scenario: dict | None
+    run: dict | None
+    recovered: dict | None
+    problem: str | None            # why the log is incomplete, if it is
+    footer: bool
+    counts: dict[str, int]         # messages per topic (those that decoded, and the skipped bulk ones)
+    n_messages: int
+
+
+def walk_log(path: Path | str, sink: LogSink, images: bool = False, bulk: bool = False) -> Walked:
+    """Walk an MCAP run log (:func:`readable_records`: no seeking, a cut or corrupt tail
+    tolerated) and hand each decoded message to ``sink``. Raises UserError (naming the
+    file) only if neither the scenario nor a single message could be read. Undecodable
+    messages are skipped; ``bulk=False`` counts the BULK_KINDS topics without decoding them.
     """
     path = Path(path)
     if path.is_dir():
@@ -519,11 +553,10 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
     scenario: dict | None = None
     run: dict | None = None
     recovered: dict | None = None
+    dropped: dict[str, list[str]] = {"scenario": [], "run": []}
     problem: str | None = None
-    pose_rows: dict[int, tuple[array, array, array, array]] = {}    # robot -> t (ns), x, y, theta
-    json_rows: dict[str, _SeriesBuilder] = {}
+    json_topics: set[str] = set()
     counts: dict[str, int] = {}
-    image_rows: list[tuple[int, bytes]] = []
     n_messages = 0
 
     for rec in readable_records(path, walk):
@@ -536,8 +569,11 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
             try:
                 if rec.name == "scenario":
                     scenario = _metadata_json(rec)
+                    dropped["scenario"] = _drop_unreadable(scenario, "scenario", _SCENARIO_PROBES)
+                    sink.scenario(scenario)
                 elif rec.name == "run":
                     run = _metadata_json(rec)
+                    dropped["run"] = _drop_unreadable(run, "run", _RUN_PROBES)
                 elif rec.name == RECOVERY_METADATA:
                     recovered = _metadata_json(rec)
             except ValueError as exc:   # a corrupt metadata record: keep reading the messages
@@ -554,26 +590,30 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
                 counts[ch.topic] = counts.get(ch.topic, 0) + 1
                 n_messages += 1
                 continue
-            try:
-                if ch.topic == IMAGE_TOPIC:
-                    image_rows.append((rec.log_time, codec.decode(rec.data) if images and codec else b""))
-                elif codec is not None and codec.message_encoding == "json":
-                    builder = json_rows.get(ch.topic)
-                    if builder is None:
-                        builder = json_rows[ch.topic] = _SeriesBuilder()
-                    builder.add(rec.log_time, codec.decode(rec.data))
-                elif codec is not None and codec.schema_name == "foxglove.PoseInFrame":
+            if ch.topic == IMAGE_TOPIC:
+                try:
+                    value = codec.decode(rec.data) if images and codec else b""
+                except Exception:     # noqa: BLE001 -- one undecodable message does not spoil the log
+                    continue
+                sink.image(rec.log_time, value)
+            elif codec is not None and codec.message_encoding == "json":
+                if ch.topic not in json_topics:
+                    json_topics.add(ch.topic)
+                    sink.json_topic(ch.topic)
+                try:
+                    row = codec.decode(rec.data)
+                except Exception:     # noqa: BLE001
+                    continue
+                if not isinstance(row, dict):       # valid JSON, but not a record
+                    continue
+                sink.json(ch.topic, rec.log_time, row)
+            elif codec is not None and codec.schema_name == "foxglove.PoseInFrame":
+                try:
                     x, y, th = codec.decode(rec.data)
                     rid = split_robot_topic(ch.topic)[0]
-                    buf = pose_rows.get(rid)
-                    if buf is None:
-                        buf = pose_rows[rid] = (array("q"), array("d"), array("d"), array("d"))
-                    buf[0].append(rec.log_time)
-                    buf[1].append(x)
-                    buf[2].append(y)
-                    buf[3].append(th)
-            except Exception:     # noqa: BLE001 -- one undecodable message does not spoil the log
-                continue
+                except Exception:     # noqa: BLE001
+                    continue
+                sink.pose(rid, rec.log_time, x, y, th)
             counts[ch.topic] = counts.get(ch.topic, 0) + 1
             n_messages += 1
 
@@ -588,28 +628,67 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
         problem = f"truncated: no footer after the last record (byte {walk.end})"
     if recovered is not None:
         problem = problem or f"recovered from a log left without its footer ({recovered.get('problem', '?')})"
-    dropped = (_drop_unreadable(scenario, "scenario", _SCENARIO_PROBES) if scenario is not None else []) \
-        + (_drop_unreadable(run, "run", _RUN_PROBES) if run is not None else [])
-    if dropped:
-        problem = problem or f"unreadable metadata ignored: {', '.join(dropped)}"
+    unreadable = (dropped["scenario"] if scenario is not None else []) + (dropped["run"] if run is not None else [])
+    if unreadable:
+        problem = problem or f"unreadable metadata ignored: {', '.join(unreadable)}"
+    return Walked(scenario, run, recovered, problem, walk.footer, counts, n_messages)
 
+
+class _LogBuilder(LogSink):
+    """The sink that keeps everything: poses in typed buffers, each JSON topic a _SeriesBuilder."""
+
+    def __init__(self) -> None:
+        self.poses: dict[int, tuple[array, array, array, array]] = {}    # robot -> t (ns), x, y, theta
+        self.topics: dict[str, _SeriesBuilder] = {}
+        self.images: list[tuple[int, bytes]] = []
+
+    def json_topic(self, topic: str) -> None:
+        self.topics[topic] = _SeriesBuilder()
+
+    def json(self, topic: str, t_ns: int, row: dict) -> None:
+        self.topics[topic].add(t_ns, row)
+
+    def pose(self, robot_id: int, t_ns: int, x: float, y: float, theta: float) -> None:
+        buf = self.poses.get(robot_id)
+        if buf is None:
+            buf = self.poses[robot_id] = (array("q"), array("d"), array("d"), array("d"))
+        buf[0].append(t_ns)
+        buf[1].append(x)
+        buf[2].append(y)
+        buf[3].append(theta)
+
+    def image(self, t_ns: int, jpeg: bytes) -> None:
+        self.images.append((t_ns, jpeg))
+
+
+def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
+    """Read an MCAP run log, tolerating a missing footer or a cut/corrupt tail.
+
+    Reads sequentially and stops at the first unreadable record; what came before is
+    kept and ``truncated`` is True. Raises UserError (naming the file) only if neither
+    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs;
+    ``bulk=True`` keeps the BULK_KINDS topics' rows too (the I2C transfers).
+    """
+    path = Path(path)
+    b = _LogBuilder()
+    w = walk_log(path, b, images=images, bulk=bulk)
     poses: dict[int, PoseTrack] = {}
-    for rid, (tb, xb, yb, thb) in list(pose_rows.items()):
+    for rid, (tb, xb, yb, thb) in list(b.poses.items()):
         # views on the read buffers (no copy), in log-time order (a sort only if the log is not)
-        t, x, y, th = (np.frombuffer(b, dtype=d) for b, d in ((tb, np.int64), (xb, float), (yb, float), (thb, float)))
+        t, x, y, th = (np.frombuffer(a, dtype=d) for a, d in ((tb, np.int64), (xb, float), (yb, float), (thb, float)))
         if len(t) > 1 and not bool(np.all(t[1:] >= t[:-1])):
             order = np.argsort(t, kind="stable")   # ties as logged
             t, x, y, th = t[order], x[order], y[order], th[order]
-        del pose_rows[rid]
+        del b.poses[rid]
         poses[rid] = PoseTrack(t.astype(float) / NS, x, y, np.unwrap(th))
-    topics: dict[str, Series] = {topic: b.series() for topic, b in json_rows.items()}
-    json_rows.clear()
-    image_rows.sort(key=lambda r: r[0])
+    topics: dict[str, Series] = {topic: sb.series() for topic, sb in b.topics.items()}
+    b.topics.clear()
+    image_rows = sorted(b.images, key=lambda r: r[0])
     all_t = [s.t[-1] for s in topics.values() if len(s)] + [p.t[-1] for p in poses.values() if len(p)]
     if image_rows:
         all_t.append(image_rows[-1][0] / NS)
-    return Log(path=path, scenario=scenario or {}, run=run, truncated=problem is not None, problem=problem,
-               footer=walk.footer, recovered=recovered, poses=poses, topics=topics, topic_counts=counts,
+    return Log(path=path, scenario=w.scenario or {}, run=w.run, truncated=w.problem is not None, problem=w.problem,
+               footer=w.footer, recovered=w.recovered, poses=poses, topics=topics, topic_counts=w.counts,
                image_t=np.array([r[0] for r in image_rows], dtype=float) / NS,
                images=[r[1] for r in image_rows] if images else None,
                t_end=max(all_t) if all_t else 0.0)
