@@ -1,8 +1,10 @@
 """Read a run log back, compute the run's metrics, draw its plots.
 
-Three parts: :mod:`.reader` (``read_log`` and the :class:`Log` it gives, even from a
-truncated file), :mod:`.metrics` (geometry, outcome words, ``summarize`` -> summary.json)
-and :mod:`.plots` (the PNGs of ``rain-twin replay``). The names below are re-exported so
+Four parts: :mod:`.reader` (``read_log`` and the :class:`Log` it gives, even from a
+truncated file), :mod:`.metrics` (geometry and the outcome rules over whole arrays),
+:mod:`.summary` (summary.json: ``summarize_mcap`` folds a file's records in bounded
+memory, ``summarize`` a Log in memory, with the same code) and :mod:`.plots` (the PNGs of
+``rain-twin replay``). The names below are re-exported so
 ``from rain_twin.analysis import read_log, summarize`` keeps working.
 """
 
@@ -41,7 +43,7 @@ from rain_twin.analysis.metrics import (
     state_share,
     step_rates,
     stopped_at_end,
-    summarize,
+    summarize_arrays,
     time_to_goal,
     true_runs,
 )
@@ -63,4 +65,5 @@ from rain_twin.analysis.reader import (
     scenario_starts,
     walk_log,
 )
+from rain_twin.analysis.summary import PairwiseSum, SummaryFold, mcap_message_counts, summarize, summarize_mcap
 from rain_twin.runlog import scenario_goals

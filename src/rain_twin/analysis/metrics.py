@@ -1,9 +1,11 @@
 """A run's metrics from its :class:`~rain_twin.analysis.reader.Log`: geometry, outcome words, summary.json.
 
-:func:`summarize` is *the* function that makes ``summary.json``: the runner calls it on
-the closed MCAP, so a live run and a replay of its log agree exactly. Each robot gets one
-outcome word (:data:`OUTCOMES`); the geometry of the clearance metric and the outcome
-rules are in docs/firmware-notes.md part 8.
+The rules, written over whole arrays; :func:`summarize_arrays` is summary.json computed
+from a Log in memory. summary.json itself comes from :mod:`rain_twin.analysis.summary`,
+which folds the same rules over the log's records in bounded memory (the runner folds
+the closed MCAP, a replay its Log) and is tested against :func:`summarize_arrays` bit
+for bit. Each robot gets one outcome word (:data:`OUTCOMES`); the geometry of the
+clearance metric and the outcome rules are in docs/firmware-notes.md part 8.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import math
 from array import array
 import xml.etree.ElementTree as ET
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -393,16 +395,24 @@ def control_shares(log: Log, robot_id: int, t0: float, t1: float) -> tuple[float
     if len(st) == 0 or t1 <= t0:
         return 0.0, 0.0
     touching = _guards_touching(log, robot_id, st.t)
-    ends = np.append(st.t[1:], max(t1, st.t[-1]))
+    states = [(state_name(r.get("state")), state_name(r.get("grp_state")), state_name(r.get("apf_state")))
+              for r in st.rows]
+    return shares_of_control(st.t, states, touching, t0, t1)
+
+
+def shares_of_control(t: np.ndarray, states: Sequence[tuple[str, str, str]], touching: Sequence[bool],
+                      t0: float, t1: float) -> tuple[float, float]:
+    """:func:`control_shares` on COAC records given as times, (state, grp_state, apf_state) names
+    and touching flags: the last records of a run will do, from the one in force at ``t0``."""
+    ends = np.append(t[1:], max(t1, t[-1]))
     grp = apf = 0.0
-    for k, row in enumerate(st.rows):
-        a, b = max(float(st.t[k]), t0), min(float(ends[k]), t1)
+    for k, (state, grp_state, apf_state) in enumerate(states):
+        a, b = max(float(t[k]), t0), min(float(ends[k]), t1)
         if b <= a:
             continue
-        state = state_name(row.get("state"))
-        if touching[k] and state in GRP_STATES and state == state_name(row.get("grp_state")):
+        if touching[k] and state in GRP_STATES and state == grp_state:
             grp += b - a
-        elif state in ("STRAIGHT", "HOLD", "ROLL2") and state == state_name(row.get("apf_state")):
+        elif state in ("STRAIGHT", "HOLD", "ROLL2") and state == apf_state:
             apf += b - a
     return grp / (t1 - t0), apf / (t1 - t0)
 
@@ -493,8 +503,10 @@ def _push_fields(pushes: list, rid: int) -> dict:
     }
 
 
-def summarize(log: Log) -> dict:
-    """The run's summary.json: per-robot outcome and safety metrics, and the run's totals.
+def summarize_arrays(log: Log) -> dict:
+    """summary.json computed from the whole arrays of a Log in memory: the reference that
+    :func:`rain_twin.analysis.summary.summarize` (the fold summary.json comes from, bounded in
+    memory) is tested against, bit for bit (tests/test_summary.py).
 
     Per robot: goal, goal_threshold_m, the outcome keys of :func:`robot_outcome`
     (goal_reached = within the threshold and stopped at the end; outcome, one of
