@@ -235,8 +235,8 @@ def recover_run(run: Path | str) -> Recovery:
         result = recover_mcap(mcap, mcap.parent / "video.mp4")
         summary = mcap.parent / "summary.json"
         if result.recovered and not summary.exists():
-            from rain_twin.analysis import read_log, summarize
-            summary.write_text(json.dumps(summarize(read_log(mcap)), indent=2, default=str))
+            from rain_twin.analysis import summarize_mcap
+            summary.write_text(json.dumps(summarize_mcap(mcap), indent=2, default=str))
             result.summary = summary
     except OSError as exc:
         raise UserError(f"{mcap}: cannot recover it ({exc.strerror or exc})") from None

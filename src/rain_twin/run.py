@@ -4,7 +4,8 @@
 (``run.mcap``), :class:`MediaRecorder` (``video.mp4`` and the frames of ``mosaic.png``),
 :class:`ProgressBar` -- advances the twin until its duration is over or every robot has
 arrived, and, after the log is closed, derives ``summary.json`` from the log alone
-(``analysis.summarize``), so a replay of the file reproduces it. Ctrl-C stops at the next
+(``analysis.summarize_mcap``: folded over the file's records as they are read, in memory
+that does not grow with the run's length), so a replay of the file reproduces it. Ctrl-C stops at the next
 task boundary: the MCAP is finished with what was recorded and the summary says
 ``interrupted``.
 
@@ -24,7 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rain_twin.analysis import CONTACT_PERIOD_S, CONTACT_REPEAT_S, GOAL_THRESHOLD_M, read_log, summarize
+from rain_twin.analysis import CONTACT_PERIOD_S, CONTACT_REPEAT_S, GOAL_THRESHOLD_M, read_log, summarize_mcap
 from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, state_name
 from rain_twin.errors import UserError
 from rain_twin.protocol import State
@@ -315,18 +316,17 @@ class ScenarioRun:
         finally:
             twin.close()
         mcap = out_dir / "run.mcap"
-        log = read_log(mcap)
-        summary = summarize(log)
+        summary = summarize_mcap(mcap)       # no Log in memory: the file's records folded as they are read
         files = {"mcap": mcap}
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         files["summary"] = out_dir / "summary.json"
         media = next((o for o in twin.observers if isinstance(o, MediaRecorder)), None)
         if media is not None and media.keyframes:
-            files["mosaic"] = media.write_mosaic(log)
+            files["mosaic"] = media.write_mosaic(read_log(mcap))     # the paths drawn: the logged poses
             if media.with_video:
                 files["video"] = out_dir / "video.mp4"
         elif self.render:
-            mosaic_path = _mosaic_from_log(mcap, out_dir, log)
+            mosaic_path = _mosaic_from_log(mcap, out_dir)
             if mosaic_path is not None:
                 files["mosaic"] = mosaic_path
         return RunResult(out_dir, mcap, summary, stop.requested, files)
@@ -338,8 +338,8 @@ def run_scenario(sc: Scenario, out_dir: Path, *, render: bool = True, progress: 
     return ScenarioRun(sc, out_dir, render=render, progress=progress, video=video, observers=observers).run()
 
 
-def _mosaic_from_log(mcap: Path, out_dir: Path, log: Any) -> Path | None:
+def _mosaic_from_log(mcap: Path, out_dir: Path) -> Path | None:
     """The mosaic of a run that rendered no frames: 12 overhead views re-rendered from its logged poses."""
     from rain_twin.render import render_log
-    res = render_log(mcap, out_dir, video=False, mosaic=True, log=log)   # the log the summary read
+    res = render_log(mcap, out_dir, video=False, mosaic=True)
     return res.get("mosaic")
