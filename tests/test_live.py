@@ -36,8 +36,9 @@ class Client:
     """Connects (retrying until the server is up), subscribes to every advertised channel, and
     records the advertisements and the messages (subscription's topic, log time, payload)."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, late_s: float = 0.0) -> None:
         self.port = port
+        self.late_s = late_s          # how long it takes over subscribing to a channel advertised later
         self.channels: dict[int, dict] = {}
         self.messages: list[tuple[str, int, bytes]] = []
         self.error: BaseException | None = None
@@ -66,6 +67,8 @@ class Client:
                 if isinstance(m, str):
                     d = json.loads(m)
                     if d["op"] == "advertise":
+                        if topic_of and self.late_s:
+                            await asyncio.sleep(self.late_s)      # a slow viewer (or a starved thread)
                         subs = []
                         for c in d["channels"]:
                             self.channels[c["id"]] = c
@@ -100,7 +103,7 @@ def advertised(client: Client) -> set[tuple[str, str, str, str]]:
 def live_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("live") / "run"
     port = free_port()
-    client = Client(port)
+    client = Client(port, late_s=0.05)
     rc = main(["scenario", "gap_passage", "--localization", "truth", "--duration", "2", "--no-render",
                "--no-progress", "--out", str(out), "--live", "--port", str(port), "--live-rate", "0",
                "--live-wait", "30"])
@@ -119,6 +122,21 @@ def test_a_live_run_advertises_the_logs_channels_and_streams_them(live_run):
     assert pose.frame_id == "world"
     assert t == pose.timestamp.seconds * 1_000_000_000 + pose.timestamp.nanos    # simulated time, ns
     assert all(0 <= t <= 2_000_000_000 for _, t, _ in client.messages)
+
+
+def test_with_live_wait_a_slow_viewer_misses_no_topics_first_messages(live_run):
+    """--live-wait holds the run for a viewer at the start and again at each topic's first
+    message: the client subscribes to every later channel 50 ms late, and still gets each
+    topic's first message (at 2 s in 0.3 s, --live-rate 0, it would miss them otherwise)."""
+    mcap, client = live_run
+    with open(mcap, "rb") as f:
+        first: dict[str, int] = {}
+        for _, c, m in make_reader(f).iter_messages(log_time_order=False):
+            first.setdefault(c.topic, m.log_time)
+    got: dict[str, int] = {}
+    for topic, t, _ in client.messages:
+        got.setdefault(topic, t)
+    assert got == first
 
 
 def test_replay_live_plays_the_log_back_on_its_channels(live_run):

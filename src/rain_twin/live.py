@@ -40,7 +40,7 @@ DEFAULT_PORT = 8765                 # the Foxglove app's default connection stri
 SERVER_NAME = "rain-twin"
 SUBPROTOCOL = "foxglove.sdk.v1"     # what foxglove-sdk 0.30's server accepts (it refuses foxglove.websocket.v1)
 # A client subscribes channel by channel: after the first subscription, this long for the rest
-# (--live-wait). The SDK's server has no flush: it stays up this long after the last message so
+# (--live-wait), and as long for each channel that appears later (a topic's first message). The SDK's server has no flush: it stays up this long after the last message so
 # what is queued for a client reaches it.
 SUBSCRIBE_SETTLE_S = 0.25
 LINGER_S = 1.0
@@ -64,9 +64,10 @@ class FoxgloveWriter:
     benchmarks/bench_logging.py measures the SDK as a file writer).
     """
 
-    def __init__(self, context: Any, mcap: Any = None) -> None:
+    def __init__(self, context: Any, mcap: Any = None, *, on_channel: Callable[[int], None] | None = None) -> None:
         self.context = context
         self.mcap = mcap
+        self.on_channel = on_channel           # told each new channel's id, once it is advertised
         self._schemas: dict[int, Any] = {}
         self._channels: dict[int, Any] = {}
 
@@ -84,6 +85,8 @@ class FoxgloveWriter:
         ch = _foxglove().Channel(topic, schema=self._schemas[schema_id], message_encoding=message_encoding,
                                  context=self.context, metadata=metadata)
         self._channels[ch.id()] = ch
+        if self.on_channel is not None:
+            self.on_channel(ch.id())
         return ch.id()
 
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
@@ -115,16 +118,26 @@ def start_server(context: Any, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
 
 
 def _first_subscriber() -> Any:
-    """A ServerListener whose ``subscribed`` event is set by the first subscription of any client."""
+    """A ServerListener whose ``subscribed`` event is set by the first subscription of any client;
+    ``wait_for(channel_id, timeout)`` waits for a subscription to that channel."""
     _foxglove()
     from foxglove.websocket import ServerListener
 
     class FirstSubscriber(ServerListener):
         def __init__(self) -> None:
             self.subscribed = threading.Event()
+            self._channels: set[int] = set()
+            self._cond = threading.Condition()
 
         def on_subscribe(self, client: Any, channel: Any) -> None:
+            with self._cond:
+                self._channels.add(int(channel.id))
+                self._cond.notify_all()
             self.subscribed.set()
+
+        def wait_for(self, channel_id: int, timeout: float) -> bool:
+            with self._cond:
+                return self._cond.wait_for(lambda: channel_id in self._channels, timeout)
 
     return FirstSubscriber()
 
@@ -163,8 +176,9 @@ class LiveView(McapRecorder):
 
     ``port`` 0 picks a free port (:attr:`port` says which once the episode has started);
     ``rate`` paces the run (1 = real time, 0 = as fast as possible); ``wait_s`` holds the run
-    at its first poses until a client subscribes to something (at most that long), so a
-    viewer opened after the start misses nothing.
+    at its first message until a client subscribes to something (at most that long), and
+    then each topic's first message until the client subscribes to its channel (at most
+    SUBSCRIBE_SETTLE_S), so a viewer opened after the start misses nothing.
     """
 
     def __init__(self, port: int = DEFAULT_PORT, *, host: str = DEFAULT_HOST, rate: float = 1.0,
@@ -186,13 +200,25 @@ class LiveView(McapRecorder):
         self.port = self.server.port
         if self.announce is not None:
             self.announce(f"live     ws://{self.host}:{self.port} (Foxglove: Open connection -> Foxglove WebSocket)")
-        return RunLog(f"ws://{self.host}:{self.port}", meta, writer=FoxgloveWriter(self.context))
+        return RunLog(f"ws://{self.host}:{self.port}", meta,
+                      writer=FoxgloveWriter(self.context, on_channel=self._hold_new_channel))
 
-    def on_poses(self, twin: Any, poses: Any) -> None:
-        super().on_poses(twin, poses)
+    def _hold_new_channel(self, channel_id: int) -> None:
+        """A topic's first message is about to go out on its new channel (--live-wait). The
+        first channel of the run waits for a viewer (at most ``wait_s``); each later one, once
+        a viewer came, gives it up to SUBSCRIBE_SETTLE_S to subscribe. So what --live-wait
+        promises, nothing missed, holds for every topic, however late it starts. Wall-clock
+        only: the run does not change."""
+        if self.wait_s <= 0:
+            return
         if not self._waited:
             self._waited = True
             _wait_for_viewer(self.listener, self.wait_s)
+        elif self.listener.subscribed.is_set():
+            self.listener.wait_for(channel_id, SUBSCRIBE_SETTLE_S)
+
+    def on_poses(self, twin: Any, poses: Any) -> None:
+        super().on_poses(twin, poses)
         self.pacer.wait(twin.now)
         self.server.broadcast_time(twin.now_ns)
 
