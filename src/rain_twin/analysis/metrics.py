@@ -540,27 +540,48 @@ def summarize_arrays(log: Log) -> dict:
                 n_logged += 1
                 n_received += bool(r.get("received", True))
         _, err, _, received = localization_errors(log, rid)
-        robots[str(rid)] = {
-            "goal": list(goal) if goal is not None else None,
-            "goal_threshold_m": thr,
-            "outcome": oc.pop("outcome"),
-            **{k: (_f(v) if isinstance(v, float) else v) for k, v in oc.items()},
-            "final_distance_to_goal_m": _f(oc["final_distance_m"]),     # the older name, for older readers
-            "path_length_m": path_length(track),
-            "pose_samples": len(track),
-            "min_obstacle_clearance_m": _f(clear),
-            "closest_obstacle": closest,
-            "collisions": int(sum(eps.values())),
-            "collisions_by_geom": eps,
-            "localizations_received": int(n_received),
-            "localizations_logged": n_logged,
-            "localization_error_mean_m": _f(err[received].mean()) if received.any() else None,
-            "rx_fifo_dropped": len(drops := log.robot_series(rid, "rx_fifo_drop").rows),
-            "rx_fifo_dropped_from": dict(sorted(Counter(str(r.get("from_id")) for r in drops).items())),
-            "state_share": state_share(log.states(rid), t_end),
-            **_push_fields(pushes, rid),
-        }
-    dmin, pair, when = reserved_disc_min_distance(log)
+        drops = log.robot_series(rid, "rx_fifo_drop").rows
+        robots[str(rid)] = robot_record(
+            goal, thr, oc, path_length(track), len(track), clear, closest, eps, n_received, n_logged,
+            _f(err[received].mean()) if received.any() else None,
+            len(drops), Counter(str(r.get("from_id")) for r in drops),
+            state_share(log.states(rid), t_end), _push_fields(pushes, rid))
+    return run_record(log, robots, reserved_disc_min_distance(log), sim_time, _fault_counts(log))
+
+
+def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
+                 closest: Any, episodes: dict, n_received: int, n_logged: int, error_mean_m: float | None,
+                 n_drops: int, drops_from: Mapping[str, int], share: dict, push_fields: dict) -> dict:
+    """One robot's entry of summary.json, key for key (both summaries build it here): ``oc`` is
+    :func:`robot_outcome`'s dict (its ``outcome`` is taken out)."""
+    return {
+        "goal": list(goal) if goal is not None else None,
+        "goal_threshold_m": thr,
+        "outcome": oc.pop("outcome"),
+        **{k: (_f(v) if isinstance(v, float) else v) for k, v in oc.items()},
+        "final_distance_to_goal_m": _f(oc["final_distance_m"]),     # the older name, for older readers
+        "path_length_m": path_m,
+        "pose_samples": pose_samples,
+        "min_obstacle_clearance_m": _f(clear),
+        "closest_obstacle": closest,
+        "collisions": int(sum(episodes.values())),
+        "collisions_by_geom": episodes,
+        "localizations_received": int(n_received),
+        "localizations_logged": n_logged,
+        "localization_error_mean_m": error_mean_m,
+        "rx_fifo_dropped": n_drops,
+        "rx_fifo_dropped_from": dict(sorted(drops_from.items())),
+        "state_share": share,
+        **push_fields,
+    }
+
+
+def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float | None,
+               faults: dict[str, int]) -> dict:
+    """summary.json around its robots' entries (both summaries build it here): ``disc`` is
+    (min reserved-disc distance, pair, time), as :func:`reserved_disc_min_distance` gives it."""
+    run = log.run or {}
+    dmin, pair, when = disc
     wall = _f(run.get("wall_time_s"))
     rtf = _f(run.get("rtf", run.get("real_time_factor")))
     if rtf is None and wall and sim_time is not None:
@@ -584,7 +605,7 @@ def summarize_arrays(log: Log) -> dict:
         # unknown (null) without the run record: a log cut before its end cannot say how the run ended
         "interrupted": bool(run.get("interrupted", False)) if log.run is not None else None,
         "truncated": bool(log.truncated),
-        "faults": _fault_counts(log),
+        "faults": faults,
         "messages": dict(sorted(log.topic_counts.items())),
     }
 

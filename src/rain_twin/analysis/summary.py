@@ -53,7 +53,8 @@ from rain_twin.analysis.metrics import (
     camera_view_bounds,
     chassis_obstacle_distances,
     path_length,
-    policy_summary,
+    robot_record,
+    run_record,
     shares_of_control,
     stopped_at_end,
     time_to_goal,
@@ -73,7 +74,6 @@ from rain_twin.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Pus
 from rain_twin.protocol import MsgType
 from rain_twin.runlog import (
     FAULTS_TOPIC,
-    RESERVED_RADIUS_M,
     reserved_disc_world,
     scenario_goals,
     split_robot_topic,
@@ -567,7 +567,7 @@ class _Robot:
 
     def _sample_pushes(self, other: str, w: float, ended: bool) -> None:
         """beams.visible_pushes on this geom's groups, as far as the records so far decide them."""
-        fold, buf = self.fold, self.poses
+        buf = self.poses
         groups = self.groups[other]
         done = 0
         for gi, g in enumerate(groups):
@@ -964,53 +964,11 @@ class SummaryFold:
             pushes = [Push(rid, other, start, last - start + SAMPLE_S,
                            tuple(sorted(site.name for site in r.sites if m & r.bit[site.name])))
                       for other in sorted(r.pushes) for start, last, m in r.pushes[other]] if r.poses.n else []
-            robots[str(rid)] = {
-                "goal": list(goal) if goal is not None else None,
-                "goal_threshold_m": thr,
-                "outcome": oc.pop("outcome"),
-                **{k: (_f(v) if isinstance(v, float) else v) for k, v in oc.items()},
-                "final_distance_to_goal_m": _f(oc["final_distance_m"]),     # the older name, for older readers
-                "path_length_m": path,
-                "pose_samples": r.poses.n,
-                "min_obstacle_clearance_m": _f(clear),
-                "closest_obstacle": closest,
-                "collisions": int(sum(r.episodes.values())),
-                "collisions_by_geom": r.episodes,
-                "localizations_received": int(r.n_received),
-                "localizations_logged": r.n_logged,
-                "localization_error_mean_m": _f(errors.mean()) if len(errors) else None,
-                "rx_fifo_dropped": r.n_drops,
-                "rx_fifo_dropped_from": dict(sorted(r.drops_from.items())),
-                "state_share": r.state_share(t_end),
-                **_push_fields(pushes, rid),
-            }
-        dmin, pair, when = self._disc_result()
-        wall = _f(run.get("wall_time_s"))
-        rtf = _f(run.get("rtf", run.get("real_time_factor")))
-        if rtf is None and wall and sim_time is not None:
-            rtf = sim_time / wall
-        return {
-            "robots": robots,
-            "policy": policy_summary(log.scenario),
-            "outcomes": dict(sorted(Counter(r["outcome"] for r in robots.values() if r["outcome"]).items())),
-            "min_reserved_disc_distance_m": _f(dmin),
-            "min_reserved_disc_gap_m": _f(dmin - 2 * RESERVED_RADIUS_M) if dmin is not None else None,
-            "min_reserved_disc_pair": list(pair) if pair else None,
-            "min_reserved_disc_time_s": _f(when),
-            "reserved_disc_radius_m": RESERVED_RADIUS_M,
-            "sim_time_s": _f(sim_time),
-            "wall_time_s": wall,
-            "setup_s": _f(run.get("setup_s")),
-            "loop_wall_s": _f(run.get("loop_wall_s")),
-            "real_time_factor": _f(rtf),
-            "seed": run.get("seed", log.scenario.get("seed")),
-            "mujoco_warnings": dict(run.get("mujoco_warnings", {}) or {}),
-            # unknown (null) without the run record: a log cut before its end cannot say how the run ended
-            "interrupted": bool(run.get("interrupted", False)) if log.run is not None else None,
-            "truncated": bool(log.truncated),
-            "faults": dict(sorted(self.faults.items())),
-            "messages": dict(sorted(log.topic_counts.items())),
-        }
+            robots[str(rid)] = robot_record(
+                goal, thr, oc, path, r.poses.n, clear, closest, r.episodes, r.n_received, r.n_logged,
+                _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.state_share(t_end),
+                _push_fields(pushes, rid))
+        return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())))
 
 
 # --- the two ways in ------------------------------------------------------------------------------
