@@ -243,6 +243,20 @@ def _color(rgba: tuple[float, float, float, float], alpha: float | None = None) 
     return Color(r=r, g=g, b=b, a=a if alpha is None else alpha)
 
 
+def _set_pose(p: Pose, x: float, y: float, z: float, yaw: float = 0.0) -> None:
+    """Fill a Pose in place as :func:`_pose` builds it."""
+    p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
+    yaw = float(yaw)
+    p.orientation.x, p.orientation.y = 0.0, 0.0
+    p.orientation.z, p.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
+
+
+def _set_color(c: Color, rgba: tuple[float, float, float, float], alpha: float | None = None) -> None:
+    """Fill a Color in place as :func:`_color` builds it."""
+    c.r, c.g, c.b, a = rgba
+    c.a = a if alpha is None else alpha
+
+
 def _json_default(obj: Any) -> Any:
     if isinstance(obj, np.generic):
         return obj.item()
@@ -392,10 +406,7 @@ def _encode_pose(t_ns: int, v: Any) -> bytes:
         msg = _POSE_MSG.msg = PoseInFrame(frame_id=WORLD_FRAME)
     t_ns = int(t_ns)
     msg.timestamp.seconds, msg.timestamp.nanos = t_ns // 1_000_000_000, t_ns % 1_000_000_000
-    p, o = msg.pose.position, msg.pose.orientation
-    p.x, p.y, p.z = float(v[0]), float(v[1]), 0.0
-    half = float(v[2]) / 2.0
-    o.x, o.y, o.z, o.w = 0.0, 0.0, math.sin(half), math.cos(half)
+    _set_pose(msg.pose, v[0], v[1], 0.0, v[2])
     return msg.SerializeToString()
 
 
@@ -448,20 +459,6 @@ def _robot_template(rid: int) -> SceneEntity:
     e.texts.add(pose=_pose(0, 0), billboard=True, font_size=14.0, scale_invariant=True,
                 color=Color(r=1, g=1, b=1, a=1), text="")
     return e
-
-
-def _set_pose(p: Pose, x: float, y: float, z: float, yaw: float = 0.0) -> None:
-    """Fill a Pose in place as :func:`_pose` builds it."""
-    p.position.x, p.position.y, p.position.z = float(x), float(y), float(z)
-    yaw = float(yaw)
-    p.orientation.x, p.orientation.y = 0.0, 0.0
-    p.orientation.z, p.orientation.w = math.sin(yaw / 2.0), math.cos(yaw / 2.0)
-
-
-def _set_color(c: Color, rgba: tuple[float, float, float, float], alpha: float | None = None) -> None:
-    """Fill a Color in place as :func:`_color` builds it."""
-    c.r, c.g, c.b, a = rgba
-    c.a = a if alpha is None else alpha
 
 
 class RunLog:
