@@ -443,7 +443,7 @@ class Twin:
         self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
         # geom pair -> "a chassis against anything but the floor and its own robot", flattened
         # (i * ngeom + j), so a step's contacts are judged with one gather
-        owner, ng = self._geom_owner, self.world.model.ngeom
+        owner = self._geom_owner
         pair = ((owner[:, None] >= 0) | (owner[None, :] >= 0)) & (owner[:, None] != owner[None, :])
         pair[self._floor_geom, :] = pair[:, self._floor_geom] = False
         self._pair_hit = pair.ravel()

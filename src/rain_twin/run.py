@@ -16,7 +16,6 @@ run from the logged poses (render.render_log), so truth runs go at the physics' 
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
