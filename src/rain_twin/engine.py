@@ -174,10 +174,12 @@ class NoisyTruth:
     """The built-in truth-mode localiser: each true pose plus the recogniser's measured noise."""
 
     def __init__(self, setup: LocaliserSetup) -> None:
+        from rain_twin.vision.recognizer import Fix     # at set-up: the loop never imports (or compiles) a module
         self.rng = setup.rng if setup.rng is not None else np.random.default_rng(0)
+        self._fix = Fix
 
     def locate(self, t_s: float, true_poses: Mapping[int, tuple[float, float, float]]) -> list:
-        from rain_twin.vision.recognizer import Fix
+        Fix = self._fix
         out = []
         for rid in sorted(true_poses):
             x, y, th = true_poses[rid]
@@ -484,6 +486,8 @@ class Twin:
         plugin = resolve_localiser(sc.recognizer, base_dir) if is_dotted(sc.recognizer) else None
         ids = tuple(sorted(self.robots))
         if not self.vision:
+            from rain_twin.vision.server import marker_recognised_at
+            self._recognised_at = marker_recognised_at     # _localise's, imported here, before t = 0
             if plugin is not None and callable(getattr(plugin, "locate", None)):
                 self.localiser = build_localiser(plugin, LocaliserSetup(ids, rng=self.loc_rng), sc.recognizer)
             else:
@@ -715,7 +719,7 @@ class Twin:
             for e in self.server.step(frames[0] if len(frames) == 1 else tuple(frames), now):
                 self._broadcast_at(e.t_s, e.datagram)
             return
-        from rain_twin.vision.server import marker_recognised_at
+        marker_recognised_at = self._recognised_at
         ids = sorted(self.robots)
         if isinstance(self.localiser, NoisyTruth):
             # one robot at a time, so its noise and its dropout draw interleave on the one generator
