@@ -305,12 +305,17 @@ class Webcam:
         """Electrons -> 8-bit output: clip at the full well, gain, the 10-bit ADC, the gamma table.
         ``in_place``: ``electrons`` (float32) may be overwritten."""
         s = self.spec
-        e = np.clip(electrons, 0.0, s.full_well_e, out=electrons if in_place else None)
+        # float32 bounds and clip for the ADC's ceiling (e >= 0 here, so clip(e, 0, levels) is
+        # minimum(e, levels)): numpy's minimum and a Python-float bound cost 3x more on 0.9 M values
+        e = np.clip(electrons, np.float32(0.0), np.float32(s.full_well_e), out=electrons if in_place else None)
         levels = 2 ** s.adc_bits - 1
         np.multiply(e, np.float32(gain * levels / s.full_well_e), out=e)
         np.rint(e, out=e)
-        np.minimum(e, levels, out=e)
-        return np.take(self._gamma_lut, e.astype(np.intp))
+        np.clip(e, np.float32(0.0), np.float32(levels), out=e)
+        # codes are whole numbers in 0..levels: uint16 holds them exactly, and mode="clip" skips
+        # the bounds check that cannot fail
+        codes = e.astype(np.uint16 if levels < 2 ** 16 else np.intp)
+        return np.take(self._gamma_lut, codes, mode="clip")
 
     def _compress(self, rgb: np.ndarray) -> tuple[np.ndarray, int, int]:
         """JPEG at the highest quality (in steps of 5) that the frame budget allows, as a rate
