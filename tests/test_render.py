@@ -71,3 +71,45 @@ def test_marker_texture_is_set_per_robot(tmp_path):
         patch = frame[int(v) - 5:int(v) + 5, int(u) - 5:int(u) + 5]
         means = patch.reshape(-1, 3).mean(axis=0)
         assert means[channel] > 2 * max(means[(channel + 1) % 3], means[(channel + 2) % 3]), (rid, means)
+
+
+def test_video_writer_encodes_every_frame_in_order_from_its_own_copy(tmp_path):
+    import av
+
+    from rain_twin.render import VideoWriter
+    levels = [10 * k for k in range(1, 21)]
+    buf = np.zeros((48, 64, 3), np.uint8)
+    with VideoWriter(tmp_path / "v.mp4", 10, (64, 48)) as w:
+        for v in levels:
+            buf[:] = v              # one buffer, reused at once: the writer must have copied it
+            w.write(buf)
+    with av.open(str(tmp_path / "v.mp4")) as c:
+        got = [float(f.to_ndarray(format="rgb24").mean()) for f in c.decode(video=0)]
+    assert len(got) == len(levels)
+    np.testing.assert_allclose(got, levels, atol=3.0)
+
+
+def test_video_writer_hands_the_encoders_error_to_the_caller(tmp_path):
+    from rain_twin.render import VideoWriter
+
+    class Broken:
+        def encode(self, frame=None):
+            raise RuntimeError("x264 refused the frame")
+
+    w = VideoWriter(tmp_path / "v.mp4", 10, (64, 48))
+    real, w._stream = w._stream, Broken()
+    w.write(np.zeros((48, 64, 3), np.uint8))
+    with pytest.raises(RuntimeError, match="x264 refused"):
+        for _ in range(50):                 # the error surfaces at a later write at the latest
+            w.write(np.zeros((48, 64, 3), np.uint8))
+            w._worker.join(0.01)
+        w.close()
+    w._stream = real
+    w.close()                                # the error was told once: close only closes
+    with pytest.raises(ValueError, match="closed"):
+        w.write(np.zeros((48, 64, 3), np.uint8))
+    w = VideoWriter(tmp_path / "w.mp4", 10, (64, 48))
+    real, w._stream = w._stream, Broken()
+    w.write(np.zeros((48, 64, 3), np.uint8))
+    with pytest.raises(RuntimeError, match="x264 refused"):
+        w.close()                            # not yet told: close tells it

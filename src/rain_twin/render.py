@@ -12,6 +12,8 @@ a killed run leaves a playable file). Rendering is a consumer of states: nothing
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from collections.abc import Callable, Iterable, Sequence
 from fractions import Fraction
 from pathlib import Path
@@ -34,6 +36,7 @@ TILE_GAP_PX = 4
 GAP_RGB = (255, 255, 255)
 
 WorldToPixel = Callable[[float, float], tuple[float, float]]
+VIDEO_QUEUE_FRAMES = 4          # chosen: frames waiting for the encoder thread before write() blocks
 
 
 # --- video -----------------------------------------------------------------------------------
@@ -47,6 +50,12 @@ class VideoWriter:
     MCAP holds every frame anyway, and ``rain-twin recover`` rebuilds the video from it).
     x264 with ``tune=zerolatency`` holds no frames back. Frames of odd width or height are
     cropped by one pixel (4:2:0 needs even sizes).
+
+    Encoding runs in a worker thread (PyAV releases the GIL while x264 works), so the caller's
+    next frame goes on while this one is encoded: :meth:`write` queues a copy of the frame (at
+    most VIDEO_QUEUE_FRAMES wait), in order; an error of the encoder is raised by the next
+    :meth:`write` or by :meth:`close`. A killed process loses the queued frames besides the
+    unfinished fragment.
     """
 
     def __init__(self, path: Path | str, fps: float, size: tuple[int, int]) -> None:
@@ -71,25 +80,52 @@ class VideoWriter:
         # ultrafast: 1.7 ms a 640x480 frame here against 2.6 for veryfast (cv2's mp4v: 1.1), files ~1.4x
         self._stream.options = {"preset": "ultrafast", "tune": "zerolatency", "crf": "23"}
         self._closed = False
+        self._error: BaseException | None = None     # the encoder thread's first error (then it drains)
+        self._reported = False
+        self._queue: queue.Queue[tuple[int, np.ndarray] | None] = queue.Queue(VIDEO_QUEUE_FRAMES)
+        self._worker = threading.Thread(target=self._encode_loop, name="video-encoder", daemon=True)
+        self._worker.start()
+
+    def _encode_loop(self) -> None:
+        import av
+        while (item := self._queue.get()) is not None:
+            if self._error is not None:
+                continue                    # drain: write() raises the first error
+            try:
+                frame = av.VideoFrame.from_ndarray(item[1], format="rgb24")
+                frame.pts = item[0]
+                for packet in self._stream.encode(frame):
+                    self._container.mux(packet)
+            except BaseException as exc:    # noqa: BLE001 -- handed to the caller's thread
+                self._error = exc
+
+    def _raise_error(self) -> None:
+        if self._error is not None:
+            self._reported = True
+            raise self._error
 
     def write(self, rgb: np.ndarray) -> None:
         """Append one HxWx3 RGB uint8 frame (cropped to the writer's even size)."""
-        import av
-        frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb[:self._h, :self._w, :3], dtype=np.uint8),
-                                           format="rgb24")
-        frame.pts = self.frames
-        for packet in self._stream.encode(frame):
-            self._container.mux(packet)
+        if self._closed:
+            raise ValueError(f"{self.path}: write to a closed VideoWriter")
+        self._raise_error()
+        frame = np.array(rgb[:self._h, :self._w, :3], dtype=np.uint8, order="C")   # a copy: the caller may reuse rgb
+        self._queue.put((self.frames, frame))
         self.frames += 1
 
     def close(self) -> None:
-        """Flush the encoder and close the file."""
+        """Encode what is queued, flush the encoder and close the file."""
         if self._closed:
             return
         self._closed = True
+        self._queue.put(None)
+        self._worker.join()
         try:
-            for packet in self._stream.encode():
-                self._container.mux(packet)
+            if self._error is None:
+                for packet in self._stream.encode():
+                    self._container.mux(packet)
+            elif not self._reported:
+                self._raise_error()
         finally:
             self._container.close()
 
