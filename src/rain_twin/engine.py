@@ -448,7 +448,7 @@ class Twin:
         owner = self._geom_owner
         pair = ((owner[:, None] >= 0) | (owner[None, :] >= 0)) & (owner[:, None] != owner[None, :])
         pair[self._floor_geom, :] = pair[:, self._floor_geom] = False
-        self._pair_hit = pair.ravel()
+        self._pair_hit = bytes(pair.ravel())      # g1 * ngeom + g2 -> 1: a contact _contacts looks at
         self._no_contacts = {rid: () for rid in self.robots}
         m = self.world.model
         self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
@@ -801,11 +801,9 @@ class Twin:
         import mujoco
         m, d = self.world.model, self.world.data
         candidates: list[int] = []
-        if d.ncon:
-            g = d.contact.geom                                   # (ncon, 2): one copy, no per-contact view
-            hit = self._pair_hit[g[:, 0] * m.ngeom + g[:, 1]]    # most steps have none
-            if hit.any():
-                candidates = np.flatnonzero(hit).tolist()
+        if d.ncon:                   # (ncon, 2) geom ids in one copy; a few contacts: Python beats numpy's calls
+            hit, ng = self._pair_hit, m.ngeom
+            candidates = [i for i, (g1, g2) in enumerate(d.contact.geom.tolist()) if hit[g1 * ng + g2]]
         if not candidates and not self._touching:
             self._contacts_now = self._no_contacts               # nothing touches, nothing ended
             return
