@@ -6,8 +6,13 @@ Table 1, gap_passage for S simulated seconds (one robot), all measured in this r
   * full loop, vision: 640x480 frames at 10 fps, SIFT, firmware, radio, MCAP;
   * full loop, truth localisation (no rendering);
   * floor: MuJoCo stepping alone for the same simulated time (the same model, no Python per step);
-  * floor: render + SIFT of the same number of frames alone.
-Table 2, the roundabout in truth mode with 1, 2, 4, 8 robots: real-time factor, wall ms per
+  * floor: render + SIFT of the same number of frames alone;
+then the vision loop's wall and CPU time (every thread) per frame, and the bound that CPU time
+sets on 2 cores: no schedule of the same work beats CPU / cores a frame.
+Table 2, where a bare Twin's time goes: events per simulated second, the MuJoCo floor, the
+loop's own physics calls replayed alone (same chunks, same controls, no Python between), the
+physics timed inside the loop, the rest, and what 80 % of the floor would leave per event.
+Table 3, the roundabout in truth mode with 1, 2, 4, 8 robots: real-time factor, wall ms per
 simulated second per robot, and beside it the MuJoCo floor of the same world (stepping
 alone at the same 1 ms). The firmware's one-byte robot masks stop at 8 robots, so 16 is
 not a configuration the thesis's firmware can run (docs/firmware-notes.md); its row is
@@ -18,6 +23,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import resource
 import tempfile
 import time
 from dataclasses import replace
@@ -27,15 +34,36 @@ import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is import
 import mujoco
 import numpy as np
 from rain_twin import scenario
+from rain_twin.engine import TwinObserver
 from rain_twin.run import ScenarioRun
 from rain_twin.scenario import RobotConfig
 
 
-def _loop(sc, tmp: Path, render: bool) -> tuple[float, float, ScenarioRun, float]:
+class FrameClock(TwinObserver):
+    """Wall and CPU time (every thread of the process) from the loop's first frame to its last."""
+
+    def __init__(self) -> None:
+        self.first: tuple[float, float] | None = None
+        self.last: tuple[float, float] | None = None
+        self.frames = 0
+
+    def on_frame(self, twin, frame) -> None:
+        r = resource.getrusage(resource.RUSAGE_SELF)
+        self.last = (time.perf_counter(), r.ru_utime + r.ru_stime)
+        self.first = self.first or self.last
+        self.frames += 1
+
+    def per_frame(self) -> tuple[float, float]:
+        """(wall s, CPU s) per frame between the first frame and the last."""
+        n = max(1, self.frames - 1)
+        return (self.last[0] - self.first[0]) / n, (self.last[1] - self.first[1]) / n
+
+
+def _loop(sc, tmp: Path, render: bool, observers: tuple = ()) -> tuple[float, float, ScenarioRun, float]:
     """(simulated s, wall s of the running loop, the run, set-up wall s) -- set-up is
     compiling, calibrating the camera, the robot DB and the renderer, before t = 0."""
     t0 = time.perf_counter()
-    run = ScenarioRun(sc, tmp, render=render, progress=False)
+    run = ScenarioRun(sc, tmp, render=render, progress=False, observers=observers)
     result = run.run()
     total = time.perf_counter() - t0
     s = result.summary
@@ -49,6 +77,32 @@ def _bare_twin(sc, seconds: float) -> float:
         t0 = time.perf_counter()
         twin.run()
         return time.perf_counter() - t0
+
+
+def _replayed_physics(sc, seconds: float) -> tuple[float, float]:
+    """(the MuJoCo floor of the world, wall s of MuJoCo alone replaying a bare Twin's physics calls: the same chunks (one per
+    stretch between events) with the controls the firmware had set, from the same start, no
+    Python between them -- the physics as the loop must run it, moving and cut at its events)."""
+    from rain_twin.engine import Twin
+    with Twin(replace(sc, duration_s=seconds)) as twin:
+        m, d = twin.world.model, twin.world.data
+        start = mujoco.MjData(m)
+        mujoco.mj_copyData(start, m, d)
+        s, chunks = twin.scheduler, []
+        inner = s._advance
+
+        def record(n: int) -> None:
+            chunks.append((n, d.ctrl.copy()))
+            inner(n)
+
+        s._advance = record
+        twin.run()
+    t0 = time.perf_counter()
+    for n, ctrl in chunks:
+        start.ctrl[:] = ctrl
+        mujoco.mj_step(m, start, nstep=n)
+    replayed = time.perf_counter() - t0
+    return _physics_floor(m, seconds), replayed
 
 
 def event_budget(sc, seconds: float) -> tuple[float, float, float, float]:
@@ -73,8 +127,8 @@ def event_budget(sc, seconds: float) -> tuple[float, float, float, float]:
         return s.tasks_run / sim, 1000 * spent[0] / sim, 1000 * (wall - spent[0]) / sim, wall
 
 
-def _physics_floor(run: ScenarioRun, seconds: float) -> float:
-    m = run.world.model
+def _physics_floor(m: mujoco.MjModel, seconds: float) -> float:
+    """Wall s of MuJoCo stepping ``m`` alone for ``seconds``, 100 steps a call."""
     d = mujoco.MjData(m)
     mujoco.mj_forward(m, d)
     d.ctrl[:] = 0.0      # robots at rest on their wheels: the same contacts, no stall against a wall
@@ -169,9 +223,11 @@ def main() -> None:
     base = replace(scenario.load("gap_passage"), duration_s=args.seconds)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        sim_v, wall_v, run_v, setup_v = _loop(replace(base, localization="vision"), tmp / "v", render=True)
+        clock = FrameClock()
+        sim_v, wall_v, run_v, setup_v = _loop(replace(base, localization="vision"), tmp / "v", render=True,
+                                              observers=(clock,))
         sim_t, wall_t, run_t, setup_t = _loop(replace(base, localization="truth"), tmp / "t", render=False)
-        wall_phys = _physics_floor(run_t, sim_t)
+        wall_phys = _physics_floor(run_t.world.model, sim_t)
         wall_bare = _bare_twin(replace(base, localization="truth"), sim_t)
         frames = run_v.twin.frames
         wall_vis = _vision_floor(run_v, frames)
@@ -190,21 +246,33 @@ def main() -> None:
               f"{100 * wall_phys / wall_bare:.0f} % without the log; "
               f"vision loop at {100 * wall_vis / wall_v:.0f} % of render + SIFT alone "
               "(issue 15's targets: 80 % each)")
+        frame_wall, frame_cpu = clock.per_frame()
+        cores = os.cpu_count() or 1
+        floor_frame = wall_vis / frames
+        print(f"vision loop per frame: {1000 * frame_wall:.1f} ms wall, {1000 * frame_cpu:.1f} ms CPU in all its "
+              f"threads ({frame_cpu / frame_wall:.2f} cores busy); render + SIFT alone {1000 * floor_frame:.1f} ms. "
+              f"No schedule of that CPU work on {cores} cores takes under {1000 * frame_cpu / cores:.1f} ms a frame: "
+              f"at most {100 * floor_frame * cores / frame_cpu:.0f} % of render + SIFT, unless the work itself shrinks")
         print(f"set-up before t = 0 (not in the loop's wall time): vision {setup_v:.2f} s (compile, camera "
               f"calibration, robot DB, renderer, closing and summarising the log), truth {setup_t:.2f} s")
 
         print("\nwhere a bare Twin's time goes (truth mode, physics calls timed; an event is one scheduled "
               "callback: a firmware loop, an I2C or radio step, a TMote resume, a pose or contact sample)")
-        print("| world | events per sim s | physics ms per sim s | the rest, ms per sim s | the rest, us per event "
+        print("| world | events per sim s | MuJoCo floor, ms per sim s | its calls replayed alone, ms per sim s "
+              "| physics in the loop, ms per sim s | the rest, ms per sim s | the rest, us per event "
               "| us per event for 80 % of the floor |")
-        print("| :--- | ---: | ---: | ---: | ---: | ---: |")
+        print("| :--- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
         ra = scenario.load("roundabout")
         for label, sc in (("gap_passage, 1 robot", replace(base, localization="truth")),
                           ("roundabout, 8 robots", replace(replace(ra, roundabout_radius_m=0.55).with_robots(8),
                                                            localization="truth"))):
             ev, phys, rest, _ = event_budget(sc, 10.0)
-            print(f"| {label} | {ev:.0f} | {phys:.1f} | {rest:.1f} | {1000 * rest / ev:.1f} | "
-                  f"{1000 * phys * 0.25 / ev:.1f} |")
+            floor, replayed = (1000 * w / 10.0 for w in _replayed_physics(sc, 10.0))
+            budget = max(0.0, floor / 0.8 - phys)        # what 80 % leaves for everything but the physics
+            print(f"| {label} | {ev:.0f} | {floor:.1f} | {replayed:.1f} | {phys:.1f} | {rest:.1f} | "
+                  f"{1000 * rest / ev:.1f} | {1000 * budget / ev:.1f} |")
+        print("(80 % of the floor leaves floor / 0.8 - physics in the loop for every event; where the physics "
+              "in the loop alone exceeds floor / 0.8 that budget is 0: no event cost reaches it)")
 
         print("\nroundabout, truth localisation, no rendering, 10 simulated s")
         print("| robots | wall s | real-time factor | wall ms per sim s per robot | per-robot cost vs 1 robot "
@@ -222,7 +290,7 @@ def main() -> None:
                 sc = replace(ra, roundabout_radius_m=radius).with_robots(8)
             sc = replace(sc, duration_s=10.0, localization="truth")
             sim, wall, run, _ = _loop(sc, tmp / f"r{n}", render=False)
-            floor = _physics_floor(run, sim)
+            floor = _physics_floor(run.world.model, sim)
             per = 1000 * wall / sim / n
             per1 = per1 or per
             print(f"| {n} | {wall:.2f} | {sim / wall:.1f}x | {per:.1f} | {per / per1:.2f} | "
