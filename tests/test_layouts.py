@@ -40,6 +40,13 @@ EXPECTED: dict[str, tuple[tuple[str, ...], bool]] = {
     "wide_gap": (("arrived",), False),
 }
 RANDOM_LAYOUTS = 6
+# Eight robots jammed on one ring for 45 s are chaotic: which robot ends where turns on the last
+# bit of a float, and that bit differs between set-ups: the same commit gave the listed words on
+# the machine of 2026-12-15 and timeout x3, lost x5 on a fresh install on an AMD EPYC Zen 3
+# (mujoco 4.2.0, numpy 2.4.6) on 2026-12-22, each the same run after run where it ran. So its
+# pin is the claim of notes part 11: lost or timed out but one arrival at most, most of them
+# lost, no visible push.
+CHAOTIC = {"eight_on_ring"}
 
 
 def test_every_layout_file_is_pinned():
@@ -53,7 +60,12 @@ def test_thesis_profile_outcome_and_visible_pushes_are_the_listed_ones(path, tmp
         request.applymarker(pytest.mark.render)
     r = V.run_layout(scenario.load(str(path)), tmp_path, localization="vision" if path.stem in VISION else "truth")
     words, pushes = EXPECTED[path.stem]
-    assert tuple(r.outcomes[k] for k in sorted(r.outcomes)) == words, r
+    got = tuple(r.outcomes[k] for k in sorted(r.outcomes))
+    if path.stem in CHAOTIC:
+        assert len(got) == len(words) and set(got) <= {"lost", "timeout", "arrived"}, r
+        assert got.count("arrived") <= 1 and got.count("lost") >= len(got) / 2, r
+    else:
+        assert got == words, r
     assert (r.worst_visible_push_s > PUSH_LIMIT_S) == pushes, r.worst_push
 
 
