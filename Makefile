@@ -1,7 +1,8 @@
 # The two set-up commands of the README: `make run` and `make test`.
 # Each creates the virtual environment on first use. `make run` installs only what a run
 # needs (the project's dependencies); `make test` adds the extras the tests use (test, ray, gym;
-# test brings the live view's foxglove-sdk and a WebSocket client). Sizes: README.
+# test brings the live view's foxglove-sdk and a WebSocket client, and pytest-xdist: the suite runs on
+# two worker processes, one per core of the CI machine). Sizes: README.
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PYTHON ?= python3
@@ -24,7 +25,7 @@ run: $(VENV)/.installed-run
 	MUJOCO_GL=egl $(VENV)/bin/rain-twin scenario gap_passage
 
 test: $(VENV)/.installed-test
-	MUJOCO_GL=egl $(PY) -m pytest -m "not slow"
+	MUJOCO_GL=egl $(PY) -m pytest -m "not slow" -n 2
 
 bench: $(VENV)/.installed-test
 	MUJOCO_GL=egl $(PY) benchmarks/bench_physics.py
