@@ -80,9 +80,10 @@ def _bare_twin(sc, seconds: float) -> float:
 
 
 def _replayed_physics(sc, seconds: float) -> tuple[float, float]:
-    """(the MuJoCo floor of the world, wall s of MuJoCo alone replaying a bare Twin's physics calls: the same chunks (one per
-    stretch between events) with the controls the firmware had set, from the same start, no
-    Python between them -- the physics as the loop must run it, moving and cut at its events)."""
+    """(wall s of the world's MuJoCo floor, wall s of MuJoCo alone replaying a bare Twin's
+    physics calls): the replay takes the same chunks (one per stretch between events) with the
+    controls the firmware had set, from the same start, with no Python between them -- the
+    physics as the loop must run it, moving and cut at its events."""
     from rain_twin.engine import Twin
     with Twin(replace(sc, duration_s=seconds)) as twin:
         m, d = twin.world.model, twin.world.data
