@@ -79,11 +79,11 @@ def _bare_twin(sc, seconds: float) -> float:
         return time.perf_counter() - t0
 
 
-def _replayed_physics(sc, seconds: float) -> tuple[float, float]:
-    """(wall s of the world's MuJoCo floor, wall s of MuJoCo alone replaying a bare Twin's
-    physics calls): the replay takes the same chunks (one per stretch between events) with the
-    controls the firmware had set, from the same start, with no Python between them -- the
-    physics as the loop must run it, moving and cut at its events."""
+def _replayed_physics(sc, seconds: float) -> tuple[mujoco.MjModel, float]:
+    """(the world's model, wall s of MuJoCo alone replaying a bare Twin's physics calls): the
+    replay takes the same chunks (one per stretch between events) with the controls the
+    firmware had set, from the same start, with no Python between them -- the physics as the
+    loop must run it, moving and cut at its events."""
     from rain_twin.engine import Twin
     with Twin(replace(sc, duration_s=seconds)) as twin:
         m, d = twin.world.model, twin.world.data
@@ -102,8 +102,7 @@ def _replayed_physics(sc, seconds: float) -> tuple[float, float]:
     for n, ctrl in chunks:
         start.ctrl[:] = ctrl
         mujoco.mj_step(m, start, nstep=n)
-    replayed = time.perf_counter() - t0
-    return _physics_floor(m, seconds), replayed
+    return m, time.perf_counter() - t0
 
 
 def event_budget(sc, seconds: float) -> tuple[float, float, float, float]:
@@ -268,7 +267,8 @@ def main() -> None:
                           ("roundabout, 8 robots", replace(replace(ra, roundabout_radius_m=0.55).with_robots(8),
                                                            localization="truth"))):
             ev, phys, rest, _ = event_budget(sc, 10.0)
-            floor, replayed = (1000 * w / 10.0 for w in _replayed_physics(sc, 10.0))
+            m, replayed = _replayed_physics(sc, 10.0)
+            floor, replayed = 1000 * _physics_floor(m, 10.0) / 10.0, 1000 * replayed / 10.0
             budget = max(0.0, floor / 0.8 - phys)        # what 80 % leaves for everything but the physics
             print(f"| {label} | {ev:.0f} | {floor:.1f} | {replayed:.1f} | {phys:.1f} | {rest:.1f} | "
                   f"{1000 * rest / ev:.1f} | {1000 * budget / ev:.1f} |")
