@@ -8,13 +8,16 @@ between the frame's features and each marker's matching, is measured here on the
 recogniser on the twin's own frames: the roundabout in vision mode (the webcam model, the 2 m
 camera) is run and every frame the camera takes is searched again, whole, as ERSP searched
 it (no region of interest): SIFT features of the frame once, then each robot's marker model
-matched in database order (vision/recognizer.py). Each frame is timed three times and the
-fastest kept (the machine's own noise is not the frame's).
+matched in database order (vision/recognizer.py). Each frame is timed five times and the
+fastest kept (the machine's own noise is not the frame's): run it on a quiet machine.
 
 It prints, over the frames: the mean and coefficient of variation (CV) of the whole frame's
 time, the share of it spent on the frame's features before the first marker is matched, and
-the CV of one marker's matching time. sim/timing.py's RECOGNITION_CV, FEATURE_SHARE and
-MARKER_MATCH_CV are these figures (rounded); its docstring says when they were measured.
+the CV of one marker's matching time; then, of the fixes the run's own visual server made
+(regions of interest, full-frame fallback), each marker's RANSAC inliers (mean and standard
+deviation) and where it ranks among a frame's fixes by them. sim/timing.py's RECOGNITION_CV
+and the truth mode's vote model (INLIERS_BY_MARKER) are these figures; its comments say when
+they were measured.
 """
 
 from __future__ import annotations
@@ -33,9 +36,14 @@ from rain_twin.scenario import load
 class _Frames(TwinObserver):
     def __init__(self) -> None:
         self.frames: list[np.ndarray] = []
+        self.fixes: list[dict[int, int]] = []       # per frame: robot -> inliers of the server's fix
 
     def on_camera_frame(self, twin, camera, frame) -> None:
         self.frames.append(frame.copy())
+        self.fixes.append({})
+
+    def on_fix(self, twin, fix) -> None:
+        self.fixes[-1][int(fix.robot_id)] = int(fix.inliers)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,27 +60,21 @@ def main(argv: list[str] | None = None) -> int:
         rec = twin.localiser
         ids = sorted(rec.models)
         totals, features, matches = [], [], []
-        ranks = np.zeros((len(ids), len(ids)), int)     # robot x its place when the frame's fixes are ranked by inliers
         for frame in grab.frames:
             gray = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
             best = None
-            for _ in range(3):
+            for _ in range(5):
                 t0 = time.perf_counter()
                 uv, desc = rec.features(gray)
                 t1 = time.perf_counter()
-                per, fixes = [], []
+                per = []
                 for rid in ids:
                     a = time.perf_counter()
-                    fix = rec._match(rec.models[rid], uv, desc, "full")
+                    rec._match(rec.models[rid], uv, desc, "full")
                     per.append(time.perf_counter() - a)
-                    if fix is not None:
-                        fixes.append(fix)
                 total = time.perf_counter() - t0
                 if best is None or total < best[0]:
                     best = (total, t1 - t0, per)
-            if len(fixes) == len(ids):
-                for place, f in enumerate(sorted(fixes, key=lambda f: (-f.inliers, f.robot_id))):
-                    ranks[ids.index(f.robot_id), place] += 1
             totals.append(best[0])
             features.append(best[1])
             matches.extend(best[2])
@@ -84,6 +86,19 @@ def main(argv: list[str] | None = None) -> int:
     print(f"| the frame's features | {1e3 * feat.mean():.2f} | {feat.std() / feat.mean():.3f} |")
     print(f"| one marker's matching | {1e3 * mat.mean():.2f} | {mat.std() / mat.mean():.3f} |")
     print(f"features' share of the frame: {feat.mean() / tot.mean():.3f}")
+    inl = {rid: np.array([f[rid] for f in grab.fixes if rid in f], float) for rid in ids}
+    print("\nthe run's fixes: RANSAC inliers per marker")
+    print("| robot | fixes | mean | std |")
+    print("| ---: | ---: | ---: | ---: |")
+    for rid in ids:
+        print(f"| {rid} | {len(inl[rid])} | {inl[rid].mean():.1f} | {inl[rid].std():.1f} |")
+    print("INLIERS_BY_MARKER = {" + ", ".join(f"{rid}: ({inl[rid].mean():.1f}, {inl[rid].std():.1f})"
+                                              for rid in ids) + "}")
+    ranks = np.zeros((len(ids), len(ids)), int)     # robot x its place when a frame's fixes are ranked by inliers
+    for f in grab.fixes:
+        if len(f) == len(ids):
+            for place, rid in enumerate(sorted(f, key=lambda r: (-f[r], r))):
+                ranks[ids.index(rid), place] += 1
     n = ranks.sum(axis=1)[0]
     print(f"\nplace of each robot when a frame's fixes are ranked by RANSAC inliers ({n} frames with every robot found):")
     print("| robot | " + " | ".join(f"place {k + 1}" for k in range(len(ids))) + " |")

@@ -436,7 +436,7 @@ def test_crtk_rebinding_keeps_the_shared_memory():
     assert rec.COAC_robotIdentification() == 2 and bytes(mem.goal_robot) == bytes.fromhex("001e 003c 0000")
 
 
-def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0):
+def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0, timing=None):
     from dataclasses import replace
 
     from rain_twin import scenario
@@ -444,6 +444,8 @@ def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0):
 
     sc = replace(scenario.load("two_agents_three_obstacles"), localization="truth", seed=seed,
                  duration_s=duration_s)
+    if timing is not None:
+        sc = replace(sc, timing=timing)
     run = ScenarioRun(sc, tmp_path, render=False, progress=False)
     if memory_points is not None:
         for robot in run.robots.values():
@@ -483,9 +485,11 @@ def test_grp_obstacle_on_fig28_is_pinned_in_hold_without_obstacle_memory(tmp_pat
     (``memory_points=0``) the claim fails. Robot 1 drives at block_west with its front
     sensor reading the block, gets virtual agents only when the block is already inside
     its reserved disc (five narrow beams do not see the disc's front-left, where HOLD
-    sweeps), and then sits in HOLD pressed against the block (outcome ``pinned``).
+    sweeps), and then sits in HOLD pressed against the block (outcome ``pinned``). The mechanism is
+    shown on the exact timing it was measured on (``[timing] model = "lockstep"``): under the lab's
+    timing the robot is pinned the same way, but the virtual agents need not come and go.
     """
-    run = _fig28_run(tmp_path, memory_points=0, duration_s=20.0)
+    run = _fig28_run(tmp_path, memory_points=0, duration_s=20.0, timing="lockstep")
     cycles = []
     r1 = run.robots[1]
     r1.process.on_cycle.append(lambda cmd, u: cycles.append(

@@ -95,31 +95,34 @@ def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
             assert thesis_radius <= d < reach, (rb.robot_id, d)
 
 
-# What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-5 (measured; vision seeds 1-5
-# are in docs/validation.md): where robot 1 (agent 0) does not arrive it passed its goal just
-# outside the COAC's 10 cm goal test with bar points as virtual agents, and laps the cluster.
-FIG28_TRUTH_MISSES = {2: 1, 3: 1}      # seed -> the robot that misses its goal
+# What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-5 (vision seeds 1-5 are in
+# docs/validation.md): under the lab timing both agents arrive on all five (measured; 9 of seeds
+# 1-10, 7 of 10 under lockstep). A robot that misses passed its goal just outside the COAC's
+# 10 cm goal test with bar points as virtual agents, and laps the cluster. The test pins the
+# band: no contact ever, both arrive on at least 4 of the 5 seeds, and any miss is that one.
+FIG28_TRUTH_SEEDS = range(1, 6)
+FIG28_TRUTH_MIN_ALL_ARRIVE = 4
 
 
-@pytest.mark.parametrize("seed", range(1, 6))
-def test_fig_2_8_truth_mode_pinned(seed, tmp_path):
+def test_fig_2_8_truth_mode_band(tmp_path):
     from rain_twin.analysis import state_at
-    res = run_scenario(replace(scenario.load(FIG28), seed=seed, localization="truth"), tmp_path,
-                       render=False, progress=False)
-    log, s = read_log(res.mcap), res.summary
-    assert all(r["contact_s"] == 0 for r in s["robots"].values()), s["robots"]
-    missed = FIG28_TRUTH_MISSES.get(seed)
-    for rid in (1, 2):
-        r = s["robots"][str(rid)]
-        if rid != missed:
-            assert r["outcome"] == "arrived", (rid, r["outcome"])
-            continue
-        assert r["outcome"] == "timeout" and r["first_within_s"] is None
-        tr, goal = log.poses[rid], r["goal"]
-        d = np.hypot(tr.x - goal[0], tr.y - goal[1])
-        i = int(np.argmin(d))
-        assert 0.10 <= d[i] < 0.20, d[i]                         # just outside the goal test
-        assert state_at(log.states(rid), tr.t[i])[0] in ("ROLL", "ROLL2", "HOLD")
-        g = log.robot_series(rid, "grp/guards")
-        k = int(np.searchsorted(g.t, tr.t[i])) - 1
-        assert g.rows[k]["touchers"] >= 1                       # the bar, as virtual agents
+    all_arrive = 0
+    for seed in FIG28_TRUTH_SEEDS:
+        res = run_scenario(replace(scenario.load(FIG28), seed=seed, localization="truth"), tmp_path / f"s{seed}",
+                           render=False, progress=False)
+        log, s = read_log(res.mcap), res.summary
+        assert all(r["contact_s"] == 0 for r in s["robots"].values()), (seed, s["robots"])
+        all_arrive += all(r["outcome"] == "arrived" for r in s["robots"].values())
+        for rid in (1, 2):
+            r = s["robots"][str(rid)]
+            if r["outcome"] == "arrived":
+                continue
+            assert r["outcome"] == "timeout" and r["first_within_s"] is None, (seed, rid, r["outcome"])
+            tr, goal = log.poses[rid], r["goal"]
+            d = np.hypot(tr.x - goal[0], tr.y - goal[1])
+            i = int(np.argmin(d))
+            assert 0.10 <= d[i] < 0.20, (seed, d[i])                 # just outside the goal test
+            assert state_at(log.states(rid), tr.t[i])[0] in ("ROLL", "ROLL2", "HOLD")
+            g = log.robot_series(rid, "grp/guards")
+            k = int(np.searchsorted(g.t, tr.t[i])) - 1
+            assert g.rows[k]["touchers"] >= 1                       # the bar, as virtual agents

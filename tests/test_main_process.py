@@ -174,3 +174,62 @@ def test_tmote_queues_two_frames_in_the_rx_fifo_while_busy_and_drops_the_third()
     # queued frames start exactly when the previous cycle ends
     assert handled_at[2] - handled_at[1] == pytest.approx(cycle)
     assert cycle == pytest.approx(0.07703, abs=1e-5)
+
+
+def test_contiki_2_0s_driver_flushes_the_queued_frame_after_an_overflow():
+    """core/dev/cc2420.c of Contiki 2.0: the FIFOP interrupt takes the first waiting frame's header
+    (10 bytes), a third frame overflows the 128 bytes, and cc2420_process, after reading the frame in
+    the works, strobes SFLUSHRX: the second frame is lost with the third, and so is a fourth that
+    comes while the FIFO is overflowed. The twin's other driver ("drop_arriving") keeps the second."""
+    got = {}
+    for mode in ("flush", "drop_arriving"):
+        sched = _scheduler()
+        tmote = TMote(sched, rx_overflow=mode)
+        fw = Firmware(1, clock=tmote.time)
+        tmote.handler = fw.process.on_datagram
+        lost = []
+        tmote.on_drop.append(lambda p, why, seq: lost.append((why, seq)))
+        sched.at(0.000, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
+        for k in range(5):                        # five statuses 5 ms apart, inside one 77 ms cycle
+            sched.at(0.010 + 0.005 * k, lambda k=k: tmote.receive(status(1, 100 + k, 300), seq=k), name="rx")
+        sched.run_until(0.6)
+        got[mode] = (tmote.counters, lost, fw.process.counters.cycles)
+    c, lost, cycles = got["flush"]
+    assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == (6, 2, 2, 1, 3)
+    assert lost == [("overflow", 3), ("overflow", 4), ("flush", 2)] and cycles == 2
+    assert c.lost == 3
+    c, lost, cycles = got["drop_arriving"]
+    assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == (6, 2, 2, 0, 4)
+    assert lost == [("overflow", 3), ("overflow", 4)] and cycles == 3
+
+
+def test_pisa_c_prints_what_the_listing_prints_and_waits_on_the_uart():
+    """A.1.3's printfs through Contiki 2.0's slip_uart1.c putchar at 115200 baud: 109 characters a
+    datagram (9.46 ms on the line, the CPU held for 107 of them), 30 before each commandToMotor."""
+    from rain_twin.firmware.main_process import CYCLE_PRINT, datagram_print
+    from rain_twin.hardware.uart import Uart, char_time, slip_debug_bytes
+
+    dg = status(1, 100, 300)
+    text = datagram_print(dg)
+    assert text.splitlines()[0] == "172.16.0.1: 12 " and text.splitlines()[1] == "Messaggio dal robot 1 "
+    assert text.splitlines()[2] == "".join(f" 0x{b:02x}" for b in dg)
+    assert slip_debug_bytes(text) == 109 and slip_debug_bytes(CYCLE_PRINT) == 30
+    assert 109 * char_time() == pytest.approx(9.46e-3, abs=1e-5)
+    clock = ProcessClock()
+    uart = Uart(clock)
+    assert uart.hold("ab\n") == pytest.approx(4 * char_time())        # END '\r' a b '\n' END: the last 2 buffered
+    clock.t += 1.0                                                     # the line drains
+    assert uart.hold(text) == pytest.approx(107 * char_time())
+    assert Uart(clock, mclk_factor=1.01).char_s == pytest.approx(char_time() / 1.01)   # the baud divides MCLK
+    # the process: a cycle costs the two busy waits, the bus, the datagram's print and the cycle's print
+    plain, printing = Firmware(1), Firmware(1)
+    printing.process.uart = Uart(printing.clock)
+    for fw in (plain, printing):
+        fw.feed(status(1, 500, 100, 0, MsgType.FINAL_STATUS))
+        fw.feed(dg)
+        fw.clock.t += 1.0
+        t0 = fw.clock.t
+        fw.feed(dg)
+        fw.dt = fw.clock.t - t0
+    assert printing.dt - plain.dt == pytest.approx((107 + 28) * char_time(), abs=1e-6)
+    assert printing.process.uart.lines[-1] == "before call commandToMotor"

@@ -48,6 +48,7 @@ def write_busy_run(path: Path, duration_s: float = 60.0, seed: int = 0, finish: 
     pose = {1: [0.4, -0.3, 0.0], 2: [0.17, 0.0, 0.0], 3: [0.8, 0.2, 0.0]}
     state = {rid: "STRAIGHT" for rid in pose}
     touching = {2: None, 3: None, 1: None}
+    seq = 0
     try:
         for k in range(int(duration_s * HZ) + 1):
             t = k / HZ
@@ -94,8 +95,20 @@ def write_busy_run(path: Path, duration_s: float = 60.0, seed: int = 0, finish: 
                     raw = Localization.from_world_pose(about, *pose[about], mt=mt).encode()
                     out.append((f"/rain{rid}/localization", localization_payload(raw, received=rng.random() < 0.85)))
                 out.append(("/rain5/ir", {"bytes": [255, 255, 200, 255, 255]}))     # a robot known from a topic
+                for rid in pose:                  # the gateway's frames, and what the receivers lost of them
+                    seq += 1
+                    mt = MsgType.STATUS if rng.random() < 0.97 else MsgType.FINAL_STATUS
+                    out.append(("/radio/frames", {"seq": seq, "source": "visual_server", "id": rid, "mt": int(mt),
+                                                  "t_start_ns": t_ns, "t_end_ns": t_ns + 1_824_000, "backoffs": 1}))
+                    for rcv in pose:
+                        if rng.random() < 0.08:
+                            out.append((f"/rain{rcv}/rx_fifo_drop", {"from_id": rid, "mt": int(mt), "seq": seq,
+                                                                     "reason": str(rng.choice(["overflow", "flush"]))}))
+                        elif rng.random() < 0.02:
+                            out.append((f"/rain{rcv}/radio_lost", {"from_id": rid, "mt": int(mt), "seq": seq}))
                 if rng.random() < 0.05:
-                    out.append(("/rain2/rx_fifo_drop", {"from_id": int(rng.integers(1, 4)), "mt": 1}))
+                    out.append(("/rain2/rx_fifo_drop", {"from_id": int(rng.integers(1, 4)), "mt": 1, "seq": -1,
+                                                        "reason": "overflow"}))
                 if rng.random() < 0.02:
                     out.append(("/faults", {"kind": str(rng.choice(["dropout", "ir_dead"])), "robot_id": 1,
                                             "detail": {}}))

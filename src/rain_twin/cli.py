@@ -213,6 +213,13 @@ def _print_table(summary: dict) -> None:
     if any(r.get("rx_fifo_dropped") for r in summary["robots"].values()):
         print("RX FIFO drops: datagrams a TMote lost while its COAC cycle ran (the CC2420 holds two); "
               "a robot that drops another's never learns where it is (docs/firmware-notes.md part 4)")
+    matrix = summary.get("rx_matrix") or {}
+    if len(matrix) > 1 and any(c["received"] < c["sent"] for row in matrix.values() for c in row.values()):
+        from rain_twin.analysis.rx import matrix_lines
+        print("drop matrix: status datagrams a receiver lost of those a sender's were put on the air, and the "
+              "longest time it heard none of them (summary.json rx_matrix)")
+        for line in matrix_lines(matrix):
+            print(line)
     md = summary.get("min_reserved_disc_distance_m")
     if md is not None:
         print(f"min reserved-disc centre distance {md:.3f} m (discs touch below "

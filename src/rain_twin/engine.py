@@ -85,7 +85,7 @@ COAC_NAMES = {"grp_apf": COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacl
 GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "dist_null")
 CHASSIS_HALF_DIAGONAL_M = 0.5 * math.hypot(names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M)   # §4.1
 
-HOOKS = ("on_start", "on_datagram", "on_drop", "on_cycle", "on_pid", "on_i2c", "on_poses", "on_scene",
+HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_pid", "on_i2c", "on_poses", "on_scene",
          "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
 
 
@@ -100,6 +100,10 @@ class TwinObserver:
     def on_start(self, twin: "Twin") -> None:
         """The episode is assembled, before the first step (schedule your own tasks here:
         ``twin.scheduler.every(...)``)."""
+
+    def on_air(self, twin: "Twin", record: Any) -> None:
+        """A frame's time on the air is decided (hardware/radio.FrameRecord: its ``seq``, ``payload``,
+        ``t_start`` and ``t_end``; ``t_start`` None when channel access failed)."""
 
     def on_datagram(self, twin: "Twin", robot_id: int, payload: bytes) -> None:
         """A radio frame reached robot ``robot_id``'s TMote (before the RX FIFO)."""
@@ -429,6 +433,7 @@ class Twin:
         self.radio = RadioMedium(self.scheduler, seed=np.random.default_rng(radio_seq))
         if self.timing is not None:
             self.radio.serial_link(DEFAULT_SOURCE)       # the PC reaches the air through the gateway's SLIP
+        self.radio.subscribe(lambda rec: [fn(self, rec) for fn in self._hooks["on_air"]])
         base_dir = scenario_base_dir(sc)
         plugin_coacs = {n: resolve_coac(n, base_dir) for n in {sc.coac, *(e.coac for e in sc.events)}
                         if is_dotted(n)}

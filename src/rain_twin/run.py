@@ -29,7 +29,7 @@ from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, known_state_name
 from rain_twin.errors import UserError
 from rain_twin.protocol import State
 from rain_twin.render import VideoWriter, annotate, camera_projector, mosaic, pick_frames
-from rain_twin.runlog import GUARD_NAMES, RunLog, localization_payload, robot_topic
+from rain_twin.runlog import GUARD_NAMES, RADIO_FRAMES_TOPIC, RunLog, localization_payload, robot_topic
 from rain_twin.scenario import Scenario
 
 PROGRESS_PERIOD_S = 0.5
@@ -82,11 +82,19 @@ class McapRecorder(TwinObserver):
             except Exception:   # a malformed datagram is the TMote's to count, not the logger's
                 pass
 
+    def on_air(self, twin: Twin, rec: Any) -> None:
+        p = rec.payload
+        self.log.json(RADIO_FRAMES_TOPIC, twin.now_ns, {
+            "seq": rec.seq, "source": rec.source, "id": int(p[0]) if p else -1, "mt": int(p[1]) if len(p) > 1 else -1,
+            "t_start_ns": round(rec.t_start * 1e9) if rec.t_start is not None else None,
+            "t_end_ns": round(rec.t_end * 1e9) if rec.t_end is not None else None, "backoffs": rec.backoffs})
+
     def on_drop(self, twin: Twin, rid: int, payload: bytes, reason: str, seq: int) -> None:
+        head = {"from_id": int(payload[0]) if payload else -1, "mt": int(payload[1]) if len(payload) > 1 else -1}
         if reason == "radio":
-            return
-        self.log.json(robot_topic(rid, "rx_fifo_drop"), twin.now_ns, {
-            "from_id": int(payload[0]) if payload else -1, "mt": int(payload[1]) if len(payload) > 1 else -1})
+            self.log.json(robot_topic(rid, "radio_lost"), twin.now_ns, {**head, "seq": seq})
+        else:
+            self.log.json(robot_topic(rid, "rx_fifo_drop"), twin.now_ns, {**head, "reason": reason, "seq": seq})
 
     def on_cycle(self, twin: Twin, rid: int, cmd: int) -> None:
         robot = twin.robots[rid]

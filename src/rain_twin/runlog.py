@@ -58,6 +58,7 @@ SCENE_TOPIC = "/scene"
 FIXES_TOPIC = "/vision/fixes"
 FAULTS_TOPIC = "/faults"
 EVENTS_TOPIC = "/events"
+RADIO_FRAMES_TOPIC = "/radio/frames"     # analysis/rx.py reads it (and its loss topics) into the drop matrix
 IMAGE_FRAME = "overhead"
 WORLD_FRAME = "world"
 
@@ -132,7 +133,14 @@ ROBOT_SCHEMAS: dict[str, tuple[str, dict]] = {
     "rx_fifo_drop": ("rain_twin.RxFifoDrop", _obj({
         "from_id": {**_INT, "description": "the robot id byte of the dropped datagram"},
         "mt": {**_INT, "description": "its message type byte"},
-    }, title="a datagram the CC2420's RX FIFO dropped: full while the TMote was busy")),
+        "reason": {"type": "string", "enum": ["overflow", "flush"],
+                   "description": "overflow: it did not fit (or came while the FIFO was overflowed); "
+                                  "flush: the driver's SFLUSHRX cleared it after an overflow"},
+        "seq": {**_INT, "description": "the frame's number on /radio/frames (-1: not from the radio)"},
+    }, title="a datagram the CC2420's RX FIFO lost while the TMote was busy")),
+    "radio_lost": ("rain_twin.RadioLost", _obj({
+        "from_id": _INT, "mt": _INT, "seq": {**_INT, "description": "the frame's number on /radio/frames"},
+    }, title="a frame the radio lost on its way to this robot (faults.radio_loss)")),
     "contacts": ("rain_twin.Contact", _obj({
         "other": {**_STR, "description": "the geom touched"}, "force_n": _NUM,
     }, title="chassis contact with something (force 0 = released)")),
@@ -145,6 +153,13 @@ GLOBAL_SCHEMAS: dict[str, tuple[str, dict]] = {
         "kind": _STR, "robot_id": {"type": ["integer", "null"]}, "detail": {},
     }, title="an injected fault")),
     EVENTS_TOPIC: ("rain_twin.Event", _obj({"kind": _STR, "detail": {}}, title="a run event (e.g. a rebind)")),
+    RADIO_FRAMES_TOPIC: ("rain_twin.RadioFrame", _obj({
+        "seq": {**_INT, "description": "the frame's number on the air"},
+        "source": _STR, "id": {**_INT, "description": "the datagram's robot id byte"},
+        "mt": {**_INT, "description": "its message type byte"},
+        "t_start_ns": {"type": ["integer", "null"], "description": "on the air from (null: channel access failed)"},
+        "t_end_ns": {"type": ["integer", "null"]}, "backoffs": _INT,
+    }, title="a frame the gateway put on the air")),
 }
 ROBOT_KINDS = tuple(ROBOT_SCHEMAS)
 

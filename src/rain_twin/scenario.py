@@ -141,8 +141,8 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "clear_counters_on_start": False,     # A.2.3 as printed: a start keeps the counted edges
         "brake_on_zero_remote": False,        # A.2.3 as printed: REMOTE 0,0 sets all pins low (coast)
         "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
-        "rx_overflow": "drop_arriving",       # the CC2420 RX FIFO loses only the frame that does not fit
-        "uart_printf": False,                 # pisa.c's printfs cost no time
+        "rx_overflow": "flush",               # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
+        "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
     },
     "twin": {
         "touch_margin_cm": TWIN_TOUCH_MARGIN_CM,
@@ -152,8 +152,8 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "clear_counters_on_start": True,
         "brake_on_zero_remote": True,
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
-        "rx_overflow": "drop_arriving",
-        "uart_printf": False,
+        "rx_overflow": "drop_arriving",       # a driver that keeps the frames that fit (notes part 4)
+        "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 4)
     },
 }
 POLICY_KEYS = tuple(POLICY_PROFILES["thesis"])
@@ -256,11 +256,11 @@ class Scenario:
     clear_counters_on_start: bool = False
     brake_on_zero_remote: bool = False
     apf_veto: bool = False
-    rx_overflow: str = "drop_arriving"
-    uart_printf: bool = False
+    rx_overflow: str = "flush"
+    uart_printf: bool = True
     policy_explicit: tuple[str, ...] = ()
     # [timing]: the lab's clocks drawn from the seed tree ("lab"), or exact ("lockstep"); sim/timing.py
-    timing: str = "lockstep"
+    timing: str = "lab"
     jitter_scale: float = 1.0
     localization: str = "vision"
     camera_hz: float = 10.0

@@ -65,7 +65,8 @@ REFERENCE_CHUNK = 25
 RESULT_COLUMNS = (
     "combo", "seed", "status", "success", "robots_total", "robots_reached", "outcomes", "collided", "collisions",
     "time_to_goal_s", "min_reserved_disc_distance_m", "min_reserved_disc_gap_m", "overlap",
-    "min_obstacle_clearance_m", "sim_time_s", "wall_time_s", "error",
+    "min_obstacle_clearance_m", "rx_lost_fraction", "rx_own_lost_fraction", "rx_all_lost_pairs",
+    "rx_longest_gap_s", "sim_time_s", "wall_time_s", "error",
 )
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
 SUMMARY_COLUMNS = (
@@ -324,6 +325,14 @@ def twin_row(combo: int, seed: int, summary: Mapping[str, Any]) -> dict[str, Any
     gap = summary.get("min_reserved_disc_gap_m")
     # the robots' outcome words (analysis.OUTCOMES), counted: "arrived:3 pinned:1"
     words = Counter(str(r["outcome"]) for r in robots if r.get("outcome"))
+    # the drop matrix (analysis/rx.py): other robots' status datagrams, and each robot's own
+    cells = [(rcv == snd, c) for rcv, row in (summary.get("rx_matrix") or {}).items() for snd, c in row.items()]
+    others = [c for own, c in cells if not own]
+    mine = [c for own, c in cells if own]
+
+    def lost(cs: list) -> float | None:
+        sent = sum(c["sent"] for c in cs)
+        return (sent - sum(c["received"] for c in cs)) / sent if sent else None
     return _row(combo, seed, status="interrupted" if summary.get("interrupted") else "ok", success=success,
                 robots_total=len(reached), robots_reached=sum(reached),
                 outcomes=" ".join(f"{w}:{k}" for w, k in sorted(words.items())) or None, collided=collisions > 0,
@@ -331,6 +340,9 @@ def twin_row(combo: int, seed: int, summary: Mapping[str, Any]) -> dict[str, Any
                 min_reserved_disc_distance_m=summary.get("min_reserved_disc_distance_m"),
                 min_reserved_disc_gap_m=gap, overlap=None if gap is None else gap < -OVERLAP_TOL_M,
                 min_obstacle_clearance_m=min(clearances) if clearances else None,
+                rx_lost_fraction=lost(others), rx_own_lost_fraction=lost(mine),
+                rx_all_lost_pairs=sum(bool(c["all_lost"]) for c in others) if others else None,
+                rx_longest_gap_s=max((c["longest_gap_s"] for c in others), default=None),
                 sim_time_s=summary.get("sim_time_s"), wall_time_s=summary.get("wall_time_s"))
 
 

@@ -638,7 +638,9 @@ def summarize_arrays(log: Log) -> dict:
             _f(err[received].mean()) if received.any() else None,
             len(drops), Counter(str(r.get("from_id")) for r in drops),
             state_share(log.states(rid), t_end), _push_fields(pushes, rid))
-    return run_record(log, robots, reserved_disc_min_distance(log), sim_time, _fault_counts(log))
+    from rain_twin.analysis.rx import matrix_from_log
+    return run_record(log, robots, reserved_disc_min_distance(log), sim_time, _fault_counts(log),
+                      matrix_from_log(log))
 
 
 def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
@@ -669,9 +671,10 @@ def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: i
 
 
 def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float | None,
-               faults: dict[str, int]) -> dict:
+               faults: dict[str, int], rx_matrix: dict) -> dict:
     """summary.json around its robots' entries (both summaries build it here): ``disc`` is
-    (min reserved-disc distance, pair, time), as :func:`reserved_disc_min_distance` gives it."""
+    (min reserved-disc distance, pair, time), as :func:`reserved_disc_min_distance` gives it;
+    ``rx_matrix`` the drop matrix (analysis/rx.py)."""
     run = log.run or {}
     dmin, pair, when = disc
     wall = _f(run.get("wall_time_s"))
@@ -698,6 +701,7 @@ def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float |
         "interrupted": bool(run.get("interrupted", False)) if log.run is not None else None,
         "truncated": bool(log.truncated),
         "faults": faults,
+        "rx_matrix": rx_matrix,
         "messages": dict(sorted(log.topic_counts.items())),
     }
 

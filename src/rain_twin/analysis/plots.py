@@ -20,6 +20,7 @@ from rain_twin.analysis.metrics import (
     state_at,
 )
 from rain_twin.analysis.reader import Log, scenario_goals, scenario_obstacles, scenario_starts
+from rain_twin.analysis.rx import matrix_from_log
 from rain_twin.protocol import MsgType
 from rain_twin.runlog import RESERVED_RADIUS_M, STATE_RGBA, reserved_disc_world, state_name
 
@@ -33,7 +34,8 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
 
     trajectory.png (arena, obstacles named above them, starts, goals as green X, paths,
     reserved discs and chassis at intervals coloured by state; the legend to the right of
-    the arena), states.png, ir.png, wheels.png, localization_error.png -- each only when the
+    the arena), states.png, ir.png, wheels.png, localization_error.png, rx_matrix.png (the drop
+    matrix, analysis/rx.py, with two robots or more) -- each only when the
     log has the data for it, the time plots all from 0 to the run's duration (``Log.duration_s``).
     """
     import matplotlib
@@ -198,4 +200,32 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
         a2.grid(alpha=0.3)
         fig.tight_layout()
         save(fig, "localization_error.png")
+
+    matrix = matrix_from_log(log)
+    senders = sorted({int(s) for row in matrix.values() for s in row})
+    receivers = sorted(int(r) for r in matrix)
+    if len(receivers) > 1 and senders:
+        lost = np.full((len(receivers), len(senders)), np.nan)
+        gap = np.full_like(lost, np.nan)
+        for i, r in enumerate(receivers):
+            for j, snd in enumerate(senders):
+                c = matrix[str(r)].get(str(snd))
+                if c is not None and c["sent"]:
+                    lost[i, j] = 1.0 - c["received"] / c["sent"]
+                    gap[i, j] = c["longest_gap_s"]
+        fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(senders), 1.0 + 0.7 * len(receivers)))
+        im = ax.imshow(lost, cmap="Reds", vmin=0.0, vmax=1.0)
+        for i in range(len(receivers)):
+            for j in range(len(senders)):
+                if lost[i, j] == lost[i, j]:
+                    ax.text(j, i, f"{100 * lost[i, j]:.0f}%\n{gap[i, j]:.2f} s", ha="center", va="center",
+                            fontsize=7, color="white" if lost[i, j] > 0.6 else "black")
+        ax.set_xticks(range(len(senders)), [f"rain{s}" for s in senders])
+        ax.set_yticks(range(len(receivers)), [f"rain{r}" for r in receivers])
+        ax.set_xlabel("sender (whose status datagram)")
+        ax.set_ylabel("receiver (whose TMote)")
+        ax.set_title("status datagrams lost, and the longest time without one", fontsize=9)
+        fig.colorbar(im, ax=ax, fraction=0.046, pad=0.04, label="fraction lost")
+        fig.tight_layout()
+        save(fig, "rx_matrix.png")
     return written

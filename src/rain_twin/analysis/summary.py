@@ -66,6 +66,7 @@ from rain_twin.analysis.reader import (
     scenario_obstacles,
     walk_log,
 )
+from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
 from rain_twin.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Push, beams_see, sensor_sites, static_rects
 from rain_twin.protocol import MsgType
 from rain_twin.runlog import (
@@ -79,7 +80,7 @@ from rain_twin.runlog import (
 LAG_S = 1.0            # how far behind the newest record a record may be logged (measured: 3 ms)
 TAIL_S = PROGRESS_WINDOW_S + 2.0    # the end of the run kept for the outcome's windows (the longest is 10 s)
 FLUSH = 8192           # records read between two steps of the fold
-_KINDS = ("contacts", "coac/state", "grp/guards", "localization", "rx_fifo_drop")   # the robot topics it reads
+_KINDS = ("contacts", "coac/state", "grp/guards", "localization", "rx_fifo_drop", "radio_lost")   # the robot topics it reads
 
 
 def _topic(rid: int, kind: str) -> str:
@@ -767,6 +768,11 @@ class SummaryFold:
         self.disc_cursor = -math.inf                       # pose times before it are measured
         self.disc_none = False                             # the robots' spans do not overlap
         self.disc_best: dict[tuple[int, int], list] = {}   # pair -> [min, its time]; [nan, None] after a NaN
+        # the drop matrix: its receivers are the scenario's robots; a log whose scenario names none
+        # keeps the matrix's records to the end, when its robots are known
+        receivers = scenario_ids(scenario)
+        self.rx: RxMatrix | None = RxMatrix(receivers) if receivers else None
+        self._rx_pending: list[tuple[str, int, str, dict]] = []
 
     def expected(self, rid: int, kind: str) -> int | None:
         """How many records of robot ``rid``'s topic ``kind`` the log holds, if known up front."""
@@ -801,7 +807,7 @@ class SummaryFold:
     @staticmethod
     def reads(topic: str) -> bool:
         """Whether :meth:`record` uses the topic's records (the others only count and end the log)."""
-        if topic == FAULTS_TOPIC:
+        if topic in (FAULTS_TOPIC, RADIO_FRAMES_TOPIC):
             return True
         split = split_robot_topic(topic)
         return split is not None and split[1] in _KINDS
@@ -811,11 +817,17 @@ class SummaryFold:
             kind = str(row.get("kind", "?")) if isinstance(row, dict) else "?"
             self.faults[kind] = self.faults.get(kind, 0) + 1
             return
+        if topic == RADIO_FRAMES_TOPIC:
+            self._rx_record("frame", 0, "", row)
+            return
         split = split_robot_topic(topic)
         if split is None or split[1] not in _KINDS:
             return
-        r = self.robot(split[0])
         kind = split[1]
+        if kind == "radio_lost":
+            self._rx_record("loss", split[0], kind, row)
+            return
+        r = self.robot(split[0])
         if kind == "contacts":
             r.feed_contact(t, row)
         elif kind == "coac/state":
@@ -826,6 +838,22 @@ class SummaryFold:
             r.feed_localization(t, row)
         else:
             r.feed_drop(t, row)
+            self._rx_record("loss", split[0], kind, row)
+
+    def _rx_record(self, what: str, rid: int, kind: str, row: dict) -> None:
+        if self.rx is None:
+            self._rx_pending.append((what, rid, kind, row))
+            return
+        if what == "frame":
+            self.rx.frame(row)
+        else:
+            self.rx.loss(rid, kind, row)
+
+    def _rx_start(self, receivers) -> None:
+        self.rx = RxMatrix(receivers)
+        pending, self._rx_pending = self._rx_pending, []
+        for what, rid, kind, row in pending:
+            self._rx_record(what, rid, kind, row)
 
     # --- steps ------------------------------------------------------------------------------
     def advance(self, w: float, ended: bool = False) -> None:
@@ -833,6 +861,8 @@ class SummaryFold:
         for r in self.robots.values():
             r.advance(w, ended)
         self._discs(w, ended)
+        if self.rx is not None and not ended:
+            self.rx.advance(w)
 
     def _pose_robots(self, with_poses: list[int]) -> set[int]:
         """The robots that will have poses: as counted in the file's summary section, else every
@@ -950,7 +980,10 @@ class SummaryFold:
                 goal, thr, oc, path, r.poses.n, clear, closest, r.episodes, r.n_received, r.n_logged,
                 _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.state_share(t_end),
                 _push_fields(pushes, rid))
-        return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())))
+        if self.rx is None:
+            self._rx_start(rx_receivers(log.scenario, ids))
+        return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),
+                          self.rx.result())
 
 
 # --- the two ways in ------------------------------------------------------------------------------

@@ -30,11 +30,15 @@ derivations and the measurements):
   newest frame that has reached the PC when it becomes free, or waits for the next one; frames
   nobody takes are skipped.
 * **The fixes' order.** ViPR matches a frame's features against every model of its database at
-  once and votes (§5.4), so a frame's fixes are known together at the end of its recognition;
-  they are written, one critical section each (§5.3), in the order of their votes. In vision
-  mode the twin ranks them by RANSAC inliers; in truth mode, which has no votes, by a uniform
-  random permutation per frame (the benchmark above shows the ranking by inliers changes from
-  frame to frame with no robot keeping a place).
+  once and votes (§5.4), so a frame's fixes are known together at the end of its recognition
+  (the benchmark: the frame's own features take 82-93 % of the time, each marker's matching
+  about 1.5 ms after them); they are written, one critical section each (§5.3), in the order
+  of their votes, and the sender sends each as it comes (the gateway's SLIP line then spaces
+  them 3.65 ms apart, hardware/radio.py). In vision mode the twin ranks them by their RANSAC
+  inliers. Truth mode has no votes: it draws each robot's inliers from the Gaussian the twin's
+  own recogniser gives that marker (:data:`INLIERS_BY_MARKER`, measured by the benchmark) and
+  ranks by them, so a marker that matches weakly (robot 2's, 14.5 inliers against 20-23 for
+  most) comes last most of the time there too, and the others change places from frame to frame.
 * **Each TMote's CPU clock.** MCLK is the MSP430's DCO, set once at boot by Contiki's
   ``msp430_init_dco`` to 600 cycles per ACLK/8 period (2.4576 MHz; it stops within one count of
   600, +-0.17 %) and drifting after that with temperature (the MSP430F1611 datasheet, SLAS368:
@@ -61,9 +65,15 @@ CAMERA_CLOCK_PPM = 100.0        # a consumer webcam's frame clock against the PC
 TRANSFER_FRACTION = 0.5         # a frame reaches the PC half a frame period after its middle row's exposure
 USB_FRAME_S = 1e-3              # USB 1.1 full speed: the frame's last isochronous packet lands in a 1 ms frame
 # Measured with benchmarks/bench_recognition_time.py (roundabout, vision, 4 and 8 robots,
-# 2026-12-24): whole-frame SIFT times vary with a CV of 0.08.
-RECOGNITION_CV = 0.08
+# 2026-12-24): whole-frame SIFT times vary with a CV of 0.08-0.13 from frame to frame.
+RECOGNITION_CV = 0.10
 MCLK_SPREAD = 0.01              # each TMote's MCLK within +-1 %: the DCO's calibration and its drift since boot
+# Each marker's RANSAC inliers in the visual server's fixes (mean, standard deviation), measured
+# with benchmarks/bench_recognition_time.py --robots 8 (roundabout, vision, seed 1, 20 s,
+# 2026-12-24): truth mode ranks a frame's fixes by draws from these.
+INLIERS_BY_MARKER: dict[int, tuple[float, float]] = {
+    1: (22.8, 2.9), 2: (14.5, 2.4), 3: (23.4, 2.7), 4: (23.5, 4.0),
+    5: (16.5, 2.9), 6: (22.2, 5.6), 7: (21.9, 5.1), 8: (20.5, 3.6)}
 
 
 @dataclass(frozen=True)
@@ -164,9 +174,11 @@ class LabTiming:
                      for rid, s in zip(ids, motes_seq.spawn(len(ids)))}
 
     def fix_order(self, robot_ids: Sequence[int]) -> list[int]:
-        """The order a frame's fixes are written in when nothing ranks them (truth mode): a
-        uniform random permutation (identity at jitter scale 0)."""
+        """The order a frame's fixes are written in when no recogniser ranks them (truth mode):
+        by votes drawn from each marker's inliers (:data:`INLIERS_BY_MARKER`, the spread times the
+        jitter scale; most first, ties by id). One draw per robot per frame, always."""
         ids = list(robot_ids)
-        if self.scale <= 0 or len(ids) < 2:
-            return ids
-        return [ids[i] for i in self._order.permutation(len(ids))]
+        noise = self._order.standard_normal(len(ids))
+        votes = [INLIERS_BY_MARKER[rid][0] + self.scale * INLIERS_BY_MARKER[rid][1] * float(z)
+                 for rid, z in zip(ids, noise)]
+        return [rid for _, rid in sorted(zip(votes, ids), key=lambda vr: (-vr[0], vr[1]))]
