@@ -11,17 +11,18 @@ import pytest
 from rain_twin import scenario
 from rain_twin.analysis import read_log
 from rain_twin.errors import UserError
-from rain_twin.hardware.motor import MOTOR_GAIN
+from rain_twin.hardware.motor import MOTOR_GAIN, NO_LOAD_SPEED_MPS
 from rain_twin.run import ScenarioRun, run_scenario
-from rain_twin.units import CRUISE_SPEED_MPS, WHEEL_RADIUS_M
+from rain_twin.units import WHEEL_RADIUS_M
 
 GAP = replace(scenario.load("gap_passage"), localization="truth")
 # The hardest the thesis robot can hit: both motors at stall pushing through the wheels,
-# plus its momentum at cruise (0.71 kg at 0.3 m/s) stopped within the contact's time
-# constant (solref 4 ms in models/rain2.xml).
+# plus its momentum at the fastest the C drives it (0.71 kg at full duty, the gearmotors'
+# no-load speed, 0.65 m/s: PSoC_MOTOR's reverse runaway reaches it) stopped within the
+# contact's time constant (solref 4 ms in models/rain2.xml).
 ROBOT_MASS_KG = 0.71
 CONTACT_TIMECONST_S = 0.004
-MAX_IMPACT_N = 2 * MOTOR_GAIN / WHEEL_RADIUS_M + ROBOT_MASS_KG * CRUISE_SPEED_MPS / CONTACT_TIMECONST_S
+MAX_IMPACT_N = 2 * MOTOR_GAIN / WHEEL_RADIUS_M + ROBOT_MASS_KG * NO_LOAD_SPEED_MPS / CONTACT_TIMECONST_S
 
 
 def _run(tmp_path, **faults):

@@ -180,11 +180,11 @@ def test_contiki_2_0s_driver_flushes_the_queued_frame_after_an_overflow():
     """core/dev/cc2420.c of Contiki 2.0: the FIFOP interrupt takes the first waiting frame's header
     (10 bytes), a third frame overflows the 128 bytes, and cc2420_process, after reading the frame in
     the works, strobes SFLUSHRX: the second frame is lost with the third, and so is a fourth that
-    comes while the FIFO is overflowed. The twin's other driver ("drop_arriving") keeps the second."""
+    comes while the FIFO is overflowed. The twin's other driver ("keep_queued") keeps the second."""
     got = {}
-    for mode in ("flush", "drop_arriving"):
+    for mode in ("contiki_2007", "keep_queued"):
         sched = _scheduler()
-        tmote = TMote(sched, rx_overflow=mode)
+        tmote = TMote(sched, rx_driver=mode)
         fw = Firmware(1, clock=tmote.time)
         tmote.handler = fw.process.on_datagram
         lost = []
@@ -194,11 +194,11 @@ def test_contiki_2_0s_driver_flushes_the_queued_frame_after_an_overflow():
             sched.at(0.010 + 0.005 * k, lambda k=k: tmote.receive(status(1, 100 + k, 300), seq=k), name="rx")
         sched.run_until(0.6)
         got[mode] = (tmote.counters, lost, fw.process.counters.cycles)
-    c, lost, cycles = got["flush"]
+    c, lost, cycles = got["contiki_2007"]
     assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == (6, 2, 2, 1, 3)
     assert lost == [("overflow", 3), ("overflow", 4), ("flush", 2)] and cycles == 2
     assert c.lost == 3
-    c, lost, cycles = got["drop_arriving"]
+    c, lost, cycles = got["keep_queued"]
     assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == (6, 2, 2, 0, 4)
     assert lost == [("overflow", 3), ("overflow", 4)] and cycles == 3
 

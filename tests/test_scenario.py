@@ -65,8 +65,8 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.apf_veto                                          # in the twin profile (notes part 4)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "apf_veto",
-                                      "rx_overflow", "uart_printf"}
-    assert (sc.rx_overflow, sc.uart_printf) == ("drop_arriving", False)   # the thesis: "flush", True
+                                      "rx_driver", "uart_printf"}
+    assert (sc.rx_driver, sc.uart_printf) == ("keep_queued", False)   # the thesis: "contiki_2007", True
     # explicit keys override the profile, on either side
     sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\nprofile = "twin"\ntouch_margin_cm = 10\n'
                                               'brake_on_zero_remote = false\nwheel_table = "grp_radii"\n'))

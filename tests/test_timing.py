@@ -122,10 +122,10 @@ def test_the_drop_matrix_counts_what_each_receiver_lost_of_each_sender_and_the_l
     frames.append(_frame(seq + 1, 1, 5.0, MsgType.FINAL_STATUS))          # a goal is not a status
     m = matrix_of({1, 2, 3}, frames, losses)
     assert m["1"]["2"]["sent"] == 100 and m["1"]["2"]["received"] == 80
-    assert m["1"]["2"]["lost"] == {"radio": 0, "overflow": 0, "flush": 20}
+    assert m["1"]["2"]["lost"] == {"radio": 0, "overflow": 0, "flush": 20, "superseded": 0}
     assert m["1"]["2"]["longest_gap_s"] == pytest.approx(2.1)             # k = 19 .. 40
     assert m["2"]["1"]["lost"]["radio"] == 10 and m["2"]["1"]["longest_gap_s"] == pytest.approx(0.2)
-    assert m["3"]["1"] == {"sent": 100, "received": 100, "lost": {"radio": 0, "overflow": 0, "flush": 0},
+    assert m["3"]["1"] == {"sent": 100, "received": 100, "lost": {"radio": 0, "overflow": 0, "flush": 0, "superseded": 0},
                            "longest_gap_s": pytest.approx(0.1), "all_lost": False}
     # a receiver that hears none of a sender: the whole span, and all_lost
     deaf = matrix_of({1, 2}, frames, [(1, "rx_fifo_drop", {"from_id": 2, "mt": 1, "seq": f["seq"],
@@ -162,6 +162,6 @@ def test_a_run_logs_every_frame_on_the_air_and_each_receivers_losses(tmp_path):
     n_status = sum(1 for r in log.topics["/radio/frames"].rows if r["mt"] == MsgType.STATUS)
     assert sum(c["sent"] for c in m["1"].values()) == n_status > 4 * 30
     for rid, r in res.summary["robots"].items():
-        lost = sum(c["lost"]["overflow"] + c["lost"]["flush"] for c in m[rid].values())
+        lost = sum(c["lost"]["overflow"] + c["lost"]["flush"] + c["lost"]["superseded"] for c in m[rid].values())
         assert lost == r["rx_fifo_dropped"]
     assert not math.isnan(max(c["longest_gap_s"] for row in m.values() for c in row.values()))

@@ -206,6 +206,12 @@ def _print_table(summary: dict) -> None:
               f"{r.get('collisions', 0)} | {r.get('localizations_received', 0)} | {r.get('rx_fifo_dropped', 0)} |")
     print(outcome_legend())
     for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
+        ra = r.get("reverse_runaway")
+        if ra:
+            print(f"robot {rid}: PSoC_MOTOR's reverse runaway from {ra['start_s']:.1f} s ({', '.join(ra['wheels'])}, "
+                  f"{ra['samples'] / 10:.1f} s at full reverse): the C's direction-less encoders lock a wheel "
+                  "driven backwards (docs/firmware-notes.md part 2)")
+    for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
         vp = r.get("visible_push")
         if vp and (r.get("visible_push_s") or 0) > 1.0:
             print(f"robot {rid} pushed {vp['other']} for {r['visible_push_s']:.1f} s from {vp['start_s']:.1f} s "

@@ -446,7 +446,7 @@ class Twin:
                                         "clear_counters_on_start": sc.clear_counters_on_start,
                                         "brake_on_zero_remote": sc.brake_on_zero_remote},
                           coac_kwargs={"apf_veto": sc.apf_veto}, extra_coacs=plugin_coacs,
-                          latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s, rx_overflow=sc.rx_overflow,
+                          latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s, rx_driver=sc.rx_driver,
                           uart_printf=sc.uart_printf,
                           mclk_factor=self.timing.mclk[r.robot_id] if self.timing is not None else 1.0)
             self.robots[r.robot_id] = robot

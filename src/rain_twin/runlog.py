@@ -133,9 +133,10 @@ ROBOT_SCHEMAS: dict[str, tuple[str, dict]] = {
     "rx_fifo_drop": ("rain_twin.RxFifoDrop", _obj({
         "from_id": {**_INT, "description": "the robot id byte of the dropped datagram"},
         "mt": {**_INT, "description": "its message type byte"},
-        "reason": {"type": "string", "enum": ["overflow", "flush"],
+        "reason": {"type": "string", "enum": ["overflow", "flush", "superseded"],
                    "description": "overflow: it did not fit (or came while the FIFO was overflowed); "
-                                  "flush: the driver's SFLUSHRX cleared it after an overflow"},
+                                  "flush: the driver's SFLUSHRX cleared it after an overflow; superseded: "
+                                  "a newer datagram of the same robot replaced it (rx_driver isr_table)"},
         "seq": {**_INT, "description": "the frame's number on /radio/frames (-1: not from the radio)"},
     }, title="a datagram the CC2420's RX FIFO lost while the TMote was busy")),
     "radio_lost": ("rain_twin.RadioLost", _obj({

@@ -32,7 +32,7 @@ ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls 
 COAC_CHOICES = ("grp_apf", "apf_only", "grp_obstacle")
 WHEEL_TABLES = ("thesis", "grp_radii")            # firmware/motor_stub.WHEEL_TABLES
 COAC_CYCLE_ON = ("every_status", "own_status")    # firmware/main_process.CYCLE_ON
-RX_OVERFLOW = ("flush", "drop_arriving")          # hardware/tmote.RX_OVERFLOW_MODES
+RX_DRIVERS = ("contiki_2007", "keep_queued", "isr_table")   # hardware/tmote.RX_DRIVERS
 TIMING_MODELS = ("lab", "lockstep")               # sim/timing.TIMING_MODELS
 MAX_JITTER_SCALE = 4.0                            # sim/timing.MAX_JITTER_SCALE
 LOCALIZATION_MODES = ("vision", "truth")
@@ -141,7 +141,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "clear_counters_on_start": False,     # A.2.3 as printed: a start keeps the counted edges
         "brake_on_zero_remote": False,        # A.2.3 as printed: REMOTE 0,0 sets all pins low (coast)
         "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
-        "rx_overflow": "flush",               # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
+        "rx_driver": "contiki_2007",        # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
         "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
     },
     "twin": {
@@ -152,7 +152,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "clear_counters_on_start": True,
         "brake_on_zero_remote": True,
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
-        "rx_overflow": "drop_arriving",       # a driver that keeps the frames that fit (notes part 4)
+        "rx_driver": "keep_queued",       # a driver that keeps the frames that fit (notes part 4)
         "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 4)
     },
 }
@@ -256,7 +256,7 @@ class Scenario:
     clear_counters_on_start: bool = False
     brake_on_zero_remote: bool = False
     apf_veto: bool = False
-    rx_overflow: str = "flush"
+    rx_driver: str = "contiki_2007"
     uart_printf: bool = True
     policy_explicit: tuple[str, ...] = ()
     # [timing]: the lab's clocks drawn from the seed tree ("lab"), or exact ("lockstep"); sim/timing.py
@@ -470,7 +470,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
                                     default=chosen["touch_margin_cm"]),
         "wheel_table": c.choice(policy, "wheel_table", "policy.", WHEEL_TABLES, default=chosen["wheel_table"]),
         "coac_cycle_on": c.choice(policy, "coac_cycle_on", "policy.", COAC_CYCLE_ON, default=chosen["coac_cycle_on"]),
-        "rx_overflow": c.choice(policy, "rx_overflow", "policy.", RX_OVERFLOW, default=chosen["rx_overflow"]),
+        "rx_driver": c.choice(policy, "rx_driver", "policy.", RX_DRIVERS, default=chosen["rx_driver"]),
         **{k: c.get(policy, k, "policy.", bool, default=chosen[k], expected="true or false")
            for k in POLICY_FLAGS},
     }

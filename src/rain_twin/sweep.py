@@ -66,7 +66,7 @@ RESULT_COLUMNS = (
     "combo", "seed", "status", "success", "robots_total", "robots_reached", "outcomes", "collided", "collisions",
     "time_to_goal_s", "min_reserved_disc_distance_m", "min_reserved_disc_gap_m", "overlap",
     "min_obstacle_clearance_m", "rx_lost_fraction", "rx_own_lost_fraction", "rx_all_lost_pairs",
-    "rx_longest_gap_s", "sim_time_s", "wall_time_s", "error",
+    "rx_longest_gap_s", "runaways", "left_arena", "sim_time_s", "wall_time_s", "error",
 )
 NONDETERMINISTIC_COLUMNS = ("wall_time_s",)
 SUMMARY_COLUMNS = (
@@ -343,6 +343,8 @@ def twin_row(combo: int, seed: int, summary: Mapping[str, Any]) -> dict[str, Any
                 rx_lost_fraction=lost(others), rx_own_lost_fraction=lost(mine),
                 rx_all_lost_pairs=sum(bool(c["all_lost"]) for c in others) if others else None,
                 rx_longest_gap_s=max((c["longest_gap_s"] for c in others), default=None),
+                runaways=sum(bool(r.get("reverse_runaway")) for r in robots),
+                left_arena=sum(bool(r.get("left_arena")) for r in robots),
                 sim_time_s=summary.get("sim_time_s"), wall_time_s=summary.get("wall_time_s"))
 
 

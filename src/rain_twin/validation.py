@@ -43,6 +43,10 @@ COURSE_CHANGE_LEAD_S = 1.0   # the state change may come this long before the cl
 PASS_MARGIN_M = 0.05     # "passes over its goal": leaves the goal disc by at least this much again
 EXTRA_TURN_RAD = math.pi     # "una rotazione supplementare": at least half a turn between pass and return
 RECOGNITION_CUT = 0.75   # Fig. 6.2's rate must be below this fraction of Fig. 6.3's
+# Fig. 6.2's robot drives open loop in the shadow (§5.1: "Se il server di visione non riesce a
+# identificare il marker del robot l'anello si apre"): no fix of it in the run's last BLIND_S and
+# still moving at the end is the loop left open for good, a named way for the figure to fail.
+BLIND_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -197,6 +201,33 @@ def fig_6_2(log: Log, summary: dict, clean_rate: float | None, rid: int = 1) -> 
     ]
 
 
+def fig_6_2_cause(log: Log, summary: dict, rid: int = 1) -> str | None:
+    """Why Fig. 6.2's manoeuvre did not happen on a run, when the log says so; None when it did,
+    or when no known cause explains it. The causes, each the thesis's (the C and the lab as the
+    thesis describes them), in this order:
+
+    * ``"reverse_runaway"``: PSoC_MOTOR's reverse runaway (summary ``reverse_runaway``): a restart
+      after the robot coasted out of its goal locked a wheel in reverse (the C's direction-less
+      encoders, docs/firmware-notes.md part 2);
+    * ``"blind"``: no fix of the robot in the last :data:`BLIND_S` and not stopped at the end: the
+      control loop left open in the shadow (§5.1), its last command driving on;
+    * ``"localised_on_goal"``: a fix came while it crossed its goal, so it stopped there and never
+      left it (the figure's pass needs the missed localisation)."""
+    checks = fig_6_2(log, summary, None, rid)
+    if all(c.passed for c in checks[1:]):
+        return None
+    r = summary["robots"][str(rid)]
+    if r.get("reverse_runaway"):
+        return "reverse_runaway"
+    fixes = [t for t, row in zip(log.fixes.t, log.fixes.rows) if int(row.get("robot_id", -1)) == rid]
+    if not r.get("stopped") and (not fixes or fixes[-1] < log.duration_s - BLIND_S):
+        return "blind"
+    pr = pass_and_return(log, rid)
+    if not pr["crossed"] and r.get("outcome") == "arrived":
+        return "localised_on_goal"
+    return None
+
+
 def fig_6_3(log: Log, summary: dict, ref: tuple[float, float], rid: int = 1) -> list[Check]:
     ratio, lateral = straightness(log, rid)
     arrived, word = _outcome(summary, rid)
@@ -332,6 +363,56 @@ def random_layout(rng: np.random.Generator, index: int = 0) -> dict:
     return {"name": f"random_{index:03d}", "description": "a random untuned layout", "seed": 1000 + index,
             "duration_s": 60.0, "arena": "lab", "localization": {"mode": "truth"},
             "obstacles": blocks, "robots": [{"id": 1, "start": start, "goal": goal}]}
+
+
+# The multi-robot family with obstacles (benchmarks/bench_multirobot.py): N robots crossing the
+# open floor among one or two blocks. Each robot starts on a circle and goes to the far side of it,
+# so every pair's straight paths cross near the blocks: traffic the GRP must sort out while the
+# APF and the HALT veto see the blocks. Nothing here was tuned to the twin.
+CROSSING_RADIUS_M = (0.42, 0.58)   # the starts' circle: inside the camera's floor view
+CROSSING_BLOCKS = (1, 2)
+CROSSING_BLOCK_SIDE_M = (0.08, 0.22)
+CROSSING_BLOCK_REACH_M = 0.22      # block centres within this of the circle's centre
+CROSSING_JITTER_RAD = 0.25         # each robot's place on the circle, and its goal's, turned by up to this
+
+
+def crossing_layout(rng: np.random.Generator, robots: int, index: int = 0) -> dict:
+    """A scenario dict for one random multi-robot crossing among blocks (open floor, truth mode).
+
+    ``robots`` (2..8) start evenly round a circle of random radius, each turned by a random angle,
+    facing its goal: the circle's far side, turned again. One or two blocks of random size and
+    yaw lie near the centre. Layouts the scenario checks refuse (a start too close to a block or
+    another robot, a goal too close to a block) are drawn again.
+    """
+    from rain_twin import scenario as scen
+    from rain_twin.errors import UserError
+    while True:
+        radius = float(rng.uniform(*CROSSING_RADIUS_M))
+        base = float(rng.uniform(0.0, 2 * math.pi))
+        rob = []
+        for k in range(robots):
+            a = base + 2 * math.pi * k / robots + float(rng.uniform(-CROSSING_JITTER_RAD, CROSSING_JITTER_RAD))
+            g = a + math.pi + float(rng.uniform(-CROSSING_JITTER_RAD, CROSSING_JITTER_RAD))
+            sx, sy = radius * math.cos(a), radius * math.sin(a)
+            gx, gy = radius * math.cos(g), radius * math.sin(g)
+            rob.append({"id": k + 1, "start": [round(sx, 4), round(sy, 4),
+                                               round(math.degrees(math.atan2(gy - sy, gx - sx)), 2)],
+                        "goal": [round(gx, 4), round(gy, 4)]})
+        blocks = []
+        for k in range(int(rng.integers(CROSSING_BLOCKS[0], CROSSING_BLOCKS[1] + 1))):
+            r, b = float(rng.uniform(0.0, CROSSING_BLOCK_REACH_M)), float(rng.uniform(0.0, 2 * math.pi))
+            blocks.append({"name": f"block{k}", "center": [round(r * math.cos(b), 4), round(r * math.sin(b), 4)],
+                           "size": [round(float(rng.uniform(*CROSSING_BLOCK_SIDE_M)), 4),
+                                    round(float(rng.uniform(*CROSSING_BLOCK_SIDE_M)), 4)],
+                           "yaw_deg": round(float(rng.uniform(0.0, 180.0)), 1)})
+        d = {"name": f"crossing_{robots}_{index:03d}", "description": "a random untuned multi-robot crossing",
+             "seed": 2000 + index, "duration_s": 60.0, "arena": "open_floor", "localization": {"mode": "truth"},
+             "obstacles": blocks, "robots": rob}
+        try:
+            scen.parse(d, d["name"])
+        except UserError:
+            continue
+        return d
 
 
 LAYOUT_DIR_NAME = "layouts"       # tests/layouts/*.toml: the hand-written family

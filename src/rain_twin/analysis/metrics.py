@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from rain_twin import names, units
+from rain_twin.analysis.runaway import runaway_of
 from rain_twin.analysis.reader import (
     CONTACT_PERIOD_S,
     CONTACT_REPEAT_S,
@@ -637,7 +638,8 @@ def summarize_arrays(log: Log) -> dict:
             goal, thr, oc, path_length(track), len(track), clear, closest, eps, n_received, n_logged,
             _f(err[received].mean()) if received.any() else None,
             len(drops), Counter(str(r.get("from_id")) for r in drops),
-            state_share(log.states(rid), t_end), _push_fields(pushes, rid))
+            state_share(log.states(rid), t_end), _push_fields(pushes, rid),
+            runaway_of(zip(wheels.t, wheels.rows)) if len(wheels := log.robot_series(rid, "wheels")) else None)
     from rain_twin.analysis.rx import matrix_from_log
     return run_record(log, robots, reserved_disc_min_distance(log), sim_time, _fault_counts(log),
                       matrix_from_log(log))
@@ -645,9 +647,11 @@ def summarize_arrays(log: Log) -> dict:
 
 def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
                  closest: Any, episodes: dict, n_received: int, n_logged: int, error_mean_m: float | None,
-                 n_drops: int, drops_from: Mapping[str, int], share: dict, push_fields: dict) -> dict:
+                 n_drops: int, drops_from: Mapping[str, int], share: dict, push_fields: dict,
+                 runaway: dict | None) -> dict:
     """One robot's entry of summary.json, key for key (both summaries build it here): ``oc`` is
-    :func:`robot_outcome`'s dict (its ``outcome`` is taken out)."""
+    :func:`robot_outcome`'s dict (its ``outcome`` is taken out); ``runaway`` PSoC_MOTOR's reverse
+    runaway (analysis/runaway.py) or None."""
     return {
         "goal": list(goal) if goal is not None else None,
         "goal_threshold_m": thr,
@@ -667,6 +671,7 @@ def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: i
         "rx_fifo_dropped_from": dict(sorted(drops_from.items())),
         "state_share": share,
         **push_fields,
+        "reverse_runaway": runaway,
     }
 
 

@@ -3,9 +3,10 @@
 From the log alone: ``/radio/frames`` has every frame the visual server's gateway put on the
 air (its number, the sender id and message type of the datagram, when it ended on the air);
 ``/rain<id>/radio_lost`` every frame robot ``id``'s radio lost on the way (``faults.radio_loss``)
-and ``/rain<id>/rx_fifo_drop`` every frame its CC2420 RX FIFO lost (``overflow``: it did not
-fit, or came while the FIFO was overflowed; ``flush``: the driver's SFLUSHRX cleared it after an
-overflow), each with the frame's number. Only status datagrams count (a FINAL_STATUS is a goal).
+and ``/rain<id>/rx_fifo_drop`` every frame its receive path lost (``overflow``: it did not fit
+the CC2420's RX FIFO, or came while the FIFO was overflowed; ``flush``: the driver's SFLUSHRX
+cleared it after an overflow; ``superseded``: a newer datagram of the same robot replaced it in
+the ``isr_table`` driver's table), each with the frame's number. Only status datagrams count (a FINAL_STATUS is a goal).
 
 Per pair (receiver, sender): ``sent`` (the sender's status frames on the air), ``received``
 (those that reached the receiver's process), ``lost`` by reason, and ``longest_gap_s``: the
@@ -29,7 +30,7 @@ from rain_twin.protocol import MsgType
 
 RADIO_FRAMES_TOPIC = "/radio/frames"
 LOSS_KINDS = ("radio_lost", "rx_fifo_drop")          # the per-robot topics of lost frames
-LOSS_REASONS = ("radio", "overflow", "flush")
+LOSS_REASONS = ("radio", "overflow", "flush", "superseded")
 NS = 1e-9
 
 

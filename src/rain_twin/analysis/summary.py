@@ -66,6 +66,7 @@ from rain_twin.analysis.reader import (
     scenario_obstacles,
     walk_log,
 )
+from rain_twin.analysis.runaway import RunawayTracker
 from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
 from rain_twin.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Push, beams_see, sensor_sites, static_rects
 from rain_twin.protocol import MsgType
@@ -80,7 +81,8 @@ from rain_twin.runlog import (
 LAG_S = 1.0            # how far behind the newest record a record may be logged (measured: 3 ms)
 TAIL_S = PROGRESS_WINDOW_S + 2.0    # the end of the run kept for the outcome's windows (the longest is 10 s)
 FLUSH = 8192           # records read between two steps of the fold
-_KINDS = ("contacts", "coac/state", "grp/guards", "localization", "rx_fifo_drop", "radio_lost")   # the robot topics it reads
+_KINDS = ("contacts", "coac/state", "grp/guards", "localization", "rx_fifo_drop", "radio_lost",
+          "wheels")   # the robot topics it reads
 
 
 def _topic(rid: int, kind: str) -> str:
@@ -306,6 +308,8 @@ class _Robot:
         self.own = names.robot_prefix(rid) + "/"
         self.goal = fold.goals.get(rid)
         self.poses = _Poses(bounded)
+        self.runaway = RunawayTracker()
+        self.n_wheels = 0
         n_poses, n_states = fold.expected(rid, "truth/pose"), fold.expected(rid, "coac/state")
         self.path = PairwiseSum(None if n_poses is None else max(n_poses - 1, 0))
         self.left_arena = self.left_view = False
@@ -836,6 +840,9 @@ class SummaryFold:
             r.feed_guard(t, row)
         elif kind == "localization":
             r.feed_localization(t, row)
+        elif kind == "wheels":
+            r.runaway.feed(t, row)
+            r.n_wheels += 1
         else:
             r.feed_drop(t, row)
             self._rx_record("loss", split[0], kind, row)
@@ -979,7 +986,7 @@ class SummaryFold:
             robots[str(rid)] = robot_record(
                 goal, thr, oc, path, r.poses.n, clear, closest, r.episodes, r.n_received, r.n_logged,
                 _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.state_share(t_end),
-                _push_fields(pushes, rid))
+                _push_fields(pushes, rid), r.runaway.result() if r.n_wheels else None)
         if self.rx is None:
             self._rx_start(rx_receivers(log.scenario, ids))
         return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),

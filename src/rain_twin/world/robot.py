@@ -67,7 +67,7 @@ class PidSample:
     t: float
     ref: tuple[int, int]        # (DX, SX) RifVel, ticks / 100 ms
     ticks: tuple[int, int]      # MisuraEncoder
-    duty: tuple[int, int]       # PWM8 pulse width
+    duty: tuple[int, int]       # PWM8 pulse width, signed by the L298 direction pins (- reverse, 0 coast or brake)
 
 
 class Robot:
@@ -82,8 +82,8 @@ class Robot:
     ``coac_cycle_on`` (``"every_status"``, pisa.c, or ``"own_status"``) when the main process
     runs a COAC cycle; the alternatives are listed deviations (firmware/motor_stub.py,
     firmware/main_process.py). ``coac_kwargs`` go to every COAC variant (e.g. ``apf_veto``,
-    firmware/coac.py). ``rx_overflow`` is the CC2420 driver's overflow handling
-    (hardware/tmote.py: ``"flush"``, Contiki 2.0's, or ``"drop_arriving"``), ``uart_printf`` whether
+    firmware/coac.py). ``rx_driver`` is the CC2420 receive path
+    (hardware/tmote.py: ``"contiki_2007"``, Contiki 2.0's, ``"keep_queued"`` or ``"isr_table"``), ``uart_printf`` whether
     the main process prints what pisa.c prints (hardware/uart.py), ``mclk_factor`` this TMote's
     MCLK over its nominal 2.4576 MHz (its busy waits and its UART scale with it; sim/timing.py).
     The APF's PWM interrupt runs from power-on (construction time) every 67 ms; the PID timer
@@ -98,7 +98,7 @@ class Robot:
                  motor_kwargs: dict | None = None, coac_kwargs: dict | None = None,
                  rx_fifo_bytes: int = CC2420_RXFIFO_BYTES, touch_margin_cm: float = 0.0,
                  wheel_table: str = "thesis", coac_cycle_on: str = "every_status",
-                 extra_coacs: Mapping[str, type] | None = None, rx_overflow: str = "drop_arriving",
+                 extra_coacs: Mapping[str, type] | None = None, rx_driver: str = "keep_queued",
                  uart_printf: bool = False, mclk_factor: float = 1.0) -> None:
         self.world = world
         self.scheduler = scheduler
@@ -110,7 +110,7 @@ class Robot:
         # --- the TMote, its bus and its components
         self.runtime = Runtime(clock=lambda: scheduler.now)
         self.tmote = TMote(scheduler, name=f"{self.name}/tmote", rx_fifo_bytes=rx_fifo_bytes,
-                           rx_overflow=rx_overflow)
+                           rx_driver=rx_driver)
         self.mclk_factor = float(mclk_factor)
         self.uart = Uart(self.tmote.time, mclk_factor=self.mclk_factor) if uart_printf else None
         self.bus = I2CBus(self.tmote.time, bitrate=i2c_bitrate)
@@ -161,7 +161,7 @@ class Robot:
 
         self.on_datagram: list[Callable[[bytes], None]] = []   # every frame the radio hands this TMote
         # every frame for this TMote that never reached its process: (payload, reason, the radio's
-        # frame seq); reason "radio" (lost on the air), "overflow" or "flush" (its RX FIFO)
+        # frame seq); reason "radio" (lost on the air), "overflow", "flush" or "superseded" (its receive path)
         self.on_rx_lost: list[Callable[[bytes, str, int], None]] = []
         self.tmote.on_drop.append(self._rx_lost)
         self.radio = radio
@@ -210,12 +210,21 @@ class Robot:
 
     def _pid_isr(self) -> None:
         self.motor.Timer_interrupt()
-        s = PidSample(self.scheduler.now, (self.motor.DX.RifVel, self.motor.SX.RifVel),
-                      (self.motor.DX.MisuraEncoder, self.motor.SX.MisuraEncoder),
-                      (self.motor.DX.tmp, self.motor.SX.tmp))
+        dx, sx = self.motor.DX, self.motor.SX
+        s = PidSample(self.scheduler.now, (dx.RifVel, sx.RifVel), (dx.MisuraEncoder, sx.MisuraEncoder),
+                      (signed_duty(dx.tmp, dx.pins), signed_duty(sx.tmp, sx.pins)))
         self.pid_samples.append(s)
         for hook in self.on_pid:
             hook(s)
+
+
+def signed_duty(pulse_width: int, pins: tuple[bool, bool]) -> int:
+    """A wheel's PWM duty signed by its L298 inputs: + forward (1,0), - reverse (0,1), 0 coast or brake."""
+    if pins == (True, False):
+        return int(pulse_width)
+    if pins == (False, True):
+        return -int(pulse_width)
+    return 0
 
 
 def disc_centre_world(x: float, y: float, theta: float, r_c_cm: float = units.R_C_CM) -> tuple[float, float]:

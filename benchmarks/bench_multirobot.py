@@ -1,0 +1,229 @@
+"""Multi-robot results as bands: robots x profile x timing x seeds, with 95 % intervals.
+
+    MUJOCO_GL=egl python benchmarks/bench_multirobot.py [--seeds 20] [--robots 2,3,4,5,6,7,8]
+        [--families roundabout,crossing] [--timings lockstep,lab0.5,lab1,lab2] [--profiles thesis,twin]
+        [--workers 2] [--out runs/multirobot] [--doc docs/validation.md] [--policy KEY=VALUE ...]
+
+Every run is truth mode (the recogniser's measured noise and votes, no rendering), 60 simulated s,
+one seed of the run's generator tree each. Two families:
+
+* ``roundabout``: the built-in (open floor, a 0.5 m circle, each robot to the antipodal point),
+  the file's own keys kept (``wheel_table = "grp_radii"``) and the profile set on top;
+* ``crossing``: rain_twin.validation.crossing_layout, a new random layout for every seed: the
+  robots on a circle of random radius crossing to its far side among one or two blocks.
+
+Timings: ``lockstep`` (the exact timing kept for comparison) and the lab model at 0.5x, 1x and 2x
+its spreads (``[timing] jitter_scale``). Per cell: all arrive (runs), runs whose reserved discs
+overlap (closer than 2(R_C+R_s) = 0.5 m at any time, the start included: ``start overlap`` says
+when the layout itself starts so), runs with chassis contact, the closest disc distance (mean
+over runs), each receiver's lost fraction of the other robots' status datagrams (mean over runs),
+receiver-sender pairs that heard nothing, and robots with PSoC_MOTOR's reverse runaway. Rates
+have Wilson 95 % intervals, means a t interval over runs. With ``--doc`` the tables replace the
+multi-robot section of docs/validation.md (between its markers); results.csv keeps every run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import multiprocessing
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import replace
+from pathlib import Path
+
+import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import numpy as np
+
+from rain_twin import scenario as scen
+from rain_twin import units, validation as V
+from rain_twin.sweep import TwinTask, execute
+
+ROOT = Path(__file__).resolve().parents[1]
+TIMINGS = {"lockstep": ("lockstep", 1.0), "lab0.5": ("lab", 0.5), "lab1": ("lab", 1.0), "lab2": ("lab", 2.0)}
+MARK_START = "<!-- multi-robot: written by benchmarks/bench_multirobot.py -->"
+MARK_END = "<!-- /multi-robot -->"
+Z95 = 1.959964
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    """The Wilson score 95 % interval of k successes in n."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + Z95 ** 2 / n
+    c = (p + Z95 ** 2 / (2 * n)) / d
+    h = Z95 * math.sqrt(p * (1 - p) / n + Z95 ** 2 / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def mean_ci(values: list[float]) -> tuple[float, float]:
+    """Mean and the half width of its 95 % t interval (normal quantile beyond 30 values)."""
+    v = np.asarray([x for x in values if x is not None and not math.isnan(x)], float)
+    if len(v) == 0:
+        return (math.nan, math.nan)
+    if len(v) == 1:
+        return (float(v[0]), math.nan)
+    from statistics import NormalDist
+    try:
+        from scipy.stats import t as student
+        q = float(student.ppf(0.975, len(v) - 1))
+    except ImportError:                       # scipy is not a dependency: the normal quantile
+        q = NormalDist().inv_cdf(0.975)
+    return (float(v.mean()), q * float(v.std(ddof=1)) / math.sqrt(len(v)))
+
+
+def start_disc_distance(sc) -> float:
+    """The closest two reserved-disc centres at the start (m)."""
+    c = [units.reserved_disc_centre_world(r.start[0], r.start[1], math.radians(r.start[2])) for r in sc.robots]
+    return min(math.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(c) for b in c[i + 1:])
+
+
+def scenario_for(family: str, n: int, seed: int, profile: str, timing: str, scale: float,
+                 policy: dict) -> scen.Scenario:
+    if family == "roundabout":
+        sc = scen.load("roundabout").with_robots(n)
+    elif family == "crossing":
+        d = V.crossing_layout(np.random.default_rng([n, seed]), n, seed)
+        sc = scen.parse(d, d["name"])
+    else:
+        raise SystemExit(f"unknown family {family!r}: roundabout, crossing")
+    sc = sc.with_policy(profile=profile, **policy)
+    return replace(sc, localization="truth", timing=timing, jitter_scale=scale, duration_s=60.0, seed=seed)
+
+
+def _policy_value(kv: str) -> tuple[str, object]:
+    key, sep, raw = kv.partition("=")
+    if not sep or key not in scen.POLICY_KEYS:
+        raise SystemExit(f"--policy {kv!r}: expected KEY=VALUE with KEY one of {', '.join(scen.POLICY_KEYS)}")
+    if raw in ("true", "false"):
+        return key, raw == "true"
+    try:
+        return key, float(raw)
+    except ValueError:
+        return key, raw
+
+
+def cell_rows(rows: list[dict]) -> dict:
+    ok = [r for r in rows if r["status"] == "ok"]
+    n = len(ok)
+    arrive = sum(bool(r["success"]) for r in ok)
+    overlap = sum(bool(r["overlap"]) for r in ok)
+    contact = sum(bool(r["collided"]) for r in ok)
+    return {
+        "runs": n, "failed": len(rows) - n,
+        "arrive": (arrive, wilson(arrive, n)), "overlap": (overlap, wilson(overlap, n)),
+        "contact": (contact, wilson(contact, n)),
+        "disc": mean_ci([r["min_reserved_disc_distance_m"] for r in ok]),
+        "lost": mean_ci([r["rx_lost_fraction"] for r in ok]),
+        "deaf": sum(int(r["rx_all_lost_pairs"] or 0) for r in ok),
+        "runaways": sum(int(r["runaways"] or 0) for r in ok),
+        "left_arena": sum(int(r["left_arena"] or 0) for r in ok),
+    }
+
+
+def _pct(k_ci: tuple) -> str:
+    k, (lo, hi) = k_ci
+    return f"{k} ({100 * lo:.0f}-{100 * hi:.0f} %)"
+
+
+def _mean(m: tuple[float, float], spec: str = ".3f", scale: float = 1.0) -> str:
+    v, h = m
+    if math.isnan(v):
+        return "-"
+    return f"{scale * v:{spec}} ± {scale * h:{spec}}" if not math.isnan(h) else f"{scale * v:{spec}}"
+
+
+def table(family: str, cells: dict, starts: dict, seeds: int) -> list[str]:
+    head = ["robots", "profile", "timing", "runs", "all arrive", "disc overlap", "contact", "closest discs (m)",
+            "start discs (m)", "datagrams lost (%)", "deaf pairs", "runaways", "left the floor"]
+    out = [f"**{family}** ({seeds} seeds a cell; counts of runs with Wilson 95 % intervals, means ± 95 % t):", "",
+           "| " + " | ".join(head) + " |", "|" + " ---: |" * 3 + " ---: |" * (len(head) - 3)]
+    for (n, profile, timing), c in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1], list(TIMINGS).index(kv[0][2]))):
+        out.append("| " + " | ".join([
+            str(n), profile, timing, str(c["runs"]), _pct(c["arrive"]), _pct(c["overlap"]), _pct(c["contact"]),
+            _mean(c["disc"]), f"{starts[n]:.3f}" if family == "roundabout" else "random",
+            _mean(c["lost"], ".1f", 100.0), str(c["deaf"]), str(c["runaways"]), str(c["left_arena"])]) + " |")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--robots", default="2,3,4,5,6,7,8")
+    ap.add_argument("--families", default="roundabout,crossing")
+    ap.add_argument("--timings", default=",".join(TIMINGS))
+    ap.add_argument("--profiles", default="thesis,twin")
+    ap.add_argument("--policy", action="append", default=[], metavar="KEY=VALUE",
+                    help="a [policy] key on top of each profile (repeatable), for a sensitivity run")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", type=Path, default=ROOT / "runs" / "multirobot")
+    ap.add_argument("--doc", type=Path, default=None, help="write the tables into this validation.md's section")
+    args = ap.parse_args(argv)
+    policy = dict(_policy_value(kv) for kv in args.policy)
+    robots = [int(x) for x in args.robots.split(",")]
+    families = args.families.split(",")
+    timings = args.timings.split(",")
+    profiles = args.profiles.split(",")
+    seeds = range(args.first_seed, args.first_seed + args.seeds)
+    tasks, keys = [], []
+    for family in families:
+        for n in robots:
+            for profile in profiles:
+                for tname in timings:
+                    timing, scale = TIMINGS[tname]
+                    for seed in seeds:
+                        sc = scenario_for(family, n, seed, profile, timing, scale, policy)
+                        out = args.out / family / f"n{n}-{profile}-{tname}" / f"seed-{seed}"
+                        tasks.append(TwinTask(len(keys), seed, sc, out))
+                        keys.append((family, n, profile, tname))
+    print(f"{len(tasks)} runs on {args.workers} workers -> {args.out}", file=sys.stderr, flush=True)
+    rows: dict[int, dict] = {}
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        futures = {ex.submit(execute, t): t.combo for t in tasks}
+        for k, fut in enumerate(as_completed(futures), 1):
+            i = futures[fut]
+            rows[i] = fut.result()[0]
+            if k % 50 == 0 or k == len(tasks):
+                print(f"  {k}/{len(tasks)} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    args.out.mkdir(parents=True, exist_ok=True)
+    with open(args.out / "results.csv", "w", newline="") as f:
+        cols = ["family", "robots", "profile", "timing", *rows[0]]
+        w = csv.DictWriter(f, cols)
+        w.writeheader()
+        for i in sorted(rows):
+            family, n, profile, tname = keys[i]
+            w.writerow({"family": family, "robots": n, "profile": profile, "timing": tname, **rows[i]})
+    lines = [f"Measured {time.strftime('%Y-%m-%d')} with `python benchmarks/bench_multirobot.py --seeds {args.seeds}"
+             f"{' --first-seed ' + str(args.first_seed) if args.first_seed else ''}"
+             f"{''.join(' --policy ' + kv for kv in args.policy)}` ({len(tasks)} truth-mode runs of 60 simulated s, "
+             f"{time.perf_counter() - t0:.0f} s on {args.workers} workers).", ""]
+    for family in families:
+        cells: dict = {}
+        for i, key in enumerate(keys):
+            if key[0] == family:
+                cells.setdefault(key[1:], []).append(rows[i])
+        starts = {n: start_disc_distance(scenario_for("roundabout", n, 0, "twin", "lab", 1.0, {})) for n in robots} \
+            if family == "roundabout" else {}
+        lines += table(family, {k: cell_rows(v) for k, v in cells.items()}, starts, args.seeds) + [""]
+    text = "\n".join(lines)
+    print(text)
+    (args.out / "tables.md").write_text(text + "\n")
+    (args.out / "bench.json").write_text(json.dumps({"argv": argv or sys.argv[1:], "runs": len(tasks)}))
+    if args.doc is not None:
+        doc = args.doc.read_text()
+        if MARK_START not in doc:
+            raise SystemExit(f"{args.doc}: no multi-robot section markers ({MARK_START} ... {MARK_END})")
+        head, rest = doc.split(MARK_START, 1)
+        tail = rest.split(MARK_END, 1)[1]
+        args.doc.write_text(head + MARK_START + "\n" + text + "\n" + MARK_END + tail)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
