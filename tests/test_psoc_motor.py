@@ -230,11 +230,12 @@ PLANT_A = math.exp(-0.1 / PLANT_TAU)
 PLANT_LAG = (PLANT_TAU / 0.1) * (1 - PLANT_A)
 
 
-def run_plant(m, regs, samples, gain=PLANT_G, deadband=PLANT_D0):
+def run_plant(m, regs, samples, gain=PLANT_G, deadband=PLANT_D0, held=None):
     """Drive both wheels for ``samples`` timer periods; return the DX tick counts seen.
 
     ``regs.signed`` gets each sample's signed ticks; the encoder (``regs.counts``) gets
-    their magnitude only, as one DigInv channel does.
+    their magnitude only, as one DigInv channel does. ``held`` ({side: ticks per sample})
+    holds a wheel at that signed speed whatever the motor does (something pushing it).
     """
     seen = []
     speed = getattr(regs, "speed", {"DX": 0.0, "SX": 0.0})
@@ -247,6 +248,8 @@ def run_plant(m, regs, samples, gain=PLANT_G, deadband=PLANT_D0):
                 target = 0.0
             ticks = target + (speed[side] - target) * PLANT_LAG
             speed[side] = target + (speed[side] - target) * PLANT_A
+            if held and side in held:
+                ticks = speed[side] = held[side]
             regs.counts[side] += round(abs(ticks))      # one DigInv channel: no direction
             regs.signed[side].append(ticks)
         seen.append(regs.counts["DX"])
@@ -332,3 +335,41 @@ def test_remote_zero_zero_brakes_both_wheels_in_the_twin():
     assert not timer.running and m.engine_on == 0
     assert regs.pins == {"DX": BRAKE, "SX": BRAKE}
     assert regs.duty == {"DX": 0, "SX": 0}
+
+
+def test_a_negative_output_brakes_instead_of_reversing_in_the_twin():
+    """The opt-in deviation: without a reverse drive the coast's edges cannot lock the wheels
+    (here with the C's counters, which keep them: only the output stage differs)."""
+    m, regs, _timer = make(reverse_output_brake=True)
+    ticks = _restart_after_a_coast(m, regs)
+    assert ("DX", REV) not in regs.pin_log and ("SX", REV) not in regs.pin_log
+    assert ("DX", BRAKE) in regs.pin_log                 # e = 600 - 3000: braked, not reversed
+    assert all(t >= 0 for t in regs.signed["DX"][30:])
+    assert abs(ticks[-1] - 600) <= 0.02 * 600
+
+
+def _pushed_back(m, regs):
+    """ROLL2's slow wheel (270 ticks) held turning backwards at 1000 edges per sample for 0.5 s
+    (another robot pushing it: roundabout, 8 robots, twin profile, seed 3, robot 8 at 20 s)
+    while the loop runs, then let go."""
+    m.on_write(remote(27, 60))
+    run_plant(m, regs, 20)
+    regs.pin_log.clear()
+    run_plant(m, regs, 5, held={"DX": -1000.0})
+    return run_plant(m, regs, 20)
+
+
+def test_a_wheel_pushed_backwards_runs_away_in_the_c():
+    """Why the output brake: a backward wheel faster than its reference reads as too much speed."""
+    m, regs, _timer = make(zero_reference_brake=True, clear_counters_on_start=True, brake_on_zero_remote=True)
+    _pushed_back(m, regs)
+    assert ("DX", REV) in regs.pin_log and regs.duty["DX"] == pm.U_MAX
+    assert regs.signed["DX"][-1] < -1600                 # the three brakes do not help: locked in full reverse
+
+
+def test_a_wheel_pushed_backwards_recovers_with_the_output_brake():
+    m, regs, _timer = make(reverse_output_brake=True)
+    ticks = _pushed_back(m, regs)
+    assert ("DX", REV) not in regs.pin_log
+    assert ("DX", BRAKE) in regs.pin_log
+    assert regs.signed["DX"][-1] > 0 and abs(ticks[-1] - 270) <= 0.03 * 270

@@ -140,6 +140,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "zero_reference_brake": False,        # A.2.3 as printed: a zero reference is not braked
         "clear_counters_on_start": False,     # A.2.3 as printed: a start keeps the counted edges
         "brake_on_zero_remote": False,        # A.2.3 as printed: REMOTE 0,0 sets all pins low (coast)
+        "reverse_output_brake": False,        # A.2.3 as printed: a negative output drives the wheel in reverse
         "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
         "rx_driver": "contiki_2007",        # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
         "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
@@ -148,9 +149,10 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "touch_margin_cm": TWIN_TOUCH_MARGIN_CM,
         "coac_cycle_on": "own_status",        # a cycle on this robot's own status only (notes part 4)
         "wheel_table": "thesis",              # grp_radii costs single robots near blocks: opt-in (notes part 5)
-        "zero_reference_brake": True,         # PSoC_MOTOR's three brakes (notes part 2)
+        "zero_reference_brake": True,         # PSoC_MOTOR's brakes (notes part 2)
         "clear_counters_on_start": True,
         "brake_on_zero_remote": True,
+        "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (notes part 2)
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
         "rx_driver": "keep_queued",       # a driver that keeps the frames that fit (notes part 4)
         "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 4)
@@ -255,6 +257,7 @@ class Scenario:
     zero_reference_brake: bool = False
     clear_counters_on_start: bool = False
     brake_on_zero_remote: bool = False
+    reverse_output_brake: bool = False
     apf_veto: bool = False
     rx_driver: str = "contiki_2007"
     uart_printf: bool = True

@@ -16,7 +16,8 @@ docs/firmware-notes.md part 2 lists the choices and every deviation from the C. 
 the program is the C as printed, with two bugs of the C fixed (the -255 wrap and the
 ``PRT2DR`` typo); three opt-in deviations (``zero_reference_brake``,
 ``clear_counters_on_start``, ``brake_on_zero_remote``) patch what a too-weak plant once
-needed.
+needed, and a fourth (``reverse_output_brake``) takes the reverse drive out of the loop, so
+that a direction-less encoder can never hold a wheel in a reverse runaway.
 """
 
 from __future__ import annotations
@@ -51,6 +52,7 @@ INTEGRAL_LIMIT = 255.0
 ZERO_REFERENCE_BRAKE = False      # opt-in deviation (Integra): brake a zero-reference wheel
 CLEAR_COUNTERS_ON_START = False   # opt-in deviation (on_write): a (re)start clears the counters
 BRAKE_ON_ZERO_REMOTE = False      # opt-in deviation (on_write): REMOTE 0,0 brakes both wheels
+REVERSE_OUTPUT_BRAKE = False      # opt-in deviation (Integra): a negative output brakes instead of reversing
 U_MAX = 255                 # PWM8: 8-bit pulse width
 ENCODER_RESET_VALUE = 2     # main(), STOP, GO: MisuraEncoderDX = 2 (kept; no effect here)
 
@@ -142,11 +144,13 @@ class PsocMotor:
                  ki: float = KI, kd: float = KD, integral_limit: float = INTEGRAL_LIMIT,
                  zero_reference_brake: bool = ZERO_REFERENCE_BRAKE,
                  clear_counters_on_start: bool = CLEAR_COUNTERS_ON_START,
-                 brake_on_zero_remote: bool = BRAKE_ON_ZERO_REMOTE) -> None:
+                 brake_on_zero_remote: bool = BRAKE_ON_ZERO_REMOTE,
+                 reverse_output_brake: bool = REVERSE_OUTPUT_BRAKE) -> None:
         self._regs = regs
         self.zero_reference_brake = bool(zero_reference_brake)   # False: exactly the C
         self.clear_counters_on_start = bool(clear_counters_on_start)   # False: exactly the C
         self.brake_on_zero_remote = bool(brake_on_zero_remote)   # False: exactly the C
+        self.reverse_output_brake = bool(reverse_output_brake)   # False: exactly the C
         self._timer = timer
         self.Kp = float(kp)
         self.Ki = float(ki)
@@ -188,8 +192,11 @@ class PsocMotor:
             w.Errore = w.RifVel - w.MisuraEncoder
             w.ProporzionaleErrore = self.Kp * w.Errore
             w.IntegraleErrore += self.Ki * (w.Errore + w.ErroreOld) / 2
-            # Anti-windup of §4.1.3 (bound chosen).
-            w.IntegraleErrore = max(-self.integral_limit, min(self.integral_limit, w.IntegraleErrore))
+            # Anti-windup of §4.1.3 (bound chosen). With reverse_output_brake the output
+            # cannot go below 0 (a brake), so neither may its integral: a negative integral
+            # would only hold the wheel braked after whatever made it read fast had gone.
+            low = 0.0 if self.reverse_output_brake else -self.integral_limit
+            w.IntegraleErrore = max(low, min(self.integral_limit, w.IntegraleErrore))
             w.DerivataErrore = self.Kd * (w.Errore - w.ErroreOld)
             w.ErroreOld = w.Errore
             w.MisuraEncoderOld = w.MisuraEncoder
@@ -211,6 +218,20 @@ class PsocMotor:
                 # the gearbox's friction holds it first. This brakes it instead (pins 1,1,
                 # duty 0) and clears its integral.
                 w.IntegraleErrore = 0.0
+                w.u = 0.0
+                self._write_pins(side, True, True)
+                continue
+            if w.u < 0 and self.reverse_output_brake:
+                # OPT-IN DEVIATION (docs/firmware-notes.md part 2): the references are never
+                # negative (REMOTE carries unsigned bytes), so a negative output only ever
+                # means "slower". The C drives the wheel in reverse for it; with encoders
+                # that count edges without a direction, a wheel that then turns backwards
+                # faster than its reference (after a restart that counted a coast's edges,
+                # or pushed back by another robot) reads as too much forward speed, u stays
+                # negative, and both wheels lock at full reverse: 255/255 with ~1700 ticks
+                # a sample, the robot backing away at 0.63 m/s whatever the COAC asks.
+                # Braking (pins 1,1, duty 0) instead slows the wheel on its own back-EMF and
+                # can never turn it backwards. The integral's lower bound is then 0 (above).
                 w.u = 0.0
                 self._write_pins(side, True, True)
                 continue
