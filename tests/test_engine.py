@@ -179,3 +179,29 @@ def test_docs_api_shows_the_example_coac_as_it_is():
     doc = (ROOT / "docs" / "api.md").read_text()
     body = (EXAMPLES / "left_hand_coac.py").read_text().split('"""', 2)[2].strip()
     assert f"```python\n{body}\n```" in doc
+
+
+@pytest.mark.parametrize("outside", ["sent", "unseen"])
+def test_truth_mode_beyond_the_camera_view(outside):
+    """A robot beyond the view's west edge: by default truth mode still sends its datagram, whose
+    floor pixel SX clamps to 0 (the edge, wherever the robot is); with truth_outside_view =
+    "unseen" it sends none, as the visual server, which cannot see the robot there."""
+    from rain_twin.protocol import Localization, MsgType
+    sc = replace(scenario.load("roundabout").with_robots(2), localization="truth", truth_outside_view=outside,
+                 duration_s=2.0)
+    heard: dict[int, list] = {1: [], 2: []}
+
+    class Fixes(TwinObserver):
+        def on_send(self, twin, payload):
+            d = Localization.decode(payload)
+            if d.mt == MsgType.STATUS:
+                heard[d.robot_id].append(d)
+
+    with Twin(sc, observers=[Fixes()], log=None) as twin:
+        twin.world.place(1, -1.30, 0.0, np.pi)           # 33 cm beyond the edge, facing away
+        twin.advance(1.0)
+    assert len(heard[2]) >= 4                           # the robot in view is localised either way
+    if outside == "sent":
+        assert heard[1] and all(d.sx == 0 for d in heard[1])     # -1.30 m and -0.97 m send the same
+    else:
+        assert heard[1] == []

@@ -178,7 +178,8 @@ KNOWN_KEYS = ["name", "description", "seed", "duration_s", "arena", "policy", "l
               "goal", "center", "size", "yaw_deg", "radius", "radius_m", "at_s", "kind", "robot",
               "localization_burst_s", "radio_loss", "radio_latency_s", "ir_noise_v", "ir_dead", "i2c_nack",
               "motor_imbalance", "tyre_friction", "sensor", "slave", "wheel_table", "coac_cycle_on", "profile",
-              "zero_reference_brake", "clear_counters_on_start", "brake_on_zero_remote",
+              "zero_reference_brake", "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
+              "truth_outside_view",
               "cameras", "position", "height_m", "fovy_deg", "resolution"]
 
 scalars = st.one_of(

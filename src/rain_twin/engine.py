@@ -492,6 +492,13 @@ class Twin:
             for ch in self.channels:
                 ch.renderer = OverheadCamera(self.world.model, ch.name, ch.mount.width, ch.mount.height)
             self.camera = self.channels[0].renderer
+        # truth mode, truth_outside_view = "unseen": no fix for a robot whose marker centre is in no
+        # camera's image (the SIFT server finds a marker while about half of it is in the image)
+        self._unseen = None
+        if not self.vision and sc.truth_outside_view == "unseen":
+            views = [ch.mount for ch in self.channels]
+            z = names.MARKER_TOP_Z_M
+            self._unseen = lambda rid: not any(v.sees(*self.world.pose(rid)[:2], z) for v in views)
         self._start_localiser(loc_seq)
 
     def _wire(self, rid: int, robot: Robot) -> None:
@@ -773,6 +780,7 @@ class Twin:
         else:
             ids = self.timing.fix_order(ids)           # truth mode has no votes to rank its fixes by
             send_at = self._lab_send_time(rec)
+        unseen = self._unseen
         if isinstance(self.localiser, NoisyTruth):
             # one robot at a time, so its noise and its dropout draw interleave on the one generator
             batches = [lambda rid=rid: self.localiser.locate(now, {rid: self.world.pose(rid)}) for rid in ids]
@@ -783,6 +791,8 @@ class Twin:
                 rid = int(f.robot_id)
                 if rid not in self.robots:
                     continue
+                if unseen is not None and unseen(rid):
+                    continue        # outside every camera's view: the visual server would not see it
                 for fn in self._hooks["on_fix"]:
                     fn(self, f)
                 self._broadcast_at(send_at(rid), Localization.from_world_pose(rid, f.x_m, f.y_m, f.theta_rad).encode())

@@ -36,6 +36,10 @@ RX_DRIVERS = ("contiki_2007", "keep_queued", "isr_table")   # hardware/tmote.RX_
 TIMING_MODELS = ("lab", "lockstep")               # sim/timing.TIMING_MODELS
 MAX_JITTER_SCALE = 4.0                            # sim/timing.MAX_JITTER_SCALE
 LOCALIZATION_MODES = ("vision", "truth")
+# Truth mode's robots outside every camera's view: "sent" (a datagram anyway: its floor pixels
+# clamp to 0 beyond the west and north edges and run on past 640 x 480 beyond the east and
+# south ones), or "unseen" (no fix, as the visual server, which cannot see them).
+TRUTH_OUTSIDE_VIEW = ("sent", "unseen")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
 CAMERA_MODELS = ("webcam", "ideal")       # [camera] model: world/webcam.py's chain, or the clean render
@@ -266,6 +270,7 @@ class Scenario:
     timing: str = "lab"
     jitter_scale: float = 1.0
     localization: str = "vision"
+    truth_outside_view: str = "sent"        # [localization] truth_outside_view: TRUTH_OUTSIDE_VIEW
     camera_hz: float = 10.0
     recognizer: str = "sift"
     lighting: str = "uniform"
@@ -480,8 +485,9 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     explicit = tuple(k for k in POLICY_KEYS if k in policy)
 
     loc = c.get(data, "localization", "", dict, default={})
-    c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer"})
+    c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer", "truth_outside_view"})
     mode = c.choice(loc, "mode", "localization.", LOCALIZATION_MODES, default="vision")
+    truth_outside_view = c.choice(loc, "truth_outside_view", "localization.", TRUTH_OUTSIDE_VIEW, default="sent")
     camera_hz = c.number(loc, "camera_hz", "localization.", 0.0, MAX_CAMERA_HZ, default=10.0, open_lo=True)
     recognizer = c.plugin(loc, "recognizer", "localization.", RECOGNIZERS, "localiser", default="sift")
 
@@ -613,8 +619,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     sc = Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
                   robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
                   profile=profile, **resolved, policy_explicit=explicit, localization=mode,
-                  camera_hz=camera_hz, recognizer=recognizer, timing=timing, jitter_scale=jitter_scale,
-                  lighting=lighting, shadows=tuple(shadows),
+                  truth_outside_view=truth_outside_view, camera_hz=camera_hz, recognizer=recognizer,
+                  timing=timing, jitter_scale=jitter_scale, lighting=lighting, shadows=tuple(shadows),
                   shadow_level=shadow_level, camera=camera, cameras=cameras, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
                   events=tuple(events), roundabout_radius_m=radius,
                   source=source)

@@ -113,6 +113,7 @@ TWIN_KEYS: dict[str, str] = {
     "recognizer": "localization.recognizer",
     "timing": "timing.model",
     "jitter_scale": "timing.jitter_scale",
+    "truth_outside_view": "localization.truth_outside_view",
     "lighting": "lighting.mode",
     "shadow_level": "lighting.shadow_level",
     **{k: f"faults.{k}" for k in ("localization_dropout", "localization_burst_s", "radio_loss", "radio_latency_s",
