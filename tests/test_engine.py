@@ -183,9 +183,10 @@ def test_docs_api_shows_the_example_coac_as_it_is():
 
 @pytest.mark.parametrize("outside", ["sent", "unseen"])
 def test_truth_mode_beyond_the_camera_view(outside):
-    """A robot beyond the view's west edge: by default truth mode still sends its datagram, whose
-    floor pixel SX clamps to 0 (the edge, wherever the robot is); with truth_outside_view =
-    "unseen" it sends none, as the visual server, which cannot see the robot there."""
+    """A robot beyond the view's west edge: by default (truth_outside_view = "unseen") truth mode
+    sends no datagram for it, as the visual server, which cannot see the robot there; with "sent"
+    (truth mode before) it still does, and its floor pixel SX clamps to 0 (the edge, wherever the
+    robot is)."""
     from rain_twin.protocol import Localization, MsgType
     sc = replace(scenario.load("roundabout").with_robots(2), localization="truth", truth_outside_view=outside,
                  duration_s=2.0)

@@ -36,10 +36,11 @@ RX_DRIVERS = ("contiki_2007", "keep_queued", "isr_table")   # hardware/tmote.RX_
 TIMING_MODELS = ("lab", "lockstep")               # sim/timing.TIMING_MODELS
 MAX_JITTER_SCALE = 4.0                            # sim/timing.MAX_JITTER_SCALE
 LOCALIZATION_MODES = ("vision", "truth")
-# Truth mode's robots outside every camera's view: "sent" (a datagram anyway: its floor pixels
-# clamp to 0 beyond the west and north edges and run on past 640 x 480 beyond the east and
-# south ones), or "unseen" (no fix, as the visual server, which cannot see them).
-TRUTH_OUTSIDE_VIEW = ("sent", "unseen")
+# Truth mode's robots outside every camera's view: "unseen" (the default: no fix, as the visual
+# server, which cannot see them), or "sent" (truth mode before: a datagram anyway, whose floor
+# pixels clamp to 0 beyond the west and north edges and run on past 640 x 480 beyond the east and
+# south ones; kept to compare with older results, docs/firmware-notes.md part 5).
+TRUTH_OUTSIDE_VIEW = ("unseen", "sent")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
 CAMERA_MODELS = ("webcam", "ideal")       # [camera] model: world/webcam.py's chain, or the clean render
@@ -270,7 +271,7 @@ class Scenario:
     timing: str = "lab"
     jitter_scale: float = 1.0
     localization: str = "vision"
-    truth_outside_view: str = "sent"        # [localization] truth_outside_view: TRUTH_OUTSIDE_VIEW
+    truth_outside_view: str = "unseen"      # [localization] truth_outside_view: TRUTH_OUTSIDE_VIEW
     camera_hz: float = 10.0
     recognizer: str = "sift"
     lighting: str = "uniform"
@@ -487,7 +488,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     loc = c.get(data, "localization", "", dict, default={})
     c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer", "truth_outside_view"})
     mode = c.choice(loc, "mode", "localization.", LOCALIZATION_MODES, default="vision")
-    truth_outside_view = c.choice(loc, "truth_outside_view", "localization.", TRUTH_OUTSIDE_VIEW, default="sent")
+    truth_outside_view = c.choice(loc, "truth_outside_view", "localization.", TRUTH_OUTSIDE_VIEW, default="unseen")
     camera_hz = c.number(loc, "camera_hz", "localization.", 0.0, MAX_CAMERA_HZ, default=10.0, open_lo=True)
     recognizer = c.plugin(loc, "recognizer", "localization.", RECOGNIZERS, "localiser", default="sift")
 
