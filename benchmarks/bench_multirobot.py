@@ -10,7 +10,12 @@ one seed of the run's generator tree each. Two families:
 * ``roundabout``: the built-in (open floor, a 0.5 m circle, each robot to the antipodal point),
   the file's own keys kept (``wheel_table = "grp_radii"``) and the profile set on top;
 * ``crossing``: rain_twin.validation.crossing_layout, a new random layout for every seed: the
-  robots on a circle of random radius crossing to its far side among one or two blocks.
+  robots on a circle of random radius crossing to its far side among one or two blocks;
+* ``wide``: the roundabout on the circle where its N robots' discs, widened by the profile's
+  touching margin, start apart (§2.1's Proposition 1 assumes a safe start, Proposition 2 final
+  discs that are not dense: on the built-in 0.5 m circle neither holds from 4 or 5 robots on),
+  seen by one webcam hung higher (2.4 m, 60 deg: §6.1's proposal of other cameras) so the
+  whole circle is in view; :func:`wide_radius`.
 
 Timings: ``lockstep`` (the exact timing kept for comparison) and the lab model at 0.5x, 1x and 2x
 its spreads (``[timing] jitter_scale``). Per cell: all arrive (runs), runs whose reserved discs
@@ -82,17 +87,40 @@ def start_disc_distance(sc) -> float:
     return min(math.hypot(a[0] - b[0], a[1] - b[1]) for i, a in enumerate(c) for b in c[i + 1:])
 
 
+DURATION_S = 60.0
+# The reference GRP needs up to 73 s for 8 vehicles on the 0.97 m circle (`rain-twin sweep
+# roundabout --reference --param robots=8 --param radius_m=0.973 --seeds 20`: p90 59 s): give it room.
+WIDE_DURATION_S = 120.0
+WIDE_CAMERA = {"name": "wide", "position": [0.0, 0.0], "height_m": 2.4, "fovy_deg": 60.0}
+
+
+def wide_radius(n: int, margin_cm: float) -> float:
+    """The smallest circle (at least the built-in's 0.5 m) on which N robots facing its centre have
+    their reserved discs 2(R_C + R_s) + margin apart: the discs' centres are R_C to each robot's
+    side, so on a circle sqrt(r^2 + R_C^2) round, 2 sin(pi / N) times that apart."""
+    d = 2 * units.RESERVED_RADIUS_CM / 100 + margin_cm / 100
+    rc = units.R_C_CM / 100
+    return max(0.5, round(math.sqrt(max((d / (2 * math.sin(math.pi / n))) ** 2 - rc * rc, 0.0)) + 0.005, 3))
+
+
 def scenario_for(family: str, n: int, seed: int, profile: str, timing: str, scale: float,
                  policy: dict) -> scen.Scenario:
     if family == "roundabout":
         sc = scen.load("roundabout").with_robots(n)
+    elif family == "wide":
+        margin = float(policy.get("touch_margin_cm", scen.POLICY_PROFILES[profile]["touch_margin_cm"]))
+        d = {"name": f"roundabout_wide_{n}", "seed": seed, "duration_s": 60.0, "arena": "open_floor",
+             "policy": {"wheel_table": "grp_radii"}, "localization": {"mode": "truth"},
+             "cameras": [WIDE_CAMERA], "roundabout": {"radius_m": wide_radius(n, margin), "robots": n}}
+        sc = scen.parse(d, d["name"])
     elif family == "crossing":
         d = V.crossing_layout(np.random.default_rng([n, seed]), n, seed)
         sc = scen.parse(d, d["name"])
     else:
-        raise SystemExit(f"unknown family {family!r}: roundabout, crossing")
+        raise SystemExit(f"unknown family {family!r}: roundabout, crossing, wide")
     sc = sc.with_policy(profile=profile, **policy)
-    return replace(sc, localization="truth", timing=timing, jitter_scale=scale, duration_s=60.0, seed=seed)
+    return replace(sc, localization="truth", timing=timing, jitter_scale=scale, seed=seed,
+                   duration_s=WIDE_DURATION_S if family == "wide" else DURATION_S)
 
 
 def _policy_value(kv: str) -> tuple[str, object]:
@@ -145,7 +173,7 @@ def table(family: str, cells: dict, starts: dict, seeds: int) -> list[str]:
     for (n, profile, timing), c in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1], list(TIMINGS).index(kv[0][2]))):
         out.append("| " + " | ".join([
             str(n), profile, timing, str(c["runs"]), _pct(c["arrive"]), _pct(c["overlap"]), _pct(c["contact"]),
-            _mean(c["disc"]), f"{starts[n]:.3f}" if family == "roundabout" else "random",
+            _mean(c["disc"]), f"{starts[n, profile]:.3f}" if starts else "random",
             _mean(c["lost"], ".1f", 100.0), str(c["deaf"]), str(c["runaways"]), str(c["left_arena"])]) + " |")
     return out
 
@@ -208,8 +236,8 @@ def main(argv: list[str] | None = None) -> int:
         for i, key in enumerate(keys):
             if key[0] == family:
                 cells.setdefault(key[1:], []).append(rows[i])
-        starts = {n: start_disc_distance(scenario_for("roundabout", n, 0, "twin", "lab", 1.0, {})) for n in robots} \
-            if family == "roundabout" else {}
+        starts = {(n, p): start_disc_distance(scenario_for(family, n, 0, p, "lab", 1.0, policy))
+                  for n in robots for p in profiles} if family in ("roundabout", "wide") else {}
         lines += table(family, {k: cell_rows(v) for k, v in cells.items()}, starts, args.seeds) + [""]
     text = "\n".join(lines)
     print(text)

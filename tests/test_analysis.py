@@ -606,7 +606,7 @@ def test_summary_names_the_policy_that_ran(tmp_path):
     with RunLog(p, scenario.load("roundabout").to_dict()) as log:
         log.pose(0, 1, 0.0, 0.0, 0.0)
     pol = summarize(read_log(p))["policy"]
-    assert pol["profile"] == "twin" and pol["wheel_table"] == "grp_radii" and pol["touch_margin_cm"] == 25.0
+    assert pol["profile"] == "twin" and pol["wheel_table"] == "grp_radii" and pol["touch_margin_cm"] == 30.0
     assert pol["twin_choices"] == sorted(["touch_margin_cm", "coac_cycle_on", "wheel_table", "zero_reference_brake",
                                           "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
                                           "apf_veto", "rx_driver", "uart_printf"])

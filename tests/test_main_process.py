@@ -233,3 +233,27 @@ def test_pisa_c_prints_what_the_listing_prints_and_waits_on_the_uart():
         fw.dt = fw.clock.t - t0
     assert printing.dt - plain.dt == pytest.approx((107 + 28) * char_time(), abs=1e-6)
     assert printing.process.uart.lines[-1] == "before call commandToMotor"
+
+
+def test_the_isr_table_driver_keeps_each_robots_newest_datagram_while_busy():
+    """rx_driver = "isr_table" (the twin profile): nothing waits in the 128-byte FIFO; every frame
+    that comes during a cycle is read into a table of each robot's newest datagram, and the process
+    takes them in the order they came. A second datagram of the same robot supersedes the first."""
+    sched = _scheduler()
+    tmote = TMote(sched, rx_driver="isr_table")
+    fw = Firmware(1, clock=tmote.time, cycle_on="own_status")
+    tmote.handler = fw.process.on_datagram
+    lost = []
+    tmote.on_drop.append(lambda p, why, seq: lost.append((why, seq)))
+    sched.at(0.000, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
+    sched.at(0.005, lambda: tmote.receive(status(1, 100, 300), seq=0), name="own")       # starts a cycle
+    for k, rid in enumerate((2, 3, 4, 5, 2, 6)):                                          # all inside it
+        sched.at(0.010 + 0.005 * k, lambda rid=rid, k=k: tmote.receive(status(rid, 200 + 10 * k, 300), seq=k + 1),
+                 name="rx")
+    sched.run_until(0.5)
+    c = tmote.counters
+    assert (c.frames, c.overflow, c.flushed, c.superseded, c.handled) == (8, 0, 0, 1, 7)
+    assert lost == [("superseded", 1)]
+    assert fw.process.counters.statuses == 6 and fw.process.counters.cycles == 1
+    newer = Localization.decode(status(2, 240, 300))             # robot 2's second datagram (k = 4) is the one kept
+    assert fw.coac.mem.centre(2) == (newer.cx, newer.cy)

@@ -60,7 +60,7 @@ def test_the_default_profile_is_exactly_the_thesis(tmp_path):
 
 def test_the_twin_profile_and_keys_on_top(tmp_path):
     sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\nprofile = "twin"\n'))
-    assert sc.touch_margin_cm == scenario.TWIN_TOUCH_MARGIN_CM == 25.0 and sc.coac_cycle_on == "own_status"
+    assert sc.touch_margin_cm == scenario.TWIN_TOUCH_MARGIN_CM == 30.0 and sc.coac_cycle_on == "own_status"
     assert sc.wheel_table == "thesis"                           # grp_radii is opt-in on either profile
     assert sc.zero_reference_brake and sc.clear_counters_on_start and sc.brake_on_zero_remote
     assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (notes part 2)
@@ -68,7 +68,7 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
                                       "apf_veto", "rx_driver", "uart_printf"}
-    assert (sc.rx_driver, sc.uart_printf) == ("keep_queued", False)   # the thesis: "contiki_2007", True
+    assert (sc.rx_driver, sc.uart_printf) == ("isr_table", False)     # the thesis: "contiki_2007", True
     # explicit keys override the profile, on either side
     sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\nprofile = "twin"\ntouch_margin_cm = 10\n'
                                               'brake_on_zero_remote = false\nwheel_table = "grp_radii"\n'))

@@ -103,9 +103,10 @@ def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots
 
 def test_pisa_c_cycle_on_every_status_overflows_two_tmotes(tmp_path):
     """pisa.c runs a 77 ms COAC cycle on every status (part 4): two robots at 10 Hz ask for
-    154 % of a TMote, so each loses datagrams at the RX FIFO, about a third of its own."""
+    154 % of a TMote, so with Contiki 2.0's driver each loses datagrams at the RX FIFO, many of
+    them its own."""
     sc = replace(scenario.load("two_agents_grp_apf"), localization="truth", duration_s=10.0,
-                 coac_cycle_on="every_status")
+                 coac_cycle_on="every_status", rx_driver="contiki_2007")
     s = run_scenario(sc, tmp_path, render=False, progress=False).summary
     for rid, r in s["robots"].items():
         assert r["rx_fifo_dropped_from"].get(rid, 0) > 20, (rid, r)
@@ -113,11 +114,13 @@ def test_pisa_c_cycle_on_every_status_overflows_two_tmotes(tmp_path):
 
 @pytest.mark.parametrize("robots, deaf_to", [(4, (3,)), (6, (3, 4))])
 def test_from_four_robots_the_rx_fifo_overflows_and_the_summary_names_whom(robots, deaf_to, tmp_path, capsys):
-    """With N robots a frame's datagrams come 100/N ms apart. A 77 ms COAC cycle (part 4)
-    takes three of them at N = 4 and four at N = 6; the 2-frame CC2420 FIFO drops the
-    rest, so robot k never hears robot k+3 (and k+4 at N = 6), mod N (part 5). The drops
-    are logged per datagram and counted by sender."""
-    sc = replace(scenario.load("roundabout").with_robots(robots), localization="truth", duration_s=3.0, seed=1)
+    """The exact timing's phase lock (``[timing] model = "lockstep"``, notes part 15): a frame's
+    datagrams come 100/N ms apart, a 77 ms COAC cycle (part 4) takes three of them at N = 4 and four
+    at N = 6, and a FIFO that keeps the two frames that fit drops the rest, so robot k never hears
+    robot k+3 (and k+4 at N = 6), mod N. The lab's timing has no such lock
+    (tests/test_timing.py). The drops are logged per datagram and counted by sender."""
+    sc = replace(scenario.load("roundabout").with_robots(robots), localization="truth", duration_s=3.0, seed=1,
+                 timing="lockstep", rx_driver="keep_queued")
     s = run_scenario(sc, tmp_path, render=False, progress=False).summary
     for rid, r in s["robots"].items():
         deaf = {str((int(rid) - 1 + d) % robots + 1) for d in deaf_to}

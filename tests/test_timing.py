@@ -165,3 +165,45 @@ def test_a_run_logs_every_frame_on_the_air_and_each_receivers_losses(tmp_path):
         lost = sum(c["lost"]["overflow"] + c["lost"]["flush"] + c["lost"]["superseded"] for c in m[rid].values())
         assert lost == r["rx_fifo_dropped"]
     assert not math.isnan(max(c["longest_gap_s"] for row in m.values() for c in row.values()))
+
+
+def _rx_run(tmp_path, n: int, timing: str, **policy):
+    from rain_twin import scenario
+    from rain_twin.run import run_scenario
+
+    sc = scenario.load("roundabout").with_robots(n).with_policy(**policy)
+    sc = replace(sc, localization="truth", duration_s=10.0, seed=1, timing=timing)
+    return run_scenario(sc, tmp_path, render=False, progress=False).summary
+
+
+def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path):
+    """The criterion (docs/firmware-notes.md part 15): a TMote's offered load rho is the service
+    time its arrivals ask for per second. Below 1 no sender is lost every time under the lab's
+    clocks, even with Contiki 2.0's flushing driver; lockstep's phase lock breaks that. Above 1 the
+    TMote serves at most 1/service a second, so at least 1 - 1/rho of the arrivals are lost."""
+    from rain_twin.firmware.main_process import CYCLE_PRINT, datagram_print
+    from rain_twin.hardware.uart import char_time, slip_debug_bytes
+
+    cycle = 0.07703                             # one COAC cycle (tests/test_main_process.py pins it)
+    rate = 1 / 0.104                            # fixes per robot per second: E[max(recognition, period)]
+    # four robots, a cycle on the own status only, no prints: rho = rate x cycle = 0.74
+    easy = dict(coac_cycle_on="own_status", uart_printf=False, rx_driver="contiki_2007")
+    assert rate * cycle < 1
+    lab = _rx_run(tmp_path / "lab", 4, "lab", **easy)
+    cells = [c for r, row in lab["rx_matrix"].items() for s, c in row.items() if r != s]
+    assert not any(c["all_lost"] for c in cells) and sum(c["sent"] - c["received"] for c in cells) > 0
+    print("lab: longest silence", max(c["longest_gap_s"] for c in cells))
+    assert max(c["longest_gap_s"] for c in cells) < 2.0          # measured 0.70 s: a few frames in a row at most
+    # lockstep: robot k hears nothing of robot k+3 for as long as both drive (seconds on end)
+    lock = _rx_run(tmp_path / "lock", 4, "lockstep", **easy)
+    gaps = [c["longest_gap_s"] for r, row in lock["rx_matrix"].items() for s, c in row.items() if r != s]
+    assert max(gaps) > 4.0, gaps
+    # two robots, pisa.c's cycle on every status and its prints: every datagram costs a cycle
+    printing = (slip_debug_bytes(datagram_print(bytes(12))) + slip_debug_bytes(CYCLE_PRINT)) * char_time()
+    rho = 2 * rate * (cycle + printing)
+    assert rho > 1.6
+    hard = _rx_run(tmp_path / "hard", 2, "lab", profile="thesis")
+    for rid, row in hard["rx_matrix"].items():
+        sent = sum(c["sent"] for c in row.values())
+        lost = sent - sum(c["received"] for c in row.values())
+        assert lost / sent >= 1 - 1 / rho - 0.02, (rid, lost, sent, rho)

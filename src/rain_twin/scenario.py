@@ -29,6 +29,9 @@ ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls 
     "lab": (0.80, 0.55),      # walls at +-0.90 x +-0.65 m, minus a chassis' reach
     "open_floor": (0.87, 0.62),   # the camera's floor view (+-0.97 x +-0.73 m) minus a margin
 }
+# With [[cameras]] on the open floor the view is theirs (check_coverage keeps every start and goal
+# in one): a centre may then be anywhere on the 6 x 6 m floor but a chassis' reach from its edge.
+OPEN_FLOOR_CAMERAS_LIMITS_M = (2.8, 2.8)
 COAC_CHOICES = ("grp_apf", "apf_only", "grp_obstacle")
 WHEEL_TABLES = ("thesis", "grp_radii")            # firmware/motor_stub.WHEEL_TABLES
 COAC_CYCLE_ON = ("every_status", "own_status")    # firmware/main_process.CYCLE_ON
@@ -130,13 +133,17 @@ WALL_INNER_M = {"lab": (0.90, 0.65)}
 # may also be given on its own in [policy]; a key given there overrides the profile.
 PROFILES = ("thesis", "twin")
 # The twin's touching margin for reserved discs: discs count as touching below
-# 2(R_C+R_s) + margin, in the COAC's neighbour test and PSoC_GRP alike, to cover the
-# ~0.45 s reaction delay at 10 Hz localisation. 25 cm: the roundabout sweep's choice (no
-# overlap at 2, 4, 5 robots on 20 seeds; 20 cm overlaps, 30 cm stalls 5 robots; notes
-# part 5). two_agents_three_obstacles (grp_obstacle) names its own 40 cm: at 0-20 cm its
-# robots end pressed on a block (notes part 4, which also gives what 40 cm costs it).
+# 2(R_C+R_s) + margin, in the COAC's neighbour test and PSoC_GRP alike, so that a robot starts to
+# hold before its disc can reach a neighbour's. Derived from the lab's timing (notes part 15):
+# two robots closing head-on at 0.3 m/s each cover 2 v L before either acts, L = the pose's age
+# when its datagram arrives (0.25 s at the 95th percentile) + one COAC cycle (0.077 s) + one PID
+# sample (0.1 s) = 0.43 s, 0.26 m; plus the 5 cm a disc moves while its robot slows into HOLD
+# (grp_radii, notes part 4): 0.31 m, 30 cm. (25 cm was chosen under the exact timing, whose pose
+# was 0.07-0.1 s old.) The roundabout sweep agrees: 2 to 4 robots keep their discs apart more
+# often at 30 than at 25 (docs/firmware-notes.md part 5). two_agents_three_obstacles (grp_obstacle)
+# names its own 40 cm: at 0-20 cm its robots end pressed on a block (notes part 4).
 THESIS_TOUCH_MARGIN_CM = 0.0      # §2.1: discs touch at 2(R_C+R_s)
-TWIN_TOUCH_MARGIN_CM = 25.0
+TWIN_TOUCH_MARGIN_CM = 30.0
 POLICY_PROFILES: dict[str, dict[str, Any]] = {
     "thesis": {
         "touch_margin_cm": THESIS_TOUCH_MARGIN_CM,
@@ -159,8 +166,8 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "brake_on_zero_remote": True,
         "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (notes part 2)
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
-        "rx_driver": "keep_queued",       # a driver that keeps the frames that fit (notes part 4)
-        "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 4)
+        "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
+        "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
     },
 }
 POLICY_KEYS = tuple(POLICY_PROFILES["thesis"])
@@ -448,11 +455,19 @@ class _Ctx:
                             f"{', '.join(sorted(known))})")
 
 
-def _inside(ctx: _Ctx, key: str, xy: tuple[float, ...], arena: str) -> None:
-    lx, ly = ARENA_LIMITS_M[arena]
+def arena_limits(arena: str, cameras: tuple = ()) -> tuple[float, float]:
+    """|x|, |y| bounds of a robot's centre: the walls and the arena's camera, or, on the open floor
+    with [[cameras]], the floor (the cameras' views are checked by check_coverage)."""
+    if arena == "open_floor" and cameras:
+        return OPEN_FLOOR_CAMERAS_LIMITS_M
+    return ARENA_LIMITS_M[arena]
+
+
+def _inside(ctx: _Ctx, key: str, xy: tuple[float, ...], arena: str, cameras: tuple = ()) -> None:
+    lx, ly = arena_limits(arena, cameras)
     if abs(xy[0]) > lx or abs(xy[1]) > ly:
-        raise ctx.fail(key, list(xy), f"a position within |x| <= {lx} m and |y| <= {ly} m "
-                                      f"(inside the '{arena}' arena and the camera's view)")
+        where = "the open floor" if arena == "open_floor" and cameras else f"the '{arena}' arena and the camera's view"
+        raise ctx.fail(key, list(xy), f"a position within |x| <= {lx} m and |y| <= {ly} m (inside {where})")
 
 
 def parse(data: dict[str, Any], source: str) -> Scenario:
@@ -558,7 +573,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         if min(size) <= 0 or max(size) > 2.0:
             raise c.fail(f"{p}size", list(size), "lengths > 0 and <= 2 m")
         center = c.vector(ob, "center", p, 2, "x, y in m")
-        _inside(c, f"{p}center", center, arena)
+        _inside(c, f"{p}center", center, arena, cameras)
         obstacles.append(ObstacleConfig(c.text(ob, "name", p, LIMITS["name_chars"]), center, size,  # type: ignore[arg-type]
                                         c.number(ob, "yaw_deg", p, -HEADING_LIMIT_DEG, HEADING_LIMIT_DEG,
                                                  default=0.0)))
@@ -571,7 +586,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     robots: list[RobotConfig] = []
     if roundabout is not None:
         c.unknown(roundabout, "roundabout.", {"radius_m", "robots"})
-        radius = c.number(roundabout, "radius_m", "roundabout.", 0.0, min(ARENA_LIMITS_M[arena]), open_lo=True)
+        radius = c.number(roundabout, "radius_m", "roundabout.", 0.0, min(arena_limits(arena, cameras)), open_lo=True)
         n = c.get(roundabout, "robots", "roundabout.", int, expected=f"an integer 2..{MAX_ROBOTS}")
         if not 2 <= n <= MAX_ROBOTS:
             raise c.fail("roundabout.robots", n, f"an integer 2..{MAX_ROBOTS}")
@@ -592,8 +607,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
             if abs(start[2]) > HEADING_LIMIT_DEG:
                 raise c.fail(f"{p}start", list(start), f"a heading within +-{HEADING_LIMIT_DEG:g} deg")
             goal = c.vector(rb, "goal", p, 2, "x m, y m")
-            _inside(c, f"{p}start", start[:2], arena)
-            _inside(c, f"{p}goal", goal, arena)
+            _inside(c, f"{p}start", start[:2], arena, cameras)
+            _inside(c, f"{p}goal", goal, arena, cameras)
             robots.append(RobotConfig(rid, start, goal))  # type: ignore[arg-type]
         ids = [r.robot_id for r in robots]
         if len(set(ids)) != len(ids):

@@ -343,6 +343,34 @@ def camera_view_bounds() -> tuple[float, float]:
     return units.FLOOR_W_CM / 200.0, units.FLOOR_H_CM / 200.0
 
 
+class CameraViews:
+    """Where the run's cameras see the floor: the arena's overhead camera (:func:`camera_view_bounds`),
+    or the union of a scenario's [[cameras]] footprints (each straight down, turned by its yaw)."""
+
+    def __init__(self, scenario: Mapping[str, Any]) -> None:
+        from rain_twin import geometry
+        self.cams = []
+        for c in scenario.get("cameras") or ():
+            w, h = (c.get("resolution") or (units.RESOLUTION_X, units.RESOLUTION_Y))[:2]
+            half = geometry.camera_half_extent(float(c.get("height_m", units.CAMERA_HEIGHT_M)),
+                                               float(c.get("fovy_deg", units.CAMERA_FOVY_DEG)), int(w), int(h), 0.0)
+            pos = c.get("position") or (0.0, 0.0)
+            a = math.radians(float(c.get("yaw_deg", 0.0)))
+            self.cams.append((float(pos[0]), float(pos[1]), math.cos(a), math.sin(a), half))
+        self.vx, self.vy = camera_view_bounds()
+
+    def outside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """True where no camera sees the floor point."""
+        x, y = np.asarray(x, float), np.asarray(y, float)
+        if not self.cams:
+            return (np.abs(x) > self.vx) | (np.abs(y) > self.vy)
+        out = np.ones(x.shape, bool)
+        for cx, cy, ca, sa, (hu, hv) in self.cams:
+            dx, dy = x - cx, y - cy
+            out &= ~((np.abs(ca * dx + sa * dy) <= hu) & (np.abs(-sa * dx + ca * dy) <= hv))
+        return out
+
+
 def contact_intervals(contacts: Series, robot_id: int, t_end: float, period: float = CONTACT_PERIOD_S,
                       repeat: float = CONTACT_REPEAT_S) -> list[tuple[float, float]]:
     """The times (s) the robot touched anything but the floor and its own geoms, merged.
@@ -473,10 +501,10 @@ def robot_outcome(log: Log, robot_id: int, goal: tuple[float, float] | None, t_e
     if len(track) == 0:
         return out
     ax, ay = arena_bounds(str(log.scenario.get("arena", "lab")))
-    vx, vy = camera_view_bounds()
+    views = CameraViews(log.scenario)
     out["left_arena"] = bool(np.any((np.abs(track.x) > ax) | (np.abs(track.y) > ay)))
-    out["left_camera_view"] = bool(np.any((np.abs(track.x) > vx) | (np.abs(track.y) > vy)))
-    out_of_view_at_end = abs(track.x[-1]) > vx or abs(track.y[-1]) > vy
+    out["left_camera_view"] = bool(np.any(views.outside(track.x, track.y)))
+    out_of_view_at_end = bool(views.outside(track.x[-1:], track.y[-1:])[0])
     out["stopped"] = stopped = stopped_at_end(track)
     if goal is None:
         return out

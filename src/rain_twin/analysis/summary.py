@@ -45,7 +45,7 @@ from rain_twin.analysis.metrics import (
     STOPPED_WINDOW_S,
     _push_fields,
     arena_bounds,
-    camera_view_bounds,
+    CameraViews,
     chassis_obstacle_distances,
     end_of_run,
     outcome_word,
@@ -365,9 +365,8 @@ class _Robot:
             prev = None
         self.path.add(steps)
         ax, ay = fold.arena
-        vx, vy = fold.view
         self.left_arena = self.left_arena or bool(np.any((np.abs(x) > ax) | (np.abs(y) > ay)))
-        self.left_view = self.left_view or bool(np.any((np.abs(x) > vx) | (np.abs(y) > vy)))
+        self.left_view = self.left_view or bool(np.any(fold.view.outside(x, y)))
         if self.clear is not None:
             for i in range(0, len(t), POSE_BLOCK):
                 d = chassis_obstacle_distances(x[i:i + POSE_BLOCK], y[i:i + POSE_BLOCK], th[i:i + POSE_BLOCK],
@@ -684,10 +683,9 @@ class _Robot:
         if buf.n == 0:
             return out
         track = buf.track()
-        vx, vy = fold.view
         out["left_arena"] = self.left_arena
         out["left_camera_view"] = self.left_view
-        out_of_view_at_end = abs(track.x[-1]) > vx or abs(track.y[-1]) > vy
+        out_of_view_at_end = bool(fold.view.outside(track.x[-1:], track.y[-1:])[0])
         if buf.n >= 2 and not buf.covers(float(track.t[-1]) - STOPPED_WINDOW_S - 1e-9):
             raise Unbounded("the stopped window was let go")
         out["stopped"] = stopped = stopped_at_end(track) if buf.n >= 2 else False
@@ -761,7 +759,7 @@ class SummaryFold:
         self.period, repeat = meta.contact_sampling
         self.late = repeat + self.period + 1e-9          # contact_intervals' "late"
         self.arena = arena_bounds(str(scenario.get("arena", "lab")))
-        self.view = camera_view_bounds()
+        self.view = CameraViews(scenario)
         self.rects = static_rects(meta)
         self.sites = sensor_sites()
         self.robots: dict[int, _Robot] = {}
