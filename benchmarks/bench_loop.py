@@ -12,6 +12,7 @@ sets on 2 cores: no schedule of the same work beats CPU / cores a frame.
 Table 2, where a bare Twin's time goes: events per simulated second, the MuJoCo floor, the
 loop's own physics calls replayed alone (same chunks, same controls, no Python between), the
 physics timed inside the loop, the rest, and what 80 % of the floor would leave per event.
+Table 4 (last), the lab's timing against lockstep, per simulated second of a bare truth loop.
 Table 3, the roundabout in truth mode with 1, 2, 4, 8 robots: real-time factor, wall ms per
 simulated second per robot, and beside it the MuJoCo floor of the same world (stepping
 alone at the same 1 ms). The firmware's one-byte robot masks stop at 8 robots, so 16 is
@@ -77,6 +78,30 @@ def _bare_twin(sc, seconds: float) -> float:
         t0 = time.perf_counter()
         twin.run()
         return time.perf_counter() - t0
+
+
+def timing_cost(seconds: float, repeats: int = 3) -> None:
+    """Table 4: what the lab's timing (sim/timing.py) costs a bare truth loop against the exact
+    timing, per simulated second: the same scenario and seed each way, alternated, best of
+    ``repeats``. The two runs differ in what happens too (the clocks move the robots), so the cost
+    is per simulated second of a run, not of the same trajectory."""
+    print(f"\nthe lab's timing against lockstep: a bare Twin, truth localisation, {seconds:g} simulated s, "
+          f"best of {repeats} alternated")
+    print("| world | lockstep: ms per sim s | lab: ms per sim s | lab / lockstep |")
+    print("| :--- | ---: | ---: | ---: |")
+    for label, sc in (("gap_passage, 1 robot", replace(scenario.load("gap_passage"), localization="truth")),
+                      ("roundabout, 8 robots", replace(scenario.load("roundabout").with_robots(8),
+                                                       localization="truth"))):
+        from rain_twin.engine import Twin
+        best = {"lockstep": math.inf, "lab": math.inf}
+        for _ in range(repeats):
+            for timing in best:
+                with Twin(replace(sc, timing=timing, duration_s=seconds)) as twin:
+                    t0 = time.perf_counter()
+                    twin.run()
+                    best[timing] = min(best[timing], (time.perf_counter() - t0) / twin.now)
+        a, b = (1000 * best[k] for k in ("lockstep", "lab"))
+        print(f"| {label} | {a:.1f} | {b:.1f} | {b / a:.3f} |")
 
 
 def _replayed_physics(sc, seconds: float) -> tuple[mujoco.MjModel, float]:
@@ -300,6 +325,7 @@ def main() -> None:
         print(f"| 16 | - | - (masks hold 8) | - | - | {10.0 / floor16:.0f}x | - |")
     print("\n(the 8-robot ring uses radius 0.55 m; discs start touching there, which is what a crowded lab does;"
           " the 16-robot floor is a 4 x 4 grid at rest in the lab)")
+    timing_cost(args.seconds)
     if not math.isfinite(ref):
         raise SystemExit("no result")
     _ = np

@@ -102,13 +102,15 @@ def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
             assert thesis_radius <= d < reach, (rb.robot_id, d)
 
 
-# What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-5 (vision seeds 1-5 are in
-# docs/validation.md): under the lab timing both agents arrive on all five (measured; 9 of seeds
-# 1-10, 7 of 10 under lockstep). A robot that misses passed its goal just outside the COAC's
-# 10 cm goal test with bar points as virtual agents, and laps the cluster. The test pins the
-# band: no contact ever, both arrive on at least 4 of the 5 seeds, and any miss is that one.
-FIG28_TRUTH_SEEDS = range(1, 6)
-FIG28_TRUTH_MIN_ALL_ARRIVE = 4
+# What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-10 (vision seeds 1-5 are in
+# docs/validation.md): under the lab's timing both agents arrive on 8 of the 10 (measured
+# 2026-12-24), nothing touches, the discs stay apart. A robot that misses passed its goal just
+# outside the COAC's 10 cm goal test with bar points as virtual agents and laps the cluster
+# (timeout), or rolled under the bar beyond the camera's view, where the visual server cannot see
+# it (lost). The test pins the band: no contact ever, both arrive on at least 7 of the 10 seeds,
+# and every miss is one of those two.
+FIG28_TRUTH_SEEDS = range(1, 11)
+FIG28_TRUTH_MIN_ALL_ARRIVE = 7
 
 
 def test_fig_2_8_truth_mode_band(tmp_path):
@@ -124,6 +126,9 @@ def test_fig_2_8_truth_mode_band(tmp_path):
             r = s["robots"][str(rid)]
             if r["outcome"] == "arrived":
                 continue
+            if r["outcome"] == "lost":                                # beyond the view, under the bar
+                assert r["left_camera_view"] and not r["left_arena"], (seed, rid, r)
+                continue
             assert r["outcome"] == "timeout" and r["first_within_s"] is None, (seed, rid, r["outcome"])
             tr, goal = log.poses[rid], r["goal"]
             d = np.hypot(tr.x - goal[0], tr.y - goal[1])
@@ -133,3 +138,4 @@ def test_fig_2_8_truth_mode_band(tmp_path):
             g = log.robot_series(rid, "grp/guards")
             k = int(np.searchsorted(g.t, tr.t[i])) - 1
             assert g.rows[k]["touchers"] >= 1                       # the bar, as virtual agents
+    assert all_arrive >= FIG28_TRUTH_MIN_ALL_ARRIVE, all_arrive

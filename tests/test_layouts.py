@@ -10,6 +10,7 @@ see (no visible push over 1 s), on the family and on random layouts alike.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -20,39 +21,53 @@ from rain_twin.beams import PUSH_LIMIT_S
 
 LAYOUTS = sorted((Path(__file__).parent / V.LAYOUT_DIR_NAME).glob("*.toml"))
 VISION = {"shadow_over_goal"}
-# Thesis profile: each robot's outcome, and whether a visible push over 1 s happens
-# (measured; docs/firmware-notes.md part 11 gives the reason for each).
+# Thesis profile, one robot: its outcome, and whether a visible push over 1 s happens
+# (measured 2026-12-24 under the lab's timing; docs/firmware-notes.md part 11 gives the reason for
+# each). Several robots are judged on three seeds by a claim (MULTI), not by one seed's words:
+# which robot of a jam ends where turns on timing and on the last bit of a float.
 EXPECTED: dict[str, tuple[tuple[str, ...], bool]] = {
-    "angled_gap": (("timeout",), True),
+    "angled_gap": (("arrived",), True),
     "corridor": (("arrived",), False),
     "dead_front_sensor": (("pinned",), True),
-    "eight_on_ring": (("grinding", "grinding", "grinding", "lost", "lost", "lost", "lost", "lost"), False),
     "goal_behind_block": (("pinned",), True),
     "goal_near_wall": (("arrived",), False),
-    "lossy_radio": (("arrived",), False),
-    "narrow_gap": (("pinned",), True),
+    "lossy_radio": (("arrived",), True),
+    "narrow_gap": (("arrived",), True),
     "offset_gap": (("pinned",), True),
     "shadow_over_goal": (("arrived",), False),
     "start_facing_away": (("arrived",), False),
-    "three_among_blocks": (("halted_touching", "pinned", "halted_clear"), True),
-    "two_through_one_gap": (("halted_touching", "halted_clear"), False),
     "u_trap": (("pinned",), True),
     "wide_gap": (("arrived",), False),
 }
+MULTI_SEEDS = 3           # the file's seed and the next two
+
+
+def _eight_on_ring(runs) -> None:
+    """Eight robots jammed on one ring for 45 s: none arrives, at least two end lost, nothing pushed."""
+    for r in runs:
+        words = list(r.outcomes.values())
+        assert "arrived" not in words and words.count("lost") >= 2 and r.worst_visible_push_s <= PUSH_LIMIT_S, r
+
+
+def _three_among_blocks(runs) -> None:
+    """Three robots among blocks: none arrives, and on every seed one pushes a block it sees."""
+    for r in runs:
+        assert "arrived" not in r.outcomes.values() and r.worst_visible_push_s > PUSH_LIMIT_S, r
+
+
+def _two_through_one_gap(runs) -> None:
+    """Two robots for one 50 cm gap: never both through; face to face in it on most seeds."""
+    assert all(list(r.outcomes.values()).count("arrived") <= 1 for r in runs), runs
+    assert sum(set(r.outcomes.values()) <= {"halted_touching", "halted_clear"} for r in runs) >= 2, runs
+
+
+MULTI = {"eight_on_ring": _eight_on_ring, "three_among_blocks": _three_among_blocks,
+         "two_through_one_gap": _two_through_one_gap}
 RANDOM_LAYOUTS = 6
-# Eight robots jammed on one ring for 45 s are chaotic: which robot ends where turns on the last
-# bit of a float, and that bit differs between set-ups: the same commit gave timeout, timeout,
-# lost, arrived, lost x4 on the machine of 2026-12-15 and timeout x3, lost x5 on a fresh install
-# on an AMD EPYC Zen 3 (mujoco 4.2.0, numpy 2.4.6) on 2026-12-22, each the same run after run
-# where it ran. The listed words are the second set in part 8's words (2026-12-24): the three
-# robots not lost bumped their neighbours 3-4 times in their last 10 s, so grinding. So its pin
-# is the claim of notes part 11: lost, timed out or grinding but one arrival at most, most of
-# them lost, no visible push.
-CHAOTIC = {"eight_on_ring"}
 
 
 def test_every_layout_file_is_pinned():
-    assert {p.stem for p in LAYOUTS} == set(EXPECTED)
+    assert {p.stem for p in LAYOUTS} == set(EXPECTED) | set(MULTI)
     assert len(LAYOUTS) >= 12
 
 
@@ -60,14 +75,16 @@ def test_every_layout_file_is_pinned():
 def test_thesis_profile_outcome_and_visible_pushes_are_the_listed_ones(path, tmp_path, request):
     if path.stem in VISION:
         request.applymarker(pytest.mark.render)
-    r = V.run_layout(scenario.load(str(path)), tmp_path, localization="vision" if path.stem in VISION else "truth")
+    sc = scenario.load(str(path))
+    loc = "vision" if path.stem in VISION else "truth"
+    if path.stem in MULTI:
+        MULTI[path.stem]([V.run_layout(replace(sc, seed=sc.seed + k), tmp_path / f"s{k}", localization=loc)
+                          for k in range(MULTI_SEEDS)])
+        return
+    r = V.run_layout(sc, tmp_path, localization=loc)
     words, pushes = EXPECTED[path.stem]
     got = tuple(r.outcomes[k] for k in sorted(r.outcomes))
-    if path.stem in CHAOTIC:
-        assert len(got) == len(words) and set(got) <= {"lost", "timeout", "grinding", "arrived"}, r
-        assert got.count("arrived") <= 1 and got.count("lost") >= len(got) / 2, r
-    else:
-        assert got == words, r
+    assert got == words, r
     assert (r.worst_visible_push_s > PUSH_LIMIT_S) == pushes, r.worst_push
 
 

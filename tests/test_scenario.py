@@ -134,7 +134,7 @@ def test_every_builtin_states_its_profile(name):
     (lambda t: 'wheels = 3\n' + t, "unknown key 'wheels'"),
     (lambda t: t + '\n[localization]\nmode = "gps"\n', "key 'localization.mode' = 'gps': expected one of vision, truth"),
     (lambda t: t + '\n[localization]\ntruth_outside_view = "clamp"\n',
-     "key 'localization.truth_outside_view' = 'clamp': expected one of sent, unseen"),
+     "key 'localization.truth_outside_view' = 'clamp': expected one of unseen, sent"),
     (lambda t: t + '\n[policy]\ncoac = 3\n', "key 'policy.coac' = 3"),
     (lambda t: t + '\n[policy]\nwheel_table = "fast"\n', "key 'policy.wheel_table' = 'fast': expected one of thesis, grp_radii"),
     (lambda t: t + '\n[policy]\ncoac_cycle_on = "all"\n', "key 'policy.coac_cycle_on' = 'all': expected one of every_status, own_status"),

@@ -199,7 +199,7 @@ def test_policy_params_resolve_as_a_scenario_file_would(tmp_path):
     thesis, twin = (t.scenario for t in tasks)
     # the profile re-resolves what the file leaves to it; the file's own wheel_table stays
     assert (thesis.profile, thesis.touch_margin_cm, thesis.coac_cycle_on) == ("thesis", 0.0, "every_status")
-    assert (twin.profile, twin.touch_margin_cm, twin.coac_cycle_on) == ("twin", 25.0, "own_status")
+    assert (twin.profile, twin.touch_margin_cm, twin.coac_cycle_on) == ("twin", 30.0, "own_status")
     assert thesis.wheel_table == twin.wheel_table == "grp_radii"
     # a swept key overrides either profile
     assert not thesis.brake_on_zero_remote and not twin.brake_on_zero_remote and twin.zero_reference_brake

@@ -211,8 +211,10 @@ def fig_6_2_cause(log: Log, summary: dict, rid: int = 1) -> str | None:
       encoders, docs/firmware-notes.md part 2);
     * ``"blind"``: no fix of the robot in the last :data:`BLIND_S` and not stopped at the end: the
       control loop left open in the shadow (§5.1), its last command driving on;
-    * ``"localised_on_goal"``: a fix came while it crossed its goal, so it stopped there and never
-      left it (the figure's pass needs the missed localisation)."""
+    * ``"localised_on_goal"``: a fix came while it crossed its goal, so its COAC's goal test said
+      GOAL_REACHED and it stopped there without leaving (the figure's pass needs the missed
+      localisation); the test reads the pose in whole centimetres, so the robot may rest a few
+      millimetres beyond the summary's 10 cm on its true pose."""
     checks = fig_6_2(log, summary, None, rid)
     if all(c.passed for c in checks[1:]):
         return None
@@ -223,7 +225,7 @@ def fig_6_2_cause(log: Log, summary: dict, rid: int = 1) -> str | None:
     if not r.get("stopped") and (not fixes or fixes[-1] < log.duration_s - BLIND_S):
         return "blind"
     pr = pass_and_return(log, rid)
-    if not pr["crossed"] and r.get("outcome") == "arrived":
+    if not pr["crossed"] and r.get("stopped") and r.get("last_state") == "GOAL_REACHED":
         return "localised_on_goal"
     return None
 
