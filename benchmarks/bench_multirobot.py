@@ -45,7 +45,7 @@ import numpy as np
 
 from rain_twin import scenario as scen
 from rain_twin import units, validation as V
-from rain_twin.sweep import TwinTask, execute
+from rain_twin.sweep import TwinTask, execute, twin_row
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMINGS = {"lockstep": ("lockstep", 1.0), "lab0.5": ("lab", 0.5), "lab1": ("lab", 1.0), "lab2": ("lab", 2.0)}
@@ -191,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "multirobot")
     ap.add_argument("--doc", type=Path, default=None, help="write the tables into this validation.md's section")
+    ap.add_argument("--reuse", action="store_true",
+                    help="take a run whose summary.json is already in --out from it instead of running it again")
     args = ap.parse_args(argv)
     policy = dict(_policy_value(kv) for kv in args.policy)
     robots = [int(x) for x in args.robots.split(",")]
@@ -212,13 +214,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(tasks)} runs on {args.workers} workers -> {args.out}", file=sys.stderr, flush=True)
     rows: dict[int, dict] = {}
     t0 = time.perf_counter()
+    todo = []
+    for t in tasks:
+        done = t.out_dir / "summary.json"
+        if args.reuse and done.exists():
+            row = twin_row(t.combo, t.seed, json.loads(done.read_text()))
+            rows[t.combo] = row
+        else:
+            todo.append(t)
+    if len(todo) < len(tasks):
+        print(f"  {len(tasks) - len(todo)} runs taken from {args.out}", file=sys.stderr, flush=True)
     with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as ex:
-        futures = {ex.submit(execute, t): t.combo for t in tasks}
+        futures = {ex.submit(execute, t): t.combo for t in todo}
         for k, fut in enumerate(as_completed(futures), 1):
             i = futures[fut]
             rows[i] = fut.result()[0]
-            if k % 50 == 0 or k == len(tasks):
-                print(f"  {k}/{len(tasks)} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+            if k % 50 == 0 or k == len(todo):
+                print(f"  {k}/{len(todo)} runs, {time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
     with open(args.out / "results.csv", "w", newline="") as f:
         cols = ["family", "robots", "profile", "timing", *rows[0]]

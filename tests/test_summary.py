@@ -266,3 +266,33 @@ def test_a_run_writes_the_summary_its_log_gives(tmp_path):
     lg = read_log(res.mcap)
     assert (tmp_path / "run" / "summary.json").read_text() == as_json(summarize_arrays(lg)) == as_json(summarize(lg))
     assert res.summary["robots"]["1"]["visible_push_s"] > 0 or res.summary["robots"]["1"]["contact_s"] > 0
+
+
+@pytest.mark.parametrize("flush", [16, 8192])
+def test_a_robot_that_drives_out_of_view_blind_is_named_by_when_it_left_and_its_last_fix(tmp_path, monkeypatch,
+                                                                                         flush, no_fallback):
+    """Robot 1 drives east out of the camera's view (|x| <= 0.97 m) and on off the floor; its fixes
+    stop while it is still in view. Robot 2 leaves and comes back. The fold and the arrays agree."""
+    p = tmp_path / "blind.mcap"
+    meta = {"name": "blind", "seed": 1, "arena": "lab",
+            "robots": [{"robot_id": 1, "start": [0.0, 0.0, 0.0], "goal": [-0.5, 0.0]},
+                       {"robot_id": 2, "start": [0.0, 0.3, 0.0], "goal": [0.0, 0.3]}]}
+    log = RunLog(p, meta, chunk_size=4 * 1024)
+    try:
+        for k in range(50 * 8):                       # 8 s at 50 Hz
+            t = k / 50
+            log.pose(k * NS // 50, 1, 0.3 * t, 0.0, 0.0)
+            log.pose(k * NS // 50, 2, 0.0, 0.3 + (0.5 if 2.0 <= t < 4.0 else 0.0), 0.0)
+            if k % 5 == 0 and 0.3 * t < 0.8:
+                raw = Localization.from_world_pose(1, 0.3 * t, 0.0, 0.0).encode()
+                log.json("/rain1/localization", k * NS // 50, localization_payload(raw))
+        log.finish({"wall_time_s": 1.0, "sim_time_s": 7.98, "interrupted": False, "seed": 1, "rtf": 8.0})
+    finally:
+        log.close()
+    monkeypatch.setattr(fold, "FLUSH", flush)
+    got = summarize_mcap(p)
+    assert as_json(got) == as_json(summarize_arrays(read_log(p)))
+    r1, r2 = got["robots"]["1"], got["robots"]["2"]
+    assert r1["out_of_view_from_s"] == pytest.approx(3.24) and r1["last_fix_s"] == pytest.approx(2.6)
+    assert r1["outcome"] == "lost" and r1["last_fix_s"] < r1["out_of_view_from_s"]
+    assert r2["out_of_view_from_s"] is None and r2["left_camera_view"]

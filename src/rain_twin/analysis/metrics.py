@@ -667,19 +667,39 @@ def summarize_arrays(log: Log) -> dict:
             _f(err[received].mean()) if received.any() else None,
             len(drops), Counter(str(r.get("from_id")) for r in drops),
             state_share(log.states(rid), t_end), _push_fields(pushes, rid),
-            runaway_of(zip(wheels.t, wheels.rows)) if len(wheels := log.robot_series(rid, "wheels")) else None)
+            runaway_of(zip(wheels.t, wheels.rows)) if len(wheels := log.robot_series(rid, "wheels")) else None,
+            blind_exit(_view_exit(log, track), _last_fix(log, rid)))
     from rain_twin.analysis.rx import matrix_from_log
     return run_record(log, robots, reserved_disc_min_distance(log), sim_time, _fault_counts(log),
                       matrix_from_log(log))
 
 
+def _view_exit(log: Log, track: PoseTrack) -> float | None:
+    """The first pose of the stretch out of every camera's view the track ends in (None: ends in view)."""
+    if len(track) == 0:
+        return None
+    outside = CameraViews(log.scenario).outside(track.x, track.y)
+    if not outside[-1]:
+        return None
+    inside = np.flatnonzero(~outside)
+    return float(track.t[int(inside[-1]) + 1]) if len(inside) else float(track.t[0])
+
+
+def _last_fix(log: Log, rid: int) -> float | None:
+    """The time of the robot's last own status datagram that reached it."""
+    loc = log.localizations(rid)
+    t = [tt for tt, r in zip(loc.t, loc.rows) if int(r.get("id", rid)) == rid
+         and int(r.get("mt", MsgType.STATUS)) == MsgType.STATUS and r.get("received", True)]
+    return float(t[-1]) if t else None
+
+
 def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
                  closest: Any, episodes: dict, n_received: int, n_logged: int, error_mean_m: float | None,
                  n_drops: int, drops_from: Mapping[str, int], share: dict, push_fields: dict,
-                 runaway: dict | None) -> dict:
+                 runaway: dict | None, blind: dict) -> dict:
     """One robot's entry of summary.json, key for key (both summaries build it here): ``oc`` is
     :func:`robot_outcome`'s dict (its ``outcome`` is taken out); ``runaway`` PSoC_MOTOR's reverse
-    runaway (analysis/runaway.py) or None."""
+    runaway (analysis/runaway.py) or None; ``blind`` :func:`blind_exit`'s keys."""
     return {
         "goal": list(goal) if goal is not None else None,
         "goal_threshold_m": thr,
@@ -700,7 +720,17 @@ def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: i
         "state_share": share,
         **push_fields,
         "reverse_runaway": runaway,
+        **blind,
     }
+
+
+def blind_exit(view_exit_s: float | None, last_fix_s: float | None) -> dict:
+    """Where a robot went blind for good: ``out_of_view_from_s``, when it left every camera's view
+    for the last time (None if it ends in view), and ``last_fix_s``, its last own status datagram
+    that reached it. A robot that ends out of view with no fix after it left drove on blind on its
+    last command: nobody can localise it there, and pisa.c runs its COAC only on a datagram (§5.1's
+    open loop, docs/firmware-notes.md part 5)."""
+    return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s)}
 
 
 def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float | None,

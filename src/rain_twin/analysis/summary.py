@@ -54,6 +54,7 @@ from rain_twin.analysis.metrics import (
     shares_of_control,
     stopped_at_end,
     time_to_goal,
+    blind_exit,
 )
 from rain_twin.analysis.reader import (
     NS,
@@ -313,6 +314,8 @@ class _Robot:
         n_poses, n_states = fold.expected(rid, "truth/pose"), fold.expected(rid, "coac/state")
         self.path = PairwiseSum(None if n_poses is None else max(n_poses - 1, 0))
         self.left_arena = self.left_view = False
+        self.view_exit: float | None = None       # the first pose of the stretch out of view it ends in
+        self.last_fix: float | None = None        # its last own status datagram that reached it
         self.clear = np.full(len(fold.obstacles), np.inf) if fold.obstacles else None
         self.first_within: float | None = None
         self.found_within = False
@@ -366,7 +369,14 @@ class _Robot:
         self.path.add(steps)
         ax, ay = fold.arena
         self.left_arena = self.left_arena or bool(np.any((np.abs(x) > ax) | (np.abs(y) > ay)))
-        self.left_view = self.left_view or bool(np.any(fold.view.outside(x, y)))
+        outside = fold.view.outside(x, y)
+        self.left_view = self.left_view or bool(np.any(outside))
+        inside = np.flatnonzero(~outside)
+        if len(inside):                   # the pose after the last one in view: where it left for good
+            k = int(inside[-1])
+            self.view_exit = float(t[k + 1]) if k + 1 < len(t) else None
+        elif self.view_exit is None:      # out of view since this block began (or since the start)
+            self.view_exit = float(t[0])
         if self.clear is not None:
             for i in range(0, len(t), POSE_BLOCK):
                 d = chassis_obstacle_distances(x[i:i + POSE_BLOCK], y[i:i + POSE_BLOCK], th[i:i + POSE_BLOCK],
@@ -434,6 +444,8 @@ class _Robot:
             self.n_logged += 1
             self.n_received += bool(r.get("received", True))
         if int(r.get("id", rid)) == rid and int(r.get("mt", MsgType.STATUS)) == MsgType.STATUS:
+            if r.get("received", True):
+                self.last_fix = t
             wx, wy = units.px_to_world(r["sx"], r["sy"])
             units.heading_fw_deg_to_world(r["or"])      # as localization_errors reads it
             self.pending_fixes.append((t, wx, wy, bool(r.get("received", True))))
@@ -984,7 +996,8 @@ class SummaryFold:
             robots[str(rid)] = robot_record(
                 goal, thr, oc, path, r.poses.n, clear, closest, r.episodes, r.n_received, r.n_logged,
                 _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.state_share(t_end),
-                _push_fields(pushes, rid), r.runaway.result() if r.n_wheels else None)
+                _push_fields(pushes, rid), r.runaway.result() if r.n_wheels else None,
+                blind_exit(r.view_exit if r.poses.n else None, r.last_fix))
         if self.rx is None:
             self._rx_start(rx_receivers(log.scenario, ids))
         return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),
