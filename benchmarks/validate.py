@@ -87,6 +87,8 @@ FIG_6_2_CAUSES = {
                          "missed localisation)",
 }
 SEVERAL_ROBOTS = "## Several robots"
+OBSTACLES = "## Obstacles: both profiles"
+KEPT_SECTIONS = (OBSTACLES, SEVERAL_ROBOTS)   # written by other scripts and by hand: kept as they stand
 MULTI_ROBOT_INTRO = (
     "The thesis tested one robot at a time in the lab (§6.1, Figs. 6.1-6.3); its multi-robot claims are "
     "§2's theory and Fig. 2.8's simulation, and no multi-robot lab result exists to compare with. What "
@@ -280,10 +282,12 @@ def main(argv: list[str] | None = None) -> int:
         lines += [f"*Twin, seed {seeds[0]}:* {words}.", ""]
         if (img_dir / f"{name}.png").exists():
             lines += [f"![{name} mosaic, seed {seeds[0]}](images/validation/{name}.png)", ""]
-    # "## Several robots" to the end is not this script's: benchmarks/bench_multirobot.py writes its
-    # tables (between its markers) and the ledger beside them is written by hand; kept as it stands
+    # the first of KEPT_SECTIONS to the end is not this script's: benchmarks/bench_obstacles.py and
+    # benchmarks/bench_multirobot.py write their tables and the ledger beside them is written by
+    # hand; kept as it stands
     old = args.doc.read_text() if args.doc.exists() else ""
-    tail = old[old.index(SEVERAL_ROBOTS):] if SEVERAL_ROBOTS in old else "\n".join([
+    starts = [old.index(h) for h in KEPT_SECTIONS if h in old]
+    tail = old[min(starts):] if starts else "\n".join([
         SEVERAL_ROBOTS, "", MULTI_ROBOT_INTRO, "", "<!-- multi-robot: written by benchmarks/bench_multirobot.py -->",
         f"(run `python benchmarks/bench_multirobot.py --doc {args.doc}`)", "<!-- /multi-robot -->", ""])
     args.doc.write_text("\n".join(lines) + "\n" + tail)

@@ -48,7 +48,7 @@ class Firmware:
         mem = CoacMemory()
         self.coac = self.runtime.register(CoacStub(self.bus, mem), "cac")
         self.runtime.register(MotorStub(self.bus), "motor")
-        self.process = PudpProcess(self.runtime, robot_id, **process_kw)
+        self.process = PudpProcess(self.runtime, robot_id, clock=self.clock, **process_kw)
 
     def feed(self, data: bytes) -> None:
         self.clock.run(self.process.on_datagram(data))
@@ -257,3 +257,74 @@ def test_the_isr_table_driver_keeps_each_robots_newest_datagram_while_busy():
     assert fw.process.counters.statuses == 6 and fw.process.counters.cycles == 1
     newer = Localization.decode(status(2, 240, 300))             # robot 2's second datagram (k = 4) is the one kept
     assert fw.coac.mem.centre(2) == (newer.cx, newer.cy)
+
+
+def _watched(timeout_s: float):
+    """A TMote whose main process has the fix watchdog, its etimer on the scheduler."""
+    from rain_twin.firmware.main_process import WATCHDOG_PERIOD_S
+    sched = _scheduler()
+    tmote = TMote(sched)
+    fw = Firmware(1, clock=tmote.time, fix_timeout_s=timeout_s)
+    tmote.handler = fw.process.on_datagram
+    halts = []
+    fw.process.on_blind_halt.append(lambda u: halts.append(tmote.time()))
+
+    def etimer():
+        if fw.process.blind(tmote.time()):
+            tmote.post(fw.process.on_timer)
+    sched.every(WATCHDOG_PERIOD_S, etimer, name="etimer")
+    return sched, tmote, fw, halts
+
+
+def test_the_fix_watchdog_halts_a_robot_whose_own_fixes_stop_and_not_one_that_hears_them():
+    """fix_timeout_s (a deviation: pisa.c has no watchdog): HALT once the own status is older
+    than the timeout while the motors were told to move; every own status keeps it quiet."""
+    sched, tmote, fw, halts = _watched(2.0)
+    sched.at(0.0, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
+    for k in range(30):                           # 3 s of own fixes at 10 Hz, then the camera loses it
+        sched.at(0.01 + 0.1 * k, lambda: tmote.receive(status(1, 100, 300)), name="rx")
+    sched.run_until(4.5)
+    assert fw.process.counters.cycles == 30 and halts == []       # 2.9 s + 2 s: not yet
+    sched.run_until(6.0)
+    last_fix = 0.01 + 0.1 * 29
+    assert len(halts) == 1 and last_fix + 2.0 < halts[0] <= last_fix + 2.0 + 0.125 + 0.01
+    assert fw.process.last_command == State.HALT and fw.process.counters.blind_halts == 1
+    assert fw.motor.writes[-1][:2] == b"\x7d\x12" and fw.process.last_u == (0, 0)   # REMOTE 0, 0
+    sched.run_until(10.0)
+    assert len(halts) == 1                         # halted: the watchdog has nothing more to do
+    tmote.receive(status(1, 100, 300))             # back in view: the COAC drives again
+    sched.run_until(10.2)
+    assert fw.process.counters.cycles == 31 and fw.process.last_command != State.HALT
+
+
+def test_without_a_timeout_the_last_command_stands_as_in_pisa_c():
+    sched, tmote, fw, halts = _watched(0.0)
+    sched.at(0.0, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
+    sched.at(0.01, lambda: tmote.receive(status(1, 100, 300)), name="rx")
+    sched.run_until(20.0)
+    assert halts == [] and fw.process.last_command in (State.STRAIGHT, State.HOLD, State.ROLL2)
+    with pytest.raises(ValueError, match="fix_timeout_s"):
+        Firmware(1, fix_timeout_s=-1.0)
+
+
+def test_a_posted_event_waits_for_the_running_process_and_goes_before_queued_frames():
+    sched = _scheduler()
+    tmote = TMote(sched)
+    order = []
+
+    def handler(data):
+        from rain_twin.sim.contiki import Wait
+        order.append(("frame", round(tmote.time(), 4)))
+        yield Wait(0.05)
+
+    def event():
+        order.append(("event", round(tmote.time(), 4)))
+        return
+        yield
+
+    tmote.handler = handler
+    sched.at(0.0, lambda: tmote.receive(b"\x01"), name="rx")
+    sched.at(0.01, lambda: tmote.receive(b"\x02"), name="rx")
+    sched.at(0.02, lambda: tmote.post(event), name="etimer")
+    sched.run_until(0.2)
+    assert order == [("frame", 0.0), ("event", 0.05), ("frame", 0.05)]

@@ -271,7 +271,7 @@ def test_a_run_writes_the_summary_its_log_gives(tmp_path):
 @pytest.mark.parametrize("flush", [16, 8192])
 def test_a_robot_that_drives_out_of_view_blind_is_named_by_when_it_left_and_its_last_fix(tmp_path, monkeypatch,
                                                                                          flush, no_fallback):
-    """Robot 1 drives east out of the camera's view (|x| <= 0.97 m) and on off the floor; its fixes
+    """Robot 1 drives east out of the camera's view (|x| <= 0.93 m) and on off the floor; its fixes
     stop while it is still in view. Robot 2 leaves and comes back. The fold and the arrays agree."""
     p = tmp_path / "blind.mcap"
     meta = {"name": "blind", "seed": 1, "arena": "lab",
@@ -293,6 +293,7 @@ def test_a_robot_that_drives_out_of_view_blind_is_named_by_when_it_left_and_its_
     got = summarize_mcap(p)
     assert as_json(got) == as_json(summarize_arrays(read_log(p)))
     r1, r2 = got["robots"]["1"], got["robots"]["2"]
-    assert r1["out_of_view_from_s"] == pytest.approx(3.24) and r1["last_fix_s"] == pytest.approx(2.6)
+    # the view at the marker's top: |x| <= 0.928 m, left at t = 3.1 s
+    assert r1["out_of_view_from_s"] == pytest.approx(3.1) and r1["last_fix_s"] == pytest.approx(2.6)
     assert r1["outcome"] == "lost" and r1["last_fix_s"] < r1["out_of_view_from_s"]
     assert r2["out_of_view_from_s"] is None and r2["left_camera_view"]

@@ -212,8 +212,12 @@ def _print_table(summary: dict) -> None:
                   f"{ra['samples'] / 10:.1f} s at full reverse): the C's direction-less encoders lock a wheel "
                   "driven backwards (docs/firmware-notes.md part 2)")
     for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
-        gone, fix = r.get("out_of_view_from_s"), r.get("last_fix_s")
-        if gone is not None and not r.get("reverse_runaway") and (fix is None or fix <= gone + 0.5):
+        gone, fix, halt = r.get("out_of_view_from_s"), r.get("last_fix_s"), r.get("blind_halt_s")
+        if gone is not None and not r.get("reverse_runaway") and halt is not None and halt >= gone:
+            print(f"robot {rid}: out of every camera's view from {gone:.1f} s, its last fix at "
+                  f"{'-' if fix is None else f'{fix:.1f} s'}: the watchdog halted it at {halt:.1f} s "
+                  "([policy] fix_timeout_s, docs/firmware-notes.md part 15)")
+        elif gone is not None and not r.get("reverse_runaway") and (fix is None or fix <= gone + 0.5):
             print(f"robot {rid}: out of every camera's view from {gone:.1f} s, its last fix at "
                   f"{'-' if fix is None else f'{fix:.1f} s'}: it drove on blind on its last command "
                   f"({r.get('last_state') or '-'}), unseen by the visual server (docs/firmware-notes.md part 5)")

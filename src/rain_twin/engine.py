@@ -85,7 +85,7 @@ COAC_NAMES = {"grp_apf": COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacl
 GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "dist_null")
 CHASSIS_HALF_DIAGONAL_M = 0.5 * math.hypot(names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M)   # §4.1
 
-HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_pid", "on_i2c", "on_poses", "on_scene",
+HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses", "on_scene",
          "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
 
 
@@ -115,6 +115,9 @@ class TwinObserver:
 
     def on_cycle(self, twin: "Twin", robot_id: int, command: int) -> None:
         """A COAC cycle ended with ``command`` sent to the motors (``twin.robot(id)`` has the rest)."""
+
+    def on_blind_halt(self, twin: "Twin", robot_id: int) -> None:
+        """``fix_timeout_s``: the main process's watchdog halted a robot whose own fixes stopped."""
 
     def on_pid(self, twin: "Twin", robot_id: int, sample: Any) -> None:
         """A PSoC_MOTOR interrupt (world/robot.PidSample)."""
@@ -448,7 +451,7 @@ class Twin:
                                         "reverse_output_brake": sc.reverse_output_brake},
                           coac_kwargs={"apf_veto": sc.apf_veto}, extra_coacs=plugin_coacs,
                           latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s, rx_driver=sc.rx_driver,
-                          uart_printf=sc.uart_printf,
+                          uart_printf=sc.uart_printf, fix_timeout_s=sc.fix_timeout_s,
                           mclk_factor=self.timing.mclk[r.robot_id] if self.timing is not None else 1.0)
             self.robots[r.robot_id] = robot
             self._wire(r.robot_id, robot)
@@ -510,6 +513,7 @@ class Twin:
         robot.on_datagram.append(datagram)
         robot.on_rx_lost.append(lambda p, why, seq: [fn(self, rid, p, why, seq) for fn in self._hooks["on_drop"]])
         robot.process.on_cycle.append(lambda cmd, u: [fn(self, rid, cmd) for fn in self._hooks["on_cycle"]])
+        robot.process.on_blind_halt.append(lambda u: [fn(self, rid) for fn in self._hooks["on_blind_halt"]])
         robot.on_pid.append(lambda s: [fn(self, rid, s) for fn in self._hooks["on_pid"]])
         robot.bus.subscribe(lambda rec: [fn(self, rid, rec) for fn in self._hooks["on_i2c"]])
 

@@ -115,6 +115,15 @@ class McapRecorder(TwinObserver):
                 "touchers": int(g.num_touchers)})
         log.json(robot_topic(rid, "ir"), t, {"bytes": list(robot.ir_bytes)})
 
+    def on_blind_halt(self, twin: Twin, rid: int) -> None:
+        # fix_timeout_s only: the watchdog's HALT (not a COAC cycle, so no APF or GRP state)
+        robot = twin.robots[rid]
+        last = robot.process.last_own_t
+        self.log.json(robot_topic(rid, "coac/state"), twin.now_ns, {
+            "state": "HALT", "apf_state": None, "grp_state": None, "halted": True})
+        self.log.json(robot_topic(rid, "watchdog"), twin.now_ns, {
+            "fix_age_s": round(robot.tmote.time() - (last if last is not None else 0.0), 6)})
+
     def on_pid(self, twin: Twin, rid: int, s: Any) -> None:
         self.log.json(robot_topic(rid, "wheels"), twin.now_ns, {
             "ref_dx": s.ref[0], "ref_sx": s.ref[1], "ticks_dx": s.ticks[0], "ticks_sx": s.ticks[1],

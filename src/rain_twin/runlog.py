@@ -116,6 +116,9 @@ ROBOT_SCHEMAS: dict[str, tuple[str, dict]] = {
         "apf_state": {"type": ["string", "null"]}, "grp_state": {"type": ["string", "null"]},
         "halted": _BOOL,
     }, title="COAC decision on one localisation")),
+    "watchdog": ("rain_twin.Watchdog", _obj({
+        "fix_age_s": {**_NUM, "description": "time since the robot's last own status datagram"},
+    }, title="the main process's watchdog halted the motors ([policy] fix_timeout_s)")),
     "grp/guards": ("rain_twin.GrpGuards", _obj(
         {**{g: _BOOL for g in GUARD_NAMES}, "touchers": _INT}, title="PSoC_GRP guards")),
     "ir": ("rain_twin.IrBytes", _obj({

@@ -144,6 +144,15 @@ PROFILES = ("thesis", "twin")
 # names its own 40 cm: at 0-20 cm its robots end pressed on a block (notes part 4).
 THESIS_TOUCH_MARGIN_CM = 0.0      # §2.1: discs touch at 2(R_C+R_s)
 TWIN_TOUCH_MARGIN_CM = 30.0
+# The twin's watchdog on a robot's own fixes (firmware/main_process.py, fix_timeout_s): pisa.c has
+# none (0), so a robot the camera stops seeing drives on its last command off the floor. 2 s is
+# longer than every gap between a robot's own datagrams while it stays in view that the lab's
+# timing gives on the roundabout bench (961 robots under the twin profile, 20 seeds x 2-8 robots x
+# 4 timings: median 0.13 s, 99th percentile 1.30 s, longest 1.82 s; notes part 15), so it halts
+# only a robot that is really unseen; at 0.3 m/s it drives on 0.6 m past the view's edge.
+THESIS_FIX_TIMEOUT_S = 0.0
+TWIN_FIX_TIMEOUT_S = 2.0
+MAX_FIX_TIMEOUT_S = 60.0
 POLICY_PROFILES: dict[str, dict[str, Any]] = {
     "thesis": {
         "touch_margin_cm": THESIS_TOUCH_MARGIN_CM,
@@ -156,6 +165,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
         "rx_driver": "contiki_2007",        # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
         "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
+        "fix_timeout_s": THESIS_FIX_TIMEOUT_S,  # pisa.c: no watchdog, the last command stands without fixes
     },
     "twin": {
         "touch_margin_cm": TWIN_TOUCH_MARGIN_CM,
@@ -168,6 +178,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
         "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
         "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
+        "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 2 s without an own fix (notes part 15)
     },
 }
 POLICY_KEYS = tuple(POLICY_PROFILES["thesis"])
@@ -273,6 +284,7 @@ class Scenario:
     apf_veto: bool = False
     rx_driver: str = "contiki_2007"
     uart_printf: bool = True
+    fix_timeout_s: float = THESIS_FIX_TIMEOUT_S
     policy_explicit: tuple[str, ...] = ()
     # [timing]: the lab's clocks drawn from the seed tree ("lab"), or exact ("lockstep"); sim/timing.py
     timing: str = "lab"
@@ -495,6 +507,8 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         "wheel_table": c.choice(policy, "wheel_table", "policy.", WHEEL_TABLES, default=chosen["wheel_table"]),
         "coac_cycle_on": c.choice(policy, "coac_cycle_on", "policy.", COAC_CYCLE_ON, default=chosen["coac_cycle_on"]),
         "rx_driver": c.choice(policy, "rx_driver", "policy.", RX_DRIVERS, default=chosen["rx_driver"]),
+        "fix_timeout_s": c.number(policy, "fix_timeout_s", "policy.", 0.0, MAX_FIX_TIMEOUT_S,
+                                  default=chosen["fix_timeout_s"]),
         **{k: c.get(policy, k, "policy.", bool, default=chosen[k], expected="true or false")
            for k in POLICY_FLAGS},
     }

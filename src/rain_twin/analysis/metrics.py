@@ -344,20 +344,25 @@ def camera_view_bounds() -> tuple[float, float]:
 
 
 class CameraViews:
-    """Where the run's cameras see the floor: the arena's overhead camera (:func:`camera_view_bounds`),
-    or the union of a scenario's [[cameras]] footprints (each straight down, turned by its yaw)."""
+    """Where the run's cameras can see a robot: the arena's overhead camera, or the union of a
+    scenario's [[cameras]] footprints (each straight down, turned by its yaw), each taken at the
+    marker's top (names.MARKER_TOP_Z_M), as truth mode's ``unseen`` test takes it (engine.py): a
+    robot whose centre is inside the floor's footprint but outside the marker's, 2-3 cm in from
+    the edge, gets no fix."""
 
     def __init__(self, scenario: Mapping[str, Any]) -> None:
         from rain_twin import geometry
         self.cams = []
+        z = names.MARKER_TOP_Z_M
         for c in scenario.get("cameras") or ():
             w, h = (c.get("resolution") or (units.RESOLUTION_X, units.RESOLUTION_Y))[:2]
             half = geometry.camera_half_extent(float(c.get("height_m", units.CAMERA_HEIGHT_M)),
-                                               float(c.get("fovy_deg", units.CAMERA_FOVY_DEG)), int(w), int(h), 0.0)
+                                               float(c.get("fovy_deg", units.CAMERA_FOVY_DEG)), int(w), int(h), z)
             pos = c.get("position") or (0.0, 0.0)
             a = math.radians(float(c.get("yaw_deg", 0.0)))
             self.cams.append((float(pos[0]), float(pos[1]), math.cos(a), math.sin(a), half))
-        self.vx, self.vy = camera_view_bounds()
+        self.vx, self.vy = geometry.camera_half_extent(units.CAMERA_HEIGHT_M, units.CAMERA_FOVY_DEG,
+                                                       units.RESOLUTION_X, units.RESOLUTION_Y, z)
 
     def outside(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """True where no camera sees the floor point."""
@@ -668,7 +673,7 @@ def summarize_arrays(log: Log) -> dict:
             len(drops), Counter(str(r.get("from_id")) for r in drops),
             state_share(log.states(rid), t_end), _push_fields(pushes, rid),
             runaway_of(zip(wheels.t, wheels.rows)) if len(wheels := log.robot_series(rid, "wheels")) else None,
-            blind_exit(_view_exit(log, track), _last_fix(log, rid)))
+            blind_exit(_view_exit(log, track), _last_fix(log, rid), _blind_halt(log, rid)))
     from rain_twin.analysis.rx import matrix_from_log
     return run_record(log, robots, reserved_disc_min_distance(log), sim_time, _fault_counts(log),
                       matrix_from_log(log))
@@ -691,6 +696,12 @@ def _last_fix(log: Log, rid: int) -> float | None:
     t = [tt for tt, r in zip(loc.t, loc.rows) if int(r.get("id", rid)) == rid
          and int(r.get("mt", MsgType.STATUS)) == MsgType.STATUS and r.get("received", True)]
     return float(t[-1]) if t else None
+
+
+def _blind_halt(log: Log, rid: int) -> float | None:
+    """The time of the robot's last watchdog HALT (``fix_timeout_s``: /rain<id>/watchdog)."""
+    t = log.robot_series(rid, "watchdog").t
+    return float(t[-1]) if len(t) else None
 
 
 def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
@@ -724,13 +735,14 @@ def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: i
     }
 
 
-def blind_exit(view_exit_s: float | None, last_fix_s: float | None) -> dict:
+def blind_exit(view_exit_s: float | None, last_fix_s: float | None, blind_halt_s: float | None = None) -> dict:
     """Where a robot went blind for good: ``out_of_view_from_s``, when it left every camera's view
     for the last time (None if it ends in view), and ``last_fix_s``, its last own status datagram
     that reached it. A robot that ends out of view with no fix after it left drove on blind on its
     last command: nobody can localise it there, and pisa.c runs its COAC only on a datagram (§5.1's
-    open loop, docs/firmware-notes.md part 5)."""
-    return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s)}
+    open loop, docs/firmware-notes.md part 5). ``blind_halt_s``: when the twin's watchdog
+    (``[policy] fix_timeout_s``) last halted it for want of its own fixes (None: never)."""
+    return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s), "blind_halt_s": _f(blind_halt_s)}
 
 
 def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float | None,

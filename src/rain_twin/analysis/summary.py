@@ -83,7 +83,7 @@ LAG_S = 1.0            # how far behind the newest record a record may be logged
 TAIL_S = PROGRESS_WINDOW_S + 2.0    # the end of the run kept for the outcome's windows (the longest is 10 s)
 FLUSH = 8192           # records read between two steps of the fold
 _KINDS = ("contacts", "coac/state", "grp/guards", "localization", "rx_fifo_drop", "radio_lost",
-          "wheels")   # the robot topics it reads
+          "wheels", "watchdog")   # the robot topics it reads
 
 
 def _topic(rid: int, kind: str) -> str:
@@ -316,6 +316,7 @@ class _Robot:
         self.left_arena = self.left_view = False
         self.view_exit: float | None = None       # the first pose of the stretch out of view it ends in
         self.last_fix: float | None = None        # its last own status datagram that reached it
+        self.blind_halt: float | None = None      # its last watchdog HALT (fix_timeout_s)
         self.clear = np.full(len(fold.obstacles), np.inf) if fold.obstacles else None
         self.first_within: float | None = None
         self.found_within = False
@@ -848,6 +849,8 @@ class SummaryFold:
             r.feed_state(t, row)
         elif kind == "grp/guards":
             r.feed_guard(t, row)
+        elif kind == "watchdog":
+            r.blind_halt = t
         elif kind == "localization":
             r.feed_localization(t, row)
         elif kind == "wheels":
@@ -997,7 +1000,7 @@ class SummaryFold:
                 goal, thr, oc, path, r.poses.n, clear, closest, r.episodes, r.n_received, r.n_logged,
                 _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.state_share(t_end),
                 _push_fields(pushes, rid), r.runaway.result() if r.n_wheels else None,
-                blind_exit(r.view_exit if r.poses.n else None, r.last_fix))
+                blind_exit(r.view_exit if r.poses.n else None, r.last_fix, r.blind_halt))
         if self.rx is None:
             self._rx_start(rx_receivers(log.scenario, ids))
         return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),

@@ -25,6 +25,14 @@ R robots at 10 Hz it falls behind from R = 2 on, and the RX FIFO drops datagrams
 two robots (two_agents_three_obstacles) about a third of each robot's own
 (docs/firmware-notes.md part 4).
 
+``fix_timeout_s`` (DEVIATION, opt-in; 0 = pisa.c, which has none) is a watchdog on the robot's
+own fixes: pisa.c commands the motors only when a datagram comes, so a robot the camera no
+longer sees keeps its last command for ever and drives off the floor on it. With a timeout an
+etimer (:data:`WATCHDOG_PERIOD_S`, Contiki's ``etimer_set`` in ``PROCESS_WAIT_EVENT``) wakes the
+process; if the last own status is older than the timeout and the motors were last told to move,
+:meth:`PudpProcess.on_timer` sends HALT through ``commandToMotor`` (counter ``blind_halts``). The
+next own status runs a COAC cycle as before, so a robot that comes back into view goes on.
+
 The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
 is the TMote CPU model's: :class:`rain_twin.hardware.tmote.TMote`. Deviations are listed in
 docs/firmware-notes.md part 4.
@@ -40,7 +48,7 @@ from rain_twin.crtk import Receptacle, Runtime
 from rain_twin.firmware.coac import ICOAC
 from rain_twin.sim.contiki import Process
 from rain_twin.firmware.motor_stub import IMOTOR
-from rain_twin.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError
+from rain_twin.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
 
 GOAL_THRESHOLD = 10          # CAC_setGoalInt((data+1), 10, uip_len-1): cm
 NUM_ROBOTS = 8               # CAC_initParam(.., 8)
@@ -48,6 +56,10 @@ COUNT_MES_PERIOD = 500       # countMes = (countMes+1) % 500
 COAC_COMPONENT = "cac"       # INVOKE("crtk", crtk, connect("cac", &rec))
 MOTOR_COMPONENT = "motor"    # INVOKE("crtk", crtk, connect("motor", &rec1))
 CYCLE_ON = ("every_status", "own_status")   # pisa.c; a listed deviation (see the module docstring)
+# the watchdog's etimer: CLOCK_SECOND / 8 on the sky (Contiki 2.1 platform/sky/contiki-conf.h:
+# CLOCK_CONF_SECOND 64, so 8 ticks)
+WATCHDOG_PERIOD_S = 8 / 64
+MOVING = (State.STRAIGHT, State.HOLD, State.ROLL, State.ROLL2)   # commands that leave the motors on
 
 
 class Printer(Protocol):
@@ -78,6 +90,7 @@ class DatagramCounters:
     statuses: int = 0           # status datagrams stored
     cycles: int = 0             # COAC_start + commandToMotor runs
     mask_resets: int = 0        # recognised mask cleared (countMes wrapped)
+    blind_halts: int = 0        # fix_timeout_s: HALTs sent because the own fixes stopped
 
 
 class PudpProcess:
@@ -92,13 +105,19 @@ class PudpProcess:
 
     def __init__(self, crtk: Runtime, robot_id: int, num_robots: int = NUM_ROBOTS,
                  goal_threshold: int = GOAL_THRESHOLD, cycle_on: str = "every_status",
-                 uart: Printer | None = None) -> None:
+                 uart: Printer | None = None, fix_timeout_s: float = 0.0,
+                 clock: Callable[[], float] | None = None) -> None:
         if not 1 <= robot_id <= MAX_ROBOTS:
             raise ValueError(f"robot id {robot_id} outside 1..{MAX_ROBOTS} (the COAC's bit masks)")
         if cycle_on not in CYCLE_ON:
             raise ValueError(f"cycle_on {cycle_on!r}: expected one of {', '.join(CYCLE_ON)}")
+        if fix_timeout_s < 0 or (fix_timeout_s and clock is None):
+            raise ValueError(f"fix_timeout_s {fix_timeout_s!r}: expected >= 0 s, and a clock with a timeout")
         self.cycle_on = cycle_on
         self.uart = uart
+        self.fix_timeout_s = float(fix_timeout_s)
+        self.clock = clock
+        self.last_own_t: float | None = None     # the TMote's time of the last own status handled
         self.robot_id = robot_id
         self.num_robots = num_robots
         self.goal_threshold = goal_threshold
@@ -109,6 +128,7 @@ class PudpProcess:
         self.last_command: int | None = None
         self.last_u: tuple[int, int] | None = None
         self.on_cycle: list[Callable[[int, tuple[int, int]], None]] = []
+        self.on_blind_halt: list[Callable[[tuple[int, int]], None]] = []
         # PROCESS_BEGIN(): connect, initParam, bind UDP 1010
         crtk.connect(COAC_COMPONENT, self.rec)
         crtk.connect(MOTOR_COMPONENT, self.rec1)
@@ -143,6 +163,8 @@ class PudpProcess:
             c.statuses += 1
             self.rec.COAC_robPositionInt(loc.robot_id, data, len(data))
             recognized = self.rec.COAC_robotRecognized()
+            if loc.robot_id == bot and self.clock is not None:
+                self.last_own_t = self.clock()
             if self.cycle_on == "own_status" and loc.robot_id != bot:
                 return              # DEVIATION: stored above; no cycle on another robot's status
             if 1 <= bot <= MAX_ROBOTS and recognized & (1 << (bot - 1)):
@@ -157,3 +179,22 @@ class PudpProcess:
                     hook(int(command), u)
         else:
             c.foreign_goals += 1
+
+    def blind(self, now: float) -> bool:
+        """The watchdog's test: a timeout is set, the motors were last told to move, and the last
+        own status is older than the timeout (or none came since the start)."""
+        if not self.fix_timeout_s or self.last_command not in MOVING:
+            return False
+        return self.last_own_t is None or now - self.last_own_t > self.fix_timeout_s
+
+    def on_timer(self) -> Process[None]:
+        """The etimer event (DEVIATION, ``fix_timeout_s``): HALT the motors of a robot whose own
+        fixes stopped; the test is repeated here, on the TMote's clock, as the process runs."""
+        if self.clock is None or not self.blind(self.clock()):
+            return
+        u = yield from self.rec1.commandToMotor(int(State.HALT))
+        self.counters.blind_halts += 1
+        self.last_command = int(State.HALT)
+        self.last_u = u
+        for hook in self.on_blind_halt:
+            hook(u)

@@ -30,6 +30,10 @@ Each frame the TMote loses is counted and told to ``on_drop(payload, reason, seq
 ``"overflow"`` (it did not fit, or came while the FIFO was overflowed), ``"flush"`` (SFLUSHRX
 cleared it) or ``"superseded"``; ``seq`` is the radio's frame number (-1 when the frame came from
 elsewhere).
+
+:meth:`TMote.post` hands the main process a Contiki event that is not a frame (an etimer's
+expiry): it runs at once if the CPU is idle, otherwise as soon as the running process ends,
+before the next queued frame (Contiki's event queue is served before the radio driver's poll).
 """
 
 from __future__ import annotations
@@ -81,6 +85,7 @@ class TMote:
         self._fifo_used = 0
         self._overflowed = False            # "contiki_2007": the FIFO overflowed; nothing is received until SFLUSHRX
         self._gen: Generator[Wait, None, None] | None = None
+        self._event: Callable[[], Generator[Wait, None, None]] | None = None   # one pending etimer event
         self._t = 0.0                       # exact process time while busy
         self.counters = TMoteCounters()
         self.busy_time = 0.0                # total simulated seconds spent in the process
@@ -125,6 +130,16 @@ class TMote:
         self._fifo.append((self.scheduler.now, payload, seq))
         self._fifo_used += need
 
+    def post(self, event: Callable[[], Generator[Wait, None, None]]) -> None:
+        """A Contiki event for the main process (``event()`` makes its process). One is kept
+        pending at a time, as an etimer posts one ``PROCESS_EVENT_TIMER``."""
+        if self._gen is None:
+            self._t = self.scheduler.now
+            self._gen = event()
+            self._step()
+        else:
+            self._event = event
+
     def _drop(self, payload: bytes, reason: str, seq: int) -> None:
         for hook in self.on_drop:
             hook(payload, reason, seq)
@@ -152,6 +167,11 @@ class TMote:
         self.scheduler.after(max(0.0, self._t - self.scheduler.now), self._step, name=f"{self.name}/process")
 
     def _next(self) -> None:
+        if self._event is not None:
+            event, self._event = self._event, None
+            self._gen = event()
+            self._step()
+            return
         if not self._fifo:
             return
         arrived, payload, _seq = self._fifo.popleft()

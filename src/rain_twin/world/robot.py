@@ -34,7 +34,7 @@ from rain_twin.firmware.coac import (
     CoacMemory,
     CoacStub,
 )
-from rain_twin.firmware.main_process import COAC_COMPONENT, MOTOR_COMPONENT, PudpProcess
+from rain_twin.firmware.main_process import COAC_COMPONENT, MOTOR_COMPONENT, WATCHDOG_PERIOD_S, PudpProcess
 from rain_twin.firmware.motor_stub import MotorStub
 from rain_twin.firmware.psoc_apf import PWM_PERIOD_S, PsocApf
 from rain_twin.firmware.psoc_grp import PsocGrp
@@ -43,7 +43,7 @@ from rain_twin.hardware.i2c import STANDARD_MODE_BPS, I2CBus, I2CRecord
 from rain_twin.hardware.ir import IrArray
 from rain_twin.hardware.motor import WheelDrive
 from rain_twin.hardware.radio import DEFAULT_JITTER_S, DEFAULT_LATENCY_S, RadioMedium
-from rain_twin.protocol import I2CAddress, Localization, MsgType
+from rain_twin.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.world.assembly import World
 from rain_twin.hardware.tmote import CC2420_RXFIFO_BYTES, TMote
 from rain_twin.hardware.uart import Uart
@@ -99,7 +99,8 @@ class Robot:
                  rx_fifo_bytes: int = CC2420_RXFIFO_BYTES, touch_margin_cm: float = 0.0,
                  wheel_table: str = "thesis", coac_cycle_on: str = "every_status",
                  extra_coacs: Mapping[str, type] | None = None, rx_driver: str = "keep_queued",
-                 uart_printf: bool = False, mclk_factor: float = 1.0) -> None:
+                 uart_printf: bool = False, mclk_factor: float = 1.0,
+                 fix_timeout_s: float = 0.0) -> None:
         self.world = world
         self.scheduler = scheduler
         self.robot_id = robot_id
@@ -154,10 +155,18 @@ class Robot:
             self.runtime.register(comp, cname)
         self.motor_stub = MotorStub(self.bus, table=wheel_table)
         self.runtime.register(self.motor_stub, MOTOR_COMPONENT)
-        self.process = PudpProcess(self.runtime, robot_id, cycle_on=coac_cycle_on, uart=self.uart)
+        self.process = PudpProcess(self.runtime, robot_id, cycle_on=coac_cycle_on, uart=self.uart,
+                                   fix_timeout_s=fix_timeout_s, clock=self.tmote.time)
         self.tmote.handler = self.process.on_datagram
         self.commands: deque[tuple[float, int]] = deque(maxlen=HISTORY_LEN)   # (time, state sent to the motors)
         self.process.on_cycle.append(lambda cmd, u: self.commands.append((self.tmote.time(), cmd)))
+        self.process.on_blind_halt.append(lambda u: self.commands.append((self.tmote.time(), int(State.HALT))))
+        self.watchdog_task = None
+        if fix_timeout_s:
+            # the watchdog's etimer: the event is posted only when its test holds, so the TMote's
+            # timing is the same as without it while the fixes come
+            self.watchdog_task = scheduler.every(
+                WATCHDOG_PERIOD_S, self._watchdog, name=f"{self.name}/fix_watchdog")
 
         self.on_datagram: list[Callable[[bytes], None]] = []   # every frame the radio hands this TMote
         # every frame for this TMote that never reached its process: (payload, reason, the radio's
@@ -177,6 +186,10 @@ class Robot:
         for hook in self.on_datagram:
             hook(payload)
         self.tmote.receive(payload, seq)
+
+    def _watchdog(self) -> None:
+        if self.process.blind(self.tmote.time()):
+            self.tmote.post(self.process.on_timer)
 
     def _rx_lost(self, payload: bytes, reason: str, seq: int) -> None:
         for hook in self.on_rx_lost:
