@@ -515,3 +515,29 @@ def test_grp_obstacle_on_fig28_is_pinned_in_hold_without_obstacle_memory(tmp_pat
     dx = max(abs(cx + 0.20) - 0.08, 0.0)
     dy = max(abs(cy - 0.12) - 0.11, 0.0)
     assert math.hypot(dx, dy) < units.RESERVED_RADIUS_CM / 100
+
+
+@pytest.mark.parametrize("mask, robot_there, expected", [
+    (False, True, State.HALT),      # A.1.1 as printed: S3 reads the robot ahead, HALT
+    (True, True, State.HOLD),       # ir_robot_mask: the point is on robot 2, the GRP's HOLD stands
+    (True, False, State.HALT),      # ... an obstacle still halts it
+])
+def test_ir_robot_mask_lets_the_grp_keep_robots_apart_and_still_halts_at_obstacles(mask, robot_there, expected):
+    """DEVIATION ``ir_robot_mask`` (twin profile): §2.2's hypothesis 1 by the localisation. Two
+    robots whose HOLD brings them within IR range of each other would both HALT for good under
+    A.1.1's veto; with the mask the vetoes read a byte whose point lies on a recognised robot's
+    chassis as nothing."""
+    ir = (255, 255, 51, 255, 255)            # S3 (front) reads 10 cm: below its HALT threshold
+    rig = Rig(apf_answer=bytes((*ir, 1)), grp_answer=b"\x02", ir_robot_mask=mask)
+    rig.run(rig.coac.COAC_setGoalInt(GOAL_1[1:], 10, 11))
+    rig.coac.COAC_robPositionInt(1, _status(1, 300, 250, sx=300, sy=300), 12)
+    (px, py), = C.ir_contact_points(rig.coac.mem.status_robot, ir)
+    s = units.PX_PER_CM
+    # robot 2's disc centre: on the IR point (robot there), or 40 cm to the side: a neighbour, and
+    # what S3 sees is a block
+    cx, cy = (round(px * s), round(py * s)) if robot_there else (300, 250 + round(40 * s))
+    rig.coac.COAC_robPositionInt(2, _status(2, cx, cy, sx=cx, sy=cy), 12)
+    rig.coac.mem.recognized |= 0b11
+    assert rig.coac.on_robot((px, py)) is robot_there
+    assert rig.run(rig.coac.COAC_start()) == expected
+    assert rig.coac.last.apf_reply.ir == ir      # the log keeps the bytes the APF sent

@@ -67,7 +67,7 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.apf_veto                                          # in the twin profile (notes part 4)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
-                                      "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s"}
+                                      "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask"}
     assert (sc.rx_driver, sc.uart_printf) == ("isr_table", False)     # the thesis: "contiki_2007", True
     assert sc.fix_timeout_s == scenario.TWIN_FIX_TIMEOUT_S == 2.0     # the thesis: 0, no watchdog
     # explicit keys override the profile, on either side

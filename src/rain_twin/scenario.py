@@ -163,6 +163,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "brake_on_zero_remote": False,        # A.2.3 as printed: REMOTE 0,0 sets all pins low (coast)
         "reverse_output_brake": False,        # A.2.3 as printed: a negative output drives the wheel in reverse
         "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
+        "ir_robot_mask": False,               # A.1.1 as printed: its HALT veto reads every IR byte, robots too
         "rx_driver": "contiki_2007",        # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
         "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
         "fix_timeout_s": THESIS_FIX_TIMEOUT_S,  # pisa.c: no watchdog, the last command stands without fixes
@@ -176,6 +177,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "brake_on_zero_remote": True,
         "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (notes part 2)
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
+        "ir_robot_mask": True,                # ... but not for IR points on a robot: the GRP's (notes part 15)
         "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
         "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
         "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 2 s without an own fix (notes part 15)
@@ -282,6 +284,7 @@ class Scenario:
     brake_on_zero_remote: bool = False
     reverse_output_brake: bool = False
     apf_veto: bool = False
+    ir_robot_mask: bool = False
     rx_driver: str = "contiki_2007"
     uart_printf: bool = True
     fix_timeout_s: float = THESIS_FIX_TIMEOUT_S

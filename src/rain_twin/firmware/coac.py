@@ -324,8 +324,10 @@ class CoacBase(Component, abstract=True):
     def __init__(self, bus, memory: CoacMemory | None = None, *,
                  apf_addr: int = I2CAddress.APF, grp_addr: int = I2CAddress.GRP,
                  busy_wait_s: float = BUSY_WAIT_S, rs_px: float = COAC_RS_PX,
-                 thresholds: tuple[int, ...] = THRESHOLDS, apf_veto: bool = False) -> None:
+                 thresholds: tuple[int, ...] = THRESHOLDS, apf_veto: bool = False,
+                 ir_robot_mask: bool = False) -> None:
         self.bus = bus
+        self.ir_robot_mask = bool(ir_robot_mask)   # twin, opt-in: the vetoes ignore IR points on robots (DEVIATION)
         self.apf_veto = bool(apf_veto)   # twin, opt-in: decide's APF veto and the stall test (DEVIATION)
         self.own_poses: list[tuple[int, int, int, bool]] = []   # (x px, y px, deg, driven) for the stall test
         self.driving = False             # the last command moved the motors
@@ -446,6 +448,29 @@ class CoacBase(Component, abstract=True):
                 return False
         return True
 
+    def on_robot(self, pt_cm: tuple[float, float]) -> bool:
+        """§2.2 hypothesis 1 (tell an obstacle from a robot) by the localisation: an IR point
+        (firmware cm) that may lie on another recognised robot's chassis, within R_C + its
+        circumscribed radius of that robot's disc centre."""
+        m = self.mem
+        scale = units.PX_PER_CM
+        for i in range(m.num_robots):
+            if m.recognized & (1 << i) and i != m.robot_ID - 1:
+                cx, cy = m.centre(i + 1)
+                if math.hypot(pt_cm[0] * scale - cx, pt_cm[1] * scale - cy) < ROBOT_BODY_PX:
+                    return True
+        return False
+
+    def veto_view(self, apf: ApfReply) -> ApfReply:
+        """What the HALT vetoes read (DEVIATION, ``ir_robot_mask``): the APF's reply with every IR
+        byte whose point lies on another robot (:meth:`on_robot`) read as nothing; the robots are
+        the GRP's to keep apart (§2.1), obstacles still stop the robot. Without the key, ``apf``."""
+        if not self.ir_robot_mask:
+            return apf
+        pts = ir_sensor_points(self.mem.status_robot, apf.ir)
+        ir = tuple(IR_NOTHING if p is not None and self.on_robot(p) else b for b, p in zip(apf.ir, pts))
+        return apf if ir == apf.ir else ApfReply(ir, apf.state)   # type: ignore[arg-type]
+
     def veto_stall(self, command: int) -> int:
         """With ``apf_veto``, HALT for good once the robot, driven by the APF, is stalled."""
         if self.apf_veto and command in MOTION_STATES and (self.stall_latched or self.stalled()):
@@ -542,7 +567,7 @@ class CoacStub(CoacBase):
         apf = ApfReply.decode((yield from self.bus.read(self.apf_addr, APF_REPLY_LEN)))
         yield Wait(self.busy_wait_s)
         grp_state = (yield from self.bus.read(self.grp_addr, GRP_REPLY_LEN))[0]
-        command = decide(count_neigh, grp_state, apf, self.thresholds, self.apf_veto)
+        command = decide(count_neigh, grp_state, self.veto_view(apf), self.thresholds, self.apf_veto)
         if count_neigh == 0 or grp_state == State.STRAIGHT:
             command = self.veto_stall(command)
         else:
@@ -590,14 +615,15 @@ IR_NOTHING = 255
 # disc's border") with the same margin real neighbours get.
 
 
-def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[float, float]]:
-    """Obstacle points (firmware-frame cm) seen by the sensors that read something in range."""
+def ir_sensor_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[float, float] | None]:
+    """Per sensor S1..S5, the obstacle point (firmware-frame cm) it reads, None for nothing in range."""
     x, y = _u16(status_robot, 0), _u16(status_robot, 2)
     th = math.radians(_u16(status_robot, 4))
     c, s = math.cos(th), math.sin(th)
-    points = []
+    points: list[tuple[float, float] | None] = []
     for (mx, my), facing, byte in zip(SENSOR_MOUNT_CM, SENSOR_FACING_DEG, ir):
         if byte >= IR_NOTHING:
+            points.append(None)
             continue
         d = byte / IR_BYTES_PER_CM
         a = th + math.radians(facing)
@@ -605,6 +631,11 @@ def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[fl
         py = y + mx * s + my * c + d * math.sin(a)
         points.append((px, py))
     return points
+
+
+def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[float, float]]:
+    """Obstacle points (firmware-frame cm) seen by the sensors that read something in range."""
+    return [p for p in ir_sensor_points(status_robot, ir) if p is not None]
 
 
 # Obstacle memory (a twin choice of this twin-only variant): the IR points seen, kept in
@@ -663,16 +694,7 @@ class CoacGrpObstacle(CoacBase):
             cx, cy = m.centre(rid)
             candidates.append((math.hypot(own[0] - cx, own[1] - cy), (cx, cy)))
         virtual = []
-        others = [m.centre(i + 1) for i in range(m.num_robots)
-                  if m.recognized & (1 << i) and i != m.robot_ID - 1]
-
-        def is_robot(pt: tuple[float, float]) -> bool:
-            # §2.2 hypothesis 1 (tell an obstacle from a robot): an IR point that may lie on
-            # another robot's chassis (within R_C + its circumscribed radius of that robot's
-            # disc centre) is not an obstacle
-            return any(math.hypot(pt[0] * scale - cx, pt[1] * scale - cy) < ROBOT_BODY_PX
-                       for cx, cy in others)
-
+        is_robot = self.on_robot     # an IR point that may lie on another robot is not an obstacle
         seen = [pt for pt in ir_contact_points(m.status_robot, apf.ir) if not is_robot(pt)]
         if self.memory_points:
             for pt in seen:

@@ -149,6 +149,7 @@ class Robot:
             COAC_APF_ONLY: CoacApfOnly(self.bus, self.coac_memory, **ck),
             COAC_GRP_OBSTACLE: CoacGrpObstacle(self.bus, self.coac_memory, **ck),
         }
+        self.coac_kwargs = ck        # a COAC named only later (a rebind) is built with these too
         for cname, cls in (extra_coacs or {}).items():     # plug-ins (rain_twin.plugins), same memory
             self.coacs[cname] = cls(self.bus, self.coac_memory, **ck)
         for cname, comp in self.coacs.items():
