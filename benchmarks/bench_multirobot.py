@@ -22,7 +22,9 @@ its spreads (``[timing] jitter_scale``). Per cell: all arrive (runs), runs whose
 overlap (closer than 2(R_C+R_s) = 0.5 m at any time, the start included: ``start overlap`` says
 when the layout itself starts so), runs with chassis contact, the closest disc distance (mean
 over runs), each receiver's lost fraction of the other robots' status datagrams (mean over runs),
-receiver-sender pairs that heard nothing, and robots with PSoC_MOTOR's reverse runaway. Rates
+receiver-sender pairs that heard nothing, robots with PSoC_MOTOR's reverse runaway, robots that
+reached their goals, robots whose outcome is ``lost`` (out of every camera's view at the end) and
+robots beyond the floor at the end ("left the floor"). Rates
 have Wilson 95 % intervals, means a t interval over runs. With ``--doc`` the tables replace the
 multi-robot section of docs/validation.md (between its markers); results.csv keeps every run.
 """
@@ -150,7 +152,19 @@ def cell_rows(rows: list[dict]) -> dict:
         "deaf": sum(int(r["rx_all_lost_pairs"] or 0) for r in ok),
         "runaways": sum(int(r["runaways"] or 0) for r in ok),
         "left_arena": sum(int(r["left_arena"] or 0) for r in ok),
+        "robots": sum(int(r["robots_total"] or 0) for r in ok),
+        "arrived": sum(int(r["robots_reached"] or 0) for r in ok),
+        "lost_robots": sum(_word_count(r["outcomes"], "lost") for r in ok),
     }
+
+
+def _word_count(outcomes: str | None, word: str) -> int:
+    """How many robots of a run got ``word`` (twin_row's "arrived:3 lost:1")."""
+    for part in (outcomes or "").split():
+        w, _, k = part.partition(":")
+        if w == word:
+            return int(k)
+    return 0
 
 
 def _pct(k_ci: tuple) -> str:
@@ -167,14 +181,16 @@ def _mean(m: tuple[float, float], spec: str = ".3f", scale: float = 1.0) -> str:
 
 def table(family: str, cells: dict, starts: dict, seeds: int) -> list[str]:
     head = ["robots", "profile", "timing", "runs", "all arrive", "disc overlap", "contact", "closest discs (m)",
-            "start discs (m)", "datagrams lost (%)", "deaf pairs", "runaways", "left the floor"]
+            "start discs (m)", "datagrams lost (%)", "deaf pairs", "runaways", "robots arrived", "robots lost",
+            "left the floor"]
     out = [f"**{family}** ({seeds} seeds a cell; counts of runs with Wilson 95 % intervals, means ± 95 % t):", "",
            "| " + " | ".join(head) + " |", "|" + " ---: |" * 3 + " ---: |" * (len(head) - 3)]
     for (n, profile, timing), c in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1], list(TIMINGS).index(kv[0][2]))):
         out.append("| " + " | ".join([
             str(n), profile, timing, str(c["runs"]), _pct(c["arrive"]), _pct(c["overlap"]), _pct(c["contact"]),
             _mean(c["disc"]), f"{starts[n, profile]:.3f}" if starts else "random",
-            _mean(c["lost"], ".1f", 100.0), str(c["deaf"]), str(c["runaways"]), str(c["left_arena"])]) + " |")
+            _mean(c["lost"], ".1f", 100.0), str(c["deaf"]), str(c["runaways"]), f"{c['arrived']}/{c['robots']}",
+            str(c["lost_robots"]), str(c["left_arena"])]) + " |")
     return out
 
 
