@@ -26,7 +26,9 @@ receiver-sender pairs that heard nothing, robots with PSoC_MOTOR's reverse runaw
 reached their goals, robots whose outcome is ``lost`` (out of every camera's view at the end) and
 robots beyond the floor at the end ("left the floor"). Rates
 have Wilson 95 % intervals, means a t interval over runs. With ``--doc`` the tables replace the
-multi-robot section of docs/validation.md (between its markers); results.csv keeps every run.
+multi-robot section of docs/validation.md, each family between its own markers
+(:func:`mark_start`, :func:`mark_end`), with the command that measured it; results.csv keeps
+every run of the invocation.
 """
 
 from __future__ import annotations
@@ -51,8 +53,13 @@ from rain_twin.sweep import TwinTask, execute, twin_row
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMINGS = {"lockstep": ("lockstep", 1.0), "lab0.5": ("lab", 0.5), "lab1": ("lab", 1.0), "lab2": ("lab", 2.0)}
-MARK_START = "<!-- multi-robot: written by benchmarks/bench_multirobot.py -->"
-MARK_END = "<!-- /multi-robot -->"
+def mark_start(family: str) -> str:
+    """The line before a family's tables in docs/validation.md (each family's block is its own)."""
+    return f"<!-- multi-robot {family}: written by benchmarks/bench_multirobot.py -->"
+
+
+def mark_end(family: str) -> str:
+    return f"<!-- /multi-robot {family} -->"
 Z95 = 1.959964
 
 
@@ -255,10 +262,8 @@ def main(argv: list[str] | None = None) -> int:
         for i in sorted(rows):
             family, n, profile, tname = keys[i]
             w.writerow({"family": family, "robots": n, "profile": profile, "timing": tname, **rows[i]})
-    lines = [f"Measured {time.strftime('%Y-%m-%d')} with `python benchmarks/bench_multirobot.py --seeds {args.seeds}"
-             f"{' --first-seed ' + str(args.first_seed) if args.first_seed else ''}"
-             f"{''.join(' --policy ' + kv for kv in args.policy)}` ({len(tasks)} truth-mode runs of 60 simulated s, "
-             f"{time.perf_counter() - t0:.0f} s on {args.workers} workers).", ""]
+    elapsed = time.perf_counter() - t0
+    blocks: dict[str, str] = {}
     for family in families:
         cells: dict = {}
         for i, key in enumerate(keys):
@@ -266,18 +271,31 @@ def main(argv: list[str] | None = None) -> int:
                 cells.setdefault(key[1:], []).append(rows[i])
         starts = {(n, p): start_disc_distance(scenario_for(family, n, 0, p, "lab", 1.0, policy))
                   for n in robots for p in profiles} if family in ("roundabout", "wide") else {}
-        lines += table(family, {k: cell_rows(v) for k, v in cells.items()}, starts, args.seeds) + [""]
-    text = "\n".join(lines)
+        command = (f"python benchmarks/bench_multirobot.py --families {family} --robots {args.robots} "
+                   f"--profiles {args.profiles} --timings {args.timings} --seeds {args.seeds}"
+                   f"{' --first-seed ' + str(args.first_seed) if args.first_seed else ''}"
+                   f"{''.join(' --policy ' + kv for kv in args.policy)}")
+        n_runs = sum(len(v) for v in cells.values())
+        duration = WIDE_DURATION_S if family == "wide" else DURATION_S
+        lines = [f"Measured {time.strftime('%Y-%m-%d')} with `{command}` ({n_runs} truth-mode runs of "
+                 f"{duration:.0f} simulated s).", ""]
+        lines += table(family, {k: cell_rows(v) for k, v in cells.items()}, starts, args.seeds)
+        blocks[family] = "\n".join(lines)
+    text = "\n\n".join(blocks.values())
     print(text)
+    print(f"{len(tasks)} runs, {elapsed:.0f} s on {args.workers} workers", file=sys.stderr)
     (args.out / "tables.md").write_text(text + "\n")
     (args.out / "bench.json").write_text(json.dumps({"argv": argv or sys.argv[1:], "runs": len(tasks)}))
     if args.doc is not None:
         doc = args.doc.read_text()
-        if MARK_START not in doc:
-            raise SystemExit(f"{args.doc}: no multi-robot section markers ({MARK_START} ... {MARK_END})")
-        head, rest = doc.split(MARK_START, 1)
-        tail = rest.split(MARK_END, 1)[1]
-        args.doc.write_text(head + MARK_START + "\n" + text + "\n" + MARK_END + tail)
+        for family, block in blocks.items():
+            start, end = mark_start(family), mark_end(family)
+            if start not in doc:
+                raise SystemExit(f"{args.doc}: no markers for the {family} tables ({start} ... {end})")
+            head, rest = doc.split(start, 1)
+            tail = rest.split(end, 1)[1]
+            doc = head + start + "\n" + block + "\n" + end + tail
+        args.doc.write_text(doc)
     return 0
 
 

@@ -288,8 +288,12 @@ def main(argv: list[str] | None = None) -> int:
     old = args.doc.read_text() if args.doc.exists() else ""
     starts = [old.index(h) for h in KEPT_SECTIONS if h in old]
     tail = old[min(starts):] if starts else "\n".join([
-        SEVERAL_ROBOTS, "", MULTI_ROBOT_INTRO, "", "<!-- multi-robot: written by benchmarks/bench_multirobot.py -->",
-        f"(run `python benchmarks/bench_multirobot.py --doc {args.doc}`)", "<!-- /multi-robot -->", ""])
+        SEVERAL_ROBOTS, "", MULTI_ROBOT_INTRO, "",
+        *(line for fam in ("roundabout", "crossing", "wide") for line in (
+            f"<!-- multi-robot {fam}: written by benchmarks/bench_multirobot.py -->",
+            f"(run `python benchmarks/bench_multirobot.py --families {fam} --doc {args.doc}`)",
+            f"<!-- /multi-robot {fam} -->", "")),
+        ""])
     args.doc.write_text("\n".join(lines) + "\n" + tail)
     print(args.doc)
     print(json.dumps({"pass": ok}))

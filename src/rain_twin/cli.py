@@ -227,7 +227,8 @@ def _print_table(summary: dict) -> None:
             print(f"robot {rid} pushed {vp['other']} for {r['visible_push_s']:.1f} s from {vp['start_s']:.1f} s "
                   f"while {', '.join(vp['sensors'])} could see it (docs/firmware-notes.md part 11)")
     if any(r.get("rx_fifo_dropped") for r in summary["robots"].values()):
-        print("RX FIFO drops: datagrams a TMote lost while its COAC cycle ran (the CC2420 holds two); "
+        print("RX FIFO drops: datagrams a TMote's receive path lost while its main process ran (rx_driver: the "
+              "CC2420's FIFO holds two, the 2007 driver flushes it after an overflow, isr_table keeps each robot's newest); "
               "a robot that drops another's never learns where it is (docs/firmware-notes.md part 4)")
     matrix = summary.get("rx_matrix") or {}
     if len(matrix) > 1 and any(c["received"] < c["sent"] for row in matrix.values() for c in row.values()):
