@@ -80,27 +80,36 @@ def _bare_twin(sc, seconds: float) -> float:
         return time.perf_counter() - t0
 
 
-def timing_cost(seconds: float, repeats: int = 3) -> None:
+def timing_cost(seconds: float, repeats: int = 3, seeds: tuple[int, ...] = (1, 2, 3)) -> None:
     """Table 4: what the lab's timing (sim/timing.py) costs a bare truth loop against the exact
-    timing, per simulated second: the same scenario and seed each way, alternated, best of
-    ``repeats``. The two runs differ in what happens too (the clocks move the robots), so the cost
-    is per simulated second of a run, not of the same trajectory."""
+    timing, per simulated second: the same scenario and seeds each way, alternated, best of
+    ``repeats`` per seed, summed over ``seeds``. The two timings move the robots differently (the
+    clocks change what happens), so one seed's ratio mixes the timing's cost with its trajectory's;
+    several seeds average the trajectories out."""
     print(f"\nthe lab's timing against lockstep: a bare Twin, truth localisation, {seconds:g} simulated s, "
-          f"best of {repeats} alternated")
+          f"seeds {', '.join(map(str, seeds))}, best of {repeats} alternated")
     print("| world | lockstep: ms per sim s | lab: ms per sim s | lab / lockstep |")
     print("| :--- | ---: | ---: | ---: |")
     for label, sc in (("gap_passage, 1 robot", replace(scenario.load("gap_passage"), localization="truth")),
                       ("roundabout, 8 robots", replace(scenario.load("roundabout").with_robots(8),
                                                        localization="truth"))):
         from rain_twin.engine import Twin
-        best = {"lockstep": math.inf, "lab": math.inf}
-        for _ in range(repeats):
-            for timing in best:
-                with Twin(replace(sc, timing=timing, duration_s=seconds)) as twin:
-                    t0 = time.perf_counter()
-                    twin.run()
-                    best[timing] = min(best[timing], (time.perf_counter() - t0) / twin.now)
-        a, b = (1000 * best[k] for k in ("lockstep", "lab"))
+        total = {"lockstep": 0.0, "lab": 0.0}
+        sim = {"lockstep": 0.0, "lab": 0.0}
+        for seed in seeds:
+            best = {"lockstep": (math.inf, 0.0), "lab": (math.inf, 0.0)}
+            for _ in range(repeats):
+                for timing in best:
+                    with Twin(replace(sc, timing=timing, duration_s=seconds, seed=seed)) as twin:
+                        t0 = time.perf_counter()
+                        twin.run()
+                        wall = time.perf_counter() - t0
+                        if wall < best[timing][0]:
+                            best[timing] = (wall, twin.now)
+            for timing, (wall, now) in best.items():
+                total[timing] += wall
+                sim[timing] += now
+        a, b = (1000 * total[k] / sim[k] for k in ("lockstep", "lab"))
         print(f"| {label} | {a:.1f} | {b:.1f} | {b / a:.3f} |")
 
 
