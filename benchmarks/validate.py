@@ -59,20 +59,21 @@ WHY_IT_FAILS = {
         "the layout breaks §2.2's hypothesis 4 under the scenario's own 40 cm margin: PSoC_GRP's disc and the "
         "COAC's reach for virtual agents are then 45 cm, and all four start and final discs are 0.28-0.35 m "
         "from a block, so near its goal a robot always has bar points as virtual agents and arrives only if "
-        "its roll past the goal crosses the 10 cm goal test. Measured on seeds 1-5 (docs/firmware-notes.md "
-        "part 4, Alternative COACs): seed 2, robot 1 passes its goal at 0.144 m (ROLL2, two bar virtual "
-        "agents), rolls under the bar out of the camera's view and into robot 2 parked on its goal (discs "
-        "0.08 m apart, both `pinned`); seed 4, robot 2 circles in HOLD below the bar, mostly below the view's "
-        "edge (1.6 own fixes/s), and robot 1, past its goal at 0.173 m, rolls into it (both `pinned`)",
+        "its roll past the goal crosses the 10 cm goal test. Measured on seeds 1-5 under the lab's timing "
+        "(vision): on seeds 2 and 4 robot 1 passes its goal, rolls under the bar and out of the camera's view, "
+        "and with no fix of its own for 2 s the twin profile's watchdog (fix_timeout_s) halts it there "
+        "(`lost`, 0.55 and 1.15 m from its goal, no contact). Before the watchdog it rolled on into robot 2 "
+        "parked on its goal (both `pinned`; docs/firmware-notes.md part 4, Alternative COACs)",
     "2.8: agent 1 reaches its goal without contact":
-        "seeds 2 and 4 as for agent 0; seed 3, robot 2 goes straight from its start toward the gap with no "
+        "measured under the exact timing, before the watchdog: seeds 2 and 4 as for agent 0; seed 3, robot 2 goes straight from its start toward the gap with no "
         "beam on block_east, its first IR reading of it comes when its disc centre is 0.27 m from it, and "
         "when PSoC_GRP answers HOLD the block is inside the disc (0.235 m): HOLD's sweep grinds the robot "
         "round block_east for 55 s (`deadlock`, 23 s of contact). Moving the four discs >= 0.5 m from the "
         "blocks does not fit the camera's view and was worse (2 of 8 truth seeds)",
     "2.8: the reserved discs never overlap":
-        "the collisions above (seeds 2, 4); seed 3, robot 2's disc, grinding round block_east, comes 0.43 m "
-        "from robot 1's on its goal",
+        "seed 2: robot 1, halted by the watchdog below the bar as robot 2 arrives, ends with its disc 1.7 cm "
+        "inside robot 2's (0.2 s after the halt); under the exact timing, before the watchdog, the collisions "
+        "of robot 1 rolling into robot 2 (seeds 2, 4) and robot 2 grinding round block_east (seed 3)",
 }
 
 
