@@ -453,3 +453,233 @@ def run_layout(sc, out_dir, *, localization: str = "truth") -> LayoutResult:
         f"robot {worst_id} on {w['visible_push']['other']} at {w['visible_push']['start_s']:.1f} s seen by "
         f"{', '.join(w['visible_push']['sensors'])}" if w.get("visible_push") else "",
     )
+
+
+# --- families of obstacle layouts ---------------------------------------------------------------
+# Seeded generators of one kind of obstacle problem each, to judge a policy on many layouts of a
+# kind rather than on one. Layout ``index`` of a family is drawn from its own generator
+# (``numpy.random.default_rng((FAMILY_SEEDS[family], index))``), so it is the same layout
+# whatever the count asked for. Every layout is checked solvable before it is kept: a disc of
+# radius FAMILY_PASSABLE_M (half the chassis' width and 2.5 cm) can get from every start to its
+# goal between the blocks and the lab's walls (:func:`passable`). Nothing here was tuned to a
+# policy: the ranges are the lab's (1.80 x 1.30 m) and the chassis' (14 x 13 cm).
+FAMILIES = ("gap", "pocket", "across", "corridor", "clutter", "crowd")
+FAMILY_SEEDS = {name: 7100 + k for k, name in enumerate(FAMILIES)}
+FAMILY_DESCRIPTIONS = {
+    "gap": "a wall across the lab from wall to wall, one gap of 30-60 cm at a random height",
+    "pocket": "a U-shaped pocket open toward the robot, the goal behind its back wall",
+    "across": "one long block (30-80 cm) across the straight line, offset along it and tilted",
+    "corridor": "two blocks from the lab's walls leave one long passage of 32-55 cm",
+    "clutter": "3-6 small blocks (6-20 cm) scattered at least 22 cm apart",
+    "crowd": "2-3 robots crossing the lab among 1-3 blocks",
+}
+FAMILY_PASSABLE_M = 0.09          # the solvability test's disc: half the chassis' 13 cm + 2.5 cm
+FAMILY_START_CLEAR_M = 0.12       # a start's chassis this far from every block and wall: a pivot's
+                                  # front corner swings 7.1 cm past the front face (notes part 4)
+FAMILY_GOAL_CLEAR_M = 0.22        # as random_layout: a goal this far from every block ...
+FAMILY_GOAL_WALL_M = 0.15         # ... and this far from the walls
+FAMILY_DURATION_S = 60.0
+_LAB_HALF_M = (0.90, 0.65)        # inner faces of the lab's walls (scenario.WALL_INNER_M)
+
+
+def _box(name: str, cx: float, cy: float, sx: float, sy: float, yaw: float = 0.0) -> dict:
+    return {"name": name, "center": [float(cx), float(cy)], "size": [float(sx), float(sy)], "yaw_deg": float(yaw)}
+
+
+def _rect(b: dict) -> tuple[float, float, float, float, float]:
+    return (b["center"][0], b["center"][1], b["size"][0], b["size"][1], math.radians(b.get("yaw_deg", 0.0)))
+
+
+def _clear_of(blocks: list[dict], rect: tuple[float, float, float, float, float]) -> float:
+    """Distance from ``rect`` to the nearest block and to the lab's walls (m)."""
+    from rain_twin import geometry
+    d = min((geometry.rect_distance(rect, _rect(b)) for b in blocks), default=math.inf)
+    cs = geometry.corners(rect) if rect[2] or rect[3] else [(rect[0], rect[1])]
+    wall = min(min(_LAB_HALF_M[0] - abs(x), _LAB_HALF_M[1] - abs(y)) for x, y in cs)
+    return min(d, wall)
+
+
+def passable(blocks: list[dict], start: tuple[float, float], goal: tuple[float, float],
+             radius: float = FAMILY_PASSABLE_M, cell: float = 0.01) -> bool:
+    """Whether a disc of ``radius`` can move from ``start`` to ``goal`` in the lab among ``blocks``.
+
+    A flood fill on a ``cell``-metre grid of the floor whose free cells are the disc centres at
+    least ``radius`` from every block and wall (start and goal cells count as free).
+    """
+    hx, hy = _LAB_HALF_M
+    xs = np.arange(-hx + cell / 2, hx, cell)
+    ys = np.arange(-hy + cell / 2, hy, cell)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    free = np.minimum(hx - np.abs(X), hy - np.abs(Y)) >= radius
+    for b in blocks:
+        cx, cy, sx, sy, yaw = _rect(b)
+        c, s = math.cos(yaw), math.sin(yaw)
+        lx, ly = (X - cx) * c + (Y - cy) * s, -(X - cx) * s + (Y - cy) * c
+        free &= np.hypot(np.maximum(np.abs(lx) - sx / 2, 0.0), np.maximum(np.abs(ly) - sy / 2, 0.0)) >= radius
+
+    def cell_of(p: tuple[float, float]) -> tuple[int, int]:
+        return (min(len(xs) - 1, max(0, int((p[0] + hx) / cell))), min(len(ys) - 1, max(0, int((p[1] + hy) / cell))))
+
+    a, g = cell_of(start), cell_of(goal)
+    if not free[a] or not free[g]:
+        return False
+    reach = np.zeros_like(free)
+    reach[a] = True
+    while True:
+        grown = reach.copy()
+        grown[1:] |= reach[:-1]
+        grown[:-1] |= reach[1:]
+        grown[:, 1:] |= reach[:, :-1]
+        grown[:, :-1] |= reach[:, 1:]
+        grown &= free
+        if grown[g]:
+            return True
+        if np.array_equal(grown, reach):
+            return False
+        reach = grown
+
+
+def _start_goal(rng: np.random.Generator, west: bool = True, y: tuple[float, float] = (-0.45, 0.45),
+                heading: float | None = None) -> tuple[list[float], list[float]]:
+    """A start on one side of the lab (facing a random way, or ``heading`` +- 45 deg) and a goal on the other."""
+    sx = float(rng.uniform(0.55, 0.75))
+    gx = float(rng.uniform(0.50, 0.72))
+    th = float(rng.uniform(-180.0, 180.0)) if heading is None else float(heading + rng.uniform(-45.0, 45.0))
+    if not west:
+        sx, gx, th = -sx, -gx, (th + 180.0 + 180.0) % 360.0 - 180.0
+    return [-sx, float(rng.uniform(*y)), th], [gx, float(rng.uniform(*y))]
+
+
+def _family_gap(rng: np.random.Generator) -> tuple[list[dict], list]:
+    x0, t = float(rng.uniform(-0.15, 0.15)), float(rng.uniform(0.06, 0.14))
+    w = float(rng.uniform(0.30, 0.60))
+    hy = _LAB_HALF_M[1]
+    yg = float(rng.uniform(-hy + w / 2 + 0.10, hy - w / 2 - 0.10))
+    lo, hi = yg - w / 2, yg + w / 2
+    blocks = [_box("barrier_south", x0, (-hy + lo) / 2, t, lo + hy), _box("barrier_north", x0, (hi + hy) / 2, t, hy - hi)]
+    return blocks, [_start_goal(rng)]
+
+
+def _family_pocket(rng: np.random.Generator) -> tuple[list[dict], list]:
+    W, D, t = float(rng.uniform(0.30, 0.55)), float(rng.uniform(0.15, 0.35)), float(rng.uniform(0.06, 0.10))
+    xb, yc, yaw = float(rng.uniform(0.05, 0.30)), float(rng.uniform(-0.20, 0.20)), float(rng.uniform(-20.0, 20.0))
+    c, s = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
+
+    def place(name: str, lx: float, ly: float, sx: float, sy: float) -> dict:   # in the pocket's frame
+        return _box(name, xb + lx * c - ly * s, yc + lx * s + ly * c, sx, sy, yaw)
+
+    blocks = [place("back", 0.0, 0.0, t, W + 2 * t),
+              place("arm_north", -D / 2, W / 2 + t / 2, D + t, t),
+              place("arm_south", -D / 2, -W / 2 - t / 2, D + t, t)]
+    start = [float(-rng.uniform(0.55, 0.75)), yc + float(rng.uniform(-0.15, 0.15)), float(rng.uniform(-45.0, 45.0))]
+    goal = [float(rng.uniform(xb + 0.25, 0.75)), yc + float(rng.uniform(-0.20, 0.20))]
+    return blocks, [(start, goal)]
+
+
+def _family_across(rng: np.random.Generator) -> tuple[list[dict], list]:
+    start, goal = _start_goal(rng, y=(-0.40, 0.40))
+    L, t = float(rng.uniform(0.30, 0.80)), float(rng.uniform(0.06, 0.20))
+    x0 = float(rng.uniform(-0.15, 0.15))
+    f = (x0 - start[0]) / (goal[0] - start[0])
+    y_line = start[1] + f * (goal[1] - start[1])
+    yc = y_line + float(rng.uniform(-0.35, 0.35)) * L
+    return [_box("block", x0, yc, t, L, float(rng.uniform(-30.0, 30.0)))], [(start, goal)]
+
+
+def _family_corridor(rng: np.random.Generator) -> tuple[list[dict], list]:
+    w, L = float(rng.uniform(0.32, 0.55)), float(rng.uniform(0.40, 0.90))
+    hy = _LAB_HALF_M[1]
+    yc = float(rng.uniform(-hy + w / 2 + 0.12, hy - w / 2 - 0.12))
+    x0 = float(rng.uniform(-0.10, 0.10))
+    lo, hi = yc - w / 2, yc + w / 2
+    blocks = [_box("side_south", x0, (-hy + lo) / 2, L, lo + hy), _box("side_north", x0, (hi + hy) / 2, L, hy - hi)]
+    start = [float(-rng.uniform(0.62, 0.78)), yc + float(rng.uniform(-0.25, 0.25)), float(rng.uniform(-90.0, 90.0))]
+    goal = [float(rng.uniform(0.60, 0.75)), yc + float(rng.uniform(-0.25, 0.25))]
+    return blocks, [(start, goal)]
+
+
+def _scatter(rng: np.random.Generator, n: int, side: tuple[float, float], apart: float,
+             box: tuple[float, float, float, float]) -> list[dict]:
+    from rain_twin import geometry
+    blocks: list[dict] = []
+    for _ in range(200):
+        if len(blocks) == n:
+            break
+        b = _box(f"block{len(blocks)}", rng.uniform(box[0], box[1]), rng.uniform(box[2], box[3]),
+                 rng.uniform(*side), rng.uniform(*side), rng.uniform(0.0, 180.0))
+        if all(geometry.rect_distance(_rect(b), _rect(o)) >= apart for o in blocks):
+            blocks.append(b)
+    return blocks
+
+
+def _family_clutter(rng: np.random.Generator) -> tuple[list[dict], list]:
+    blocks = _scatter(rng, int(rng.integers(3, 7)), (0.06, 0.20), 0.22, (-0.42, 0.42, -0.50, 0.50))
+    return blocks, [_start_goal(rng)]
+
+
+def _family_crowd(rng: np.random.Generator) -> tuple[list[dict], list]:
+    blocks = _scatter(rng, int(rng.integers(1, 4)), (0.08, 0.30), 0.25, (-0.30, 0.30, -0.40, 0.40))
+    n = int(rng.integers(2, 4))
+    ys = np.sort(rng.choice(np.array([-0.45, -0.15, 0.15, 0.45]), size=n, replace=False))
+    pairs = []
+    for k, y in enumerate(ys):
+        west = k % 2 == 0
+        start, goal = _start_goal(rng, west=west, y=(float(y) - 0.08, float(y) + 0.08),
+                                  heading=0.0)
+        goal[1] = float(-y + rng.uniform(-0.08, 0.08))     # across the lab: the paths cross
+        pairs.append((start, goal))
+    return blocks, pairs
+
+
+_FAMILY_MAKERS = {"gap": _family_gap, "pocket": _family_pocket, "across": _family_across,
+                  "corridor": _family_corridor, "clutter": _family_clutter, "crowd": _family_crowd}
+
+
+def family_layout(family: str, index: int) -> dict:
+    """Layout ``index`` of ``family`` (:data:`FAMILIES`): a scenario dict, as a TOML file would hold.
+
+    Drawn until the draw is physical (``scenario.parse`` accepts it), every start's chassis is
+    :data:`FAMILY_START_CLEAR_M` clear of blocks and walls, every goal :data:`FAMILY_GOAL_CLEAR_M`
+    clear of blocks and :data:`FAMILY_GOAL_WALL_M` of the walls, and every goal can be reached
+    (:func:`passable`). Truth mode, :data:`FAMILY_DURATION_S`; no [policy] table (the caller's
+    profile decides).
+    """
+    from rain_twin import geometry, names
+    from rain_twin import scenario as scen
+    from rain_twin.errors import UserError
+
+    if family not in _FAMILY_MAKERS:
+        raise ValueError(f"family {family!r}: expected one of {', '.join(FAMILIES)}")
+    rng = np.random.default_rng((FAMILY_SEEDS[family], int(index)))
+    L, W = names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M
+    for _ in range(1000):
+        blocks, pairs = _FAMILY_MAKERS[family](rng)
+        ok = True
+        for start, goal in pairs:
+            ch = (start[0], start[1], L, W, math.radians(start[2]))
+            g = (goal[0], goal[1], 0.0, 0.0, 0.0)
+            goal_blocks = min((geometry.rect_distance(g, _rect(b)) for b in blocks), default=math.inf)
+            goal_wall = min(_LAB_HALF_M[0] - abs(goal[0]), _LAB_HALF_M[1] - abs(goal[1]))
+            if (_clear_of(blocks, ch) < FAMILY_START_CLEAR_M or goal_blocks < FAMILY_GOAL_CLEAR_M
+                    or goal_wall < FAMILY_GOAL_WALL_M or not passable(blocks, start[:2], goal)):
+                ok = False
+                break
+        for i in range(len(pairs)):
+            for j in range(i):
+                a = (pairs[i][0][0], pairs[i][0][1], L, W, math.radians(pairs[i][0][2]))
+                b = (pairs[j][0][0], pairs[j][0][1], L, W, math.radians(pairs[j][0][2]))
+                ok = ok and geometry.rect_distance(a, b) >= FAMILY_START_CLEAR_M \
+                    and math.dist(pairs[i][1], pairs[j][1]) >= 0.25
+        if not ok:
+            continue
+        d = {"name": f"{family}_{int(index):03d}", "description": FAMILY_DESCRIPTIONS[family],
+             "seed": 2000 + 100 * FAMILIES.index(family) + int(index), "duration_s": FAMILY_DURATION_S,
+             "arena": "lab", "localization": {"mode": "truth"}, "obstacles": blocks,
+             "robots": [{"id": k + 1, "start": [float(v) for v in s], "goal": [float(v) for v in g]}
+                        for k, (s, g) in enumerate(pairs)]}
+        try:
+            scen.parse(d, d["name"])
+        except UserError:
+            continue
+        return d
+    raise RuntimeError(f"family {family!r} layout {index}: no physical draw in 1000 tries")
