@@ -53,7 +53,7 @@ def test_the_default_profile_is_exactly_the_thesis(tmp_path):
     assert sc.wheel_table == "thesis" and sc.coac_cycle_on == "every_status"
     assert not (sc.zero_reference_brake or sc.clear_counters_on_start or sc.brake_on_zero_remote
                 or sc.reverse_output_brake)                     # the C as printed
-    assert not sc.apf_veto                                      # A.1.1: the APF's state is never vetoed
+    assert not sc.apf_veto and sc.apf_escape == "none"         # A.1.1: the APF's state is never vetoed
     assert sc.twin_choices() == {} and sc.policy_explicit == ()
     assert scenario.load(write(tmp_path, GOOD + '\n[policy]\nprofile = "thesis"\n')) == sc
 
@@ -65,6 +65,7 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.zero_reference_brake and sc.clear_counters_on_start and sc.brake_on_zero_remote
     assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (notes part 2)
     assert sc.apf_veto                                          # in the twin profile (notes part 4)
+    assert sc.apf_escape == "none"                              # the escape is opt-in (notes part 16)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
                                       "apf_veto", "rx_driver", "uart_printf"}
@@ -141,7 +142,8 @@ def test_every_builtin_states_its_profile(name):
     (lambda t: t + '\n[policy]\nprofile = "fast"\n', "key 'policy.profile' = 'fast': expected one of thesis, twin"),
     (lambda t: t + '\n[policy]\nzero_reference_brake = 1\n', "key 'policy.zero_reference_brake' = 1: expected true or false"),
     (lambda t: t + '\n[policy]\napf_veto = "yes"\n', "key 'policy.apf_veto' = 'yes': expected true or false"),
-    (lambda t: t + '\n[policy]\nbrakes = true\n', "unknown key 'policy.brakes' (known here: apf_veto, brake_on_zero_remote, "),
+    (lambda t: t + '\n[policy]\napf_escape = "bug2"\n', "key 'policy.apf_escape' = 'bug2': expected one of none, follow_edge"),
+    (lambda t: t + '\n[policy]\nbrakes = true\n', "unknown key 'policy.brakes' (known here: apf_escape, apf_veto, brake_on_zero_remote, "),
     (lambda t: t + '\n[policy]\ntouch_margin_cm = -1\n', "key 'policy.touch_margin_cm' = -1.0: expected a number >= 0.0"),
     (lambda t: t + '\n[faults]\nlocalization_dropout = 1.5\n', "key 'faults.localization_dropout' = 1.5"),
     (lambda t: t + '\n[[events]]\nat_s = 1.0\nkind = "rebind"\nrobot = 4\ncoac = "apf_only"\n', "key 'events[0].robot' = 4"),

@@ -446,7 +446,7 @@ class Twin:
                                         "clear_counters_on_start": sc.clear_counters_on_start,
                                         "brake_on_zero_remote": sc.brake_on_zero_remote,
                                         "reverse_output_brake": sc.reverse_output_brake},
-                          coac_kwargs={"apf_veto": sc.apf_veto}, extra_coacs=plugin_coacs,
+                          coac_kwargs={"apf_veto": sc.apf_veto, "apf_escape": sc.apf_escape}, extra_coacs=plugin_coacs,
                           latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s, rx_driver=sc.rx_driver,
                           uart_printf=sc.uart_printf,
                           mclk_factor=self.timing.mclk[r.robot_id] if self.timing is not None else 1.0)
@@ -668,7 +668,7 @@ class Twin:
         if comp not in robot.coacs:
             # a plug-in named only now: resolve and register it on the fly
             cls = resolve_coac(coac, scenario_base_dir(self.sc), what="rebind coac")
-            inst = cls(robot.bus, robot.coac_memory, apf_veto=self.sc.apf_veto)
+            inst = cls(robot.bus, robot.coac_memory, apf_veto=self.sc.apf_veto, apf_escape=self.sc.apf_escape)
             robot.coacs[comp] = inst
             robot.runtime.register(inst, comp)
         event = robot.rebind_coac(comp)

@@ -105,9 +105,11 @@ class McapRecorder(TwinObserver):
             grp_state = known_state_name(cyc.grp_state)
         t = twin.now_ns
         log = self.log
-        log.json(robot_topic(rid, "coac/state"), t, {
-            "state": known_state_name(cmd) or "HALT", "apf_state": apf_state, "grp_state": grp_state,
-            "halted": cmd == State.HALT})
+        row = {"state": known_state_name(cmd) or "HALT", "apf_state": apf_state, "grp_state": grp_state,
+               "halted": cmd == State.HALT}
+        if cyc is not None and cyc.follow is not None:
+            row["follow"] = cyc.follow      # apf_escape = "follow_edge" only: older logs are unchanged
+        log.json(robot_topic(rid, "coac/state"), t, row)
         g = robot.grp.last_guards
         if g is not None:
             log.json(robot_topic(rid, "grp/guards"), t, {

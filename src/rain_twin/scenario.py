@@ -36,6 +36,7 @@ COAC_CHOICES = ("grp_apf", "apf_only", "grp_obstacle")
 WHEEL_TABLES = ("thesis", "grp_radii")            # firmware/motor_stub.WHEEL_TABLES
 COAC_CYCLE_ON = ("every_status", "own_status")    # firmware/main_process.CYCLE_ON
 RX_DRIVERS = ("contiki_2007", "keep_queued", "isr_table")   # hardware/tmote.RX_DRIVERS
+APF_ESCAPES = ("none", "follow_edge")             # firmware/escape.ESCAPES
 TIMING_MODELS = ("lab", "lockstep")               # sim/timing.TIMING_MODELS
 MAX_JITTER_SCALE = 4.0                            # sim/timing.MAX_JITTER_SCALE
 LOCALIZATION_MODES = ("vision", "truth")
@@ -154,6 +155,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "brake_on_zero_remote": False,        # A.2.3 as printed: REMOTE 0,0 sets all pins low (coast)
         "reverse_output_brake": False,        # A.2.3 as printed: a negative output drives the wheel in reverse
         "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
+        "apf_escape": "none",                 # A.1.1 has no veto to escape from (with apf_veto: the veto's halt stands)
         "rx_driver": "contiki_2007",        # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
         "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
     },
@@ -166,6 +168,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "brake_on_zero_remote": True,
         "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (notes part 2)
         "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
+        "apf_escape": "none",                 # opt-in "follow_edge": round a block instead of halting at it (notes part 16)
         "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
         "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
     },
@@ -271,6 +274,7 @@ class Scenario:
     brake_on_zero_remote: bool = False
     reverse_output_brake: bool = False
     apf_veto: bool = False
+    apf_escape: str = "none"
     rx_driver: str = "contiki_2007"
     uart_printf: bool = True
     policy_explicit: tuple[str, ...] = ()
@@ -495,6 +499,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         "wheel_table": c.choice(policy, "wheel_table", "policy.", WHEEL_TABLES, default=chosen["wheel_table"]),
         "coac_cycle_on": c.choice(policy, "coac_cycle_on", "policy.", COAC_CYCLE_ON, default=chosen["coac_cycle_on"]),
         "rx_driver": c.choice(policy, "rx_driver", "policy.", RX_DRIVERS, default=chosen["rx_driver"]),
+        "apf_escape": c.choice(policy, "apf_escape", "policy.", APF_ESCAPES, default=chosen["apf_escape"]),
         **{k: c.get(policy, k, "policy.", bool, default=chosen[k], expected="true or false")
            for k in POLICY_FLAGS},
     }

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field
 
 from rain_twin import units
 from rain_twin.crtk import Component, Interface, Runtime
+from rain_twin.firmware.escape import ESCAPES, RIGHT, EdgeFollow, ir_points
 from rain_twin.sim.contiki import Process, Wait
 from rain_twin.protocol import (
     APF_REPLY_LEN,
@@ -310,6 +311,7 @@ class CoacCycle:
     neighbours: int = 0                 # bit mask after the recomputation
     sent_neighbours: tuple[int, ...] = ()   # robot ids in the STATUS frame
     virtual_agents: tuple[tuple[int, int], ...] = ()
+    follow: str | None = None           # apf_escape "follow_edge": "right"/"left" (the edge's side), "off", "gave_up"
 
 
 class CoacBase(Component, abstract=True):
@@ -324,9 +326,15 @@ class CoacBase(Component, abstract=True):
     def __init__(self, bus, memory: CoacMemory | None = None, *,
                  apf_addr: int = I2CAddress.APF, grp_addr: int = I2CAddress.GRP,
                  busy_wait_s: float = BUSY_WAIT_S, rs_px: float = COAC_RS_PX,
-                 thresholds: tuple[int, ...] = THRESHOLDS, apf_veto: bool = False) -> None:
+                 thresholds: tuple[int, ...] = THRESHOLDS, apf_veto: bool = False,
+                 apf_escape: str = "none") -> None:
+        if apf_escape not in ESCAPES:
+            raise ValueError(f"apf_escape {apf_escape!r}: expected one of {', '.join(ESCAPES)}")
         self.bus = bus
         self.apf_veto = bool(apf_veto)   # twin, opt-in: decide's APF veto and the stall test (DEVIATION)
+        self.apf_escape = apf_escape     # twin, opt-in: the edge follow instead of the veto's halt (DEVIATION)
+        self.edge = EdgeFollow() if apf_escape == "follow_edge" else None
+        self.grp_pressed: int | None = None      # apf_escape: the GRP move that pressed on something
         self.own_poses: list[tuple[int, int, int, bool]] = []   # (x px, y px, deg, driven) for the stall test
         self.driving = False             # the last command moved the motors
         self.stall_latched = False
@@ -370,6 +378,9 @@ class CoacBase(Component, abstract=True):
         """``CAC_resetParam`` (internal in the C)."""
         self.own_poses.clear()
         self.stall_latched = False
+        self.grp_pressed = None
+        if self.edge is not None:
+            self.edge.reset()
         self.mem.robot_ID = 0
         self.mem.recognized = 0
         self.mem.neighbours = 0
@@ -446,9 +457,80 @@ class CoacBase(Component, abstract=True):
                 return False
         return True
 
+    def on_robot(self, pt_cm: tuple[float, float]) -> bool:
+        """§2.2 hypothesis 1 by geometry: an IR point (firmware cm) within R_C + the chassis'
+        circumscribed radius of another recognised robot's disc centre may lie on that robot."""
+        m = self.mem
+        scale = units.PX_PER_CM
+        for i in range(m.num_robots):
+            if m.recognized & (1 << i) and i != m.robot_ID - 1:
+                cx, cy = m.centre(i + 1)
+                if math.hypot(pt_cm[0] * scale - cx, pt_cm[1] * scale - cy) < ROBOT_BODY_PX:
+                    return True
+        return False
+
+    def own_pose_cm(self) -> tuple[float, float, float]:
+        """The own pose as the COAC keeps it: firmware cm and degrees (SX, SY, THETA of status_robot)."""
+        st = self.mem.status_robot
+        return float(_u16(st, 0)), float(_u16(st, 2)), float(_u16(st, 4))
+
+    def goal_cm(self) -> tuple[float, float]:
+        return float(_u16(self.mem.goal_robot, 0)), float(_u16(self.mem.goal_robot, 2))
+
+    def observe(self, apf: ApfReply) -> None:
+        """With ``apf_escape``: every cycle's own pose and IR bytes into the edge follow's memory."""
+        if self.edge is not None:
+            self.edge.observe(self.own_pose_cm(), apf.ir, self.on_robot)
+
+    def follow_state(self) -> str | None:
+        """What the edge follow is doing, for the log (None without ``apf_escape``)."""
+        e = self.edge
+        if e is None:
+            return None
+        if e.gave_up:
+            return "gave_up"
+        if e.encounter is None:
+            return "off"
+        return "right" if e.encounter.side == RIGHT else "left"
+
+    def escape(self, apf: ApfReply, command: int) -> int:
+        """``apf_escape = "follow_edge"`` (DEVIATION, with ``apf_veto``): the APF's own move if it is clear
+        of the obstacle memory and the bytes read now; where it is not, follow the block's edge
+        until Bug2's leave test holds (firmware/escape.py). ``command`` is the APF's state after the
+        byte veto (kept only where the IR sees robots alone); returns the state to drive."""
+        e = self.edge
+        if e is None or not self.apf_veto:
+            return command
+        if e.gave_up:
+            return int(State.HALT)
+        pose, goal = self.own_pose_cm(), self.goal_cm()
+        if e.encounter is None:
+            if apf.state not in MOTION_STATES or self.stall_latched:
+                return command
+            if e.move_clear(pose, apf.state, apf.ir):
+                return int(apf.state)    # the APF's own move, checked on the memory instead of the bytes
+            now = ir_points(pose, apf.ir)
+            if now and all(self.on_robot(p) for p in now):
+                return command        # only robots in sight: wait for them as the veto does
+            e.start(pose, goal, apf.ir)
+        cmd = e.step(pose, goal, apf.ir)
+        return command if cmd is None else cmd
+
+    def veto_grp_press(self, command: int) -> int:
+        """With ``apf_escape``: a GRP move under which the stall or the pressing test fires is HALT,
+        and stays HALT for as long as the GRP keeps answering that move (DEVIATION). The GRP's moves
+        have only A.1.1's HALT thresholds, which a block met in a blind sector never trips."""
+        if command in MOTION_STATES and (self.stalled() or self.edge.pressing()):
+            self.grp_pressed = command
+        if command == self.grp_pressed:
+            return int(State.HALT)
+        self.grp_pressed = None
+        return command
+
     def veto_stall(self, command: int) -> int:
         """With ``apf_veto``, HALT for good once the robot, driven by the APF, is stalled."""
-        if self.apf_veto and command in MOTION_STATES and (self.stall_latched or self.stalled()):
+        pressing = self.edge is not None and self.edge.pressing()     # apf_escape's faster test
+        if self.apf_veto and command in MOTION_STATES and (self.stall_latched or self.stalled() or pressing):
             self.stall_latched = True
             command = int(State.HALT)
         self.driving = command in MOTION_STATES
@@ -530,6 +612,8 @@ class CoacStub(CoacBase):
         if self.goal_reached():
             self.last = CoacCycle(State.GOAL_REACHED, True, neighbours=self.mem.neighbours)
             self.driving = False
+            if self.edge is not None:
+                self.edge.commanded(State.GOAL_REACHED)
             return State.GOAL_REACHED
         apf_msg = self.apf_request()
         yield from self.bus.write(self.apf_addr, apf_msg)
@@ -543,12 +627,19 @@ class CoacStub(CoacBase):
         yield Wait(self.busy_wait_s)
         grp_state = (yield from self.bus.read(self.grp_addr, GRP_REPLY_LEN))[0]
         command = decide(count_neigh, grp_state, apf, self.thresholds, self.apf_veto)
+        self.observe(apf)
         if count_neigh == 0 or grp_state == State.STRAIGHT:
-            command = self.veto_stall(command)
+            command = self.veto_stall(self.escape(apf, command))
         else:
+            if self.edge is not None:
+                self.edge.encounter = None     # the GRP drives: a follow under way is over
+                if self.apf_veto:              # the escape, like the veto it escapes, needs apf_veto
+                    command = self.veto_grp_press(command)
             self.driving = command in MOTION_STATES
+        if self.edge is not None:
+            self.edge.commanded(command)
         self.last = CoacCycle(int(command), False, apf_msg, grp_msg, apf, grp_state, neighbours,
-                              tuple(chosen))
+                              tuple(chosen), follow=self.follow_state())
         return command
 
 
@@ -564,14 +655,20 @@ class CoacApfOnly(CoacBase):
         if self.goal_reached():
             self.last = CoacCycle(State.GOAL_REACHED, True)
             self.driving = False
+            if self.edge is not None:
+                self.edge.commanded(State.GOAL_REACHED)
             return State.GOAL_REACHED
         apf_msg = self.apf_request()
         yield from self.bus.write(self.apf_addr, apf_msg)
         yield Wait(self.busy_wait_s)
         apf = ApfReply.decode((yield from self.bus.read(self.apf_addr, APF_REPLY_LEN)))
         command = apf_vetoed(apf.state, apf.ir, self.thresholds) if self.apf_veto else apf.state
-        command = self.veto_stall(command)
-        self.last = CoacCycle(int(command), False, apf_msg, b"", apf, None, self.mem.neighbours)
+        self.observe(apf)
+        command = self.veto_stall(self.escape(apf, command))
+        if self.edge is not None:
+            self.edge.commanded(command)
+        self.last = CoacCycle(int(command), False, apf_msg, b"", apf, None, self.mem.neighbours,
+                              follow=self.follow_state())
         return command
 
 
@@ -663,16 +760,10 @@ class CoacGrpObstacle(CoacBase):
             cx, cy = m.centre(rid)
             candidates.append((math.hypot(own[0] - cx, own[1] - cy), (cx, cy)))
         virtual = []
-        others = [m.centre(i + 1) for i in range(m.num_robots)
-                  if m.recognized & (1 << i) and i != m.robot_ID - 1]
-
-        def is_robot(pt: tuple[float, float]) -> bool:
-            # §2.2 hypothesis 1 (tell an obstacle from a robot): an IR point that may lie on
-            # another robot's chassis (within R_C + its circumscribed radius of that robot's
-            # disc centre) is not an obstacle
-            return any(math.hypot(pt[0] * scale - cx, pt[1] * scale - cy) < ROBOT_BODY_PX
-                       for cx, cy in others)
-
+        # §2.2 hypothesis 1 (tell an obstacle from a robot): an IR point that may lie on another
+        # robot's chassis (within R_C + its circumscribed radius of that robot's disc centre) is
+        # not an obstacle
+        is_robot = self.on_robot
         seen = [pt for pt in ir_contact_points(m.status_robot, apf.ir) if not is_robot(pt)]
         if self.memory_points:
             for pt in seen:

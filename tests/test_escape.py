@@ -1,0 +1,235 @@
+"""The APF's escape, ``[policy] apf_escape = "follow_edge"`` (firmware/escape.py), piece by piece.
+
+The geometry on hand-placed points, the obstacle memory and the pose prediction on hand-made
+poses and bytes, and the COAC on recording I2C slaves (as tests/test_coac.py), without physics;
+then a band in truth mode: three family layouts (validation.family_layout), two seeds each, where
+the twin profile arrives without a visible push and the veto alone halts.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from rain_twin.firmware import escape as E
+from rain_twin.firmware.coac import CoacStub
+from rain_twin.hardware.i2c import I2CBus
+from rain_twin.protocol import ApfReply, I2CAddress, State
+from rain_twin.sim.contiki import ProcessClock
+
+from fakes import Recorder
+
+FAR = E.IR_NOTHING
+
+
+def byte(cm: float) -> int:
+    return int(cm * E.IR_BYTES_PER_CM)
+
+
+# --- geometry ----------------------------------------------------------------------------------
+def test_a_pivot_sweeps_the_front_but_not_the_side_it_turns_away_from():
+    # HOLD pivots on the left wheel to the left: the front-right corner swings forward and left,
+    # the right face slides forward along itself (r + = right)
+    ahead_of_front_right = (E.HALF_LENGTH_CM + 3.0, 4.0)
+    beside_right_face = (0.0, E.HALF_WIDTH_CM + 4.0)
+    assert E.swept(State.HOLD, [ahead_of_front_right])
+    assert not E.swept(State.HOLD, [beside_right_face])
+    # ROLL2 is the mirror image
+    assert E.swept(State.ROLL2, [(E.HALF_LENGTH_CM + 3.0, -4.0)])
+    assert not E.swept(State.ROLL2, [(0.0, -E.HALF_WIDTH_CM - 4.0)])
+    # STRAIGHT: the box ahead of the front face, the chassis' width and a margin
+    assert E.swept(State.STRAIGHT, [(E.HALF_LENGTH_CM + E.AHEAD_CM - 1.0, 0.0)])
+    assert not E.swept(State.STRAIGHT, [(E.HALF_LENGTH_CM + E.AHEAD_CM + 1.0, 0.0)])
+    assert not E.swept(State.STRAIGHT, [(10.0, E.HALF_WIDTH_CM + E.SIDE_MARGIN_CM + 1.0)])
+    assert not E.swept(State.HALT, [(8.0, 0.0)])
+
+
+def test_to_robot_puts_the_physical_right_at_plus_r_in_the_mirrored_firmware_frame():
+    # heading 0 fw = +X; the firmware frame's +Y is down (south), the right of a robot heading east
+    assert E.to_robot((100.0, 100.0, 0.0), (110.0, 100.0)) == pytest.approx((10.0, 0.0))
+    assert E.to_robot((100.0, 100.0, 0.0), (100.0, 110.0)) == pytest.approx((0.0, 10.0))
+    assert E.to_robot((100.0, 100.0, 90.0), (100.0, 110.0)) == pytest.approx((10.0, 0.0), abs=1e-9)
+
+
+def test_ir_points_place_each_beam_from_its_mount():
+    pose = (100.0, 100.0, 0.0)
+    (p,) = E.ir_points(pose, (FAR, FAR, byte(20.0), FAR, FAR))
+    assert E.to_robot(pose, p) == pytest.approx((E.HALF_LENGTH_CM + 20.0, 0.0), abs=0.2)
+    (p,) = E.ir_points(pose, (byte(10.0), FAR, FAR, FAR, FAR))
+    assert E.to_robot(pose, p) == pytest.approx((0.0, E.HALF_WIDTH_CM + 10.0), abs=0.2)   # S1: right
+
+
+# --- memory and prediction ---------------------------------------------------------------------
+def test_memory_keeps_a_changed_byte_from_the_previous_pose_and_not_an_unchanged_one():
+    e = E.EdgeFollow()
+    ir = (FAR, FAR, byte(20.0), FAR, FAR)
+    e.observe((100.0, 100.0, 0.0), ir)
+    # a front beam's point is kept with a patch across the beam (PATCH_CM either side): 3 points
+    assert 2 in E.PATCH_BEAMS and len(e.points) == 3
+    (f0, r0), (f1, r1), (f2, r2) = (E.to_robot((100.0, 100.0, 0.0), q) for q in e.points)
+    assert (f0, r0) == pytest.approx((E.HALF_LENGTH_CM + 20.0, 0.0), abs=0.3)
+    assert sorted((r1, r2)) == pytest.approx([-E.PATCH_CM, E.PATCH_CM], abs=0.01)
+    e.observe((110.0, 100.0, 0.0), ir)          # the same byte: not measured again
+    assert len(e.points) == 3
+    e.observe((120.0, 100.0, 0.0), (FAR, FAR, byte(15.0), FAR, FAR))
+    # the new byte is placed from the pose one cycle before (POSE_LAG_CYCLES = 1)
+    assert E.POSE_LAG_CYCLES == 1 and len(e.points) == 6
+    assert e.points[3][0] == pytest.approx(110.0 + E.HALF_LENGTH_CM + 15.0, abs=0.3)
+    # a far byte (beyond RECORD_MAX) and a point on another robot are not kept
+    e.observe((120.0, 100.0, 0.0), (FAR, FAR, E.RECORD_MAX, FAR, FAR))
+    e.observe((120.0, 100.0, 0.0), (FAR, FAR, byte(12.0), FAR, FAR), on_robot=lambda p: True)
+    assert len(e.points) == 6
+
+
+def test_the_prediction_carries_the_pose_forward_by_the_commands_not_yet_seen():
+    e = E.EdgeFollow()
+    assert e.predict((100.0, 100.0, 0.0)) == (100.0, 100.0, 0.0)
+    for _ in range(4):
+        e.commanded(State.HOLD)                  # a left pivot: the firmware heading decreases
+    _, _, th = e.predict((100.0, 100.0, 0.0))
+    turn = math.degrees(E.MOTION[State.HOLD][1] * E.CYCLE_S) * sum(E.PREDICT_WEIGHTS)
+    assert th == pytest.approx(turn % 360.0)
+    assert turn < -20.0
+    e = E.EdgeFollow()
+    for _ in range(4):
+        e.commanded(State.STRAIGHT)
+    x, y, th = e.predict((100.0, 100.0, 0.0))
+    assert (y, th) == (100.0, 0.0) and x == pytest.approx(100.0 + 29.8 * E.CYCLE_S * sum(E.PREDICT_WEIGHTS), rel=0.01)
+
+
+# --- the follow --------------------------------------------------------------------------------
+def _follow(points_robot, side=E.RIGHT, pose=(100.0, 100.0, 0.0)):
+    e = E.EdgeFollow()
+    e.points = [(pose[0] + f, pose[1] + r) for f, r in points_robot]     # heading 0: (f, r) = (dx, dy)
+    e.encounter = E.Encounter(side, (pose[0], pose[1]), 200.0)
+    return e, pose
+
+
+def _wall(r: float, f0: float = -20.0, f1: float = 40.0, step: float = 3.0):
+    return [(f0 + k * step, r) for k in range(int((f1 - f0) / step) + 1)]
+
+
+def test_along_a_wall_on_the_right_the_follow_goes_straight():
+    e, pose = _follow(_wall(E.HALF_WIDTH_CM + E.WIDE_CLEARANCE_CM + 2.0))
+    assert e.command(pose, (FAR,) * 5) == State.STRAIGHT
+
+
+def test_a_wall_across_the_way_turns_the_right_follower_left_on_the_spot():
+    e, pose = _follow([(E.HALF_LENGTH_CM + 12.0, r) for r in range(-30, 31, 3)])
+    assert e.command(pose, (FAR,) * 5) == State.HOLD
+    e, pose = _follow([(E.HALF_LENGTH_CM + 12.0, r) for r in range(-30, 31, 3)], side=E.LEFT)
+    assert e.command(pose, (FAR,) * 5) == State.ROLL2
+
+
+def test_past_a_convex_corner_the_follow_turns_round_it():
+    corner = [(-12.0 - 3.0 * k, E.HALF_WIDTH_CM + 9.0) for k in range(6)]     # the edge ends behind
+    e, pose = _follow(corner)
+    assert e.command(pose, (FAR,) * 5) in (State.ROLL, State.ROLL2)
+
+
+def test_no_move_into_a_point_the_memory_holds():
+    # a point just ahead of the front face, dead ahead: every move sweeps it
+    e, pose = _follow([(E.HALF_LENGTH_CM + 2.0, 0.0), (E.HALF_LENGTH_CM + 2.0, 5.0),
+                       (E.HALF_LENGTH_CM + 2.0, -5.0)])
+    assert e.command(pose, (FAR,) * 5) == State.HALT
+
+
+def test_leave_needs_progress_and_a_free_corridor_to_the_goal():
+    e, pose = _follow([])
+    e.encounter.hit_goal_cm = 100.0
+    goal = (190.0, 100.0)                              # 90 cm ahead: 10 cm closer than the hit point
+    assert e.may_leave(pose, goal)
+    e.encounter.hit_goal_cm = 95.0                    # only 5 cm closer
+    assert not e.may_leave(pose, goal)
+    e.encounter.hit_goal_cm = 100.0
+    e.points = [(120.0, 103.0)]                        # a remembered point on the way
+    assert not e.may_leave(pose, goal)
+
+
+def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis():
+    e = E.EdgeFollow()
+    for _ in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
+        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
+        e.commanded(State.STRAIGHT)
+    assert e.pressing()
+    e = E.EdgeFollow()
+    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
+        e.observe((100.0 + 3.0 * k, 100.0, 0.0), (FAR,) * 5)      # moving as commanded
+        e.commanded(State.STRAIGHT)
+    assert not e.pressing()
+    e = E.EdgeFollow()
+    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
+        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
+        e.commanded(State.HOLD if k % 2 else State.ROLL2)         # pivots that undo each other
+    assert not e.pressing()
+
+
+# --- in the COAC -------------------------------------------------------------------------------
+class Rig:
+    def __init__(self, apf_answer: bytes, **kw):
+        self.clock = ProcessClock()
+        self.bus = I2CBus(self.clock)
+        self.apf = Recorder(apf_answer)
+        self.bus.attach(I2CAddress.APF, self.apf)
+        self.bus.attach(I2CAddress.GRP, Recorder(b"\x01"))
+        self.bus.attach(I2CAddress.MOTOR, Recorder(b"\x05\x06\x07"))
+        self.coac = CoacStub(self.bus, **kw)
+        self.coac.construct(None)
+        self.coac.COAC_initParam(1, 8)
+        # robot 1 at pixel (200, 240) heading 0 (east), its goal 120 cm further east
+        self.coac.COAC_robPositionInt(1, bytes.fromhex("01 01 00c8 00f0 0000 00c8 00a2"), 12)
+        self.clock.run(self.coac.COAC_setGoalInt(bytes.fromhex("02 0258 00f0 0000 0258 00a2"), 10, 11))
+
+    def cycle(self) -> int:
+        return self.clock.run(self.coac.COAC_start())
+
+
+def test_where_the_veto_halts_the_apf_the_escape_turns_away_and_follows():
+    # the APF says STRAIGHT into a block 12 cm ahead that S2, S3 and S4 see: with apf_veto alone the
+    # blocked STRAIGHT has no clear pivot (S3 below the pivots' 13 cm) and the COAC halts; with the
+    # escape the COAC starts a follow (the edge on the right) and pivots away while it still can
+    ir = bytes((FAR, byte(16.0), byte(14.0), byte(16.0), FAR))
+    apf = ir + bytes((State.STRAIGHT,))
+    assert ApfReply.decode(apf).state == State.STRAIGHT
+    halted = Rig(apf, apf_veto=True)
+    assert halted.cycle() == State.HALT
+    rig = Rig(apf, apf_veto=True, apf_escape="follow_edge")
+    cmd = rig.cycle()
+    assert cmd in (State.HOLD, State.ROLL2)
+    assert rig.coac.follow_state() in ("right", "left")
+    assert rig.coac.last.follow == rig.coac.follow_state()
+
+
+def test_the_escape_needs_the_veto_and_refuses_unknown_names():
+    apf = bytes((FAR, byte(16.0), byte(14.0), byte(16.0), FAR, State.STRAIGHT))
+    rig = Rig(apf, apf_veto=False, apf_escape="follow_edge")
+    assert rig.cycle() == State.STRAIGHT               # no veto: the APF's state, as the C
+    with pytest.raises(ValueError, match="apf_escape"):
+        Rig(apf, apf_escape="bug3")
+
+
+# --- on the obstacle families (truth mode, physics) --------------------------------------------
+# Layouts of validation's families where the twin profile without the escape halts in front of the
+# block (halted_clear / halted_touching) and the escape goes round it; two seeds each, so that one
+# seed's timing is not the claim. docs/validation.md "Obstacles: both profiles" has the families.
+ESCAPE_BAND = ("pocket_008", "across_001", "across_003")
+
+
+@pytest.mark.parametrize("name", ESCAPE_BAND)
+def test_the_escape_goes_round_where_the_veto_alone_halts(name, tmp_path):
+    from dataclasses import replace
+
+    from rain_twin import scenario, validation as V
+    from rain_twin.beams import PUSH_LIMIT_S
+
+    family, index = name.rsplit("_", 1)
+    d = V.family_layout(family, int(index))
+    base = scenario.parse(d, d["name"]).with_policy(profile="twin", apf_escape="follow_edge")
+    for k in range(2):
+        sc = replace(base, seed=base.seed + k)
+        r = V.run_layout(sc, tmp_path / f"escape{k}")
+        assert r.outcomes == {1: "arrived"} and r.worst_visible_push_s <= PUSH_LIMIT_S, (k, r)
+        halted = V.run_layout(sc.with_policy(apf_escape="none"), tmp_path / f"veto{k}")
+        assert halted.outcomes[1] in ("halted_clear", "halted_touching"), (k, halted)
+        assert halted.worst_visible_push_s <= PUSH_LIMIT_S
