@@ -163,6 +163,11 @@ def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis():
         e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
         e.commanded(State.HOLD if k % 2 else State.ROLL2)         # pivots that undo each other
     assert not e.pressing()
+    e = E.EdgeFollow()
+    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
+        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
+        e.commanded(State.ROLL if k % 3 == 2 else State.ROLL2)    # both turn right: one held move
+    assert e.pressing()
 
 
 # --- in the COAC -------------------------------------------------------------------------------

@@ -139,8 +139,9 @@ LEAVE_MARGIN_CM = 5.0
 # step it shows in (the pose's 0.26 s age and the motors' start). It catches what the stall test
 # (0.7 s without any motion) lets through: a chassis rubbing along a block it met in a blind
 # sector, or a pivot grinding a corner round.
-# moves that do not undo each other (a pivot one way then the other barely moves the chassis)
-STEADY_GROUPS = ({State.STRAIGHT, State.ROLL}, {State.HOLD}, {State.ROLL2})
+# moves that do not undo each other (a pivot one way then the other barely moves the chassis);
+# ROLL then ROLL2 both turn the chassis right, so a follow alternating them is one held move too
+STEADY_GROUPS = ({State.STRAIGHT, State.ROLL}, {State.HOLD}, {State.ROLL2}, {State.ROLL, State.ROLL2})
 DEFICIT_CYCLES = 2
 DEFICIT_SHIFT = 3
 DEFICIT_RATIO = 0.4
@@ -274,19 +275,25 @@ class EdgeFollow:
             self.track[-1][1] = int(state)
 
     def pressing(self) -> bool:
-        """The pressing test (DEFICIT_*): one kind of move held long enough for the window's pose steps
-        to show it (DEFICIT_SHIFT more cycles, and REVERSAL_CYCLES more after the opposite pivot), and
-        the chassis moved under DEFICIT_RATIO of what it should have."""
+        """The pressing test (DEFICIT_*): one held move (a run of commands in one of STEADY_GROUPS,
+        the longest the last command is in) long enough for the window's pose steps to show it
+        (DEFICIT_SHIFT more cycles, and REVERSAL_CYCLES more after the opposite pivot), and the
+        chassis moved under DEFICIT_RATIO of what it should have."""
         tr = list(self.track)
         cmds = [c for _, c in tr]
         if cmds and cmds[-1] is None:          # this cycle's command is not sent yet
             cmds = cmds[:-1]
         if not cmds:
             return False
-        group = next((g for g in STEADY_GROUPS if cmds[-1] in g), None)
-        run = 0
-        while run < len(cmds) and group is not None and cmds[-1 - run] in group:
-            run += 1
+        def run_in(g: set) -> int:
+            n = 0
+            while n < len(cmds) and cmds[-1 - n] in g:
+                n += 1
+            return n
+
+        groups = [g for g in STEADY_GROUPS if cmds[-1] in g]
+        group = max(groups, key=run_in, default=None)     # the longest held move the last command is in
+        run = run_in(group) if group is not None else 0
         need = DEFICIT_CYCLES + DEFICIT_SHIFT + 1
         if run < len(cmds) and {cmds[-1 - run], cmds[-1]} == {State.HOLD, State.ROLL2}:
             need += REVERSAL_CYCLES
