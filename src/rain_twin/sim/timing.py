@@ -100,7 +100,8 @@ class LabFrames:
     ``period_s`` is the camera's nominal frame period, ``first_s`` when streaming starts (the
     first frame taken shows the scene at or after it), ``recognition_mean_s`` the mean time the
     recogniser takes per frame. Call :meth:`capture` at each :attr:`next_capture_s`, in order:
-    it says whether that frame is taken, and when its fixes are known.
+    the frames the recogniser takes, and when their fixes are known (the skipped ones are
+    counted in :attr:`skipped`).
     """
 
     def __init__(self, rng: np.random.Generator, period_s: float, *, first_s: float,
@@ -120,30 +121,46 @@ class LabFrames:
         self.busy_until = -math.inf
         self.taken = 0
         self.skipped = 0
+        self._pending: tuple[float, float] | None = None   # the next frame taken: (shown, start)
 
     def _frame(self, k: int) -> tuple[float, float]:
         shown = self.phase_s + k * self.period_s
         return shown, shown + self.transfer_s + self.scale * USB_FRAME_S * float(self.rng.random())
 
-    @property
-    def next_capture_s(self) -> float:
-        """When the next frame shows the scene (exact)."""
-        return self._next[0]
-
-    def capture(self) -> Recognition | None:
-        """The next frame: the recognition it gets, or None when the recogniser skips it
-        (busy, and a newer frame will have arrived by the time it is free)."""
+    def _advance(self) -> tuple[float, float] | None:
+        """Decide the next frame: (when it shows the scene, when its recognition starts), or None
+        when the recogniser skips it (busy, and a newer frame will have arrived when it is free)."""
         shown, arrives = self._next
         self._k += 1
         self._next = self._frame(self._k)
         free = self.busy_until
         if arrives >= free:
-            start = arrives                     # the recogniser waits for this frame
-        elif self._next[1] > free:
-            start = free                        # busy until after it came: the newest one when free
-        else:
-            self.skipped += 1
-            return None
+            return shown, arrives               # the recogniser waits for this frame
+        if self._next[1] > free:
+            return shown, free                  # busy until after it came: the newest one when free
+        self.skipped += 1
+        return None
+
+    def _next_taken(self) -> tuple[float, float]:
+        """Skip ahead to the next frame the recogniser takes. A skipped frame changes nothing but
+        the camera's jitter draws, which come in the same order as frame by frame, so the
+        scheduler needs an event only at the frames that are taken."""
+        while (taken := self._advance()) is None:
+            pass
+        return taken
+
+    @property
+    def next_capture_s(self) -> float:
+        """When the next frame the recogniser takes shows the scene (exact)."""
+        if self._pending is None:
+            self._pending = self._next_taken()
+        return self._pending[0]
+
+    def capture(self) -> Recognition:
+        """The next frame the recogniser takes (at :attr:`next_capture_s`) and when its fixes are known."""
+        if self._pending is None:
+            self._pending = self._next_taken()
+        (shown, start), self._pending = self._pending, None
         ready = start + gamma_time(self.rng, self.recognition_mean_s, self.scale * RECOGNITION_CV)
         self.busy_until = ready
         self.taken += 1
