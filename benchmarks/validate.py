@@ -61,7 +61,7 @@ WHY_IT_FAILS = {
         "from a block, so near its goal a robot always has bar points as virtual agents and arrives only if "
         "its roll past the goal crosses the 10 cm goal test. Measured on seeds 1-5 under the lab's timing "
         "(vision): on seeds 2 and 4 robot 1 passes its goal, rolls under the bar and out of the camera's view, "
-        "and with no fix of its own for 2 s the twin profile's watchdog (fix_timeout_s) halts it there "
+        "and with no fix of its own for 5 s the twin profile's watchdog (fix_timeout_s) halts it there "
         "(`lost`, 0.55 and 1.15 m from its goal, no contact). Before the watchdog it rolled on into robot 2 "
         "parked on its goal (both `pinned`; docs/firmware-notes.md part 4, Alternative COACs)",
     "2.8: agent 1 reaches its goal without contact":

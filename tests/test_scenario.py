@@ -70,7 +70,7 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
                                       "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask"}
     assert (sc.rx_driver, sc.uart_printf) == ("isr_table", False)     # the thesis: "contiki_2007", True
-    assert sc.fix_timeout_s == scenario.TWIN_FIX_TIMEOUT_S == 2.0     # the thesis: 0, no watchdog
+    assert sc.fix_timeout_s == scenario.TWIN_FIX_TIMEOUT_S == 5.0     # the thesis: 0, no watchdog
     # explicit keys override the profile, on either side
     sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\nprofile = "twin"\ntouch_margin_cm = 10\n'
                                               'brake_on_zero_remote = false\nwheel_table = "grp_radii"\n'))

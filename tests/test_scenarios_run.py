@@ -134,7 +134,7 @@ def test_from_four_robots_the_rx_fifo_overflows_and_the_summary_names_whom(robot
         assert r["rx_fifo_dropped"] > 10 and set(r["rx_fifo_dropped_from"]) == deaf, (rid, r)
     cli._print_table(s)                     # the result table says so, and why
     out = capsys.readouterr().out
-    assert "| RX FIFO drops |" in out and "RX FIFO drops: datagrams a TMote lost" in out
+    assert "| RX FIFO drops |" in out and "RX FIFO drops: datagrams a TMote's receive path lost" in out
     # the legend names every word, in the order of precedence
     legend = next(line for line in out.splitlines() if line.startswith("outcome: "))
     from rain_twin.analysis import OUTCOMES

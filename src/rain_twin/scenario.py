@@ -146,13 +146,16 @@ PROFILES = ("thesis", "twin")
 THESIS_TOUCH_MARGIN_CM = 0.0      # §2.1: discs touch at 2(R_C+R_s)
 TWIN_TOUCH_MARGIN_CM = 30.0
 # The twin's watchdog on a robot's own fixes (firmware/main_process.py, fix_timeout_s): pisa.c has
-# none (0), so a robot the camera stops seeing drives on its last command off the floor. 2 s is
-# longer than every gap between a robot's own datagrams while it stays in view that the lab's
-# timing gives on the roundabout bench (961 robots under the twin profile, 20 seeds x 2-8 robots x
-# 4 timings: median 0.13 s, 99th percentile 1.30 s, longest 1.82 s; notes part 15), so it halts
-# only a robot that is really unseen; at 0.3 m/s it drives on 0.6 m past the view's edge.
+# none (0), so a robot the camera stops seeing drives on its last command off the floor. 5 s is
+# the longest a robot can drive blind at cruise speed (0.3 m/s) and still stop on the open floor,
+# which reaches 2.07 m beyond the arena camera's view (3 m against 0.93 m): 1.5 m, 0.57 m to
+# spare. It is well above every gap between a robot's own datagrams while it stays in view under
+# the lab's timing (961 robots of the roundabout bench: median 0.13 s, 99th percentile 1.30 s,
+# longest 1.82 s; notes part 15), so it halts only a robot that is really unseen, and one that
+# leaves the view for a few seconds on a detour comes back (at 2 s, 3 of 10 truth seeds of
+# two_agents_three_obstacles had a robot halted below the view's edge that came back without it).
 THESIS_FIX_TIMEOUT_S = 0.0
-TWIN_FIX_TIMEOUT_S = 2.0
+TWIN_FIX_TIMEOUT_S = 5.0
 MAX_FIX_TIMEOUT_S = 60.0
 POLICY_PROFILES: dict[str, dict[str, Any]] = {
     "thesis": {
@@ -183,7 +186,7 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "apf_escape": "none",                 # opt-in "follow_edge": round a block instead of halting at it (notes part 16)
         "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
         "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
-        "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 2 s without an own fix (notes part 15)
+        "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 5 s without an own fix (notes part 15)
     },
 }
 POLICY_KEYS = tuple(POLICY_PROFILES["thesis"])
