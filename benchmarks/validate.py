@@ -60,20 +60,19 @@ WHY_IT_FAILS = {
         "COAC's reach for virtual agents are then 45 cm, and all four start and final discs are 0.28-0.35 m "
         "from a block, so near its goal a robot always has bar points as virtual agents and arrives only if "
         "its roll past the goal crosses the 10 cm goal test. Measured on seeds 1-5 under the lab's timing "
-        "(vision): on seeds 2 and 4 robot 1 passes its goal, rolls under the bar and out of the camera's view, "
-        "and with no fix of its own for 5 s the twin profile's watchdog (fix_timeout_s) halts it there "
-        "(`lost`, 0.55 and 1.15 m from its goal, no contact). Before the watchdog it rolled on into robot 2 "
-        "parked on its goal (both `pinned`; docs/firmware-notes.md part 4, Alternative COACs)",
+        "(vision): on seeds 2 and 4 robot 1 passes its goal, rolls under the bar and out of the camera's view. "
+        "On seed 2 it comes back within the twin profile's 5 s watchdog (fix_timeout_s) and rolls into robot 2 "
+        "parked on its goal (16 s of contact: robot 1 `pinned`, robot 2 `grinding`); on seed 4 it stays out "
+        "of view and the watchdog halts it there (`lost`, 0.61 m from its goal, no contact). With a 2 s "
+        "watchdog seed 2 too ended `lost` without contact, but in truth mode (seeds 1-10) the 2 s halted "
+        "robots that came back on 3 seeds (docs/firmware-notes.md part 15)",
     "2.8: agent 1 reaches its goal without contact":
-        "measured under the exact timing, before the watchdog: seeds 2 and 4 as for agent 0; seed 3, robot 2 goes straight from its start toward the gap with no "
-        "beam on block_east, its first IR reading of it comes when its disc centre is 0.27 m from it, and "
-        "when PSoC_GRP answers HOLD the block is inside the disc (0.235 m): HOLD's sweep grinds the robot "
-        "round block_east for 55 s (`deadlock`, 23 s of contact). Moving the four discs >= 0.5 m from the "
-        "blocks does not fit the camera's view and was worse (2 of 8 truth seeds)",
+        "seed 2: robot 1, back from under the bar, rolls into robot 2 parked on its goal (above); under the "
+        "exact timing also seed 3: robot 2 goes straight toward the gap with no beam on block_east, its first "
+        "IR reading of it comes when its disc centre is 0.27 m from it, and HOLD's sweep grinds it round "
+        "block_east (`deadlock`, 23 s of contact)",
     "2.8: the reserved discs never overlap":
-        "seed 2: robot 1, halted by the watchdog below the bar as robot 2 arrives, ends with its disc 1.7 cm "
-        "inside robot 2's (0.2 s after the halt); under the exact timing, before the watchdog, the collisions "
-        "of robot 1 rolling into robot 2 (seeds 2, 4) and robot 2 grinding round block_east (seed 3)",
+        "seed 2: the collision above (the two disc centres 1.4 cm apart)",
 }
 
 
