@@ -15,7 +15,9 @@ one seed of the run's generator tree each. Two families:
   touching margin, start apart (§2.1's Proposition 1 assumes a safe start, Proposition 2 final
   discs that are not dense: on the built-in 0.5 m circle neither holds from 4 or 5 robots on),
   seen by one webcam hung higher (2.4 m, 60 deg: §6.1's proposal of other cameras) so the
-  whole circle is in view; :func:`wide_radius`.
+  whole circle is in view; :func:`wide_radius`. From 5 robots that circle puts disc centres beyond
+  the top edge of the thesis's 640 x 480 pixel frame (the datagram's coordinates, 1.94 x 1.46 m at
+  3.30 px/cm), where the unsigned fields clamp at 0: the family answers for 4 robots only.
 
 Timings: ``lockstep`` (the exact timing kept for comparison) and the lab model at 0.5x, 1x and 2x
 its spreads (``[timing] jitter_scale``). Per cell: all arrive (runs), runs whose reserved discs
