@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 from rain_twin import units
 from rain_twin.crtk import Component, Interface, Runtime
-from rain_twin.firmware.escape import ESCAPES, RIGHT, EdgeFollow, ir_points
+from rain_twin.firmware.escape import ESCAPES, IR_NOTHING, RIGHT, EdgeFollow, ir_points, sensor_points
 from rain_twin.sim.contiki import Process, Wait
 from rain_twin.protocol import (
     APF_REPLY_LEN,
@@ -480,6 +480,7 @@ class CoacBase(Component, abstract=True):
         pts = ir_sensor_points(self.mem.status_robot, apf.ir)
         ir = tuple(IR_NOTHING if p is not None and self.on_robot(p) else b for b, p in zip(apf.ir, pts))
         return apf if ir == apf.ir else ApfReply(ir, apf.state)   # type: ignore[arg-type]
+
     def own_pose_cm(self) -> tuple[float, float, float]:
         """The own pose as the COAC keeps it: firmware cm and degrees (SX, SY, THETA of status_robot)."""
         st = self.mem.status_robot
@@ -684,12 +685,8 @@ class CoacApfOnly(CoacBase):
 
 
 # --- the §2.2 variant: GRP with obstacle guards -------------------------------------------------
-# Where the TMote firmware believes its sensors are (models/rain2.xml sites), in the robot's
-# firmware frame: x forward, y toward +90 deg (S1's side), cm; and their facing (deg).
-SENSOR_MOUNT_CM = ((0.0, 6.5), (7.0, 4.5), (7.0, 0.0), (7.0, -4.5), (0.0, -6.5))
-SENSOR_FACING_DEG = (90.0, 45.0, 0.0, -45.0, -90.0)
-IR_BYTES_PER_CM = 255 / 50
-IR_NOTHING = 255
+# Where the TMote firmware believes its sensors are: escape.SENSOR_MOUNT_CM (x forward, y toward
+# +90 deg, S1's side, cm) with PSoC_APF's facings; escape.sensor_points turns IR bytes into points.
 # A contact (§2.2, Fig. 2.7): the virtual agent is our own reserved disc mirrored across
 # the obstacle's edge at the IR point, i.e. its centre at twice the disc-centre -> point
 # vector. It counts when that mirror touches our disc by the COAC's own neighbour test
@@ -700,20 +697,7 @@ IR_NOTHING = 255
 
 def ir_sensor_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[float, float] | None]:
     """Per sensor S1..S5, the obstacle point (firmware-frame cm) it reads, None for nothing in range."""
-    x, y = _u16(status_robot, 0), _u16(status_robot, 2)
-    th = math.radians(_u16(status_robot, 4))
-    c, s = math.cos(th), math.sin(th)
-    points: list[tuple[float, float] | None] = []
-    for (mx, my), facing, byte in zip(SENSOR_MOUNT_CM, SENSOR_FACING_DEG, ir):
-        if byte >= IR_NOTHING:
-            points.append(None)
-            continue
-        d = byte / IR_BYTES_PER_CM
-        a = th + math.radians(facing)
-        px = x + mx * c - my * s + d * math.cos(a)
-        py = y + mx * s + my * c + d * math.sin(a)
-        points.append((px, py))
-    return points
+    return sensor_points((_u16(status_robot, 0), _u16(status_robot, 2), _u16(status_robot, 4)), ir)
 
 
 def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[float, float]]:

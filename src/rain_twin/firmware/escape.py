@@ -56,6 +56,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
+from rain_twin.firmware.psoc_apf import IR_BYTE_MAX, IR_RANGE_CM, SENSOR_FACING_DEG
 from rain_twin.protocol import State
 
 # --- the robot, as the TMote's firmware believes it is (models/rain2.xml) ---------------------
@@ -65,10 +66,11 @@ HALF_WIDTH_CM = 6.5
 WHEEL_R_CM = 5.75               # the wheels at r = +-5.75 on the centre axle
 # ROLL: right wheel 26, left 53 (A.1.2): a right arc of 5.75 x (53 + 26) / (53 - 26) = 16.8 cm
 ROLL_RADIUS_CM = WHEEL_R_CM * (53 + 26) / (53 - 26)
-SENSOR_MOUNT_CM = ((0.0, 6.5), (7.0, 4.5), (7.0, 0.0), (7.0, -4.5), (0.0, -6.5))   # (f, r) of S1..S5
-SENSOR_FACING_DEG = (90.0, 45.0, 0.0, -45.0, -90.0)
-IR_BYTES_PER_CM = 255 / 50
-IR_NOTHING = 255
+# Where the firmware believes its sensors are (models/rain2.xml sites): (f, r) of S1..S5, cm; the
+# one copy, which coac.py's obstacle points use too. Their facings and the byte scale are PSoC_APF's.
+SENSOR_MOUNT_CM = ((0.0, 6.5), (7.0, 4.5), (7.0, 0.0), (7.0, -4.5), (0.0, -6.5))
+IR_BYTES_PER_CM = IR_BYTE_MAX / IR_RANGE_CM    # 255 / 50: PSoC_APF maps 0..50 cm onto 0..255
+IR_NOTHING = IR_BYTE_MAX
 
 RIGHT, LEFT = 1, -1             # the side of the robot the followed edge is on (physical)
 # Nominal motion of each state on A.1.2's table (the twin profile's): centre speed cm/s, turn
@@ -168,28 +170,29 @@ def to_robot(pose: tuple[float, float, float], p: tuple[float, float]) -> tuple[
     return dx * c + dy * s, -dx * s + dy * c
 
 
+def beam_point(pose: tuple[float, float, float], i: int, d_cm: float) -> tuple[float, float, float]:
+    """Sensor ``i``'s beam ``d_cm`` from its mount, from ``pose`` (firmware cm, deg): the floor point
+    (x, y) and the beam's bearing (rad)."""
+    th = math.radians(pose[2])
+    c, s = math.cos(th), math.sin(th)
+    (mf, mr), a = SENSOR_MOUNT_CM[i], th + math.radians(SENSOR_FACING_DEG[i])
+    return pose[0] + mf * c - mr * s + d_cm * math.cos(a), pose[1] + mf * s + mr * c + d_cm * math.sin(a), a
+
+
+def sensor_points(pose: tuple[float, float, float], ir: tuple[int, ...]) -> list[tuple[float, float] | None]:
+    """Per sensor S1..S5, the floor point (firmware cm) it reads from ``pose``, None for nothing in range."""
+    return [None if b >= IR_NOTHING else beam_point(pose, i, b / IR_BYTES_PER_CM)[:2] for i, b in enumerate(ir)]
+
+
 def ir_points(pose: tuple[float, float, float], ir: tuple[int, ...],
               which: tuple[int, ...] = (0, 1, 2, 3, 4)) -> list[tuple[float, float]]:
     """Floor points (firmware cm) of the sensors in ``which`` that read something in range, from ``pose``."""
-    th = math.radians(pose[2])
-    c, s = math.cos(th), math.sin(th)
-    out = []
-    for i in which:
-        if ir[i] >= IR_NOTHING:
-            continue
-        (mf, mr), a = SENSOR_MOUNT_CM[i], th + math.radians(SENSOR_FACING_DEG[i])
-        d = ir[i] / IR_BYTES_PER_CM
-        out.append((pose[0] + mf * c - mr * s + d * math.cos(a), pose[1] + mf * s + mr * c + d * math.sin(a)))
-    return out
+    return [beam_point(pose, i, ir[i] / IR_BYTES_PER_CM)[:2] for i in which if ir[i] < IR_NOTHING]
 
 
 def _patch(pose: tuple[float, float, float], i: int, d: float, half: float) -> list[tuple[float, float]]:
     """The two floor points ``half`` cm to either side of sensor ``i``'s beam at ``d`` cm along it."""
-    th = math.radians(pose[2])
-    c, s = math.cos(th), math.sin(th)
-    (mf, mr), a = SENSOR_MOUNT_CM[i], th + math.radians(SENSOR_FACING_DEG[i])
-    x = pose[0] + mf * c - mr * s + d * math.cos(a)
-    y = pose[1] + mf * s + mr * c + d * math.sin(a)
+    x, y, a = beam_point(pose, i, d)
     return [(x - k * half * math.sin(a), y + k * half * math.cos(a)) for k in (-1, 1)]
 
 
