@@ -45,7 +45,7 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from rain_twin.crtk import Receptacle, Runtime
-from rain_twin.firmware.coac import ICOAC
+from rain_twin.firmware.coac import ICOAC, MOTION_STATES
 from rain_twin.sim.contiki import Process
 from rain_twin.firmware.motor_stub import IMOTOR
 from rain_twin.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
@@ -59,7 +59,6 @@ CYCLE_ON = ("every_status", "own_status")   # pisa.c; a listed deviation (see th
 # the watchdog's etimer: CLOCK_SECOND / 8 on the sky (Contiki 2.1 platform/sky/contiki-conf.h:
 # CLOCK_CONF_SECOND 64, so 8 ticks)
 WATCHDOG_PERIOD_S = 8 / 64
-MOVING = (State.STRAIGHT, State.HOLD, State.ROLL, State.ROLL2)   # commands that leave the motors on
 
 
 class Printer(Protocol):
@@ -183,7 +182,7 @@ class PudpProcess:
     def blind(self, now: float) -> bool:
         """The watchdog's test: a timeout is set, the motors were last told to move, and the last
         own status is older than the timeout (or none came since the start)."""
-        if not self.fix_timeout_s or self.last_command not in MOVING:
+        if not self.fix_timeout_s or self.last_command not in MOTION_STATES:
             return False
         return self.last_own_t is None or now - self.last_own_t > self.fix_timeout_s
 
