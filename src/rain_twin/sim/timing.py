@@ -121,7 +121,7 @@ class LabFrames:
         self.busy_until = -math.inf
         self.taken = 0
         self.skipped = 0
-        self._pending: tuple[float, float] | None = None   # the next frame taken: (shown, start)
+        self._pending = self._next_taken()   # the next frame the recogniser takes: (shown, start)
 
     def _frame(self, k: int) -> tuple[float, float]:
         shown = self.phase_s + k * self.period_s
@@ -152,18 +152,15 @@ class LabFrames:
     @property
     def next_capture_s(self) -> float:
         """When the next frame the recogniser takes shows the scene (exact)."""
-        if self._pending is None:
-            self._pending = self._next_taken()
         return self._pending[0]
 
     def capture(self) -> Recognition:
         """The next frame the recogniser takes (at :attr:`next_capture_s`) and when its fixes are known."""
-        if self._pending is None:
-            self._pending = self._next_taken()
-        (shown, start), self._pending = self._pending, None
+        shown, start = self._pending
         ready = start + gamma_time(self.rng, self.recognition_mean_s, self.scale * RECOGNITION_CV)
         self.busy_until = ready
         self.taken += 1
+        self._pending = self._next_taken()     # decided now that the recogniser's next free time is known
         return Recognition(shown, start, ready)
 
 
