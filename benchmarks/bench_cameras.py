@@ -25,11 +25,12 @@ from pathlib import Path
 import numpy as np
 
 import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
-from rain_twin import names, scenario
-from rain_twin import validation as V
+from rain_twin.core import names
+from rain_twin.scenario import schema as scenario
+from rain_twin.analysis import validation as V
 from rain_twin.analysis import read_log
-from rain_twin.engine import TwinObserver
-from rain_twin.run import ScenarioRun
+from rain_twin.engine.twin import TwinObserver
+from rain_twin.apps.run import ScenarioRun
 
 SCENARIOS = ("lost_localization", "lost_localization_two_cameras")
 
@@ -118,15 +119,15 @@ def overlap_accuracy(n: int = 48) -> np.ndarray:
     """Both cameras of lost_localization_two_cameras on single webcam frames of a standing robot in
     their overlap: per pose (best position error, fused position error, best heading error, fused
     heading error), where both recognised it. Each camera is calibrated as the twin calibrates it."""
-    from rain_twin.engine import camera_mounts, webcam_spec
+    from rain_twin.engine.twin import camera_mounts, webcam_spec
     from rain_twin.vision import markers as mk
     from rain_twin.vision.multicam import MultiCameraRecognizer
     from rain_twin.vision.recognizer import SiftRecognizer
     from rain_twin.world.assembly import RobotSpec, compile_world
-    from rain_twin.world.calib_scene import calibrate
-    from rain_twin.world.camera import OverheadCamera
+    from rain_twin.engine.calib_scene import calibrate
+    from rain_twin.hardware.camera import OverheadCamera
     from rain_twin.world.lighting import add_shadow_patches
-    from rain_twin.world.webcam import Webcam
+    from rain_twin.hardware.webcam import Webcam
 
     sc = scenario.load("lost_localization_two_cameras")
     mounts = camera_mounts(sc)

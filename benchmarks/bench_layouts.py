@@ -5,8 +5,8 @@
 
 Prints one row per layout: each robot's outcome word, final distance, time in contact,
 and the longest stretch of *visible pushing* (contact with a geom an IR beam sees while
-the motors are driven, rain_twin.beams); the rule is that none lasts over 1 s. The
-random layouts come from rain_twin.validation.random_layout on a seeded generator.
+the motors are driven, rain_twin.analysis.beams); the rule is that none lasts over 1 s. The
+random layouts come from rain_twin.analysis.validation.random_layout on a seeded generator.
 ``--profile`` runs every layout under that [policy] profile (Scenario.with_policy: the keys a
 file sets itself still override it); ``--policy KEY=VALUE`` then sets one key on top
 (true/false, a number, or a word), as a [policy] key in the file would.
@@ -22,9 +22,9 @@ from pathlib import Path
 import rain_twin  # noqa: F401,I001
 import numpy as np
 
-from rain_twin import scenario as scen
-from rain_twin import validation as V
-from rain_twin.beams import PUSH_LIMIT_S
+from rain_twin.scenario import schema as scen
+from rain_twin.analysis import validation as V
+from rain_twin.analysis.beams import PUSH_LIMIT_S
 
 ROOT = Path(__file__).resolve().parents[1]
 

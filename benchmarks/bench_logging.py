@@ -38,8 +38,8 @@ import foxglove
 import numpy as np
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.reader import make_reader
-from rain_twin.live import SUBPROTOCOL, FoxgloveWriter, LiveView, start_server
-from rain_twin.runlog import CHUNK_SIZE, RunLog
+from rain_twin.runlog.live import SUBPROTOCOL, FoxgloveWriter, LiveView, start_server
+from rain_twin.runlog.writer import CHUNK_SIZE, RunLog
 from rain_twin.world.assembly import Obstacle
 
 SCENARIO = {"name": "bench", "seed": 0, "robots": [{"id": 1, "start": [-0.6, -0.3, 0], "goal": [0.5, -0.3]},
@@ -203,7 +203,7 @@ def loop_cost(seconds: float, repeat: int, tmp: Path) -> tuple[list[float], int]
     """Best wall s of ``Twin.advance(seconds)`` for each row of LOOPS (advance runs on past the
     robots' arrival, so every row simulates the same time), and the messages one run logs."""
     from rain_twin import Twin
-    from rain_twin.run import McapRecorder
+    from rain_twin.apps.run import McapRecorder
     best = [math.inf] * len(LOOPS)
     messages = 0
     runlog_open = McapRecorder.open_log

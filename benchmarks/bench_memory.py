@@ -24,7 +24,7 @@ LAYOUT = ROOT / "tests" / "layouts" / "u_trap.toml"
 
 
 def peak_mib(duration: float) -> tuple[float, float]:
-    code = ("import resource, sys\nfrom rain_twin.cli import main\n"
+    code = ("import resource, sys\nfrom rain_twin.apps.cli import main\n"
             "rc = main(sys.argv[1:])\n"
             "print('PEAK_KIB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)\n"
             "sys.exit(rc)\n")
@@ -42,7 +42,7 @@ def peak_mib(duration: float) -> tuple[float, float]:
 
 def twin_peak_mib(duration: float) -> float:
     code = ("import resource, sys\nfrom dataclasses import replace\nfrom rain_twin import scenario\n"
-            "from rain_twin.engine import Twin\n"
+            "from rain_twin.engine.twin import Twin\n"
             f"sc = replace(scenario.load({str(LAYOUT)!r}), localization='truth', duration_s={duration})\n"
             "with Twin(sc) as tw:\n    tw.run()\n"
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")

@@ -9,7 +9,7 @@ one seed of the run's generator tree each. Two families:
 
 * ``roundabout``: the built-in (open floor, a 0.5 m circle, each robot to the antipodal point),
   the file's own keys kept (``wheel_table = "grp_radii"``) and the profile set on top;
-* ``crossing``: rain_twin.validation.crossing_layout, a new random layout for every seed: the
+* ``crossing``: rain_twin.analysis.validation.crossing_layout, a new random layout for every seed: the
   robots on a circle of random radius crossing to its far side among one or two blocks;
 * ``wide``: the roundabout on the circle where its N robots' discs, widened by the profile's
   touching margin, start apart (§2.1's Proposition 1 assumes a safe start, Proposition 2 final
@@ -49,9 +49,10 @@ from pathlib import Path
 import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
 import numpy as np
 
-from rain_twin import scenario as scen
-from rain_twin import units, validation as V
-from rain_twin.sweep import TwinTask, execute, twin_row
+from rain_twin.scenario import schema as scen
+from rain_twin.core import units
+from rain_twin.analysis import validation as V
+from rain_twin.apps.sweep import TwinTask, execute, twin_row
 
 ROOT = Path(__file__).resolve().parents[1]
 TIMINGS = {"lockstep": ("lockstep", 1.0), "lab0.5": ("lab", 0.5), "lab1": ("lab", 1.0), "lab2": ("lab", 2.0)}

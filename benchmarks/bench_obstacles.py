@@ -4,7 +4,7 @@
                                          [--arm thesis] [--arm twin] [--arm "twin:KEY=V,KEY=V"]
                                          [--out runs/obstacles] [--csv FILE]
 
-Each family (rain_twin.validation.FAMILIES: gap, pocket, across, corridor, clutter, crowd;
+Each family (rain_twin.analysis.validation.FAMILIES: gap, pocket, across, corridor, clutter, crowd;
 and ``random``, validation.random_layout) is a seeded generator of one kind of obstacle
 problem; layout ``i`` of a family is the same whatever ``--count``. Every layout runs once
 under every *arm*: a [policy] profile, optionally with keys on top (``coac`` or any [policy]
@@ -12,7 +12,7 @@ key, ``true``/``false``, a number or a word), as a scenario file would set them.
 
 Prints, per family and arm, robots arrived / robots with the 95 % Wilson interval, the runs
 with a *visible push* (a static geom an IR beam sees pushed with the motors driven,
-rain_twin.beams) over PUSH_LIMIT_S = 1 s, and the outcome words; then the same over all
+rain_twin.analysis.beams) over PUSH_LIMIT_S = 1 s, and the outcome words; then the same over all
 families. ``--csv`` writes one row per robot and arm.
 """
 
@@ -29,9 +29,9 @@ from pathlib import Path
 import rain_twin  # noqa: F401,I001
 import numpy as np
 
-from rain_twin import scenario as scen
-from rain_twin import validation as V
-from rain_twin.beams import PUSH_LIMIT_S
+from rain_twin.scenario import schema as scen
+from rain_twin.analysis import validation as V
+from rain_twin.analysis.beams import PUSH_LIMIT_S
 
 ROOT = Path(__file__).resolve().parents[1]
 ALL_FAMILIES = (*V.FAMILIES, "random")

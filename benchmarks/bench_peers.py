@@ -24,9 +24,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
-from rain_twin import scenario
-from rain_twin.run import run_scenario
-from rain_twin.scenario import RobotConfig
+from rain_twin.scenario import schema as scenario
+from rain_twin.apps.run import run_scenario
+from rain_twin.scenario.schema import RobotConfig
 
 RING_M = 0.5
 MAX_FIRMWARE_ROBOTS = 8

@@ -44,7 +44,7 @@ def _physics(n: int, seconds: float, queue: mp.Queue) -> None:
 
 def _render(frames: int, queue: mp.Queue) -> None:
     from rain_twin.world.assembly import RobotSpec, compile_world
-    from rain_twin.world.camera import OverheadCamera
+    from rain_twin.hardware.camera import OverheadCamera
 
     world = compile_world([RobotSpec(i + 1, -0.6 + 0.4 * (i % 4), -0.3 + 0.3 * (i // 4)) for i in range(4)])
     with OverheadCamera(world.model) as cam:

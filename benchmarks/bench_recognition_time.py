@@ -29,8 +29,8 @@ import cv2
 import numpy as np
 
 import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
-from rain_twin.engine import Twin, TwinObserver
-from rain_twin.scenario import load
+from rain_twin.engine.twin import Twin, TwinObserver
+from rain_twin.scenario.schema import load
 
 
 class _Frames(TwinObserver):

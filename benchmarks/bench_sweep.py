@@ -25,7 +25,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rain_twin.sweep import NONDETERMINISTIC_COLUMNS, run_sweep
+from rain_twin.apps.sweep import NONDETERMINISTIC_COLUMNS, run_sweep
 
 TARGET_RUNS = 1000
 TARGET_S = 600.0

@@ -27,8 +27,8 @@ import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
 from rain_twin.vision import markers as mk
 from rain_twin.vision.recognizer import ArucoRecognizer, SiftRecognizer, wrap_angle
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.world.calib_scene import calibrate
-from rain_twin.world.camera import OverheadCamera
+from rain_twin.engine.calib_scene import calibrate
+from rain_twin.hardware.camera import OverheadCamera
 
 IDS = (1, 2, 3, 4)
 PARK = (5.0, 5.0)

@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-import rain_twin.run as run_module  # noqa: E402
+import rain_twin.apps.run as run_module  # noqa: E402
 from rain_twin.analysis import read_log  # noqa: E402
-from rain_twin.cli import main as cli_main  # noqa: E402
+from rain_twin.apps.cli import main as cli_main  # noqa: E402
 
 BUILT_INS = ("gap_passage", "clean_run", "lost_localization", "two_agents_three_obstacles", "roundabout")
 

@@ -16,11 +16,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from rain_twin.firmware.psoc_motor import KD, KI, KP, PsocMotor  # noqa: E402
+from rain_twin.psoc.psoc_motor import KD, KI, KP, PsocMotor  # noqa: E402
 from rain_twin.hardware.motor import WheelDrive  # noqa: E402
 from rain_twin.sim.timer import SchedulerTimer  # noqa: E402
-from rain_twin.protocol import MotorCommand, MsgType  # noqa: E402
-from rain_twin.units import PID_PERIOD_S, ticks_per_sample_to_mps  # noqa: E402
+from rain_twin.core.protocol import MotorCommand, MsgType  # noqa: E402
+from rain_twin.core.units import PID_PERIOD_S, ticks_per_sample_to_mps  # noqa: E402
 from rain_twin.world.assembly import RobotSpec, compile_world  # noqa: E402
 from rain_twin.sim.scheduler import Scheduler  # noqa: E402
 from rain_twin.world.assembly import mujoco_scheduler

@@ -3,7 +3,7 @@
     python benchmarks/plot_beams.py [--out docs/images/ir_beams.png]
 
 The chassis outline (14 x 13 cm), the five sensor sites of models/rain2.xml and each
-beam's fan (rain_twin.beams.BEAM_RAYS_DEG) out to the firmware's 50 cm, and the
+beam's fan (rain_twin.analysis.beams.BEAM_RAYS_DEG) out to the firmware's 50 cm, and the
 GP2D12's fold-back zone (closer than its 9.5 cm peak, hardware/ir.py): an obstacle met
 there reads far. Printed: the angular sectors round the chassis that no beam covers.
 """
@@ -20,8 +20,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from rain_twin import names  # noqa: E402
-from rain_twin.beams import BEAM_RAYS_DEG, SEEN_RANGE_M, sensor_sites  # noqa: E402
+from rain_twin.core import names  # noqa: E402
+from rain_twin.analysis.beams import BEAM_RAYS_DEG, SEEN_RANGE_M, sensor_sites  # noqa: E402
 from rain_twin.hardware.ir import D_PEAK_CM  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -4,7 +4,7 @@
 
 Runs each figure scenario (Fig. 6.1 gap_passage, 6.2 lost_localization, 6.3 clean_run,
 2.8 two_agents_three_obstacles) on ``--seeds`` seeds in vision mode (rendered camera,
-SIFT), judges each figure's claim with :mod:`rain_twin.validation`, measures the thesis's
+SIFT), judges each figure's claim with :mod:`rain_twin.analysis.validation`, measures the thesis's
 numbers (speed, ticks per sample, R_C, rates, recognitions per second, datagram size, the
 sensor fit) from the same logs, and writes docs/validation.md with a pass/fail per row
 and the seed-1 mosaic of each figure beside the thesis's caption. Exit 1 if a row fails.
@@ -25,10 +25,11 @@ import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is import
 import cv2
 import numpy as np
 
-from rain_twin import scenario as scen
-from rain_twin import units, validation as V
+from rain_twin.scenario import schema as scen
+from rain_twin.core import units
+from rain_twin.analysis import validation as V
 from rain_twin.analysis import read_log, state_at
-from rain_twin.run import run_scenario
+from rain_twin.apps.run import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 FIGURES = {   # scenario -> (figure, the thesis's caption, in English)
@@ -77,7 +78,7 @@ WHY_IT_FAILS = {
 
 
 FIG_6_2_RATE_CLAIM = "6.2: light/shadow areas cut the recognition rate (well below Fig. 6.3's), from the images"
-# Fig. 6.2's named reasons (rain_twin.validation.fig_6_2_cause), in the report's words
+# Fig. 6.2's named reasons (rain_twin.analysis.validation.fig_6_2_cause), in the report's words
 FIG_6_2_CAUSES = {
     "reverse_runaway": "PSoC_MOTOR's reverse runaway after the robot coasted out of its goal (the C's "
                        "direction-less encoders, summary reverse_runaway; docs/firmware-notes.md part 2)",
@@ -148,7 +149,7 @@ def sensor_fit_error() -> tuple[float, list[tuple[float, float, float]]]:
     falls with V), the sensor model's noise-free voltage, and what the firmware reads for
     the model's output. Returns the largest voltage gap and the rows.
     """
-    from rain_twin.firmware.psoc_apf import ir_distance_cm
+    from rain_twin.psoc.psoc_apf import ir_distance_cm
     from rain_twin.hardware import ir
     rows = []
     for d in (10.0, 15.0, 20.0, 30.0, 40.0, 50.0):
@@ -242,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         f"({time.strftime('%Y-%m-%d')}; the {len(logs)} runs took {sum(v[1].get('wall_time_s') or 0 for v in logs.values()):.0f} s "
         "of wall in all on this project's 2-core machine). "
         "Every figure scenario ran in vision mode (rendered 640 x 480 camera, SIFT, radio, firmware) "
-        f"on seeds {seeds[0]}-{seeds[-1]}; the claims are judged by `rain_twin.validation` from the logs alone.",
+        f"on seeds {seeds[0]}-{seeds[-1]}; the claims are judged by `rain_twin.analysis.validation` from the logs alone.",
         "",
         f"**Overall: {'PASS' if ok else 'FAIL'}**",
         "",

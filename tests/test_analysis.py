@@ -15,11 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rain_twin import analysis, units
+from rain_twin import analysis
+
+from rain_twin.core import units
 from rain_twin.analysis import read_log, rect_rect_distance, summarize
-from rain_twin.errors import UserError
-from rain_twin.protocol import Localization, MsgType
-from rain_twin.runlog import RESERVED_RADIUS_M, RunLog, localization_payload
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import Localization, MsgType
+from rain_twin.runlog.writer import RESERVED_RADIUS_M, RunLog, localization_payload
 
 NS = 1_000_000_000
 HZ = 50
@@ -122,7 +124,7 @@ def test_the_scenario_checks_distance_is_the_analysis_distance():
     """geometry.rect_distance (the scenario's start and goal checks, plain floats) and
     analysis' numpy distance are two codes for one quantity: they agree, points (zero-size
     rectangles) included, so a layout the checks accept is measured the same way after."""
-    from rain_twin.geometry import rect_distance
+    from rain_twin.core.geometry import rect_distance
     rng = np.random.default_rng(11)
     for _ in range(400):
         a = tuple(float(v) for v in rng.uniform([-1, -1, 0.0, 0.0, -3], [1, 1, 0.5, 0.5, 3]))
@@ -254,7 +256,7 @@ def test_replay_of_a_cut_log_says_truncated_and_recovers_it(known, tmp_path, cap
     is rewritten complete (the indexed reader opens it) with the original kept beside it."""
     from mcap.reader import make_reader
 
-    from rain_twin.cli import main
+    from rain_twin.apps.cli import main
 
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(known.read_bytes()[: int(0.6 * known.stat().st_size)])
@@ -601,7 +603,7 @@ def test_arena_and_camera_bounds_come_from_the_models():
 
 
 def test_summary_names_the_policy_that_ran(tmp_path):
-    from rain_twin import scenario
+    from rain_twin.scenario import schema as scenario
     p = tmp_path / "policy.mcap"
     with RunLog(p, scenario.load("roundabout").to_dict()) as log:
         log.pose(0, 1, 0.0, 0.0, 0.0)
@@ -617,8 +619,8 @@ def test_summary_json_is_the_replay_of_its_log(tmp_path):
     early stop agrees with the summary's definition of arrived."""
     from dataclasses import replace
 
-    from rain_twin import scenario
-    from rain_twin.run import run_scenario
+    from rain_twin.scenario import schema as scenario
+    from rain_twin.apps.run import run_scenario
 
     sc = replace(scenario.load("gap_passage").with_policy(profile="twin"), localization="truth", seed=1)
     res = run_scenario(sc, tmp_path / "run", render=False, progress=False)

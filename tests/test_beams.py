@@ -1,4 +1,4 @@
-"""The visible-push metric's geometry (rain_twin.beams) and its run helper."""
+"""The visible-push metric's geometry (rain_twin.analysis.beams) and its run helper."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.analysis import true_runs
-from rain_twin.beams import SEEN_RANGE_M, beams_see, ray_rect_distance, sensor_sites
+from rain_twin.analysis.beams import SEEN_RANGE_M, beams_see, ray_rect_distance, sensor_sites
 
 
 def test_sensor_sites_are_the_five_of_the_model_facing_as_the_apf_assumes():

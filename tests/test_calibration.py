@@ -12,13 +12,13 @@ import cv2
 import numpy as np
 import pytest
 
-from rain_twin import names, units
-from rain_twin.errors import UserError
+from rain_twin.core import names, units
+from rain_twin.core.errors import UserError
 from rain_twin.vision import calibration as vcal
 from rain_twin.vision.calibration import Calibration
-from rain_twin.world import calib_scene
-from rain_twin.world.calib_scene import BoardPose, CalibrationRig, calibrate
-from rain_twin.world.camera import pinhole_intrinsics, project_world
+from rain_twin.engine import calib_scene
+from rain_twin.engine.calib_scene import BoardPose, CalibrationRig, calibrate
+from rain_twin.hardware.camera import pinhole_intrinsics, project_world
 
 pytestmark = pytest.mark.render
 

@@ -11,8 +11,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rain_twin import names, scenario
-from rain_twin.errors import UserError
+from rain_twin.core import names
+
+from rain_twin.scenario import schema as scenario
+from rain_twin.core.errors import UserError
 
 TWO = "lost_localization_two_cameras"
 BASE = {"name": "t", "seed": 1, "duration_s": 5.0,
@@ -22,9 +24,9 @@ EAST = {**WEST, "name": "east", "position": [0.45, 0.0]}
 
 
 def test_no_cameras_table_is_the_thesis_overhead_camera():
-    from rain_twin.engine import camera_mounts
-    from rain_twin.world.calib_scene import FLOOR_PLACES, floor_places
-    from rain_twin.world.camera import OVERHEAD_MOUNT
+    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.calib_scene import FLOOR_PLACES, floor_places
+    from rain_twin.hardware.camera import OVERHEAD_MOUNT
 
     sc = scenario.load("lost_localization")
     assert sc.cameras == ()
@@ -64,9 +66,9 @@ def test_a_bad_cameras_key_is_one_line_naming_it(cameras, key):
 
 
 def test_each_camera_is_in_the_mjcf_where_the_scenario_hangs_it():
-    from rain_twin.engine import camera_mounts
+    from rain_twin.engine.twin import camera_mounts
     from rain_twin.world.assembly import RobotSpec, compile_world
-    from rain_twin.world.camera import pinhole_intrinsics, project_world
+    from rain_twin.hardware.camera import pinhole_intrinsics, project_world
 
     mounts = camera_mounts(scenario.load(TWO))
     world = compile_world([RobotSpec(1, 0.0, 0.0)], cameras=mounts)
@@ -89,8 +91,8 @@ def test_each_camera_is_in_the_mjcf_where_the_scenario_hangs_it():
 def test_a_lower_camera_is_calibrated_as_well_as_the_overhead(tmp_path):
     """The calibration rig under the 1.2 m west camera: focal length within 0.2 %, principal point
     within 1 px, camera position within 3 mm of the rendered camera (the overhead: 0.05 %, 0.6 px, 1.3 mm)."""
-    from rain_twin.engine import camera_mounts
-    from rain_twin.world.calib_scene import calibrate
+    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.calib_scene import calibrate
 
     west = camera_mounts(scenario.load(TWO))[0]
     res = calibrate(tmp_path / "west.yaml", mount=west)
@@ -153,7 +155,7 @@ def test_the_server_gets_one_fix_per_robot_from_the_camera_with_most_inliers():
 def test_adding_a_camera_changes_no_other_random_stream():
     """The first camera's webcam noise is the one-camera run's stream; the second camera's is new;
     the radio's and the robots' are the same (one seeded tree, each camera a child of the first's)."""
-    from rain_twin.engine import Twin
+    from rain_twin.engine.twin import Twin
 
     def states(name):
         with Twin(replace(scenario.load(name), seed=1)) as tw:
@@ -169,7 +171,7 @@ def test_adding_a_camera_changes_no_other_random_stream():
 @pytest.fixture(scope="module")
 def fig_6_2_runs(tmp_path_factory):
     from rain_twin.analysis import read_log
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     out = tmp_path_factory.mktemp("cameras")
     got = {}
@@ -187,7 +189,7 @@ def test_two_lower_cameras_recognise_more_than_one_at_2_m_and_the_run_still_arri
     reason the log names (validation.fig_6_2_cause: Fig. 6.2's manoeuvre is the blur at cruise speed
     in the deep shadow, which a lower camera does not remove). Both cameras contribute fixes; the
     table is printed with ``-s``."""
-    from rain_twin import validation as V
+    from rain_twin.analysis import validation as V
 
     rate, outcome = {}, {}
     for name, (res, log) in fig_6_2_runs.items():
@@ -226,7 +228,7 @@ def test_each_camera_has_its_calibration_and_its_image_topic_in_the_run_folder(f
 def test_two_cameras_same_seed_same_run():
     """Two cameras, seed 1, 1.6 s of vision twice: the same fixes (pose, inliers, camera) and the same
     true poses, array-equal."""
-    from rain_twin.engine import Twin, TwinObserver
+    from rain_twin.engine.twin import Twin, TwinObserver
 
     class Rec(TwinObserver):
         def __init__(self):

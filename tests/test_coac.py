@@ -11,11 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from rain_twin import units
+from rain_twin.core import units
 
-from rain_twin.crtk import Receptacle, Runtime
-from rain_twin.firmware import coac as C
-from rain_twin.firmware.coac import (
+from rain_twin.tmote.crtk import Receptacle, Runtime
+from rain_twin.tmote import coac as C
+from rain_twin.tmote.coac import (
     BUSY_WAIT_S,
     ICOAC,
     CoacApfOnly,
@@ -26,16 +26,16 @@ from rain_twin.firmware.coac import (
     decide,
 )
 from rain_twin.sim.contiki import ProcessClock
-from rain_twin.firmware.motor_stub import (
+from rain_twin.tmote.motor_stub import (
     IMOTOR,
     V_HOLD,
     V_STRAIGHT,
     MotorStub,
     wheel_bytes,
 )
-from rain_twin.firmware.psoc_grp import PsocGrp
+from rain_twin.psoc.psoc_grp import PsocGrp
 from rain_twin.hardware.i2c import I2CBus, transfer_time
-from rain_twin.protocol import ApfReply, GrpStatus, I2CAddress, State
+from rain_twin.core.protocol import ApfReply, GrpStatus, I2CAddress, State
 
 from fakes import Recorder
 
@@ -309,7 +309,7 @@ def test_stall_test_ignores_poses_taken_while_halted_and_turns():
 
 def _gp2d12_byte(true_cm, dv=0.0):
     """The byte PSoC_APF computes for a datasheet-typical GP2D12 (hardware/ir.py) at ``true_cm``."""
-    from rain_twin.firmware.psoc_apf import adc_to_volts, ir_byte, ir_distance_cm
+    from rain_twin.psoc.psoc_apf import adc_to_volts, ir_byte, ir_distance_cm
     from rain_twin.hardware import ir
     return ir_byte(ir_distance_cm(adc_to_volts(ir.adc_counts(ir.gp2d12_voltage(true_cm) + dv))))
 
@@ -439,8 +439,8 @@ def test_crtk_rebinding_keeps_the_shared_memory():
 def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0, timing=None):
     from dataclasses import replace
 
-    from rain_twin import scenario
-    from rain_twin.run import ScenarioRun
+    from rain_twin.scenario import schema as scenario
+    from rain_twin.apps.run import ScenarioRun
 
     sc = replace(scenario.load("two_agents_three_obstacles"), localization="truth", seed=seed,
                  duration_s=duration_s)

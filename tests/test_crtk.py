@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-import rain_twin.crtk as crtk_pkg
-from rain_twin.crtk import (
+import rain_twin.tmote.crtk as crtk_pkg
+from rain_twin.tmote.crtk import (
     BindEvent,
     Component,
     ComponentDeclarationError,
@@ -229,7 +229,7 @@ def test_rebind_changes_who_answers_and_is_logged_with_clock_time(caplog) -> Non
     assert a.rec_A.invoke("commandToMotor", 3) == "fast 3"
 
     clock.t = 1.25
-    with caplog.at_level(logging.INFO, logger="rain_twin.crtk"):
+    with caplog.at_level(logging.INFO, logger="rain_twin.tmote.crtk"):
         assert a.act(obstacle_near=True, command=4) == "careful 4"
     # the same receptacle object; attribute style follows the rebind too
     assert a.rec_A.bound_to == "component_C"

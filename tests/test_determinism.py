@@ -17,8 +17,8 @@ from dataclasses import replace
 import pytest
 from mcap.reader import make_reader
 
-from rain_twin import scenario
-from rain_twin.run import run_scenario
+from rain_twin.scenario import schema as scenario
+from rain_twin.apps.run import run_scenario
 
 
 def _pose_messages(mcap) -> list[tuple[str, int, bytes]]:
@@ -31,7 +31,7 @@ def _pose_messages(mcap) -> list[tuple[str, int, bytes]]:
 
 def _fresh_process_run(name: str, mode: str, out, seconds: float) -> list:
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONHASHSEED="random")
-    proc = subprocess.run([sys.executable, "-m", "rain_twin.cli", "scenario", name, "--localization", mode,
+    proc = subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", "scenario", name, "--localization", mode,
                            "--duration", str(seconds), "--no-render", "--no-progress", "--out", str(out)],
                           capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rain_twin import scenario
-from rain_twin.engine import Twin, TwinObserver
-from rain_twin.errors import UserError
+from rain_twin.scenario import schema as scenario
+from rain_twin.engine.twin import Twin, TwinObserver
+from rain_twin.core.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"
@@ -21,7 +21,7 @@ EXAMPLES = ROOT / "examples"
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
     env = dict(os.environ, MUJOCO_GL="egl")
-    return subprocess.run([sys.executable, "-m", "rain_twin.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", *args], capture_output=True, text=True,
                           env=env, timeout=600, cwd=cwd)
 
 
@@ -68,7 +68,7 @@ def test_reset_seed_is_the_cli_run(tmp_path):
     twin.close()
     np.testing.assert_array_equal(a, b)
     from rain_twin.analysis import read_log
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
     res = run_scenario(replace(sc, seed=7), tmp_path / "cli", render=False, progress=False)
     p = read_log(res.mcap).poses[1]
     # the log keeps x, y as they were; t in integer ns and theta through a quaternion
@@ -114,7 +114,7 @@ def test_the_example_coac_runs_and_never_pushes_a_block(tmp_path):
 
 def test_the_example_localisers_run(tmp_path):
     from rain_twin.analysis import read_log, summarize
-    from rain_twin.run import ScenarioRun
+    from rain_twin.apps.run import ScenarioRun
 
     run = ScenarioRun(scenario.load(str(EXAMPLES / "coarse_truth.toml")), tmp_path / "c", render=False, progress=False)
     assert type(run.twin.localiser).__name__ == "CoarseTruth"
@@ -187,7 +187,7 @@ def test_truth_mode_beyond_the_camera_view(outside):
     sends no datagram for it, as the visual server, which cannot see the robot there; with "sent"
     (truth mode before) it still does, and its floor pixel SX clamps to 0 (the edge, wherever the
     robot is)."""
-    from rain_twin.protocol import Localization, MsgType
+    from rain_twin.core.protocol import Localization, MsgType
     sc = replace(scenario.load("roundabout").with_robots(2), localization="truth", truth_outside_view=outside,
                  duration_s=2.0)
     heard: dict[int, list] = {1: [], 2: []}

@@ -1,4 +1,4 @@
-"""rain_twin.envs: the Gymnasium and PettingZoo environments (truth mode, short episodes)."""
+"""rain_twin.apps.envs: the Gymnasium and PettingZoo environments (truth mode, short episodes)."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ pytest.importorskip("pettingzoo")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 from pettingzoo.test import parallel_api_test  # noqa: E402
 
-from rain_twin import scenario  # noqa: E402
-from rain_twin.envs import (  # noqa: E402
+from rain_twin.scenario import schema as scenario  # noqa: E402
+from rain_twin.apps.envs import (  # noqa: E402
     AGENT_MOTOR,
     GRP_ACTIONS,
     MAX_REF_TICKS,
@@ -25,7 +25,7 @@ from rain_twin.envs import (  # noqa: E402
     env_id,
     parallel_env,
 )
-from rain_twin.protocol import I2CAddress, MotorCommand, MsgType, State  # noqa: E402
+from rain_twin.core.protocol import I2CAddress, MotorCommand, MsgType, State  # noqa: E402
 
 STRAIGHT, HOLD, ROLL2 = (GRP_ACTIONS.index(s) for s in (State.STRAIGHT, State.HOLD, State.ROLL2))
 
@@ -80,7 +80,7 @@ def test_the_action_goes_through_the_coac_and_the_bus():
     env = RainTwinEnv(short("clean_run", 4.0), localization="truth")
     env.reset(seed=1)
     robot = env.twin.robot(1)
-    assert isinstance(robot.coac, AgentCoac) and robot.process.rec.bound_to == "rain_twin.envs:AgentCoac"
+    assert isinstance(robot.coac, AgentCoac) and robot.process.rec.bound_to == "rain_twin.apps.envs:AgentCoac"
     frames = []
     robot.bus.subscribe(lambda rec: frames.append(rec))
     env.step(HOLD)

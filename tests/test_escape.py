@@ -12,10 +12,10 @@ import math
 
 import pytest
 
-from rain_twin.firmware import escape as E
-from rain_twin.firmware.coac import CoacStub
+from rain_twin.tmote import escape as E
+from rain_twin.tmote.coac import CoacStub
 from rain_twin.hardware.i2c import I2CBus
-from rain_twin.protocol import ApfReply, I2CAddress, State
+from rain_twin.core.protocol import ApfReply, I2CAddress, State
 from rain_twin.sim.contiki import ProcessClock
 
 from fakes import Recorder
@@ -225,8 +225,10 @@ ESCAPE_BAND = ("pocket_008", "across_001", "across_003")
 def test_the_escape_goes_round_where_the_veto_alone_halts(name, tmp_path):
     from dataclasses import replace
 
-    from rain_twin import scenario, validation as V
-    from rain_twin.beams import PUSH_LIMIT_S
+    from rain_twin.scenario import schema as scenario
+
+    from rain_twin.analysis import validation as V
+    from rain_twin.analysis.beams import PUSH_LIMIT_S
 
     family, index = name.rsplit("_", 1)
     d = V.family_layout(family, int(index))

@@ -8,12 +8,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rain_twin import scenario
+from rain_twin.scenario import schema as scenario
 from rain_twin.analysis import read_log
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 from rain_twin.hardware.motor import MOTOR_GAIN, NO_LOAD_SPEED_MPS
-from rain_twin.run import ScenarioRun, run_scenario
-from rain_twin.units import WHEEL_RADIUS_M
+from rain_twin.apps.run import ScenarioRun, run_scenario
+from rain_twin.core.units import WHEEL_RADIUS_M
 
 GAP = replace(scenario.load("gap_passage"), localization="truth")
 # The hardest the thesis robot can hit: both motors at stall pushing through the wheels,
@@ -100,7 +100,7 @@ def test_motor_imbalance_is_corrected_by_the_pid(tmp_path):
 
 
 def test_wheel_slip_from_low_tyre_friction(tmp_path):
-    from rain_twin.units import TICKS_PER_M
+    from rain_twin.core.units import TICKS_PER_M
 
     def slip(run, result, log) -> float:
         """Encoder distance over the distance the chassis really covered, minus one."""

@@ -1,6 +1,6 @@
 """Each thesis figure's claim, on one seed in vision mode (benchmarks/validate.py runs five).
 
-The claims and how they are measured are in rain_twin.validation; docs/validation.md has
+The claims and how they are measured are in rain_twin.analysis.validation; docs/validation.md has
 the five-seed report. A scenario named after a thesis figure is a test of that figure.
 """
 
@@ -12,9 +12,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rain_twin import scenario, units, validation as V
+from rain_twin.scenario import schema as scenario
+
+from rain_twin.core import units
+
+from rain_twin.analysis import validation as V
 from rain_twin.analysis import read_log
-from rain_twin.run import run_scenario
+from rain_twin.apps.run import run_scenario
 
 pytestmark = pytest.mark.render
 SEED = 1

@@ -40,19 +40,21 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from rain_twin import cli, scenario
+from rain_twin.apps import cli
+
+from rain_twin.scenario import schema as scenario
 from rain_twin.analysis import Log, read_log, summarize
-from rain_twin.crtk import Runtime
-from rain_twin.errors import UserError
-from rain_twin.firmware.coac import CoacMemory, CoacStub
+from rain_twin.tmote.crtk import Runtime
+from rain_twin.core.errors import UserError
+from rain_twin.tmote.coac import CoacMemory, CoacStub
 from rain_twin.sim.contiki import ProcessClock
-from rain_twin.firmware.main_process import COUNT_MES_PERIOD, PudpProcess
-from rain_twin.firmware.motor_stub import MotorStub
-from rain_twin.firmware.psoc_apf import PsocApf
-from rain_twin.firmware.psoc_grp import PsocGrp
-from rain_twin.firmware.psoc_motor import PsocMotor
+from rain_twin.tmote.main_process import COUNT_MES_PERIOD, PudpProcess
+from rain_twin.tmote.motor_stub import MotorStub
+from rain_twin.psoc.psoc_apf import PsocApf
+from rain_twin.psoc.psoc_grp import PsocGrp
+from rain_twin.psoc.psoc_motor import PsocMotor
 from rain_twin.hardware.i2c import I2CBus
-from rain_twin.protocol import (
+from rain_twin.core.protocol import (
     APF_REPLY_LEN,
     DATAGRAM_LEN,
     GRP_REPLY_LEN,
@@ -67,7 +69,7 @@ from rain_twin.protocol import (
     MsgType,
     ProtocolError,
 )
-from rain_twin.runlog import scenario_goals
+from rain_twin.runlog.writer import scenario_goals
 
 from fakes import FakeAdc, FakeRegs, FakeTimer, MotorRecorder
 
@@ -116,7 +118,7 @@ def run_cli(argv: list[str]) -> tuple[int, str, str]:
 
 
 def run_subprocess(argv: list[str], timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "rain_twin.cli", *argv], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", *argv], capture_output=True, text=True,
                           env=ENV, timeout=timeout, check=False)
 
 
@@ -169,7 +171,7 @@ def to_toml(data: dict) -> str:
     return "".join(f"{toml_str(str(k))} = {toml_value(v)}\n" for k, v in data.items())
 
 
-BUILTINS = {name: tomllib.loads(resources.files("rain_twin.scenarios").joinpath(f"{name}.toml")
+BUILTINS = {name: tomllib.loads(resources.files("rain_twin.scenario.builtin").joinpath(f"{name}.toml")
                                 .read_text(encoding="utf-8"))
             for name in scenario.builtin_names()}
 KNOWN_KEYS = ["name", "description", "seed", "duration_s", "arena", "policy", "localization", "lighting",
@@ -604,7 +606,7 @@ def test_cli_flags_take_the_scenario_bounds(flag, value, tmp_path_factory):
        value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10 ** 4),
                        st.sampled_from(["grp_apf", "true", "lab", "x"])))
 def test_sweep_params_are_accepted_exactly_when_the_file_would_be(key, value, tmp_path_factory):
-    from rain_twin import sweep
+    from rain_twin.apps import sweep
 
     text = repr(value) if isinstance(value, float) else str(value)
     data, source = sweep._base("roundabout")
@@ -628,7 +630,7 @@ _rects = st.tuples(*[st.floats(-1, 1)] * 2, st.floats(0.001, 0.5), st.floats(0.0
 @fuzz(150)
 @given(a=_rects, b=_rects, p=st.tuples(st.floats(-1, 1), st.floats(-1, 1)))
 def test_the_scenario_checks_measure_distances_as_the_analysis_does(a, b, p):
-    from rain_twin import geometry
+    from rain_twin.core import geometry
     from rain_twin.analysis import rect_rect_distance
 
     assert geometry.rect_distance(a, b) == pytest.approx(rect_rect_distance(a, b), abs=1e-9)
@@ -928,7 +930,7 @@ def test_psoc_motor_never_raises_keeps_duties_in_range_and_reads_keep_their_leng
 @pytest.fixture(scope="module")
 def real_log(tmp_path_factory) -> bytes:
     """run.mcap of gap_passage, truth localisation, 2 s, no rendering (~45 kB)."""
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     out = tmp_path_factory.mktemp("real_log")
     sc = replace(scenario.load("gap_passage"), localization="truth", duration_s=2.0)
@@ -941,7 +943,7 @@ def small_log(tmp_path_factory) -> bytes:
     """A RunLog written by hand, uncompressed chunks of ~2 kB, every kind of record."""
     from mcap.writer import CompressionType
 
-    from rain_twin.runlog import RunLog
+    from rain_twin.runlog.writer import RunLog
 
     p = tmp_path_factory.mktemp("small_log") / "small.mcap"
     sc = scenario.load("gap_passage")
@@ -1066,7 +1068,7 @@ def test_recover_on_mutated_logs_gives_an_indexed_log_or_one_user_error(small_lo
     file's readable part held."""
     from mcap.reader import make_reader
 
-    from rain_twin.recovery import recover_mcap
+    from rain_twin.runlog.recovery import recover_mcap
 
     tmp = tmp_path_factory.mktemp("recover")
 

@@ -8,9 +8,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from rain_twin import names
-from rain_twin.firmware import psoc_apf
-from rain_twin.firmware.psoc_apf import PWM_PERIOD_S, PsocApf, adc_to_volts, ir_byte, ir_distance_cm
+from rain_twin.core import names
+from rain_twin.psoc import psoc_apf
+from rain_twin.psoc.psoc_apf import PWM_PERIOD_S, PsocApf, adc_to_volts, ir_byte, ir_distance_cm
 from rain_twin.hardware import ir
 from rain_twin.hardware.ir import IR_NOISE_V, IrArray, adc_counts, gp2d12_voltage, psd_combine
 from rain_twin.hardware.motor import BATTERY_V, Bridge, WheelDrive

@@ -73,7 +73,7 @@ def test_imports_run_downwards(path):
 def test_the_firmware_keeps_its_own_copies_of_the_sensor_and_adc_constants():
     """PSoC_APF's #defines (A.2.2) and the hardware's physics are separate on purpose; where they
     describe the same part (the DELSIG11 ADC and its reference), they agree."""
-    from rain_twin.firmware import psoc_apf
+    from rain_twin.psoc import psoc_apf
     from rain_twin.hardware import ir
 
     assert ir.ADC_VREF_V == psoc_apf.VREF

@@ -2,7 +2,7 @@
 
 Under the thesis profile (the firmware as printed) each robot's outcome word is the one
 docs/firmware-notes.md part 11 lists, with why, and so is every *visible push* (pushing a
-static geom the IR beams see, rain_twin.beams): the thesis's APF has no veto and the
+static geom the IR beams see, rain_twin.analysis.beams): the thesis's APF has no veto and the
 GP2D12 folds back on contact, so there the robot pushes and the summary says so. Under the
 twin profile (which includes the COAC's APF veto) no robot keeps pushing on what its beams
 see (no visible push over 1 s), on the family and on random layouts alike.
@@ -16,8 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rain_twin import scenario, validation as V
-from rain_twin.beams import PUSH_LIMIT_S
+from rain_twin.scenario import schema as scenario
+
+from rain_twin.analysis import validation as V
+from rain_twin.analysis.beams import PUSH_LIMIT_S
 
 LAYOUTS = sorted((Path(__file__).parent / V.LAYOUT_DIR_NAME).glob("*.toml"))
 VISION = {"shadow_over_goal"}

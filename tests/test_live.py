@@ -22,8 +22,8 @@ pytest.importorskip("foxglove")
 
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame  # noqa: E402
 
-from rain_twin.cli import main  # noqa: E402
-from rain_twin.live import SUBPROTOCOL, Pacer  # noqa: E402
+from rain_twin.apps.cli import main  # noqa: E402
+from rain_twin.runlog.live import SUBPROTOCOL, Pacer  # noqa: E402
 
 
 def free_port() -> int:
@@ -175,11 +175,11 @@ def test_the_pacer_holds_simulated_time_to_the_wall_clock():
 def test_the_ready_layout_is_the_generated_one_and_names_logged_topics(live_run):
     from pathlib import Path
 
-    from rain_twin.live import layout_json
-    from rain_twin.runlog import IMAGE_TOPIC
+    from rain_twin.runlog.live import layout_json
+    from rain_twin.runlog.writer import IMAGE_TOPIC
 
     doc = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
-    assert doc.read_text() == layout_json(), "regenerate: python -m rain_twin.live > docs/foxglove-layout.json"
+    assert doc.read_text() == layout_json(), "regenerate: python -m rain_twin.runlog.live > docs/foxglove-layout.json"
     text = json.dumps(json.loads(doc.read_text()))
     logged = {t for t, *_ in file_channels(live_run[0])} | {IMAGE_TOPIC}   # truth runs render no image
     for topic in ("/scene", "/rain1/truth/pose", "/overhead/image", "/rain1/coac/state", "/rain1/ir", "/rain1/wheels"):

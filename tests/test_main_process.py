@@ -5,16 +5,16 @@ from __future__ import annotations
 import mujoco
 import pytest
 
-from rain_twin.crtk import Runtime
-from rain_twin.firmware.coac import BUSY_WAIT_S, CoacMemory, CoacStub
+from rain_twin.tmote.crtk import Runtime
+from rain_twin.tmote.coac import BUSY_WAIT_S, CoacMemory, CoacStub
 from rain_twin.sim.contiki import ProcessClock
-from rain_twin.firmware.main_process import COUNT_MES_PERIOD, PudpProcess
-from rain_twin.firmware.motor_stub import MotorStub
-from rain_twin.firmware.psoc_apf import PsocApf
-from rain_twin.firmware.psoc_grp import PsocGrp
+from rain_twin.tmote.main_process import COUNT_MES_PERIOD, PudpProcess
+from rain_twin.tmote.motor_stub import MotorStub
+from rain_twin.psoc.psoc_apf import PsocApf
+from rain_twin.psoc.psoc_grp import PsocGrp
 from rain_twin.hardware.i2c import I2CBus, transfer_time
 from rain_twin.hardware.radio import psdu_bytes
-from rain_twin.protocol import I2CAddress, Localization, MsgType, State
+from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.hardware.tmote import CC2420_RXFIFO_BYTES, TMote
 from rain_twin.sim.scheduler import Scheduler
 
@@ -25,7 +25,7 @@ def status(rid: int, u: int, v: int, th: int = 0, mt: MsgType = MsgType.STATUS) 
     """A datagram as the visual server builds it, disc centre from the firmware formula."""
     import math
 
-    from rain_twin import units
+    from rain_twin.core import units
     cu, cv = units.reserved_disc_centre(u, v, math.radians(th), units.R_C_CM * units.PX_PER_CM)
     return Localization(rid, mt, u, v, th, round(cu), round(cv)).encode()
 
@@ -206,7 +206,7 @@ def test_contiki_2_0s_driver_flushes_the_queued_frame_after_an_overflow():
 def test_pisa_c_prints_what_the_listing_prints_and_waits_on_the_uart():
     """A.1.3's printfs through Contiki 2.0's slip_uart1.c putchar at 115200 baud: 109 characters a
     datagram (9.46 ms on the line, the CPU held for 107 of them), 30 before each commandToMotor."""
-    from rain_twin.firmware.main_process import CYCLE_PRINT, datagram_print
+    from rain_twin.tmote.main_process import CYCLE_PRINT, datagram_print
     from rain_twin.hardware.uart import Uart, char_time, slip_debug_bytes
 
     dg = status(1, 100, 300)
@@ -261,7 +261,7 @@ def test_the_isr_table_driver_keeps_each_robots_newest_datagram_while_busy():
 
 def _watched(timeout_s: float):
     """A TMote whose main process has the fix watchdog, its etimer on the scheduler."""
-    from rain_twin.firmware.main_process import WATCHDOG_PERIOD_S
+    from rain_twin.tmote.main_process import WATCHDOG_PERIOD_S
     sched = _scheduler()
     tmote = TMote(sched)
     fw = Firmware(1, clock=tmote.time, fix_timeout_s=timeout_s)

@@ -8,7 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from rain_twin import names, units
+from rain_twin.core import names, units
 from rain_twin.hardware import motor
 from rain_twin.hardware.motor import Bridge, WheelDrive
 from rain_twin.world.assembly import Obstacle, RobotSpec, compile_world

@@ -35,10 +35,10 @@ def test_a_built_wheel_runs_gap_passage_from_anywhere(tmp_path):
         z.extractall(site)                   # what pip install puts in site-packages
     elsewhere.mkdir()
     env = dict(os.environ, MUJOCO_GL="egl", PYTHONPATH=str(site))
-    probe = subprocess.run([sys.executable, "-c", "import rain_twin.names as n; print(n.MODELS_DIR)"],
+    probe = subprocess.run([sys.executable, "-c", "import rain_twin.core.names as n; print(n.MODELS_DIR)"],
                            capture_output=True, text=True, env=env, cwd=elsewhere, timeout=60)
     assert Path(probe.stdout.strip()) == site / "rain_twin" / "models", probe.stderr
-    run = subprocess.run([sys.executable, "-m", "rain_twin.cli", "scenario", "gap_passage", "--localization",
+    run = subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", "scenario", "gap_passage", "--localization",
                           "truth", "--duration", "2", "--no-progress", "--no-render", "--out", "run"],
                          capture_output=True, text=True, env=env, cwd=elsewhere, timeout=300)
     assert run.returncode == 0, run.stderr

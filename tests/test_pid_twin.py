@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from rain_twin.firmware.psoc_motor import PsocMotor
+from rain_twin.psoc.psoc_motor import PsocMotor
 from rain_twin.hardware.motor import Bridge, WheelDrive
 from rain_twin.sim.timer import SchedulerTimer
-from rain_twin.protocol import MotorCommand, MsgType
-from rain_twin.units import PID_PERIOD_S
+from rain_twin.core.protocol import MotorCommand, MsgType
+from rain_twin.core.units import PID_PERIOD_S
 from rain_twin.world.assembly import RobotSpec, compile_world
 from rain_twin.sim.scheduler import Scheduler
 from rain_twin.world.assembly import mujoco_scheduler

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from numpy.testing import assert_array_equal
 
-from rain_twin import units
-from rain_twin.firmware.psoc_grp import GrpGuards, PsocGrp, next_control, normalize_vett
-from rain_twin.policy import (
+from rain_twin.core import units
+from rain_twin.psoc.psoc_grp import GrpGuards, PsocGrp, next_control, normalize_vett
+from rain_twin.apps.policy import (
     GrpParams,
     Obstacle,
     admissible_cone,
@@ -36,7 +36,7 @@ from rain_twin.policy import (
     simulate_batch,
     virtual_agents,
 )
-from rain_twin.protocol import GrpStatus, State
+from rain_twin.core.protocol import GrpStatus, State
 
 P = GrpParams()
 TWO_R = 2 * P.disc_radius

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from rain_twin.firmware import psoc_apf as apf
-from rain_twin.firmware.psoc_apf import PsocApf, adc_to_volts, ir_byte, ir_distance_cm
-from rain_twin.protocol import ApfReply, ApfRequest, State
+from rain_twin.psoc import psoc_apf as apf
+from rain_twin.psoc.psoc_apf import PsocApf, adc_to_volts, ir_byte, ir_distance_cm
+from rain_twin.core.protocol import ApfReply, ApfRequest, State
 
 from fakes import FakeAdc
 

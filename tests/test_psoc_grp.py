@@ -14,9 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from rain_twin import units
-from rain_twin.firmware import psoc_grp
-from rain_twin.firmware.psoc_grp import (
+from rain_twin.core import units
+from rain_twin.psoc import psoc_grp
+from rain_twin.psoc.psoc_grp import (
     SCALING,
     SOGLIA_DIST_NULL,
     SOGLIA_THETA_EQ_PHI,
@@ -32,8 +32,8 @@ from rain_twin.firmware.psoc_grp import (
     vett_orto_ccw,
     vett_orto_cw,
 )
-from rain_twin.policy import mode_curvature
-from rain_twin.protocol import I2C_START_BYTE, GrpFinalStatus, GrpStatus, MsgType, State
+from rain_twin.apps.policy import mode_curvature
+from rain_twin.core.protocol import I2C_START_BYTE, GrpFinalStatus, GrpStatus, MsgType, State
 
 RC_PX = units.R_C_CM * SCALING
 C1 = (800, 600)
@@ -105,9 +105,10 @@ def test_firmware_imports_only_protocol_units_and_stdlib():
         if isinstance(node, ast.Import):
             mods.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
-            mods.add(node.module + (f".{node.names[0].name}" if node.module == "rain_twin" else ""))
-    assert mods <= {"__future__", "math", "dataclasses", "typing", "collections.abc", "rain_twin.units",
-                    "rain_twin.protocol"}, mods
+            mods.update({f"{node.module}.{a.name}" for a in node.names} if node.module in ("rain_twin", "rain_twin.core")
+                        else {node.module})
+    assert mods <= {"__future__", "math", "dataclasses", "typing", "collections.abc", "rain_twin.core.units",
+                    "rain_twin.core.protocol"}, mods
 
 
 # --- vector helpers, as in the C ----------------------------------------------------------

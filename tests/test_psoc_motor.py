@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from rain_twin.firmware import psoc_motor as pm
-from rain_twin.firmware.psoc_motor import PsocMotor
-from rain_twin.protocol import MotorCommand, MsgType
+from rain_twin.psoc import psoc_motor as pm
+from rain_twin.psoc.psoc_motor import PsocMotor
+from rain_twin.core.protocol import MotorCommand, MsgType
 
 from fakes import FakeRegs, FakeTimer
 

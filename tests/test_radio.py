@@ -12,7 +12,7 @@ import pytest
 
 from rain_twin.hardware import radio as R
 from rain_twin.hardware.radio import RadioMedium, airtime
-from rain_twin.protocol import UDP_PORT, Localization, MsgType
+from rain_twin.core.protocol import UDP_PORT, Localization, MsgType
 from rain_twin.sim.scheduler import Scheduler
 
 DATAGRAM = Localization(1, MsgType.STATUS, 320, 240, 90, 370, 240).encode()

@@ -21,8 +21,8 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
 from rain_twin.analysis import read_log
-from rain_twin.cli import main
-from rain_twin.render import count_video_frames
+from rain_twin.apps.cli import main
+from rain_twin.analysis.render import count_video_frames
 
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
@@ -47,7 +47,7 @@ def killed_run(tmp_path_factory) -> Path:
     """A six-robot roundabout (seed 5: they never all arrive) in truth mode with its video,
     killed with SIGKILL once its log holds about 3 simulated s (~800 kB with the frames)."""
     out = tmp_path_factory.mktemp("killed")
-    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--robots", "6",
+    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.apps.cli", "scenario", "roundabout", "--robots", "6",
                              "--seed", "5", "--localization", "truth", "--video", "--no-progress", "--duration", "600",
                              "--out", str(out)], env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     mcap = out / "run.mcap"

@@ -9,9 +9,9 @@ import sys
 import numpy as np
 import pytest
 
-from rain_twin import names, units
+from rain_twin.core import names, units
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.world.camera import OverheadCamera, project_world
+from rain_twin.hardware.camera import OverheadCamera, project_world
 
 POSES = [(0.0, 0.0, 0.0), (0.45, 0.3, 1.0), (-0.6, -0.35, -2.0), (0.7, -0.4, 0.3)]
 
@@ -45,7 +45,7 @@ def test_overhead_renders_640x480_and_matches_the_pinhole_model():
 
 def test_missing_gl_backend_is_a_clear_error_not_a_traceback():
     env = dict(os.environ, MUJOCO_GL="nonsense")
-    proc = subprocess.run([sys.executable, "-m", "rain_twin.cli", "drive", "--out", os.devnull],
+    proc = subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", "drive", "--out", os.devnull],
                           capture_output=True, text=True, env=env, timeout=120)
     assert proc.returncode == 2
     assert "MUJOCO_GL" in proc.stderr and "Traceback" not in proc.stderr
@@ -76,7 +76,7 @@ def test_marker_texture_is_set_per_robot(tmp_path):
 def test_video_writer_encodes_every_frame_in_order_from_its_own_copy(tmp_path):
     import av
 
-    from rain_twin.render import VideoWriter
+    from rain_twin.analysis.render import VideoWriter
     levels = [10 * k for k in range(1, 21)]
     buf = np.zeros((48, 64, 3), np.uint8)
     with VideoWriter(tmp_path / "v.mp4", 10, (64, 48)) as w:
@@ -90,7 +90,7 @@ def test_video_writer_encodes_every_frame_in_order_from_its_own_copy(tmp_path):
 
 
 def test_video_writer_hands_the_encoders_error_to_the_caller(tmp_path):
-    from rain_twin.render import VideoWriter
+    from rain_twin.analysis.render import VideoWriter
 
     class Broken:
         def encode(self, frame=None):

@@ -9,12 +9,14 @@ import cv2
 import numpy as np
 import pytest
 
-from rain_twin import names, render
-from rain_twin.errors import UserError
-from rain_twin.runlog import RunLog
+from rain_twin.core import names
+
+from rain_twin.analysis import render
+from rain_twin.core.errors import UserError
+from rain_twin.runlog.writer import RunLog
 from rain_twin.vision.markers import write_marker_png
 from rain_twin.world.assembly import Obstacle, RobotSpec, compile_world
-from rain_twin.world.camera import OverheadCamera, project_world
+from rain_twin.hardware.camera import OverheadCamera, project_world
 
 NS = 1_000_000_000
 GOAL = (0.25, 0.2)

@@ -7,7 +7,7 @@ import sqlite3
 import numpy as np
 import pytest
 
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 from rain_twin.vision.robot_db import (
     APPLICATION_ID,
     SCHEMA_VERSION,

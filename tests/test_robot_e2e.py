@@ -12,12 +12,12 @@ import math
 import numpy as np
 import pytest
 
-from rain_twin import names, units
-from rain_twin.firmware.motor_stub import V_HOLD
+from rain_twin.core import names, units
+from rain_twin.tmote.motor_stub import V_HOLD
 from rain_twin.hardware.radio import RadioMedium
-from rain_twin.protocol import State
+from rain_twin.core.protocol import State
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.world.robot import (
+from rain_twin.engine.robot import (
     COAC_APF_ONLY,
     Robot,
     TruthLocaliser,

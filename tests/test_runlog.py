@@ -20,10 +20,10 @@ from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from mcap.reader import make_reader
 
-from rain_twin import units
+from rain_twin.core import units
 from rain_twin.analysis import read_log
-from rain_twin.protocol import Localization, State
-from rain_twin.runlog import (
+from rain_twin.core.protocol import Localization, State
+from rain_twin.runlog.writer import (
     IMAGE_CODEC,
     IMAGE_TOPIC,
     POSE_CODEC,
@@ -311,7 +311,7 @@ def test_flushing_means_bytes_reach_the_os_before_close(tmp_path):
 
 
 def test_unwritable_path_is_a_user_error(tmp_path):
-    from rain_twin.errors import UserError
+    from rain_twin.core.errors import UserError
     with pytest.raises(UserError, match="cannot create the run log"):
         RunLog(tmp_path / "no" / "such" / "dir" / "x.mcap", SCENARIO)
 
@@ -340,7 +340,7 @@ def test_the_pose_codec_gives_the_bytes_of_a_freshly_built_message():
 
     from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 
-    from rain_twin.runlog import POSE_CODEC, WORLD_FRAME, _pose, _stamp
+    from rain_twin.runlog.writer import POSE_CODEC, WORLD_FRAME, _pose, _stamp
 
     rng = np.random.default_rng(0)
     cases = [(0, (0.0, 0.0, 0.0)), (5, (1.0, -0.0, 3.0)), (1_000_000_000, (-0.3, 0.2, -1.0)),
@@ -363,8 +363,8 @@ def test_scene_robot_entities_filled_from_templates_are_the_bytes_of_building_th
     from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
     from mcap.reader import make_reader
 
-    from rain_twin import names
-    from rain_twin.runlog import (_RING, RESERVED_RADIUS_M, WORLD_FRAME, Color, RunLog, _color, _pose, _stamp,
+    from rain_twin.core import names
+    from rain_twin.runlog.writer import (_RING, RESERVED_RADIUS_M, WORLD_FRAME, Color, RunLog, _color, _pose, _stamp,
                                   reserved_disc_world, state_name, state_rgba)
 
     def fresh(t, r):
@@ -412,7 +412,7 @@ def test_scene_entities_built_once_carry_each_scenes_own_timestamp(tmp_path):
     from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
     from mcap.reader import make_reader
 
-    from rain_twin.runlog import WORLD_FRAME, RunLog, _pose, _stamp
+    from rain_twin.runlog.writer import WORLD_FRAME, RunLog, _pose, _stamp
 
     obstacles = ({"name": "b", "cx": 0.1, "cy": -0.2, "size_x": 0.1, "size_y": 0.3, "yaw": 0.4},)
     scen = {"robots": [{"id": 1, "start": [0, 0, 0], "goal": [0.5, 0.2]}]}

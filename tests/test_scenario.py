@@ -8,9 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from rain_twin import scenario
-from rain_twin.errors import UserError
-from rain_twin.protocol import MAX_ROBOTS
+from rain_twin.scenario import schema as scenario
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import MAX_ROBOTS
 
 GOOD = """
 name = "t"
@@ -94,7 +94,7 @@ def test_apf_veto_is_a_policy_key_on_either_profile_and_reaches_the_coac(tmp_pat
     assert sc.with_policy(profile="thesis").apf_veto is True                    # the file's own key stays
     assert scenario.load(write(tmp_path, GOOD)).with_policy(profile="twin").apf_veto
     # the runner hands it to every COAC variant of every robot
-    from rain_twin.run import ScenarioRun
+    from rain_twin.apps.run import ScenarioRun
     run = ScenarioRun(scenario.load(write(tmp_path, GOOD + '\n[policy]\napf_veto = true\n'
                                                      '[localization]\nmode = "truth"\n')), tmp_path / "out",
                       render=False)
@@ -117,7 +117,7 @@ def test_with_policy_re_resolves_what_the_file_left_to_the_profile():
 def test_every_builtin_states_its_profile(name):
     import tomllib
     from importlib import resources
-    data = tomllib.loads(resources.files("rain_twin.scenarios").joinpath(f"{name}.toml").read_text())
+    data = tomllib.loads(resources.files("rain_twin.scenario.builtin").joinpath(f"{name}.toml").read_text())
     assert data.get("policy", {}).get("profile") in scenario.PROFILES
     sc = scenario.load(name)
     # nothing tuned passes as the thesis: a built-in with twin choices does not claim the thesis's firmware
@@ -184,7 +184,7 @@ def test_roundabout_robots_on_a_circle_facing_the_centre():
 
 
 def test_the_scenarios_listing_names_each_profile(capsys):
-    from rain_twin.cli import main
+    from rain_twin.apps.cli import main
     assert main(["scenarios"]) == 0
     lines = {ln.split()[0]: ln for ln in capsys.readouterr().out.splitlines()}
     assert set(lines) == set(scenario.builtin_names())
@@ -206,7 +206,7 @@ def test_every_builtin_and_layout_passes_the_physical_checks(source):
 def test_the_roundabout_at_every_size_and_random_layouts_pass_the_physical_checks():
     import numpy as np
 
-    from rain_twin import validation
+    from rain_twin.analysis import validation
 
     for n in range(2, MAX_ROBOTS + 1):
         assert len(scenario.load("roundabout").with_robots(n).robots) == n
@@ -227,10 +227,10 @@ def test_the_readme_documents_every_scenario_key():
     [camera] table's fields) is named in the README's scenario file section."""
     import re
 
-    from rain_twin.scenario import POLICY_KEYS, CameraConfig
+    from rain_twin.scenario.schema import POLICY_KEYS, CameraConfig
 
     root = Path(__file__).resolve().parents[1]
-    src = (root / "src" / "rain_twin" / "scenario.py").read_text()
+    src = (root / "src" / "rain_twin" / "scenario" / "schema.py").read_text()
     keys = set()
     for body in re.findall(r"c\.unknown\([^,]+,\s*[^,]+,\s*\{([^}]*)\}", src):
         keys |= set(re.findall(r'"([a-z_0-9]+)"', body))

@@ -17,17 +17,19 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from rain_twin import cli, scenario
+from rain_twin.apps import cli
+
+from rain_twin.scenario import schema as scenario
 from rain_twin.analysis import read_log, summarize
-from rain_twin.cli import main
-from rain_twin.run import ScenarioRun, run_scenario
+from rain_twin.apps.cli import main
+from rain_twin.apps.run import ScenarioRun, run_scenario
 
 SHORT_S = 1.5
 
 
 def _cli(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
     env = dict(os.environ, MUJOCO_GL="egl")
-    return subprocess.run([sys.executable, "-m", "rain_twin.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", *args], capture_output=True, text=True,
                           env=env, timeout=timeout, **kw)
 
 
@@ -208,7 +210,7 @@ def test_ctrl_c_finishes_the_log_and_says_interrupted(tmp_path):
     env = dict(os.environ, MUJOCO_GL="egl")
     # six robots (seed 5) never all arrive, so the run cannot end before the signal; the
     # default four now finish in ~12 simulated s, about a second of wall in truth mode
-    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.cli", "scenario", "roundabout", "--robots", "6",
+    proc = subprocess.Popen([sys.executable, "-m", "rain_twin.apps.cli", "scenario", "roundabout", "--robots", "6",
                              "--seed", "5", "--localization", "truth", "--no-render", "--no-progress",
                              "--duration", "600", "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
@@ -232,8 +234,8 @@ def test_a_video_of_the_rendered_frames_gives_the_live_poses(tmp_path):
     import math
     import re
 
-    from rain_twin.protocol import Localization
-    from rain_twin.units import heading_fw_deg_to_world, px_to_world
+    from rain_twin.core.protocol import Localization
+    from rain_twin.core.units import heading_fw_deg_to_world, px_to_world
 
     sc = replace(scenario.load("gap_passage"), duration_s=4.0)
     result = run_scenario(sc, tmp_path, render=True, progress=False)

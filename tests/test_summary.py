@@ -22,8 +22,8 @@ import pytest
 from rain_twin import analysis
 from rain_twin.analysis import read_log, summarize, summarize_arrays, summarize_mcap
 from rain_twin.analysis import summary as fold
-from rain_twin.protocol import Localization, MsgType
-from rain_twin.runlog import RunLog, localization_payload
+from rain_twin.core.protocol import Localization, MsgType
+from rain_twin.runlog.writer import RunLog, localization_payload
 
 NS = 1_000_000_000
 HZ = 50
@@ -257,8 +257,8 @@ def test_a_run_writes_the_summary_its_log_gives(tmp_path):
     does `rain-twin replay` (a Log in memory)."""
     from dataclasses import replace
 
-    from rain_twin import scenario
-    from rain_twin.run import run_scenario
+    from rain_twin.scenario import schema as scenario
+    from rain_twin.apps.run import run_scenario
 
     sc = replace(scenario.load(str(Path(__file__).parent / "layouts" / "u_trap.toml")), localization="truth",
                  duration_s=20.0)

@@ -16,10 +16,10 @@ import time
 import numpy as np
 import pytest
 
-from rain_twin import sweep
-from rain_twin.errors import UserError
-from rain_twin.policy import roundabout, simulate
-from rain_twin.sweep import (
+from rain_twin.apps import sweep
+from rain_twin.core.errors import UserError
+from rain_twin.apps.policy import roundabout, simulate
+from rain_twin.apps.sweep import (
     NONDETERMINISTIC_COLUMNS,
     RESULT_COLUMNS,
     SUMMARY_COLUMNS,
@@ -360,7 +360,7 @@ def test_ctrl_c_stops_the_pool_and_writes_what_finished(tmp_path):
     out = tmp_path / "int"
     script = tmp_path / "go.py"
     script.write_text(
-        "import sys\nfrom pathlib import Path\nfrom rain_twin.sweep import run_sweep\n"
+        "import sys\nfrom pathlib import Path\nfrom rain_twin.apps.sweep import run_sweep\n"
         "if __name__ == '__main__':\n"
         f"    r = run_sweep('gap_passage', 200, workers=2, out=Path({str(out)!r}), progress=False)\n"
         "    sys.exit(130 if r.interrupted else 0)\n")

@@ -10,7 +10,7 @@ import pytest
 
 from rain_twin.analysis.rx import RxMatrix, matrix_of
 from rain_twin.hardware.radio import RadioMedium, airtime, slip_bytes, slip_time
-from rain_twin.protocol import Localization, MsgType
+from rain_twin.core.protocol import Localization, MsgType
 from rain_twin.sim import timing as T
 from rain_twin.sim.scheduler import Scheduler
 
@@ -149,9 +149,9 @@ def test_the_drop_matrix_counts_what_each_receiver_lost_of_each_sender_and_the_l
 def test_a_run_logs_every_frame_on_the_air_and_each_receivers_losses(tmp_path):
     """Four robots in lab timing: /radio/frames and the per-robot loss topics give the matrix, the
     same from the folded summary.json and from the whole log; robot k's own column is its own."""
-    from rain_twin import scenario
+    from rain_twin.scenario import schema as scenario
     from rain_twin.analysis import read_log, summarize_arrays
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     sc = replace(scenario.load("roundabout").with_robots(4), localization="truth", duration_s=4.0, seed=2)
     res = run_scenario(sc, tmp_path, render=False, progress=False)
@@ -168,8 +168,8 @@ def test_a_run_logs_every_frame_on_the_air_and_each_receivers_losses(tmp_path):
 
 
 def _rx_run(tmp_path, n: int, timing: str, **policy):
-    from rain_twin import scenario
-    from rain_twin.run import run_scenario
+    from rain_twin.scenario import schema as scenario
+    from rain_twin.apps.run import run_scenario
 
     sc = scenario.load("roundabout").with_robots(n).with_policy(**policy)
     sc = replace(sc, localization="truth", duration_s=10.0, seed=1, timing=timing)
@@ -181,7 +181,7 @@ def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path
     time its arrivals ask for per second. Below 1 no sender is lost every time under the lab's
     clocks, even with Contiki 2.0's flushing driver; lockstep's phase lock breaks that. Above 1 the
     TMote serves at most 1/service a second, so at least 1 - 1/rho of the arrivals are lost."""
-    from rain_twin.firmware.main_process import CYCLE_PRINT, datagram_print
+    from rain_twin.tmote.main_process import CYCLE_PRINT, datagram_print
     from rain_twin.hardware.uart import char_time, slip_debug_bytes
 
     cycle = 0.07703                             # one COAC cycle (tests/test_main_process.py pins it)

@@ -15,12 +15,12 @@ import time
 import numpy as np
 import pytest
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.vision import markers as mk
 from rain_twin.vision.recognizer import ArucoRecognizer, SiftRecognizer, Tracker, rigid_fit_2d, wrap_angle
 from rain_twin.world.assembly import RobotSpec
-from rain_twin.world.calib_scene import calibrate
-from rain_twin.world.camera import OverheadCamera, project_world
+from rain_twin.engine.calib_scene import calibrate
+from rain_twin.hardware.camera import OverheadCamera, project_world
 from rain_twin.world.lighting import ShadowPattern, compile_lit_world
 
 pytestmark = pytest.mark.render

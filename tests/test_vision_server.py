@@ -18,10 +18,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from rain_twin import vision_cli
-from rain_twin.errors import UserError
-from rain_twin.protocol import Localization, MsgType
-from rain_twin.units import cm_to_world, px_to_world
+from rain_twin.apps import vision_cli
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import Localization, MsgType
+from rain_twin.core.units import cm_to_world, px_to_world
 from rain_twin.vision.robot_db import RobotDB
 from rain_twin.vision.server import (
     RECOGNITION_LATENCY_S,
@@ -570,7 +570,7 @@ def test_cli_visual_server_user_errors(lab, capsys, case, match):
 
 
 def test_cli_visual_server_error_exit_code_in_a_subprocess(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "rain_twin.vision_cli", "visual-server", "--video",
+    proc = subprocess.run([sys.executable, "-m", "rain_twin.apps.vision_cli", "visual-server", "--video",
                            str(tmp_path / "missing.mp4"), "--calibration", "c.yaml", "--db", "r.db"],
                           check=False, capture_output=True, text=True, timeout=SAFETY_TIMEOUT_S)
     assert proc.returncode == 2
@@ -590,7 +590,7 @@ def _paste_marker(frame_rgb, calibration, robot_id, x, y, theta):
     """Draw robot ``robot_id``'s marker view, projected through the calibration, at a world pose."""
     import cv2
 
-    from rain_twin import names
+    from rain_twin.core import names
     from rain_twin.vision import markers as mk
 
     z = names.MARKER_TOP_Z_M

@@ -9,9 +9,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from rain_twin import names, scenario
-from rain_twin.errors import UserError
-from rain_twin.world.webcam import (FULL_WELL_E, READ_NOISE_E, BlurPath, Webcam, WebcamSpec,
+from rain_twin.core import names
+
+from rain_twin.scenario import schema as scenario
+from rain_twin.core.errors import UserError
+from rain_twin.hardware.webcam import (FULL_WELL_E, READ_NOISE_E, BlurPath, Webcam, WebcamSpec,
                                     pwc_frame_budget_bytes)
 
 H, W = 120, 160
@@ -119,8 +121,8 @@ def test_blur_turns_the_patch_about_its_centre():
 def test_run_blur_paths_match_speed_times_exposure(tmp_path):
     """The runner's blur path of a robot at 0.3 m/s over a 20 ms exposure is 0.3 x 0.02 m long
     in the marker plane (f / (Z - marker height) px per m), within 3 %."""
-    from rain_twin.run import ScenarioRun
-    from rain_twin.world.camera import pinhole_intrinsics
+    from rain_twin.apps.run import ScenarioRun
+    from rain_twin.hardware.camera import pinhole_intrinsics
 
     sc = scenario.load("clean_run")
     run = ScenarioRun(replace(sc, localization="truth"), tmp_path, render=False, progress=False)
@@ -143,8 +145,8 @@ def test_run_blur_paths_pivot_on_the_stopped_wheel(tmp_path):
     where it is (within 0.05 px) while the opposite rim, 6 cm beyond the right wheel, moves at
     1.94 x 0.175 = 0.34 m/s, faster than the cruise speed (within 10 %). The old centre-only path
     gave every point of the plate the centre's 0.11 m/s."""
-    from rain_twin.run import ScenarioRun
-    from rain_twin.world.camera import project_world
+    from rain_twin.apps.run import ScenarioRun
+    from rain_twin.hardware.camera import project_world
 
     sc = scenario.load("clean_run")
     run = ScenarioRun(replace(sc, localization="truth"), tmp_path, render=False, progress=False)
@@ -249,7 +251,7 @@ def test_lost_localization_shadow_cuts_the_recognitions_where_the_robot_drives(t
     lies inside the goal's shadow are recognised <= 20 % of the time, lit frames >= 90 %.
     The failures come from the images: the scenario has no scripted dropout."""
     from rain_twin.analysis import read_log
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     sc = scenario.load("lost_localization")
     assert sc.localization_dropout == 0.0 and sc.camera.model == "webcam"
@@ -279,8 +281,8 @@ def test_in_the_goal_shadow_a_standing_marker_is_seen_and_a_moving_one_is_not(tm
     from rain_twin.vision import markers as mk
     from rain_twin.vision.recognizer import SiftRecognizer
     from rain_twin.world.assembly import RobotSpec, compile_world
-    from rain_twin.world.calib_scene import calibrate
-    from rain_twin.world.camera import OverheadCamera, pinhole_intrinsics, project_world
+    from rain_twin.engine.calib_scene import calibrate
+    from rain_twin.hardware.camera import OverheadCamera, pinhole_intrinsics, project_world
     from rain_twin.world.lighting import add_shadow_patches
 
     sc = scenario.load("lost_localization")

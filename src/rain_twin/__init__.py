@@ -15,6 +15,6 @@ def __getattr__(name: str):
     """``rain_twin.Twin`` and ``rain_twin.TwinObserver`` (engine.py), imported on first use so
     that ``import rain_twin`` stays light (and sets MUJOCO_GL before MuJoCo loads)."""
     if name in __all__:
-        from rain_twin import engine
+        from rain_twin.engine import twin as engine
         return getattr(engine, name)
     raise AttributeError(f"module 'rain_twin' has no attribute {name!r}")

@@ -5,7 +5,7 @@ A scenario names a COAC (``[policy] coac``, an ``[[events]]`` rebind) or a local
 ``"module:Class"`` (or ``"module.Class"``). The module is looked for first in the
 scenario file's folder, then on ``sys.path``; ``module`` may also be a ``.py`` file name
 in that folder. The class must implement the interface below; a path that does not
-import, or a class that does not implement it, is a :class:`~rain_twin.errors.UserError`
+import, or a class that does not implement it, is a :class:`~rain_twin.core.errors.UserError`
 (one line, exit 2 from the CLI).
 
 The interfaces are the ones the real parts have (docs/api.md has complete examples):
@@ -13,9 +13,9 @@ The interfaces are the ones the real parts have (docs/api.md has complete exampl
 * :class:`ICoac` -- CRTK's ``icoac`` (A.1.1, §4.1.3): what the TMote's main process calls.
   A COAC is constructed as ``cls(bus, memory, **coac_kwargs)`` with the robot's
   :class:`I2CMaster` (the TMote's bus to PSoC_APF 0x11, PSoC_GRP 0x10) and the
-  :class:`~rain_twin.firmware.coac.CoacMemory` every COAC variant of one robot shares
+  :class:`~rain_twin.tmote.coac.CoacMemory` every COAC variant of one robot shares
   (so a rebind keeps the goal and the localisation tables). Subclassing
-  :class:`~rain_twin.firmware.coac.CoacBase` gives everything but ``COAC_start``.
+  :class:`~rain_twin.tmote.coac.CoacBase` gives everything but ``COAC_start``.
 * :class:`FrameLocaliser` -- the visual server's recogniser (§5.3): it gets each
   (webcam-processed) overhead frame and the robots' last poses, and returns fixes in the
   world frame. Constructed as ``cls(setup)`` with a :class:`LocaliserSetup`.
@@ -38,7 +38,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 
 Pose = tuple[float, float, float]          # (x_m, y_m, theta_rad), world frame
 
@@ -162,14 +162,14 @@ def resolve_coac(path: str, base_dir: Path | str | None = None, *, what: str = "
     missing = _missing(cls, ICoac)
     if missing:
         raise UserError(f"{what} = {path!r}: {attr} does not implement icoac (missing {', '.join(missing)}; "
-                        f"subclass rain_twin.firmware.coac.CoacBase)")
+                        f"subclass rain_twin.tmote.coac.CoacBase)")
     if inspect.isabstract(cls) or getattr(cls, "COAC_start", None) is getattr(
-            importlib.import_module("rain_twin.firmware.coac").CoacBase, "COAC_start"):
+            importlib.import_module("rain_twin.tmote.coac").CoacBase, "COAC_start"):
         raise UserError(f"{what} = {path!r}: {attr} does not implement COAC_start")
-    from rain_twin.crtk import Component
+    from rain_twin.tmote.crtk import Component
     if not (isinstance(cls, type) and issubclass(cls, Component)):
         raise UserError(f"{what} = {path!r}: {attr} is not a CRTK component "
-                        f"(subclass rain_twin.firmware.coac.CoacBase)")
+                        f"(subclass rain_twin.tmote.coac.CoacBase)")
     return cls
 
 

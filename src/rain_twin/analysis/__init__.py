@@ -74,4 +74,4 @@ from rain_twin.analysis.reader import (
     walk_log,
 )
 from rain_twin.analysis.summary import PairwiseSum, SummaryFold, mcap_message_counts, summarize, summarize_mcap
-from rain_twin.runlog import scenario_goals
+from rain_twin.runlog.writer import scenario_goals

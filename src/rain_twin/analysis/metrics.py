@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin import names, units
+from rain_twin.core import names, units
 from rain_twin.analysis.runaway import runaway_of
 from rain_twin.analysis.reader import (
     CONTACT_PERIOD_S,
@@ -32,9 +32,9 @@ from rain_twin.analysis.reader import (
     scenario_goals,
     scenario_obstacles,
 )
-from rain_twin.protocol import MsgType
-from rain_twin.runlog import FAULTS_TOPIC, RESERVED_RADIUS_M, reserved_disc_world, state_name
-from rain_twin.scenario import POLICY_KEYS, twin_choices
+from rain_twin.core.protocol import MsgType
+from rain_twin.runlog.writer import FAULTS_TOPIC, RESERVED_RADIUS_M, reserved_disc_world, state_name
+from rain_twin.scenario.schema import POLICY_KEYS, twin_choices
 
 CONTACT_EPISODE_GAP_S = 0.25     # contact records further apart than this are two episodes
 
@@ -351,7 +351,7 @@ class CameraViews:
     the edge, gets no fix."""
 
     def __init__(self, scenario: Mapping[str, Any]) -> None:
-        from rain_twin import geometry
+        from rain_twin.core import geometry
         self.cams = []
         z = names.MARKER_TOP_Z_M
         for c in scenario.get("cameras") or ():
@@ -488,7 +488,7 @@ def robot_outcome(log: Log, robot_id: int, goal: tuple[float, float] | None, t_e
     (beams.static_rects of the log, computed when not given).
     """
     if rects is None:
-        from rain_twin.beams import static_rects
+        from rain_twin.analysis.beams import static_rects
         rects = static_rects(log)
     track = log.poses.get(robot_id, PoseTrack(*(np.zeros(0),) * 4))
     thr = log.goal_threshold_m
@@ -616,7 +616,7 @@ def outcome_word(e: EndOfRun) -> str:
 
 
 def _push_fields(pushes: list, rid: int) -> dict:
-    """The longest *visible push* of robot ``rid`` (rain_twin.beams): pushing, motors driven, a
+    """The longest *visible push* of robot ``rid`` (rain_twin.analysis.beams): pushing, motors driven, a
     static geom its IR beams could see; with the geom, when, and the sensors that saw it."""
     mine = [p for p in pushes if p.robot_id == rid]
     worst = max(mine, key=lambda p: p.duration_s, default=None)
@@ -650,7 +650,7 @@ def summarize_arrays(log: Log) -> dict:
     thr = log.goal_threshold_m
     sim_time = _f(run.get("sim_time_s")) if run.get("sim_time_s") is not None else log.t_end
     t_end = log.duration_s
-    from rain_twin.beams import static_rects, visible_pushes
+    from rain_twin.analysis.beams import static_rects, visible_pushes
     pushes = visible_pushes(log)
     rects = static_rects(log)
     robots: dict[str, dict] = {}

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin import units
+from rain_twin.core import units
 from rain_twin.analysis.metrics import (
     arena_walls,
     chassis_corners,
@@ -21,8 +21,8 @@ from rain_twin.analysis.metrics import (
 )
 from rain_twin.analysis.reader import Log, scenario_goals, scenario_obstacles, scenario_starts
 from rain_twin.analysis.rx import matrix_from_log
-from rain_twin.protocol import MsgType
-from rain_twin.runlog import RESERVED_RADIUS_M, STATE_RGBA, reserved_disc_world, state_name
+from rain_twin.core.protocol import MsgType
+from rain_twin.runlog.writer import RESERVED_RADIUS_M, STATE_RGBA, reserved_disc_world, state_name
 
 
 def _rgb(state: str) -> tuple[float, float, float]:

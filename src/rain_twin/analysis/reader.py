@@ -3,10 +3,10 @@
 The reader streams the MCAP record by record (the mcap ``StreamReader``, no seeking),
 so a file without summary or footer -- a run killed outright -- still gives every chunk
 written before the cut; it reports ``truncated=True`` and raises
-:class:`~rain_twin.errors.UserError` only when nothing at all is readable. Messages are
-decoded by the topic's codec in :mod:`rain_twin.runlog` (the same table the writer
+:class:`~rain_twin.core.errors.UserError` only when nothing at all is readable. Messages are
+decoded by the topic's codec in :mod:`rain_twin.runlog.writer` (the same table the writer
 encodes with). :func:`readable_records` is that tolerant walk, for
-:mod:`rain_twin.recovery` too.
+:mod:`rain_twin.runlog.recovery` too.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, 
 from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 
-from rain_twin import names
-from rain_twin.errors import UserError
-from rain_twin.runlog import (
+from rain_twin.core import names
+from rain_twin.core.errors import UserError
+from rain_twin.runlog.writer import (
     FIXES_TOPIC,
     IMAGE_TOPIC,
     JSON_CODEC,

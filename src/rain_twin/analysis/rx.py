@@ -26,7 +26,7 @@ import math
 from collections import deque
 from typing import Any
 
-from rain_twin.protocol import MsgType
+from rain_twin.core.protocol import MsgType
 
 RADIO_FRAMES_TOPIC = "/radio/frames"
 LOSS_KINDS = ("radio_lost", "rx_fifo_drop")          # the per-robot topics of lost frames

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin import names, units
+from rain_twin.core import names, units
 from rain_twin.analysis.metrics import (
     CONTACT_EPISODE_GAP_S,
     PINNED_WINDOW_S,
@@ -69,9 +69,9 @@ from rain_twin.analysis.reader import (
 )
 from rain_twin.analysis.runaway import RunawayTracker
 from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
-from rain_twin.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Push, beams_see, sensor_sites, static_rects
-from rain_twin.protocol import MsgType
-from rain_twin.runlog import (
+from rain_twin.analysis.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Push, beams_see, sensor_sites, static_rects
+from rain_twin.core.protocol import MsgType
+from rain_twin.runlog.writer import (
     FAULTS_TOPIC,
     reserved_disc_world,
     scenario_goals,

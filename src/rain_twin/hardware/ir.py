@@ -39,7 +39,7 @@ import math
 import mujoco
 import numpy as np
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.sim.scheduler import Scheduler, Task
 
 # --- the PSoC_APF's ADC (the hardware's own copy; tests/test_hardware.py checks it agrees

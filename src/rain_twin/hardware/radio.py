@@ -48,7 +48,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rain_twin.protocol import UDP_PORT
+from rain_twin.core.protocol import UDP_PORT
 
 if TYPE_CHECKING:
     from rain_twin.sim.scheduler import Scheduler

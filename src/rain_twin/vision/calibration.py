@@ -8,9 +8,9 @@ calibration. The twin does the same with OpenCV, as a real user would:
    the distortion (``cv2.calibrateCamera``);
 2. the same board lying flat on the floor at known world poses gives the extrinsics
    (``cv2.solvePnP``): ``X_cam = R X_world + t`` with ``X_world`` in the world frame of
-   ``rain_twin.units`` (metres, x east, y north, z up).
+   ``rain_twin.core.units`` (metres, x east, y north, z up).
 
-The rendering rig that produces those views is ``rain_twin.world.calib_scene``; this
+The rendering rig that produces those views is ``rain_twin.engine.calib_scene``; this
 module only sees images and board geometry (STYLE.md: vision never reads MuJoCo).
 :class:`Calibration` is what the visual server uses to map image points to a horizontal
 plane -- the marker plane at ``names.MARKER_TOP_Z_M`` -- and back. It is stored with
@@ -27,7 +27,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 
 # --- the checkerboard the calibration rig shows (chosen) --------------------------------
 # 9 x 7 inner corners (10 x 8 squares of 4 cm = 40 x 32 cm): at 2 m a square spans
@@ -145,7 +145,7 @@ class Calibration:
             fs.write("rms_reprojection_error_px", float(self.rms_px))
             fs.write("extrinsic_rms_reprojection_error_px", float(self.extrinsic_rms_px))
             fs.write("n_views", int(self.n_views))
-            fs.write("world_frame", "rain_twin.units world: metres, x east, y north, z up; "
+            fs.write("world_frame", "rain_twin.core.units world: metres, x east, y north, z up; "
                                     "X_cam = R X_world + tvec (OpenCV camera frame)")
         finally:
             fs.release()

@@ -31,7 +31,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from rain_twin import names
+from rain_twin.core import names
 
 MAX_MARKER_ID = 16
 TEXTURE_PX = 256                     # side of the PNG texture

@@ -28,7 +28,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.vision.recognizer import Fix, Pose, Recognizer
 
 

@@ -30,7 +30,7 @@ from typing import Mapping, Sequence
 import cv2
 import numpy as np
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.vision import markers as mk
 from rain_twin.vision.calibration import Calibration
 

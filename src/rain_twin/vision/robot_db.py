@@ -20,7 +20,7 @@ firmware's bit masks hold one byte (``CAC_initParam``: ``numRobot < 9``), so onl
 1..8 can be streamed; :class:`rain_twin.vision.server.VisualServer` refuses the others.
 
 Every mistake a user can make (bad id, bad IP, duplicate, unknown robot, a file that is
-not a robot database) raises :class:`rain_twin.errors.UserError` naming the path.
+not a robot database) raises :class:`rain_twin.core.errors.UserError` naming the path.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x5241494E        # "RAIN" in ASCII: tells a robot DB from any other SQLite file

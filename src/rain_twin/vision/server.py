@@ -76,9 +76,9 @@ from typing import Protocol
 
 import numpy as np
 
-from rain_twin.errors import UserError
-from rain_twin.protocol import MAX_ROBOTS, Localization, MsgType
-from rain_twin.units import (
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import MAX_ROBOTS, Localization, MsgType
+from rain_twin.core.units import (
     PX_PER_CM,
     RESOLUTION_X,
     RESOLUTION_Y,

@@ -2,7 +2,7 @@
 
 Composition uses ``dm_control.mjcf`` (attach namespaces every robot's names as
 ``rain<id>/...``); the compiled ``mujoco.MjModel`` / ``MjData`` are then driven
-directly. Rendering is not needed to step: see ``rain_twin.world.camera``.
+directly. Rendering is not needed to step: see ``rain_twin.hardware.camera``.
 """
 
 from __future__ import annotations
@@ -16,9 +16,9 @@ import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.sim.scheduler import Scheduler
-from rain_twin.world.camera import CameraMount, add_camera
+from rain_twin.hardware.camera import CameraMount, add_camera
 
 MAX_ROBOT_ID = 16   # the firmware's bit masks stop at 8; the twin also runs 16 for scaling
 OBSTACLE_HEIGHT_M = 0.12

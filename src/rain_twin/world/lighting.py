@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from dm_control import mjcf
 
-from rain_twin import names
+from rain_twin.core import names
 from rain_twin.world import assembly
 from rain_twin.world.assembly import Obstacle, RobotSpec, World
 

@@ -25,11 +25,11 @@ the ``switch``         :data:`TRANSITIONS` + :func:`next_control`
 
 The vector helpers, the four guard kernels and the transition table are written with
 plain arithmetic, comparisons and ``&``/``|`` only, so they work on Python floats here
-and on numpy arrays in :mod:`rain_twin.policy`, the reference GRP, which imports them:
-the firmware imports nothing but :mod:`rain_twin.protocol`, :mod:`rain_twin.units`
+and on numpy arrays in :mod:`rain_twin.apps.policy`, the reference GRP, which imports them:
+the firmware imports nothing but :mod:`rain_twin.core.protocol`, :mod:`rain_twin.core.units`
 and the standard library, as a PSoC sees only its bus.
 
-Frame: the firmware frame of :mod:`rain_twin.units` (image frame, X right, Y down,
+Frame: the firmware frame of :mod:`rain_twin.core.units` (image frame, X right, Y down,
 degrees from +X towards +Y). The thesis's formulas are used there verbatim; every
 coordinate the PSoC receives is a floor-plane pixel, so the cm radii are scaled by
 :data:`SCALING` pixels per cm. Each deliberate deviation from the C is marked
@@ -43,8 +43,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from rain_twin import units
-from rain_twin.protocol import (
+from rain_twin.core import units
+from rain_twin.core.protocol import (
     GRP_REPLY_LEN,
     I2C_START_BYTE,
     GrpFinalStatus,
@@ -105,10 +105,10 @@ DistNull_MASK = 0x10
 I2C_OUTBUFFER_LENGTH = GRP_REPLY_LEN   # outBuffer: the one state byte
 UNDRIVEN_BYTE = 0xFF                   # what an I2CHW slave clocks out past its buffer
 
-Vec = tuple[Any, Any]   # (x, y) of floats, or of numpy arrays in rain_twin.policy
+Vec = tuple[Any, Any]   # (x, y) of floats, or of numpy arrays in rain_twin.apps.policy
 
 
-# --- vector helpers of A.2.1 (array-generic: shared with rain_twin.policy) ---------------
+# --- vector helpers of A.2.1 (array-generic: shared with rain_twin.apps.policy) ---------------
 def p_vett(v1: Vec, v2: Vec) -> Any:
     """``PVett``: z component of ``v1 x v2``, positive when v2 is counter-clockwise of v1
     in the (X, Y) sense (the sense of positive headings)."""
@@ -195,7 +195,7 @@ def phi_in_cone_test(phi: Vec, vmax: Vec, vmin: Vec) -> Any:
     return (p_vett(phi, vmax) > 0) & (p_vett(phi, vmin) < 0)
 
 
-# --- the hybrid automaton's switch (shared with rain_twin.policy) -----------------------
+# --- the hybrid automaton's switch (shared with rain_twin.apps.policy) -----------------------
 @dataclass(frozen=True)
 class GrpGuards:
     """The guards of one DecisionMaking run (the C's ``Guardie`` and what they came from).

@@ -15,9 +15,9 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.cliargs import integer, limited, number, run_command
-from rain_twin.errors import EGL_HELP, UserError
-from rain_twin.scenario import LIMITS, folder_name
+from rain_twin.apps.cliargs import integer, limited, number, run_command
+from rain_twin.core.errors import EGL_HELP, UserError
+from rain_twin.scenario.schema import LIMITS, folder_name
 
 RUNS_DIR = Path("runs")
 _POSITIVE = number(positive=True)
@@ -31,7 +31,7 @@ _RATE = number(non_negative=True)
 
 
 def _add_live_flags(p: argparse.ArgumentParser, what: str) -> None:
-    """--live and its options (rain_twin.live): the same on `scenario` and `replay`."""
+    """--live and its options (rain_twin.runlog.live): the same on `scenario` and `replay`."""
     p.add_argument("--live", action="store_true",
                    help=f"stream {what} to Foxglove over its WebSocket protocol (Open connection -> Foxglove WebSocket)")
     p.add_argument("--port", type=_PORT, default=8765, help="--live: the WebSocket port (default 8765)")
@@ -110,7 +110,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
 
     from rain_twin.hardware.motor import WheelDrive
     from rain_twin.world.assembly import RobotSpec, compile_world
-    from rain_twin.world.camera import OverheadCamera
+    from rain_twin.hardware.camera import OverheadCamera
 
     out, _ = _run_dir(args.out, "drive", force=args.force)
     world = compile_world([RobotSpec(1, -0.6, -0.3, 0.4)])
@@ -137,7 +137,7 @@ def cmd_drive(args: argparse.Namespace) -> int:
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
     """Render a checkerboard at many poses, calibrate a camera (the overhead, or a scenario's), write FileStorage YAML."""
-    from rain_twin.world.calib_scene import calibrate
+    from rain_twin.engine.calib_scene import calibrate
 
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -152,14 +152,14 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def _calibration_targets(args: argparse.Namespace) -> list:
     """(camera mount, YAML path) to calibrate: the arena's overhead camera, or a scenario's
     [[cameras]] (``--camera NAME`` one of them; all of them, to <out>-<name>.yaml, without it)."""
-    from rain_twin import scenario
-    from rain_twin.engine import camera_mounts
+    from rain_twin.scenario import schema as scenario
+    from rain_twin.engine.twin import camera_mounts
 
     if args.scenario is None:
         if args.camera not in (None, "overhead"):
             raise UserError(f"--camera {args.camera}: name the scenario whose camera it is with --scenario "
                             f"(without --scenario only the arena's 'overhead' camera exists)")
-        from rain_twin.world.camera import OVERHEAD_MOUNT
+        from rain_twin.hardware.camera import OVERHEAD_MOUNT
         return [(OVERHEAD_MOUNT, args.out)]
     mounts = camera_mounts(scenario.load(str(args.scenario)))
     if args.camera is not None:
@@ -253,7 +253,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     """Run a scenario end to end and write run.mcap, summary.json, mosaic.png, video.mp4."""
     from dataclasses import replace
 
-    from rain_twin import scenario
+    from rain_twin.scenario import schema as scenario
 
     sc = scenario.load(args.name)
     if args.robots is not None:
@@ -269,12 +269,12 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
     _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     out, made = _run_dir(args.out, sc.name, force=args.force)
     observers = ()
     if args.live:
-        from rain_twin.live import LiveView
+        from rain_twin.runlog.live import LiveView
         observers = (LiveView(args.port, rate=args.live_rate, wait_s=args.live_wait, announce=print),)
     try:
         result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
@@ -291,7 +291,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
     """List the built-in scenarios, one line each."""
-    from rain_twin import scenario
+    from rain_twin.scenario import schema as scenario
 
     for name in scenario.builtin_names():
         sc = scenario.load(name)
@@ -303,7 +303,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 def cmd_replay(args: argparse.Namespace) -> int:
     """Recompute the summary and write plots from a run's MCAP alone (or, --live, play it to Foxglove)."""
     if args.live:
-        from rain_twin.live import replay_live
+        from rain_twin.runlog.live import replay_live
         n = replay_live(args.mcap, port=args.port, rate=args.live_rate, wait_s=args.live_wait)
         print(f"played {n} messages of {args.mcap}")
         return 0
@@ -311,7 +311,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
     log = read_log(args.mcap)
     if not log.footer and log.recovered is None:       # a killed run: complete its log first
-        from rain_twin.recovery import recover_mcap, recover_run
+        from rain_twin.runlog.recovery import recover_mcap, recover_run
         try:
             rec = recover_run(args.mcap) if args.mcap.name == "run.mcap" else recover_mcap(args.mcap)
         except (UserError, OSError) as exc:
@@ -338,7 +338,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     """Complete a killed run's MCAP (indexed, with its footer) and rebuild its video.mp4."""
-    from rain_twin.recovery import recover_run
+    from rain_twin.runlog.recovery import recover_run
 
     for line in recover_run(args.run).report():
         print(line)
@@ -348,7 +348,7 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     """Re-render a run offscreen from its logged true poses: frames, mosaic, mp4."""
     from rain_twin.analysis import read_log
-    from rain_twin.render import render_log
+    from rain_twin.analysis.render import render_log
 
     read_log(args.mcap)        # a clear error for a file that is not a readable run log
     out = args.out or args.mcap.parent / f"render-{args.camera}"
@@ -430,10 +430,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None,
                    help="only this camera of --scenario (default: every one, to <out>-<name>.yaml)")
     p.set_defaults(func=cmd_calibrate)
-    from rain_twin.vision_cli import add_vision_commands
+    from rain_twin.apps.vision_cli import add_vision_commands
 
     add_vision_commands(sub)
-    from rain_twin.sweep import add_sweep_command
+    from rain_twin.apps.sweep import add_sweep_command
 
     add_sweep_command(sub)
     return parser

@@ -43,14 +43,14 @@ from google.protobuf.descriptor_pb2 import FileDescriptorSet
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
 
-from rain_twin import names, units
-from rain_twin.errors import UserError
-from rain_twin.protocol import Localization, State
+from rain_twin.core import names, units
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import Localization, State
 
 CHUNK_SIZE = 64 * 1024          # small chunks: a killed run loses at most ~64 KiB of tail
 PROFILE = ""                    # no ROS profile: protobuf + json channels
 LIBRARY = "rain-twin runlog"
-RECOVERY_METADATA = "recovery"  # the metadata record `rain-twin recover` adds to a log it rewrote (rain_twin.recovery)
+RECOVERY_METADATA = "recovery"  # the metadata record `rain-twin recover` adds to a log it rewrote (rain_twin.runlog.recovery)
 
 # --- topics -----------------------------------------------------------------------------
 IMAGE_TOPIC = "/overhead/image"
@@ -493,7 +493,7 @@ class RunLog:
                  compression: CompressionType | None = None, *, writer: Any = None) -> None:
         """``writer``: something with the mcap ``Writer`` calls this class makes (``start``,
         ``register_schema``, ``register_channel``, ``add_message``, ``add_metadata``, ``finish``)
-        to write through instead of a file of its own, e.g. rain_twin.live.FoxgloveWriter
+        to write through instead of a file of its own, e.g. rain_twin.runlog.live.FoxgloveWriter
         (the same topics, schemas and bytes to a Foxglove WebSocket server); ``path`` then
         only names the log in messages."""
         self.path = Path(path)

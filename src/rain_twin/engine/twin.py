@@ -5,7 +5,7 @@
             obs = twin.advance(0.5)
             print(obs.t, obs.robots[1].state, obs.robots[1].pose)
 
-One :class:`Twin` builds the world for a :class:`~rain_twin.scenario.Scenario` (MJCF,
+One :class:`Twin` builds the world for a :class:`~rain_twin.scenario.schema.Scenario` (MJCF,
 robots with their firmware, the radio, the localiser) and runs every firmware loop,
 the radio and the camera from one scheduler. What happens is told to *observers*
 through explicit hooks (:class:`TwinObserver`): the MCAP log (run.py's ``McapRecorder``),
@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin import names, units
+from rain_twin.core import names, units
 from rain_twin.analysis import (
     CONTACT_PERIOD_S,
     CONTACT_REPEAT_S,
@@ -56,14 +56,14 @@ from rain_twin.analysis import (
     STOPPED_WINDOW_S,
     STOPPED_YAW_RATE_RAD_S,
 )
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
 from rain_twin.plugins import LocaliserSetup, build_localiser, is_dotted, resolve_coac, resolve_localiser
-from rain_twin.protocol import I2CAddress, Localization, MsgType, State
-from rain_twin.scenario import Scenario
+from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
+from rain_twin.scenario.schema import Scenario
 from rain_twin.sim.timing import LabTiming, Recognition
 from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
-from rain_twin.world.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
+from rain_twin.engine.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
 from rain_twin.world.assembly import mujoco_scheduler
 
 POSE_PERIOD_S = 0.02            # on_poses (and /rain<id>/truth/pose) at 50 Hz
@@ -275,7 +275,7 @@ def webcam_spec(sc: Scenario, mount: Any = None):
 
     For a camera ``mount`` of another resolution than the thesis's 640 x 480 the USB frame budget
     scales with the pixel count (a twin choice: the pwc driver's table covers only its own modes)."""
-    from rain_twin.world.webcam import WebcamSpec, pwc_mode_fps
+    from rain_twin.hardware.webcam import WebcamSpec, pwc_mode_fps
     cam = sc.camera
     kw: dict[str, Any] = {"frame_rate_hz": cam.frame_rate_hz if cam.frame_rate_hz is not None
                           else float(pwc_mode_fps(sc.camera_hz)), "motion_blur": cam.motion_blur}
@@ -287,7 +287,7 @@ def webcam_spec(sc: Scenario, mount: Any = None):
         kw["max_gain"] = 10 ** (cam.max_gain_db / 20)
     if (mount is not None and (mount.width, mount.height) != (units.RESOLUTION_X, units.RESOLUTION_Y)
             and cam.compression_bytes is None):
-        from rain_twin.world.webcam import pwc_frame_budget_bytes
+        from rain_twin.hardware.webcam import pwc_frame_budget_bytes
         kw["compression_bytes"] = round(pwc_frame_budget_bytes(kw["frame_rate_hz"]) * mount.width * mount.height
                                         / (units.RESOLUTION_X * units.RESOLUTION_Y))
     return WebcamSpec(**kw)
@@ -305,7 +305,7 @@ def coac_component(name: str) -> str:
 
 
 def load_scenario(scenario: "Scenario | str | Path") -> Scenario:
-    from rain_twin import scenario as scenario_mod
+    from rain_twin.scenario import schema as scenario_mod
     if isinstance(scenario, Scenario):
         return scenario
     return scenario_mod.load(str(scenario))
@@ -317,7 +317,7 @@ class Twin:
     ``scenario`` is a built-in name, a TOML path or a :class:`Scenario`; ``seed`` and
     ``localization`` (``"vision"`` or ``"truth"``) override the scenario's. ``log`` is a
     run folder: when given, the run is logged there (run.mcap, and with ``render`` the
-    video and mosaic) by the observers of :mod:`rain_twin.run`; ``None`` writes nothing.
+    video and mosaic) by the observers of :mod:`rain_twin.apps.run`; ``None`` writes nothing.
     ``render`` renders the overhead camera even in truth mode (vision mode always does).
     ``observers`` are attached before the first episode starts.
     """
@@ -362,7 +362,7 @@ class Twin:
         self._build()
         observers: list[TwinObserver] = []
         if self.log_dir is not None:
-            from rain_twin.run import McapRecorder, MediaRecorder
+            from rain_twin.apps.run import McapRecorder, MediaRecorder
             observers.append(McapRecorder(self.out_dir / "run.mcap"))
             if self.render_frames:
                 observers.append(MediaRecorder(self.out_dir))
@@ -378,7 +378,7 @@ class Twin:
             fn(self)
         self._schedule_events()
         if self.progress:       # last: its ticks change no task's order
-            from rain_twin.run import ProgressBar
+            from rain_twin.apps.run import ProgressBar
             self._attach(bar := ProgressBar())
             bar.on_start(self)
         return self.observe()
@@ -422,7 +422,7 @@ class Twin:
         mounts = camera_mounts(sc)
         webcams: list[Any] = [None] * len(mounts)
         if self.vision and sc.camera.model == "webcam":
-            from rain_twin.world.webcam import Webcam
+            from rain_twin.hardware.webcam import Webcam
             # the first camera's noise is the localiser's first child, as with one camera; each
             # further camera's is a child of that one, so adding a camera changes no other stream
             first = loc_seq.spawn(1)[0]
@@ -493,7 +493,7 @@ class Twin:
             self.channels.append(CameraChannel(mount, webcam, chassis_px))
         self.exposures = self.channels[0].exposures
         if self.renders:
-            from rain_twin.world.camera import OverheadCamera
+            from rain_twin.hardware.camera import OverheadCamera
             for ch in self.channels:
                 ch.renderer = OverheadCamera(self.world.model, ch.name, ch.mount.width, ch.mount.height)
             self.camera = self.channels[0].renderer
@@ -536,7 +536,7 @@ class Twin:
         from rain_twin.vision.markers import marker_views
         from rain_twin.vision.robot_db import RobotDB
         from rain_twin.vision.server import VisualServer
-        from rain_twin.world.calib_scene import calibrate
+        from rain_twin.engine.calib_scene import calibrate
 
         single = len(self.channels) == 1
         calibs = [calibrate(self.out_dir / ("calibration.yaml" if single else f"calibration-{ch.name}.yaml"),
@@ -817,8 +817,8 @@ class Twin:
         the motion blur of ``channel``'s webcam (default: the first camera): the centre's path and the plate's turn about it (a pivot on a
         wheel at HOLD's 1.9 rad/s turns the plate's corners ~1 px in 18 ms, as far as the centre
         moves; a spin at 5.5 rad/s ~3 px)."""
-        from rain_twin.world.camera import project_world
-        from rain_twin.world.webcam import BlurPath
+        from rain_twin.hardware.camera import project_world
+        from rain_twin.hardware.webcam import BlurPath
         m, d = self.world.model, self.world.data
         channel = channel if channel is not None else self.channels[0]
         z = names.MARKER_TOP_Z_M
@@ -998,7 +998,7 @@ def compose_frames(frames: list[np.ndarray]) -> np.ndarray:
 def camera_mounts(sc: Scenario) -> list:
     """The world/camera.CameraMount of each of a scenario's cameras: its [[cameras]], or the arena's
     ``overhead`` alone (the thesis) when it has none."""
-    from rain_twin.world.camera import OVERHEAD_MOUNT, CameraMount
+    from rain_twin.hardware.camera import OVERHEAD_MOUNT, CameraMount
     if not sc.cameras:
         return [OVERHEAD_MOUNT]
     return [CameraMount(c.name, c.position[0], c.position[1], c.height_m, c.fovy_deg, c.resolution[0],

@@ -4,7 +4,7 @@ A scenario sets the arena and its obstacles, the robots (id, start pose, goal), 
 policy (which COAC component; the profile, ``thesis`` or ``twin``, and the named twin
 choices on top of it: :data:`POLICY_PROFILES`), localisation (vision or truth, camera rate, recogniser),
 lighting, faults, the duration, the seed and timed events (e.g. a COAC rebind). Every
-problem raises :class:`~rain_twin.errors.UserError` naming the file, the key, the value
+problem raises :class:`~rain_twin.core.errors.UserError` naming the file, the key, the value
 and what was expected. Built-in scenarios live in ``rain_twin/scenarios/*.toml``.
 
 Coordinates are world-frame: metres, x east, y north, headings in degrees
@@ -21,9 +21,9 @@ from pathlib import Path
 from collections.abc import Mapping
 from typing import Any
 
-from rain_twin import geometry, names, units
-from rain_twin.errors import UserError
-from rain_twin.protocol import MAX_ROBOTS
+from rain_twin.core import geometry, names, units
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import MAX_ROBOTS
 
 ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls and the camera's view
     "lab": (0.80, 0.55),      # walls at +-0.90 x +-0.65 m, minus a chassis' reach
@@ -828,7 +828,7 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
 
 def builtin_names() -> list[str]:
     """Names of the built-in scenarios, sorted."""
-    return sorted(p.name[:-5] for p in resources.files("rain_twin.scenarios").iterdir()
+    return sorted(p.name[:-5] for p in resources.files("rain_twin.scenario.builtin").iterdir()
                   if p.name.endswith(".toml"))
 
 
@@ -837,7 +837,7 @@ def load_data(name_or_path: str) -> tuple[dict[str, Any], str]:
     (how messages name it). A file larger than ``LIMITS["file_bytes"]`` is refused unread."""
     path = Path(name_or_path)
     if name_or_path in builtin_names():
-        res = resources.files("rain_twin.scenarios").joinpath(f"{name_or_path}.toml")
+        res = resources.files("rain_twin.scenario.builtin").joinpath(f"{name_or_path}.toml")
         text, source = res.read_text(encoding="utf-8"), f"scenario '{name_or_path}'"
     elif path.suffix == ".toml" or path.exists():
         if path.is_dir():

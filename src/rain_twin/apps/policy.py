@@ -4,7 +4,7 @@ This is the theory's setting, not the lab's: ideal unicycles ``x' = v cos th,
 y' = v sin th, th' = w`` at constant speed ``v`` with ``|w| <= v/R_C``, an unbounded
 obstacle-free plane in metres, and every vehicle knowing the exact disc centres of the
 others. Each vehicle owns a reserved disc of radius ``R_C + R_s`` centred at
-``(x + R_C sin th, y - R_C cos th)`` (:func:`rain_twin.units.reserved_disc_centre`) and
+``(x + R_C sin th, y - R_C cos th)`` (:func:`rain_twin.core.units.reserved_disc_centre`) and
 runs the hybrid automaton of Fig. 2.4 with the four modes
 
 ============  =====================  =================================================
@@ -17,8 +17,8 @@ roll2         ``1/R_C``              turns harder, to regain a lost contact
 ============  =====================  =================================================
 
 The guards and the automaton's switch are the firmware's own: the vector helpers, the
-guard kernels and :data:`~rain_twin.firmware.psoc_grp.TRANSITIONS` are imported from
-:mod:`rain_twin.firmware.psoc_grp` (they are array-generic), so the reference and the
+guard kernels and :data:`~rain_twin.psoc.psoc_grp.TRANSITIONS` are imported from
+:mod:`rain_twin.psoc.psoc_grp` (they are array-generic), so the reference and the
 PSoC port cannot drift apart. The reference differs where the theory differs from the
 8-bit firmware, each point documented in docs/firmware-notes.md part 3:
 
@@ -55,8 +55,8 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin import units
-from rain_twin.firmware.psoc_grp import (
+from rain_twin.core import units
+from rain_twin.psoc.psoc_grp import (
     TRANSITIONS,
     GrpGuards,
     normalize_vett,
@@ -67,7 +67,7 @@ from rain_twin.firmware.psoc_grp import (
     vett_orto_ccw,
     vett_orto_cw,
 )
-from rain_twin.protocol import State
+from rain_twin.core.protocol import State
 
 V_DEFAULT = units.CRUISE_SPEED_MPS      # 0.3 m/s (§6.1)
 R_C_M = units.R_C_CM / 100.0            # 0.15 m (§6.1)
@@ -256,7 +256,7 @@ class SimResult:
 
 # --- the vectorised guards ------------------------------------------------------------
 def disc_centre(x, y, th, r_c: float = R_C_M):
-    """:func:`rain_twin.units.reserved_disc_centre` on arrays: ``(x + R_C sin th, y - R_C cos th)``."""
+    """:func:`rain_twin.core.units.reserved_disc_centre` on arrays: ``(x + R_C sin th, y - R_C cos th)``."""
     return x + r_c * np.sin(th), y - r_c * np.cos(th)
 
 

@@ -8,14 +8,14 @@ refreshes that sensor's byte in the I2C ``outBuffer``; the main loop, on every
 ``CalcoloForzaRepulsiva`` and ``CalcoloForzaTotale`` and leaves the state in
 ``outBuffer[COMMAND]``; the TMote then reads the six bytes S1..S5, STATE.
 
-All geometry is in the firmware frame (:mod:`rain_twin.units`): X right, Y down,
+All geometry is in the firmware frame (:mod:`rain_twin.core.units`): X right, Y down,
 theta in degrees clockwise seen from above. Sensor S_i faces ``theta + SENSOR_FACING_DEG[i]``
 in that frame (S1 +90 ... S5 -90) and repels along ``theta + REPULSION_DIRECTION[i]``.
 
 The program sees only its registers: an :class:`AdcMux` (``AMUX8_InputSelect`` plus
 the sensor power pins, and ``DELSIG11``'s last conversion) and the I2C bytes
 (:meth:`PsocApf.on_write`, :meth:`PsocApf.on_read`). Byte layouts come from
-:mod:`rain_twin.protocol`. Constants the thesis does not print (``MIN_ATTRACTION``,
+:mod:`rain_twin.core.protocol`. Constants the thesis does not print (``MIN_ATTRACTION``,
 ``K1..K5``, ``Ir_Bytescale``) are chosen here; docs/firmware-notes.md part 2 gives the
 reasons and every deviation from the C.
 """
@@ -26,7 +26,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
-from rain_twin.protocol import ApfReply, ApfRequest, ProtocolError, State
+from rain_twin.core.protocol import ApfReply, ApfRequest, ProtocolError, State
 
 # --- timing (§4.1.3: "Il valore del periodo ... è stato scelto pari a 67ms") ----------
 PWM_PERIOD_S = 0.067            # one sensor per PWM_interrupt, so each sensor every 0.335 s

@@ -27,8 +27,8 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from rain_twin.cliargs import number, run_command
-from rain_twin.errors import UserError
+from rain_twin.apps.cliargs import number, run_command
+from rain_twin.core.errors import UserError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm")
 
@@ -408,7 +408,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the vision commands alone (``python -m rain_twin.vision_cli``), as ``rain-twin`` would."""
+    """Run the vision commands alone (``python -m rain_twin.apps.vision_cli``), as ``rain-twin`` would."""
     return run_command(build_parser().parse_args(argv))
 
 

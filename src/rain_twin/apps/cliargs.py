@@ -1,7 +1,7 @@
 """Argument types and command dispatch shared by every ``rain-twin`` command module.
 
 argparse turns an ``ArgumentTypeError`` into a usage message and exit code 2; a
-:class:`~rain_twin.errors.UserError` raised by a command becomes one line and exit 2;
+:class:`~rain_twin.core.errors.UserError` raised by a command becomes one line and exit 2;
 Ctrl-C exits 130. Nothing here imports a command.
 """
 
@@ -12,7 +12,7 @@ import math
 import sys
 from typing import Callable
 
-from rain_twin.errors import UserError
+from rain_twin.core.errors import UserError
 
 
 def integer(lo: int | None = None, hi: int | None = None, what: str = "an integer") -> Callable[[str], int]:
@@ -47,7 +47,7 @@ def number(*, positive: bool = False, non_negative: bool = False) -> Callable[[s
 
 
 def limited(limit, what: str, kind: type = float) -> Callable[[str], float]:
-    """An argparse type checked against a :class:`rain_twin.scenario.Limit` (the one bounds
+    """An argparse type checked against a :class:`rain_twin.scenario.schema.Limit` (the one bounds
     table the scenario parser and the sweep use too): an ``int`` or a finite ``float``."""
     def parse(text: str) -> float:
         try:

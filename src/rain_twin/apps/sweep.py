@@ -2,9 +2,9 @@
 
 A sweep is N seeds (``first_seed .. first_seed + N - 1``) times every combination of the
 ``--param key=v1,v2`` values. Each run is a pure function of (scenario, overrides,
-seed): the twin (:func:`rain_twin.run.run_scenario`, truth localisation and no
+seed): the twin (:func:`rain_twin.apps.run.run_scenario`, truth localisation and no
 rendering by default) or, with ``--reference``, the reference GRP of
-:mod:`rain_twin.policy` on the ideal unicycle (``roundabout(n, radius, seed)``, the
+:mod:`rain_twin.apps.policy` on the ideal unicycle (``roundabout(n, radius, seed)``, the
 probabilistic verification of Pallottino et al.). So the rows do not depend on the
 backend (a local process pool or Ray tasks), on the worker count or on the order in
 which runs finish; they are sorted by (combination, seed). The only column that is not
@@ -42,10 +42,10 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin import scenario as scenario_mod
-from rain_twin.cliargs import integer
-from rain_twin.errors import UserError
-from rain_twin.scenario import Scenario
+from rain_twin.scenario import schema as scenario_mod
+from rain_twin.apps.cliargs import integer
+from rain_twin.core.errors import UserError
+from rain_twin.scenario.schema import Scenario
 
 BACKENDS = ("local", "ray")
 RUNS_DIR = Path("runs")
@@ -350,7 +350,7 @@ def twin_row(combo: int, seed: int, summary: Mapping[str, Any]) -> dict[str, Any
 
 
 def _run_twin(task: TwinTask) -> list[dict[str, Any]]:
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     t0 = time.perf_counter()
     out = task.out_dir
@@ -367,7 +367,7 @@ def _run_twin(task: TwinTask) -> list[dict[str, Any]]:
 
 
 def _reference_rows(task: ReferenceTask, seeds: Sequence[int]) -> list[dict[str, Any]]:
-    from rain_twin.policy import GrpParams, roundabout, simulate_batch
+    from rain_twin.apps.policy import GrpParams, roundabout, simulate_batch
 
     t0 = time.perf_counter()
     worlds = [roundabout(task.robots, task.radius_m, s, pos_jitter=task.pos_jitter_m,

@@ -10,8 +10,8 @@ from pathlib import Path
 
 # Installed (a wheel, `pip install .`): the models ship inside the package; in the source
 # tree they are at its top (models/), where the design card puts them.
-_INSIDE = Path(__file__).resolve().parent / "models"
-MODELS_DIR = _INSIDE if (_INSIDE / "rain2.xml").is_file() else Path(__file__).resolve().parents[2] / "models"
+_INSIDE = Path(__file__).resolve().parents[1] / "models"
+MODELS_DIR = _INSIDE if (_INSIDE / "rain2.xml").is_file() else Path(__file__).resolve().parents[3] / "models"
 ROBOT_XML = MODELS_DIR / "rain2.xml"
 ARENA_DIR = MODELS_DIR / "arena"
 ARENAS = {"lab": ARENA_DIR / "arena.xml", "open_floor": ARENA_DIR / "open_floor.xml"}

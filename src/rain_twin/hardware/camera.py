@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from rain_twin import geometry, names, units
-from rain_twin.errors import EGL_HELP, UserError
+from rain_twin.core import geometry, names, units
+from rain_twin.core.errors import EGL_HELP, UserError
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """The live view: a run, or a logged run played back, streamed to Foxglove over its WebSocket protocol.
 
-:class:`LiveView` is a Twin observer. It encodes what :class:`~rain_twin.run.McapRecorder`
-encodes, with the same code (:class:`~rain_twin.runlog.RunLog`: the same topics, protobuf
+:class:`LiveView` is a Twin observer. It encodes what :class:`~rain_twin.apps.run.McapRecorder`
+encodes, with the same code (:class:`~rain_twin.runlog.writer.RunLog`: the same topics, protobuf
 foxglove schemas and JSON schemas, the same bytes), but writes through
 :class:`FoxgloveWriter` to the channels of a foxglove-sdk ``Context`` served by the SDK's
 WebSocket server instead of to a file. It paces the run on simulated time: at every pose
@@ -10,7 +10,7 @@ tick (50 Hz) it sleeps until the wall clock has caught up with ``sim time / rate
 on simulated time, and the hook is one the twin calls anyway.
 
     from rain_twin import Twin
-    from rain_twin.live import LiveView
+    from rain_twin.runlog.live import LiveView
 
     with Twin("gap_passage", localization="truth", observers=[LiveView(port=8765)]) as twin:
         twin.run()          # open ws://127.0.0.1:8765 in Foxglove (Open connection -> Foxglove WebSocket)
@@ -31,9 +31,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rain_twin.errors import UserError
-from rain_twin.run import McapRecorder
-from rain_twin.runlog import RunLog
+from rain_twin.core.errors import UserError
+from rain_twin.apps.run import McapRecorder
+from rain_twin.runlog.writer import RunLog
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765                 # the Foxglove app's default connection string
@@ -55,7 +55,7 @@ def _foxglove():
 
 
 class FoxgloveWriter:
-    """The mcap ``Writer`` calls :class:`~rain_twin.runlog.RunLog` makes, on foxglove-sdk channels.
+    """The mcap ``Writer`` calls :class:`~rain_twin.runlog.writer.RunLog` makes, on foxglove-sdk channels.
 
     Each registered channel becomes a ``foxglove.Channel`` of ``context`` with the schema's
     own name, encoding and bytes; each message is logged on it with its log time. Every sink
@@ -301,7 +301,7 @@ def foxglove_layout(robot_id: int = LAYOUT_ROBOT) -> Any:
     five IR bytes, the wheels' reference and measured ticks of ``robot_id``."""
     import foxglove.layouts as fl
 
-    from rain_twin.runlog import IMAGE_TOPIC, SCENE_TOPIC, WORLD_FRAME, pose_topic, robot_topic
+    from rain_twin.runlog.writer import IMAGE_TOPIC, SCENE_TOPIC, WORLD_FRAME, pose_topic, robot_topic
 
     state, ir, wheels = (robot_topic(robot_id, k) for k in ("coac/state", "ir", "wheels"))
     scene = fl.ThreeDeePanel(title="arena (/scene)", config=fl.ThreeDeeConfig(
@@ -335,5 +335,5 @@ def layout_json(robot_id: int = LAYOUT_ROBOT) -> str:
     return json.dumps(json.loads(foxglove_layout(robot_id).to_json()), indent=2) + "\n"
 
 
-if __name__ == "__main__":        # python -m rain_twin.live > docs/foxglove-layout.json
+if __name__ == "__main__":        # python -m rain_twin.runlog.live > docs/foxglove-layout.json
     print(layout_json(), end="")

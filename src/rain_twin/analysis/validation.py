@@ -36,7 +36,7 @@ from rain_twin.analysis import (
     time_to_goal,
     true_runs,
 )
-from rain_twin.runlog import state_name
+from rain_twin.runlog.writer import state_name
 
 APPROACH_M = 0.12        # an "approach": the chassis comes within 12 cm of an obstacle
 COURSE_CHANGE_LEAD_S = 1.0   # the state change may come this long before the closest point
@@ -386,8 +386,8 @@ def crossing_layout(rng: np.random.Generator, robots: int, index: int = 0) -> di
     yaw lie near the centre. Layouts the scenario checks refuse (a start too close to a block or
     another robot, a goal too close to a block) are drawn again.
     """
-    from rain_twin import scenario as scen
-    from rain_twin.errors import UserError
+    from rain_twin.scenario import schema as scen
+    from rain_twin.core.errors import UserError
     while True:
         radius = float(rng.uniform(*CROSSING_RADIUS_M))
         base = float(rng.uniform(0.0, 2 * math.pi))
@@ -436,7 +436,7 @@ def run_layout(sc, out_dir, *, localization: str = "truth") -> LayoutResult:
     """Run a scenario (truth mode unless it asks for vision) and judge it from its log."""
     from dataclasses import replace as _replace
 
-    from rain_twin.run import run_scenario
+    from rain_twin.apps.run import run_scenario
 
     if localization:
         sc = _replace(sc, localization=localization)
@@ -492,7 +492,7 @@ def _rect(b: dict) -> tuple[float, float, float, float, float]:
 
 def _clear_of(blocks: list[dict], rect: tuple[float, float, float, float, float]) -> float:
     """Distance from ``rect`` to the nearest block and to the lab's walls (m)."""
-    from rain_twin import geometry
+    from rain_twin.core import geometry
     d = min((geometry.rect_distance(rect, _rect(b)) for b in blocks), default=math.inf)
     cs = geometry.corners(rect) if rect[2] or rect[3] else [(rect[0], rect[1])]
     wall = min(min(_LAB_HALF_M[0] - abs(x), _LAB_HALF_M[1] - abs(y)) for x, y in cs)
@@ -600,7 +600,7 @@ def _family_corridor(rng: np.random.Generator) -> tuple[list[dict], list]:
 
 def _scatter(rng: np.random.Generator, n: int, side: tuple[float, float], apart: float,
              box: tuple[float, float, float, float]) -> list[dict]:
-    from rain_twin import geometry
+    from rain_twin.core import geometry
     blocks: list[dict] = []
     for _ in range(200):
         if len(blocks) == n:
@@ -644,9 +644,9 @@ def family_layout(family: str, index: int) -> dict:
     (:func:`passable`). Truth mode, :data:`FAMILY_DURATION_S`; no [policy] table (the caller's
     profile decides).
     """
-    from rain_twin import geometry, names
-    from rain_twin import scenario as scen
-    from rain_twin.errors import UserError
+    from rain_twin.core import geometry, names
+    from rain_twin.scenario import schema as scen
+    from rain_twin.core.errors import UserError
 
     if family not in _FAMILY_MAKERS:
         raise ValueError(f"family {family!r}: expected one of {', '.join(FAMILIES)}")

@@ -25,8 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
-from rain_twin.protocol import I2C_BUFFER_LENGTH, MotorCommand, MsgType, ProtocolError
-from rain_twin.units import PID_PERIOD_S, SPEED_BYTE_TICKS
+from rain_twin.core.protocol import I2C_BUFFER_LENGTH, MotorCommand, MsgType, ProtocolError
+from rain_twin.core.units import PID_PERIOD_S, SPEED_BYTE_TICKS
 
 __all__ = [
     "PID_PERIOD_S", "KP", "KI", "KD", "INTEGRAL_LIMIT", "U_MAX", "SIDES",

@@ -1,4 +1,4 @@
-"""Run a scenario end to end and log it: the CLI's run, built on :class:`rain_twin.engine.Twin`.
+"""Run a scenario end to end and log it: the CLI's run, built on :class:`rain_twin.engine.twin.Twin`.
 
 :func:`run_scenario` attaches the observers that make a run folder -- :class:`McapRecorder`
 (``run.mcap``), :class:`MediaRecorder` (``video.mp4`` and the frames of ``mosaic.png``),
@@ -25,12 +25,12 @@ import cv2
 import numpy as np
 
 from rain_twin.analysis import CONTACT_PERIOD_S, CONTACT_REPEAT_S, GOAL_THRESHOLD_M, read_log, summarize_mcap
-from rain_twin.engine import GUARD_ATTRS, Twin, TwinObserver, known_state_name
-from rain_twin.errors import UserError
-from rain_twin.protocol import State
-from rain_twin.render import VideoWriter, annotate, camera_projector, mosaic, pick_frames
-from rain_twin.runlog import GUARD_NAMES, RADIO_FRAMES_TOPIC, RunLog, localization_payload, robot_topic
-from rain_twin.scenario import Scenario
+from rain_twin.engine.twin import GUARD_ATTRS, Twin, TwinObserver, known_state_name
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import State
+from rain_twin.analysis.render import VideoWriter, annotate, camera_projector, mosaic, pick_frames
+from rain_twin.runlog.writer import GUARD_NAMES, RADIO_FRAMES_TOPIC, RunLog, localization_payload, robot_topic
+from rain_twin.scenario.schema import Scenario
 
 PROGRESS_PERIOD_S = 0.5
 MOSAIC_KEEP_PERIOD_S = 0.5      # frames kept (as JPEG) for the mosaic, at first
@@ -72,7 +72,7 @@ class McapRecorder(TwinObserver):
         self.setup_s = self.loop0 - self.wall0
 
     def open_log(self, meta: dict) -> RunLog:
-        """The log this recorder writes to (a subclass may write elsewhere: rain_twin.live.LiveView)."""
+        """The log this recorder writes to (a subclass may write elsewhere: rain_twin.runlog.live.LiveView)."""
         return RunLog(self.path, meta)
 
     def on_datagram(self, twin: Twin, rid: int, payload: bytes) -> None:
@@ -360,6 +360,6 @@ def run_scenario(sc: Scenario, out_dir: Path, *, render: bool = True, progress: 
 
 def _mosaic_from_log(mcap: Path, out_dir: Path) -> Path | None:
     """The mosaic of a run that rendered no frames: 12 overhead views re-rendered from its logged poses."""
-    from rain_twin.render import render_log
+    from rain_twin.analysis.render import render_log
     res = render_log(mcap, out_dir, video=False, mosaic=True)
     return res.get("mosaic")

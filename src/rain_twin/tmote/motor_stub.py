@@ -28,10 +28,10 @@ The operation is a process (:mod:`rain_twin.sim.contiki`):
 
 from __future__ import annotations
 
-from rain_twin import units
-from rain_twin.crtk import Component, Interface, Runtime
+from rain_twin.core import units
+from rain_twin.tmote.crtk import Component, Interface, Runtime
 from rain_twin.sim.contiki import Process
-from rain_twin.protocol import I2CAddress, MotorCommand, MsgType, State
+from rain_twin.core.protocol import I2CAddress, MotorCommand, MsgType, State
 
 # ``DECLARE_INTERFACE(imotor, { void (* commandToMotor) (int8 command, float u[]); })``
 IMOTOR = Interface("imotor", ("commandToMotor",))

@@ -22,8 +22,8 @@ from typing import TYPE_CHECKING, Any
 import cv2
 import numpy as np
 
-from rain_twin import names, units
-from rain_twin.errors import UserError
+from rain_twin.core import names, units
+from rain_twin.core.errors import UserError
 
 if TYPE_CHECKING:
     import mujoco
@@ -234,7 +234,7 @@ def camera_projector(model: mujoco.MjModel, data: mujoco.MjData, camera: str = n
                      width: int = units.RESOLUTION_X, height: int = units.RESOLUTION_Y,
                      z: float = 0.0) -> WorldToPixel:
     """world (x, y, z) -> pixel for a named camera, by its true pose and ideal K (floor plane by default)."""
-    from rain_twin.world.camera import project_world
+    from rain_twin.hardware.camera import project_world
 
     def f(x: float, y: float) -> tuple[float, float]:
         u, v = project_world(model, data, np.array([x, y, z]), camera, width, height)
@@ -362,9 +362,9 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     (:func:`add_scene_overlays`), so robots pass over them. Returns the paths written.
     """
     from rain_twin import analysis
-    from rain_twin.runlog import scenario_goals
+    from rain_twin.runlog.writer import scenario_goals
     from rain_twin.world.assembly import Obstacle, RobotSpec, compile_world
-    from rain_twin.world.camera import OverheadCamera
+    from rain_twin.hardware.camera import OverheadCamera
 
     mcap_path, out = Path(mcap_path), Path(out_dir)
     if fps <= 0 or not math.isfinite(fps):

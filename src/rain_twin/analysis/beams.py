@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rain_twin import names
+from rain_twin.core import names
 
 SEEN_RANGE_M = 0.50          # the firmware's Ir_Bytescale: 0..50 cm -> 0..255, 255 = nothing
 # Rays across each beam, degrees about the sensor's axis: the sensor model's own beam

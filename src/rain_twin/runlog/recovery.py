@@ -24,8 +24,8 @@ from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
 from rain_twin.analysis.reader import NS, Walk, readable_records
-from rain_twin.errors import UserError
-from rain_twin.runlog import (
+from rain_twin.core.errors import UserError
+from rain_twin.runlog.writer import (
     CHUNK_SIZE,
     IMAGE_CODEC,
     IMAGE_TOPIC,
@@ -100,7 +100,7 @@ class _FrameSink:
         if bgr is None:
             return                                   # an undecodable frame: skip it, keep the rest
         if self.writer is None:
-            from rain_twin.render import VideoWriter
+            from rain_twin.analysis.render import VideoWriter
             self.writer = VideoWriter(self.tmp, self.fps, (bgr.shape[1], bgr.shape[0]))
         self.writer.write(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
         self.frames += 1
