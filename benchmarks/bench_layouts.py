@@ -23,6 +23,7 @@ import rain_twin  # noqa: F401,I001
 import numpy as np
 
 from rain_twin.scenario import schema as scen
+from rain_twin.apps.run import run_layout
 from rain_twin.analysis import validation as V
 from rain_twin.analysis.beams import PUSH_LIMIT_S
 
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> int:
         scenarios = [(name, sc.with_policy(**changes), loc) for name, sc, loc in scenarios]
         print(f"policy: {changes}\n")
     for name, sc, loc in scenarios:
-        r = V.run_layout(sc, args.out / name, localization=loc)
+        r = run_layout(sc, args.out / name, localization=loc)
         words.update(r.outcomes.values())
         broken += r.worst_visible_push_s > PUSH_LIMIT_S
         fd = ", ".join("-" if v is None else f"{v:.2f}" for v in r.final_distance_m.values())

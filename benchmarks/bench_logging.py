@@ -203,7 +203,7 @@ def loop_cost(seconds: float, repeat: int, tmp: Path) -> tuple[list[float], int]
     """Best wall s of ``Twin.advance(seconds)`` for each row of LOOPS (advance runs on past the
     robots' arrival, so every row simulates the same time), and the messages one run logs."""
     from rain_twin import Twin
-    from rain_twin.apps.run import McapRecorder
+    from rain_twin.runlog.recorders import McapRecorder
     best = [math.inf] * len(LOOPS)
     messages = 0
     runlog_open = McapRecorder.open_log

@@ -73,7 +73,7 @@ def _loop(sc, tmp: Path, render: bool, observers: tuple = ()) -> tuple[float, fl
 
 def _bare_twin(sc, seconds: float) -> float:
     """Wall s of the truth loop with no observer but the scenario's faults (no log)."""
-    from rain_twin.engine.twin import Twin
+    from rain_twin import Twin
     with Twin(replace(sc, duration_s=seconds)) as twin:
         t0 = time.perf_counter()
         twin.run()
@@ -93,7 +93,7 @@ def timing_cost(seconds: float, repeats: int = 3, seeds: tuple[int, ...] = (1, 2
     for label, sc in (("gap_passage, 1 robot", replace(scenario.load("gap_passage"), localization="truth")),
                       ("roundabout, 8 robots", replace(scenario.load("roundabout").with_robots(8),
                                                        localization="truth"))):
-        from rain_twin.engine.twin import Twin
+        from rain_twin import Twin
         total = {"lockstep": 0.0, "lab": 0.0}
         sim = {"lockstep": 0.0, "lab": 0.0}
         for seed in seeds:
@@ -118,7 +118,7 @@ def _replayed_physics(sc, seconds: float) -> tuple[mujoco.MjModel, float]:
     replay takes the same chunks (one per stretch between events) with the controls the
     firmware had set, from the same start, with no Python between them -- the physics as the
     loop must run it, moving and cut at its events."""
-    from rain_twin.engine.twin import Twin
+    from rain_twin import Twin
     with Twin(replace(sc, duration_s=seconds)) as twin:
         m, d = twin.world.model, twin.world.data
         start = mujoco.MjData(m)
@@ -143,7 +143,7 @@ def event_budget(sc, seconds: float) -> tuple[float, float, float, float]:
     """A bare Twin with its physics calls timed: (task runs per simulated s, physics ms per
     simulated s, everything else ms per simulated s, wall s). The timer's own cost (two
     perf_counter calls per physics call) is in "everything else"."""
-    from rain_twin.engine.twin import Twin
+    from rain_twin import Twin
     with Twin(replace(sc, duration_s=seconds)) as twin:
         s = twin.scheduler
         inner, spent = s._advance, [0.0]

@@ -42,7 +42,7 @@ def peak_mib(duration: float) -> tuple[float, float]:
 
 def twin_peak_mib(duration: float) -> float:
     code = ("import resource, sys\nfrom dataclasses import replace\nfrom rain_twin import scenario\n"
-            "from rain_twin.engine.twin import Twin\n"
+            "from rain_twin import Twin\n"
             f"sc = replace(scenario.load({str(LAYOUT)!r}), localization='truth', duration_s={duration})\n"
             "with Twin(sc) as tw:\n    tw.run()\n"
             "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")

@@ -30,6 +30,7 @@ import rain_twin  # noqa: F401,I001
 import numpy as np
 
 from rain_twin.scenario import schema as scen
+from rain_twin.apps.run import run_layout
 from rain_twin.analysis import validation as V
 from rain_twin.analysis.beams import PUSH_LIMIT_S
 
@@ -106,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             d = layout(family, i)
             for label, profile, keys in arms:
                 sc = arm_scenario(d, profile, keys)
-                r = V.run_layout(sc, args.out / f"arm{[a[0] for a in arms].index(label)}" / d["name"])
+                r = run_layout(sc, args.out / f"arm{[a[0] for a in arms].index(label)}" / d["name"])
                 pushed = r.worst_visible_push_s > PUSH_LIMIT_S
                 for rid, word in sorted(r.outcomes.items()):
                     rows.append({"family": family, "layout": d["name"], "arm": label, "robot": rid,

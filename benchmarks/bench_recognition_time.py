@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
-from rain_twin.engine.twin import Twin, TwinObserver
+from rain_twin import Twin, TwinObserver
 from rain_twin.scenario.schema import load
 
 

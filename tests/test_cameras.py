@@ -155,7 +155,7 @@ def test_the_server_gets_one_fix_per_robot_from_the_camera_with_most_inliers():
 def test_adding_a_camera_changes_no_other_random_stream():
     """The first camera's webcam noise is the one-camera run's stream; the second camera's is new;
     the radio's and the robots' are the same (one seeded tree, each camera a child of the first's)."""
-    from rain_twin.engine.twin import Twin
+    from rain_twin import Twin
 
     def states(name):
         with Twin(replace(scenario.load(name), seed=1)) as tw:
@@ -228,7 +228,7 @@ def test_each_camera_has_its_calibration_and_its_image_topic_in_the_run_folder(f
 def test_two_cameras_same_seed_same_run():
     """Two cameras, seed 1, 1.6 s of vision twice: the same fixes (pose, inliers, camera) and the same
     true poses, array-equal."""
-    from rain_twin.engine.twin import Twin, TwinObserver
+    from rain_twin import Twin, TwinObserver
 
     class Rec(TwinObserver):
         def __init__(self):

@@ -529,6 +529,8 @@ def test_crtk_imports_only_the_standard_library() -> None:
             if isinstance(node, ast.Import):
                 roots = [a.name.split(".")[0] for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.level == 0:
+                if (node.module or "").startswith("rain_twin.tmote.crtk"):
+                    continue                    # the package's own modules
                 roots = [(node.module or "").split(".")[0]]
             else:
                 continue

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from rain_twin.scenario import schema as scenario
-from rain_twin.engine.twin import Twin, TwinObserver
+from rain_twin import Twin, TwinObserver
 from rain_twin.core.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,6 +13,7 @@ import math
 import pytest
 
 from rain_twin.tmote import escape as E
+from rain_twin.apps.run import run_layout
 from rain_twin.tmote.coac import CoacStub
 from rain_twin.hardware.i2c import I2CBus
 from rain_twin.core.protocol import ApfReply, I2CAddress, State
@@ -235,8 +236,8 @@ def test_the_escape_goes_round_where_the_veto_alone_halts(name, tmp_path):
     base = scenario.parse(d, d["name"]).with_policy(profile="twin", apf_escape="follow_edge")
     for k in range(2):
         sc = replace(base, seed=base.seed + k)
-        r = V.run_layout(sc, tmp_path / f"escape{k}")
+        r = run_layout(sc, tmp_path / f"escape{k}")
         assert r.outcomes == {1: "arrived"} and r.worst_visible_push_s <= PUSH_LIMIT_S, (k, r)
-        halted = V.run_layout(sc.with_policy(apf_escape="none"), tmp_path / f"veto{k}")
+        halted = run_layout(sc.with_policy(apf_escape="none"), tmp_path / f"veto{k}")
         assert halted.outcomes[1] in ("halted_clear", "halted_touching"), (k, halted)
         assert halted.worst_visible_push_s <= PUSH_LIMIT_S

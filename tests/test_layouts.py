@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from rain_twin.scenario import schema as scenario
+from rain_twin.apps.run import run_layout
 
 from rain_twin.analysis import validation as V
 from rain_twin.analysis.beams import PUSH_LIMIT_S
@@ -80,10 +81,10 @@ def test_thesis_profile_outcome_and_visible_pushes_are_the_listed_ones(path, tmp
     sc = scenario.load(str(path))
     loc = "vision" if path.stem in VISION else "truth"
     if path.stem in MULTI:
-        MULTI[path.stem]([V.run_layout(replace(sc, seed=sc.seed + k), tmp_path / f"s{k}", localization=loc)
+        MULTI[path.stem]([run_layout(replace(sc, seed=sc.seed + k), tmp_path / f"s{k}", localization=loc)
                           for k in range(MULTI_SEEDS)])
         return
-    r = V.run_layout(sc, tmp_path, localization=loc)
+    r = run_layout(sc, tmp_path, localization=loc)
     words, pushes = EXPECTED[path.stem]
     got = tuple(r.outcomes[k] for k in sorted(r.outcomes))
     assert got == words, r
@@ -97,7 +98,7 @@ def test_twin_profile_has_no_visible_push(path, tmp_path):
     for all, the vision layout too: the veto reads IR bytes and the pose."""
     sc = scenario.load(str(path)).with_policy(profile="twin")
     assert sc.apf_veto
-    r = V.run_layout(sc, tmp_path, localization="truth")
+    r = run_layout(sc, tmp_path, localization="truth")
     assert r.worst_visible_push_s <= PUSH_LIMIT_S, (r.outcomes, r.worst_push)
 
 
@@ -105,5 +106,5 @@ def test_twin_profile_has_no_visible_push(path, tmp_path):
 def test_random_layout_under_the_twin_profile_has_no_visible_push(index, tmp_path):
     d = V.random_layout(np.random.default_rng(index), index)
     d["policy"] = {"profile": "twin"}
-    r = V.run_layout(scenario.parse(d, d["name"]), tmp_path)
+    r = run_layout(scenario.parse(d, d["name"]), tmp_path)
     assert r.worst_visible_push_s <= PUSH_LIMIT_S, (d, r.worst_push)

@@ -12,9 +12,13 @@ __all__ = ["Twin", "TwinObserver"]
 
 
 def __getattr__(name: str):
-    """``rain_twin.Twin`` and ``rain_twin.TwinObserver`` (engine.py), imported on first use so
-    that ``import rain_twin`` stays light (and sets MUJOCO_GL before MuJoCo loads)."""
-    if name in __all__:
-        from rain_twin.engine import twin as engine
-        return getattr(engine, name)
+    """``rain_twin.Twin`` (the engine with the recorders of rain_twin.runlog: ``log=`` writes a run
+    folder) and ``rain_twin.TwinObserver``, imported on first use so that ``import rain_twin``
+    stays light (and sets MUJOCO_GL before MuJoCo loads)."""
+    if name == "Twin":
+        from rain_twin.runlog.recorders import Twin
+        return Twin
+    if name == "TwinObserver":
+        from rain_twin.engine.twin import TwinObserver
+        return TwinObserver
     raise AttributeError(f"module 'rain_twin' has no attribute {name!r}")

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from rain_twin.analysis.intervals import contact_intervals, state_at, true_runs
+from rain_twin.analysis.reader import arena_walls, scenario_obstacles
 from rain_twin.core import names
 
 SEEN_RANGE_M = 0.50          # the firmware's Ir_Bytescale: 0..50 cm -> 0..255, 255 = nothing
@@ -123,7 +125,6 @@ class Push:
 
 def static_rects(log) -> dict[str, tuple[float, float, float, float, float]]:
     """Every static geom a robot can touch, by geom name: the scenario's obstacles and the walls."""
-    from rain_twin.analysis import arena_walls, scenario_obstacles
     rects = {ob["name"]: (ob["cx"], ob["cy"], ob["size_x"], ob["size_y"], ob["yaw"])
              for ob in scenario_obstacles(log.scenario)}
     for wname, (cx, cy, sx, sy) in zip(names.WALL_GEOMS, arena_walls(str(log.scenario.get("arena", "lab")))):
@@ -134,7 +135,6 @@ def static_rects(log) -> dict[str, tuple[float, float, float, float, float]]:
 def _touch_intervals(log, robot_id: int, other: str) -> list[tuple[float, float]]:
     """Contact with ``other`` as intervals (analysis.contact_intervals on that geom's records),
     releases shorter than :data:`MERGE_GAP_S` bridged: a chassis rocking on a block keeps pushing."""
-    from rain_twin.analysis import contact_intervals
     c = log.contacts(robot_id)
     sub = c.take([i for i, o in enumerate(c.values("other", "")) if str(o) == other])
     spans = contact_intervals(sub, robot_id, float(log.t_end), *log.contact_sampling)
@@ -152,7 +152,6 @@ SAMPLE_BLOCK = 4096        # samples per block of beam geometry in visible_pushe
 
 def visible_pushes(log) -> list[Push]:
     """Every stretch where a robot pushed a static geom its beams could see (see the module doc)."""
-    from rain_twin.analysis import state_at, true_runs
     rects = static_rects(log)
     all_sites = sensor_sites()
     dead = {(int(r), int(k)) for r, k in (log.scenario.get("ir_dead") or [])}

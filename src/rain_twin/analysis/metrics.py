@@ -21,8 +21,11 @@ from typing import Any
 import numpy as np
 
 from rain_twin.core import names, units
+from rain_twin.analysis.beams import static_rects, visible_pushes
+from rain_twin.analysis.intervals import contact_intervals, state_at, true_runs  # noqa: F401  (re-exported)
 from rain_twin.analysis.runaway import runaway_of
 from rain_twin.analysis.reader import (
+    arena_walls,
     CONTACT_PERIOD_S,
     CONTACT_REPEAT_S,
     Log,
@@ -33,19 +36,14 @@ from rain_twin.analysis.reader import (
     scenario_obstacles,
 )
 from rain_twin.core.protocol import MsgType
+from rain_twin.engine.task import STOPPED_SPEED_M_S, STOPPED_WINDOW_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.runlog.writer import FAULTS_TOPIC, RESERVED_RADIUS_M, reserved_disc_world, state_name
 from rain_twin.scenario.schema import POLICY_KEYS, twin_choices
 
 CONTACT_EPISODE_GAP_S = 0.25     # contact records further apart than this are two episodes
 
 # --- outcomes: one word per robot (docs/firmware-notes.md part 8, "Outcomes") ---------------
-# "Stopped": over the last STOPPED_WINDOW_S of the poses, no pose-to-pose speed of the
-# centre above STOPPED_SPEED_M_S and no turn rate above STOPPED_YAW_RATE_RAD_S. 1 cm/s is
-# 3 % of cruise (0.3 m/s, §6.1); a robot coasting to rest or pivoting in HOLD (its centre
-# on a 5.9 cm circle at ~1 rad/s) is well above either.
-STOPPED_WINDOW_S = 1.0
-STOPPED_SPEED_M_S = 0.01
-STOPPED_YAW_RATE_RAD_S = 0.1
+# "Stopped": engine.task's STOPPED_* (the engine ends a run on the same rule).
 # "Pinned": in contact (any geom but the floor and its own) for more than PINNED_MIN_S
 # of the run's last PINNED_WINDOW_S. Not "without a break": a robot driving into a wall
 # rocks on its caster and its contact chatters (gap_passage, the C as printed, seed 1:
@@ -192,15 +190,6 @@ def obstacle_clearance(track: PoseTrack, obstacles: list[dict]) -> tuple[float |
     return float(per_obstacle[k]), obstacles[k]["name"]
 
 
-def true_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """The maximal runs of True in a boolean array, as inclusive index pairs (i, j)."""
-    m = np.asarray(mask, dtype=bool)
-    if not m.any():
-        return []
-    edges = np.diff(np.concatenate(([0], m.astype(np.int8), [0])))
-    return list(zip(np.flatnonzero(edges == 1).tolist(), (np.flatnonzero(edges == -1) - 1).tolist()))
-
-
 def contact_episodes(contacts: Series, robot_id: int, gap_s: float = CONTACT_EPISODE_GAP_S) -> dict[str, int]:
     """Contact episodes per geom touched, the floor and the robot's own geoms excluded.
 
@@ -236,15 +225,6 @@ def state_share(states: Series, t_end: float) -> dict[str, float]:
     if total <= 0:
         return {state_name(states.rows[-1].get("state")): 1.0}
     return {k: v / total for k, v in sorted(share.items())}
-
-
-def state_at(states: Series, t: float | np.ndarray) -> list[str]:
-    """The COAC state in force at time(s) ``t`` ("UNKNOWN" before the first record)."""
-    t = np.atleast_1d(np.asarray(t, float))
-    if len(states) == 0:
-        return ["UNKNOWN"] * len(t)
-    idx = np.searchsorted(states.t, t, side="right") - 1
-    return [state_name(states.rows[i].get("state")) if i >= 0 else "UNKNOWN" for i in idx]
 
 
 def localization_errors(log: Log, robot_id: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -376,47 +356,6 @@ class CameraViews:
         return out
 
 
-def contact_intervals(contacts: Series, robot_id: int, t_end: float, period: float = CONTACT_PERIOD_S,
-                      repeat: float = CONTACT_REPEAT_S) -> list[tuple[float, float]]:
-    """The times (s) the robot touched anything but the floor and its own geoms, merged.
-
-    Per geom: a record with force > 0 opens a contact (or continues one); the geom's next
-    release record (force 0) closes it at that record's time, so a contact seen in one
-    sample lasts one ``period``. A contact still open at the end lasts to ``t_end`` if it
-    was re-logged within ``repeat + period`` of it (the logger re-logs a continuing one
-    every ``repeat``); a record followed by nothing for longer ends one ``period`` after it.
-    """
-    own = names.robot_prefix(robot_id) + "/"
-    open_: dict[str, tuple[float, float]] = {}          # geom -> (since, last touching record)
-    spans: list[tuple[float, float]] = []
-    late = repeat + period + 1e-9
-    for t, row in zip(contacts.t, contacts.rows):
-        t = float(t)
-        other = str(row.get("other", ""))
-        if other == names.FLOOR_GEOM or other.endswith("/" + names.FLOOR_GEOM) or other.startswith(own):
-            continue
-        touching = float(row.get("force_n", 1.0) or 0.0) > 0.0
-        cur = open_.get(other)
-        if cur is not None and t - cur[1] > late:       # no re-log: it ended after its last sample
-            spans.append((cur[0], cur[1] + period))
-            cur = None
-            del open_[other]
-        if touching:
-            open_[other] = (cur[0] if cur is not None else t, t)
-        elif cur is not None:
-            spans.append((cur[0], t))
-            del open_[other]
-    for since, last in open_.values():
-        spans.append((since, t_end if t_end - last <= late else last + period))
-    merged: list[tuple[float, float]] = []
-    for a, b in sorted(spans):
-        if merged and a <= merged[-1][1]:
-            merged[-1] = (merged[-1][0], max(merged[-1][1], b))
-        else:
-            merged.append((a, b))
-    return merged
-
-
 def stopped_at_end(track: PoseTrack, window: float = STOPPED_WINDOW_S) -> bool:
     """True if every pose-to-pose step in the last ``window`` s of the track is below
     STOPPED_SPEED_M_S and STOPPED_YAW_RATE_RAD_S (see :func:`step_rates`)."""
@@ -488,7 +427,6 @@ def robot_outcome(log: Log, robot_id: int, goal: tuple[float, float] | None, t_e
     (beams.static_rects of the log, computed when not given).
     """
     if rects is None:
-        from rain_twin.analysis.beams import static_rects
         rects = static_rects(log)
     track = log.poses.get(robot_id, PoseTrack(*(np.zeros(0),) * 4))
     thr = log.goal_threshold_m
@@ -650,7 +588,6 @@ def summarize_arrays(log: Log) -> dict:
     thr = log.goal_threshold_m
     sim_time = _f(run.get("sim_time_s")) if run.get("sim_time_s") is not None else log.t_end
     t_end = log.duration_s
-    from rain_twin.analysis.beams import static_rects, visible_pushes
     pushes = visible_pushes(log)
     rects = static_rects(log)
     robots: dict[str, dict] = {}
@@ -781,16 +718,3 @@ def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float |
     }
 
 
-# --- the arena -------------------------------------------------------------------------------
-def arena_walls(arena: str = "lab") -> list[tuple[float, float, float, float]]:
-    """The arena's walls as (cx, cy, size_x, size_y) boxes, read from its MJCF."""
-    path = names.ARENAS.get(arena)
-    if path is None:
-        return []
-    walls = []
-    for geom in ET.parse(path).getroot().iter("geom"):
-        if geom.get("name") in names.WALL_GEOMS:
-            pos = [float(v) for v in geom.get("pos", "0 0 0").split()]
-            size = [float(v) for v in geom.get("size").split()]
-            walls.append((pos[0], pos[1], 2 * size[0], 2 * size[1]))
-    return walls

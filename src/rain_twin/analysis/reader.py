@@ -12,6 +12,7 @@ encodes with). :func:`readable_records` is that tolerant walk, for
 from __future__ import annotations
 
 import json
+import xml.etree.ElementTree as ET
 import math
 import struct
 import sys
@@ -28,6 +29,9 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 
 from rain_twin.core import names
 from rain_twin.core.errors import UserError
+from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
+from rain_twin.engine.task import GOAL_THRESHOLD_M
+from rain_twin.runlog.records import NS, Walk, readable_records  # noqa: F401  (NS, Walk: re-exported)
 from rain_twin.runlog.writer import (
     FIXES_TOPIC,
     IMAGE_TOPIC,
@@ -39,14 +43,6 @@ from rain_twin.runlog.writer import (
     split_robot_topic,
 )
 
-NS = 1_000_000_000
-GOAL_THRESHOLD_M = 0.10          # pisa.c: CAC_setGoalInt(..., 10, ...) cm; the runner logs it as ``goal_threshold_m``
-# How /rain<id>/contacts is sampled (the runner uses these and records them in the log's
-# scenario metadata as ``contact_period_s``, ``contact_repeat_s``): contacts are sampled
-# every 10 ms, a continuing one re-logged every 0.25 s, and a release (force 0) logged at
-# the first sample without it.
-CONTACT_PERIOD_S = 0.01
-CONTACT_REPEAT_S = 0.25
 
 
 # --- what a log holds -------------------------------------------------------------------
@@ -423,58 +419,6 @@ def _drop_unreadable(meta: dict, record: str, probes: dict[str, Any]) -> list[st
     return dropped
 
 
-@dataclass
-class Walk:
-    """What a walk over a file's records learnt besides the records (:func:`readable_records`)."""
-
-    size: int                       # bytes in the file
-    end: int = 8                    # offset just past the last record read whole (or the magic)
-    records: int = 0                # records read whole (a chunk counts once)
-    footer: bool = False            # it reached the footer
-    problem: str | None = None      # why it stopped before the footer, if it did
-    cut: bool = False               # ... because the file ends inside a record
-
-
-def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
-    """Every record of an MCAP file up to the first unreadable one, chunks broken up (CRC
-    checked); ``walk`` says afterwards where and why it stopped. A file that ends inside a
-    record (a cut, a killed run) is ``walk.cut``. UserError for a compression this Python lacks."""
-    with open(path, "rb") as f:
-        # a record longer than the file cannot be whole: stop there instead of reading 4 GiB
-        records = StreamReader(f, emit_chunks=True, record_size_limit=max(walk.size, 1)).records
-        while True:
-            try:
-                rec = next(records)
-                recs = breakup_chunk(rec, validate_crc=True) if isinstance(rec, Chunk) else [rec]
-            except StopIteration:
-                return
-            except UnsupportedCompressionError as exc:
-                raise UserError(f"{path}: chunks use a compression this Python lacks ({exc}); "
-                                f"`pip install lz4 zstandard`") from None
-            except Exception as exc:  # noqa: BLE001 -- McapError, EndOfFile, CRC, struct, lz4/zstd errors
-                # cut: a known record that claims more bytes than the file has, or a read past its end
-                walk.cut = ((isinstance(exc, RecordLengthLimitExceeded) and not str(exc).startswith("unknown"))
-                            or (isinstance(exc, (EndOfFile, struct.error)) and f.tell() >= walk.size))
-                if walk.cut and walk.records and walk.end >= walk.size:    # nothing after the last whole record
-                    walk.cut = False
-                    walk.problem = f"truncated: no footer after the last record (byte {walk.end})"
-                elif walk.cut:
-                    walk.problem = (f"truncated: the file ends inside the record at byte {walk.end} "
-                                    f"({walk.size} bytes in all)")
-                elif isinstance(exc, InvalidMagic):
-                    walk.problem = "not an MCAP file (it does not start with the MCAP magic)"
-                else:
-                    walk.problem = (f"unreadable after byte {walk.end} "
-                                    f"({type(exc).__name__}{': ' + str(exc) if str(exc) else ''})")
-                return
-            walk.end = f.tell()
-            walk.records += 1
-            for r in recs:
-                if isinstance(r, Footer):
-                    walk.footer = True
-                yield r
-
-
 _SKIP = object()      # the decoder slot of a topic that is counted, not kept
 
 
@@ -692,3 +636,17 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
                image_t=np.array([r[0] for r in image_rows], dtype=float) / NS,
                images=[r[1] for r in image_rows] if images else None,
                t_end=max(all_t) if all_t else 0.0)
+
+
+def arena_walls(arena: str = "lab") -> list[tuple[float, float, float, float]]:
+    """The arena's walls as (cx, cy, size_x, size_y) boxes, read from its MJCF."""
+    path = names.ARENAS.get(arena)
+    if path is None:
+        return []
+    walls = []
+    for geom in ET.parse(path).getroot().iter("geom"):
+        if geom.get("name") in names.WALL_GEOMS:
+            pos = [float(v) for v in geom.get("pos", "0 0 0").split()]
+            size = [float(v) for v in geom.get("size").split()]
+            walls.append((pos[0], pos[1], 2 * size[0], 2 * size[1]))
+    return walls

@@ -432,20 +432,13 @@ class LayoutResult:
     worst_push: str
 
 
-def run_layout(sc, out_dir, *, localization: str = "truth") -> LayoutResult:
-    """Run a scenario (truth mode unless it asks for vision) and judge it from its log."""
-    from dataclasses import replace as _replace
-
-    from rain_twin.apps.run import run_scenario
-
-    if localization:
-        sc = _replace(sc, localization=localization)
-    res = run_scenario(sc, out_dir, render=False, progress=False)
-    rob = res.summary["robots"]
+def layout_result(name: str, summary: dict) -> LayoutResult:
+    """A layout run judged from its summary.json (rain_twin.apps.run.run_layout runs one)."""
+    rob = summary["robots"]
     worst_id = max(rob, key=lambda k: rob[k].get("visible_push_s") or 0.0)
     w = rob[worst_id]
     return LayoutResult(
-        sc.name,
+        name,
         {int(k): str(v.get("outcome", "arrived" if v.get("goal_reached") else "not_arrived")) for k, v in rob.items()},
         {int(k): v.get("final_distance_to_goal_m") for k, v in rob.items()},
         {int(k): float(v.get("contact_s", v.get("collisions", 0)) or 0.0) for k, v in rob.items()},

@@ -307,13 +307,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
         n = replay_live(args.mcap, port=args.port, rate=args.live_rate, wait_s=args.live_wait)
         print(f"played {n} messages of {args.mcap}")
         return 0
-    from rain_twin.analysis import plots, read_log, summarize
+    from rain_twin.analysis import plots, read_log, summarize, summarize_mcap
 
     log = read_log(args.mcap)
     if not log.footer and log.recovered is None:       # a killed run: complete its log first
         from rain_twin.runlog.recovery import recover_mcap, recover_run
         try:
-            rec = recover_run(args.mcap) if args.mcap.name == "run.mcap" else recover_mcap(args.mcap)
+            rec = recover_run(args.mcap, summarize_mcap) if args.mcap.name == "run.mcap" else recover_mcap(args.mcap)
         except (UserError, OSError) as exc:
             print(f"warning: not recovered: {exc}", file=sys.stderr)
         else:
@@ -338,9 +338,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_recover(args: argparse.Namespace) -> int:
     """Complete a killed run's MCAP (indexed, with its footer) and rebuild its video.mp4."""
+    from rain_twin.analysis import summarize_mcap
     from rain_twin.runlog.recovery import recover_run
 
-    for line in recover_run(args.run).report():
+    for line in recover_run(args.run, summarize_mcap).report():
         print(line)
     return 0
 

@@ -55,7 +55,7 @@ except ImportError as exc:          # the optional extra is not installed
                       f"pip install 'rain-twin[gym]'") from exc
 
 from rain_twin.scenario import schema as scenario_mod
-from rain_twin.analysis import STOPPED_SPEED_M_S, STOPPED_YAW_RATE_RAD_S
+from rain_twin.engine.task import STOPPED_SPEED_M_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.engine.twin import Twin, TwinObserver, load_scenario
 from rain_twin.core.errors import UserError
 from rain_twin.tmote.coac import BUSY_WAIT_S, MOTION_STATES, CoacBase, CoacCycle

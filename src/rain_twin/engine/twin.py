@@ -48,15 +48,9 @@ from typing import Any
 import numpy as np
 
 from rain_twin.core import names, units
-from rain_twin.analysis import (
-    CONTACT_PERIOD_S,
-    CONTACT_REPEAT_S,
-    GOAL_THRESHOLD_M,
-    STOPPED_SPEED_M_S,
-    STOPPED_WINDOW_S,
-    STOPPED_YAW_RATE_RAD_S,
-)
 from rain_twin.core.errors import UserError
+from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
+from rain_twin.engine.task import GOAL_THRESHOLD_M, STOPPED_SPEED_M_S, STOPPED_WINDOW_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
 from rain_twin.plugins import LocaliserSetup, build_localiser, is_dotted, resolve_coac, resolve_localiser
 from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
@@ -317,7 +311,8 @@ class Twin:
     ``scenario`` is a built-in name, a TOML path or a :class:`Scenario`; ``seed`` and
     ``localization`` (``"vision"`` or ``"truth"``) override the scenario's. ``log`` is a
     run folder: when given, the run is logged there (run.mcap, and with ``render`` the
-    video and mosaic) by the observers of :mod:`rain_twin.apps.run`; ``None`` writes nothing.
+    video and mosaic) by :meth:`recorders` (``rain_twin.Twin`` has them; this bare engine
+    raises); ``None`` writes nothing.
     ``render`` renders the overhead camera even in truth mode (vision mode always does).
     ``observers`` are attached before the first episode starts.
     """
@@ -342,6 +337,11 @@ class Twin:
         self._closed = True
         self._tmp: Path | None = None
         self.interrupted = False
+        if self.log_dir is not None and type(self).recorders is Twin.recorders:
+            raise UserError("rain_twin.engine.Twin writes no log: use rain_twin.Twin for log=, "
+                            "or pass your own recorders as observers")
+        if progress and type(self).progress_bar is Twin.progress_bar:
+            raise UserError("rain_twin.engine.Twin has no progress bar: use rain_twin.Twin for progress=True")
         self.reset()
 
     # --- episodes ---------------------------------------------------------------------------
@@ -362,10 +362,7 @@ class Twin:
         self._build()
         observers: list[TwinObserver] = []
         if self.log_dir is not None:
-            from rain_twin.apps.run import McapRecorder, MediaRecorder
-            observers.append(McapRecorder(self.out_dir / "run.mcap"))
-            if self.render_frames:
-                observers.append(MediaRecorder(self.out_dir))
+            observers += self.recorders(self.out_dir, self.render_frames)
         observers.append(ScenarioFaults(self.sc, self.loc_rng))
         self._hooks: dict[str, list[Callable]] = {h: [] for h in HOOKS}
         self.observers: list[TwinObserver] = []
@@ -378,10 +375,20 @@ class Twin:
             fn(self)
         self._schedule_events()
         if self.progress:       # last: its ticks change no task's order
-            from rain_twin.apps.run import ProgressBar
-            self._attach(bar := ProgressBar())
+            self._attach(bar := self.progress_bar())
             bar.on_start(self)
         return self.observe()
+
+    def recorders(self, out_dir: Path, render: bool) -> list[TwinObserver]:
+        """The observers that log an episode into ``out_dir`` (``render``: the video and mosaic
+        frames too). The engine has none of its own: ``rain_twin.Twin`` (runlog.recorders.Twin)
+        gives the MCAP and media recorders."""
+        raise UserError("rain_twin.engine.Twin writes no log: use rain_twin.Twin for log=, "
+                        "or pass your own recorders as observers")
+
+    def progress_bar(self) -> TwinObserver:
+        """The observer that shows progress (``progress=True``); as :meth:`recorders`."""
+        raise UserError("rain_twin.engine.Twin has no progress bar: use rain_twin.Twin for progress=True")
 
     def attach(self, observer: TwinObserver) -> None:
         """Attach an observer to this and every later episode (its ``on_start`` runs now if

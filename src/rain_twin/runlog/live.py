@@ -1,6 +1,6 @@
 """The live view: a run, or a logged run played back, streamed to Foxglove over its WebSocket protocol.
 
-:class:`LiveView` is a Twin observer. It encodes what :class:`~rain_twin.apps.run.McapRecorder`
+:class:`LiveView` is a Twin observer. It encodes what :class:`~rain_twin.runlog.recorders.McapRecorder`
 encodes, with the same code (:class:`~rain_twin.runlog.writer.RunLog`: the same topics, protobuf
 foxglove schemas and JSON schemas, the same bytes), but writes through
 :class:`FoxgloveWriter` to the channels of a foxglove-sdk ``Context`` served by the SDK's
@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from rain_twin.core.errors import UserError
-from rain_twin.apps.run import McapRecorder
+from rain_twin.runlog.recorders import McapRecorder
 from rain_twin.runlog.writer import RunLog
 
 DEFAULT_HOST = "127.0.0.1"

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +24,7 @@ import numpy as np
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
-from rain_twin.analysis.reader import NS, Walk, readable_records
+from rain_twin.runlog.records import NS, Walk, readable_records
 from rain_twin.core.errors import UserError
 from rain_twin.runlog.writer import (
     CHUNK_SIZE,
@@ -100,7 +101,7 @@ class _FrameSink:
         if bgr is None:
             return                                   # an undecodable frame: skip it, keep the rest
         if self.writer is None:
-            from rain_twin.analysis.render import VideoWriter
+            from rain_twin.runlog.video import VideoWriter
             self.writer = VideoWriter(self.tmp, self.fps, (bgr.shape[1], bgr.shape[0]))
         self.writer.write(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
         self.frames += 1
@@ -224,9 +225,10 @@ def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
     return result
 
 
-def recover_run(run: Path | str) -> Recovery:
+def recover_run(run: Path | str, summarize: Callable[[Path], dict] | None = None) -> Recovery:
     """Recover a run folder (or its run.mcap): the MCAP completed, video.mp4 rebuilt from the
-    logged frames, and summary.json written if the run did not get to write it."""
+    logged frames, and summary.json written by ``summarize(mcap)`` (the CLI passes
+    analysis.summarize_mcap) if the run did not get to write it."""
     run = Path(run)
     mcap = run / "run.mcap" if run.is_dir() else run
     if not mcap.is_file():
@@ -234,9 +236,8 @@ def recover_run(run: Path | str) -> Recovery:
     try:
         result = recover_mcap(mcap, mcap.parent / "video.mp4")
         summary = mcap.parent / "summary.json"
-        if result.recovered and not summary.exists():
-            from rain_twin.analysis import summarize_mcap
-            summary.write_text(json.dumps(summarize_mcap(mcap), indent=2, default=str))
+        if result.recovered and not summary.exists() and summarize is not None:
+            summary.write_text(json.dumps(summarize(mcap), indent=2, default=str))
             result.summary = summary
     except OSError as exc:
         raise UserError(f"{mcap}: cannot recover it ({exc.strerror or exc})") from None
