@@ -14,8 +14,8 @@ Plans:
 The reversal plan is the hard one: every flip reverses the tyre's contact force, so slip
 and the contact's softness decide how far the robot gets.
 
-Issue 11's target: <= 1 cm for both plans at the chosen step (docs/firmware-notes.md
-part 1, "Convergence").
+The bound a trustworthy step must meet: <= 1 cm for both plans at the chosen step
+(docs/design/plant.md, "Convergence").
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ Table 4 (last), the lab's timing against lockstep, per simulated second of a bar
 Table 3, the roundabout in truth mode with 1, 2, 4, 8 robots: real-time factor, wall ms per
 simulated second per robot, and beside it the MuJoCo floor of the same world (stepping
 alone at the same 1 ms). The firmware's one-byte robot masks stop at 8 robots, so 16 is
-not a configuration the thesis's firmware can run (docs/firmware-notes.md); its row is
+not a configuration the thesis's firmware can run (docs/design/firmware.md); its row is
 the MuJoCo floor of 16 robots alone, an upper bound for any loop on 16.
 """
 

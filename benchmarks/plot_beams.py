@@ -1,4 +1,4 @@
-"""Draw where the five IR beams look: docs/images/ir_beams.png (docs/firmware-notes.md part 11).
+"""Draw where the five IR beams look: docs/images/ir_beams.png (docs/design/layouts.md).
 
     python benchmarks/plot_beams.py [--out docs/images/ir_beams.png]
 

@@ -51,7 +51,7 @@ FIT_BAND_V = 0.4          # half the GP2D12 datasheet's unit-to-unit spread at 1
 # report shows them as "not reproduced" (or on how many seeds they hold) and they do not fail
 # the run (the tests pin them).
 KNOWN_GAPS = {
-    "2.8: agent 1 slides along an obstacle": "docs/firmware-notes.md part 4, Alternative COACs: the robots "
+    "2.8: agent 1 slides along an obstacle": "docs/design/firmware.md, Alternative COACs: the robots "
                                              "weave round the blocks in hold/roll/roll2",
 }
 # Why a claim can fail on a seed, as far as it is understood (printed under the table when it does).
@@ -66,7 +66,7 @@ WHY_IT_FAILS = {
         "parked on its goal (16 s of contact: robot 1 `pinned`, robot 2 `grinding`); on seed 4 it stays out "
         "of view and the watchdog halts it there (`lost`, 0.61 m from its goal, no contact). With a 2 s "
         "watchdog seed 2 too ended `lost` without contact, but in truth mode (seeds 1-10) the 2 s halted "
-        "robots that came back on 3 seeds (docs/firmware-notes.md part 15)",
+        "robots that came back on 3 seeds (docs/design/timing.md)",
     "2.8: agent 1 reaches its goal without contact":
         "seed 2: robot 1, back from under the bar, rolls into robot 2 parked on its goal (above); under the "
         "exact timing also seed 3: robot 2 goes straight toward the gap with no beam on block_east, its first "
@@ -81,7 +81,7 @@ FIG_6_2_RATE_CLAIM = "6.2: light/shadow areas cut the recognition rate (well bel
 # Fig. 6.2's named reasons (rain_twin.analysis.validation.fig_6_2_cause), in the report's words
 FIG_6_2_CAUSES = {
     "reverse_runaway": "PSoC_MOTOR's reverse runaway after the robot coasted out of its goal (the C's "
-                       "direction-less encoders, summary reverse_runaway; docs/firmware-notes.md part 2)",
+                       "direction-less encoders, summary reverse_runaway; docs/design/firmware.md, the reverse runaway)",
     "blind": "the loop left open in the shadow: no fix of the robot in the run's last 10 s, its last command "
              "driving on (§5.1)",
     "localised_on_goal": "a fix came while it crossed its goal, so it stopped there (the pass needs the "
@@ -227,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
             im = cv2.resize(im, (im.shape[1] // 2, im.shape[0] // 2), interpolation=cv2.INTER_AREA)
             cv2.imwrite(str(img_dir / f"{name}.png"), im, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
-    # Fig. 6.2's manoeuvre is a rate under the lab's timing (docs/firmware-notes.md part 15): a seed on
+    # Fig. 6.2's manoeuvre is a rate under the lab's timing (docs/design/timing.md): a seed on
     # which it fails for a reason the log names (validation.fig_6_2_cause, the thesis's) is explained
     causes = {s: V.fig_6_2_cause(*logs["lost_localization", s][:2]) for s in seeds}
 

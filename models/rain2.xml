@@ -5,7 +5,7 @@
   Frame: x forward, y left, z up; the origin is the chassis centre on the floor,
   which is also the midpoint of the wheel axle. The free joint is added by the arena
   assembly on the attachment frame (dm_control's convention for attached walkers).
-  Values and their sources (docs/firmware-notes.md part 1 derives each):
+  Values and their sources (docs/design/plant.md derives each):
     chassis 14 x 13 x 8 cm (thesis §4.1), 0.65 kg with electronics and a 7.2 V pack (estimated);
     wheels r = 28.47 mm (805 ticks / 100 ms = 0.3 m/s with 4800 ticks/rev), 30 g; the tyre's
       collision shape is a sphere of the wheel's radius (one contact point under the axle);
@@ -16,7 +16,7 @@
       bias = -eta G^2 k_t k_e / R = -0.00345 N m s/rad (back-EMF),
       frictionloss = G k_t I_0 = 6.0 mN m (the no-load current's torque at the output),
       armature = rotor 2e-8 kg m^2 x G^2 (rotor not published: estimated from its size);
-    contacts solref 4 ms: a rubber tyre's vertical stiffness (notes part 1);
+    contacts solref 4 ms: a rubber tyre's vertical stiffness (docs/design/plant.md);
     five Sharp GP2D12 IR rangefinders (hardware/ir.py) on sites facing 0, +-45, +-90 deg.
   The motor's H-bridge (coast/brake) is modelled in src/rain_twin/hardware/motor.py.
 -->

@@ -175,7 +175,7 @@ def test_neighbours_at_the_touching_distance_and_the_two_closest_go_to_grp():
     assert rig.coac.mem.neighbours == 0b01010
 
 
-SIDE, CORNER, FRONT = C.THRESHOLD_S1, C.THRESHOLD_S2, C.THRESHOLD_S3   # 66, 86, 102 (notes part 4)
+SIDE, CORNER, FRONT = C.THRESHOLD_S1, C.THRESHOLD_S2, C.THRESHOLD_S3   # 66, 86, 102 (docs/design/firmware.md)
 
 
 @pytest.mark.parametrize("count, grp, ir, apf_state, expected", [
@@ -238,7 +238,7 @@ CLEAR = (255,) * 5
     (2, State.ROLL, (255, 255, 255, P_FRONT, 10), State.STRAIGHT, State.ROLL),
 ])
 def test_apf_veto_decision_rule(count, grp, ir, apf_state, expected):
-    """apf_veto (twin, opt-in): the APF's state against the sensors its motion sweeps (notes part 4)."""
+    """apf_veto (twin, opt-in): the APF's state against the sensors its motion sweeps (docs/design/firmware.md)."""
     assert (S_FRONT, S_CORNER, P_FRONT) == (153, 117, 66)
     assert decide(count, grp, ApfReply(ir, apf_state), apf_veto=True) == expected
 
@@ -322,7 +322,7 @@ def _gp2d12_byte(true_cm, dv=0.0):
 def test_halt_thresholds_fire_on_bytes_a_gp2d12_produces_before_contact(threshold, veto_from_cm, never_cm):
     """The veto bytes against the sensor's real characteristic: reachable (the peak gives
     byte 43), fired from the derived range even at -3 sigma, never from farther at +3
-    sigma, and not by a contact, which the fold-back reads as far (notes part 4)."""
+    sigma, and not by a contact, which the fold-back reads as far (docs/design/firmware.md)."""
     from rain_twin.hardware import ir
 
     three_sigma = 3 * ir.IR_NOISE_V
@@ -456,7 +456,7 @@ def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0, timing=Non
 def test_grp_obstacle_on_fig28_both_arrive_without_contact(tmp_path):
     """The firmware twin on Fig. 2.8's layout (two_agents_three_obstacles, truth mode, seed
     3, one of the 8 of seeds 1-10 where both arrive: tests/test_figures.py holds the band, and
-    docs/firmware-notes.md part 4 the seeds): both robots arrive, nothing touches,
+    docs/design/firmware.md, the TMote side the seeds): both robots arrive, nothing touches,
     the reserved discs stay apart, and robot 1 (agent 0) goes round the cluster: its disc
     centre sweeps more than half a turn round it, clockwise in the world, i.e.
     counter-clockwise in the mirrored firmware frame, as §2.2 says. Agent 1 sliding along
@@ -476,7 +476,7 @@ def test_grp_obstacle_on_fig28_both_arrive_without_contact(tmp_path):
     # What it does not do (pinned): follow an edge in straight, as agent 1 slides along the
     # bar in the reference. At 10 Hz, without the reference's sampled safety rule, roll and
     # roll2 creep into the virtual toucher and hold swings out: the robots weave round the
-    # blocks in hold/roll/roll2; STRAIGHT is < 1 % of the run (seeds 1-5; notes part 4).
+    # blocks in hold/roll/roll2; STRAIGHT is < 1 % of the run (seeds 1-5; docs/design/firmware.md).
     for rid in (1, 2):
         assert state_share(log.states(rid), s["sim_time_s"]).get("STRAIGHT", 0.0) < 0.05
 

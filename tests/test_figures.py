@@ -66,7 +66,7 @@ def test_fig_2_8_two_agents_round_the_obstacles_but_agent_1_does_not_slide(runs)
     NOT reproduced, and this pins it: the COAC's virtual agents come from five narrow beams read
     every 335 ms, and without the reference's sampled safety rule roll/roll2 creep into the
     toucher and hold swings out, so the robots weave 0.3-0.4 m off the blocks instead of
-    following an edge (docs/firmware-notes.md part 4; the reference GRP does slide:
+    following an edge (docs/design/firmware.md, the TMote side; the reference GRP does slide:
     tests/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
     docs/validation.md; why the others fail: the two tests below)."""
     checks = V.fig_2_8(*runs["two_agents_three_obstacles"])
@@ -91,7 +91,7 @@ def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
     (PSoC_GRP's R_s becomes R_s + margin/2, the COAC counts an IR point within the same
     R_C + R_s + margin/2 = 45 cm as a virtual agent). All four discs are 0.28-0.35 m from a
     block: near its goal a robot always has the bar as a toucher and can only roll past the
-    goal (docs/firmware-notes.md part 4, Alternative COACs). Moving the starts and goals out
+    goal (docs/design/firmware.md, Alternative COACs). Moving the starts and goals out
     until all four are >= 0.5 m from the blocks does not fit the camera's view (measured, notes)."""
     sc = scenario.load(FIG28)
     thesis_radius = units.RESERVED_RADIUS_CM / 100

@@ -16,7 +16,7 @@ Four fronts, each with hypothesis (derandomised, so CI sees the same examples):
 Truncated logs as such are tested once, in test_analysis.py; a run killed with SIGKILL
 and its recovery in test_recovery.py.
 
-docs/firmware-notes.md part 10 lists what this found and fixed.
+docs/design/fuzzing.md lists what this found and fixed.
 """
 
 from __future__ import annotations

@@ -88,7 +88,7 @@ def test_far_field_and_no_hit_give_the_no_return_level_read_as_nothing(d_cm):
 
 
 # The thesis's fit is the firmware's calibration of its own unit; against a datasheet-typical
-# GP2D12 it reads short by at most 15 % over 10..40 cm (-4.4 cm at 30 cm; docs/firmware-notes.md).
+# GP2D12 it reads short by at most 15 % over 10..40 cm (-4.4 cm at 30 cm; docs/design/plant.md).
 FIT_TOLERANCE = 0.15
 
 

@@ -1,7 +1,7 @@
 """Layouts nobody tuned the twin for (tests/layouts/*.toml and seeded random ones), in truth mode.
 
 Under the thesis profile (the firmware as printed) each robot's outcome word is the one
-docs/firmware-notes.md part 11 lists, with why, and so is every *visible push* (pushing a
+docs/design/layouts.md lists, with why, and so is every *visible push* (pushing a
 static geom the IR beams see, rain_twin.analysis.beams): the thesis's APF has no veto and the
 GP2D12 folds back on contact, so there the robot pushes and the summary says so. Under the
 twin profile (which includes the COAC's APF veto) no robot keeps pushing on what its beams
@@ -24,7 +24,7 @@ from rain_twin.analysis.beams import PUSH_LIMIT_S
 LAYOUTS = sorted((Path(__file__).parent / V.LAYOUT_DIR_NAME).glob("*.toml"))
 VISION = {"shadow_over_goal"}
 # Thesis profile, one robot: its outcome, and whether a visible push over 1 s happens
-# (measured 2026-12-24 under the lab's timing; docs/firmware-notes.md part 11 gives the reason for
+# (measured 2026-12-24 under the lab's timing; docs/design/layouts.md gives the reason for
 # each). Several robots are judged on three seeds by a claim (MULTI), not by one seed's words:
 # which robot of a jam ends where turns on timing and on the last bit of a float.
 EXPECTED: dict[str, tuple[tuple[str, ...], bool]] = {
@@ -93,7 +93,7 @@ def test_thesis_profile_outcome_and_visible_pushes_are_the_listed_ones(path, tmp
 @pytest.mark.parametrize("path", LAYOUTS, ids=[p.stem for p in LAYOUTS])
 def test_twin_profile_has_no_visible_push(path, tmp_path):
     """The twin profile (its `apf_veto`: the COAC checks the APF's state against the IR bytes and
-    halts a stalled robot, notes part 4) never keeps pushing on what its beams see. Truth mode
+    halts a stalled robot, docs/design/firmware.md) never keeps pushing on what its beams see. Truth mode
     for all, the vision layout too: the veto reads IR bytes and the pose."""
     sc = scenario.load(str(path)).with_policy(profile="twin")
     assert sc.apf_veto

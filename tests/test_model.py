@@ -164,7 +164,7 @@ def test_same_seed_same_trajectory():
 def test_a_reversal_plan_converges_at_the_chosen_step():
     """Issue 11: halving the step by four moves a 2 s reversal plan by < 1 cm and < 3 deg.
 
-    benchmarks/bench_convergence.py runs the same plan for 10 s (docs/firmware-notes.md part 1).
+    benchmarks/bench_convergence.py runs the same plan for 10 s (docs/design/plant.md).
     """
     import sys
     from pathlib import Path

@@ -68,7 +68,7 @@ def _hold_from_cruise(**motor_kwargs) -> np.ndarray:
 
 def test_the_c_as_printed_holds_the_zero_reference_wheel_still():
     """Direction-less encoders: the stopped wheel of HOLD must stop and stay stopped (a pivot),
-    with no brake -- the gearbox's friction holds what is left of the integral (notes part 1)."""
+    with no brake -- the gearbox's friction holds what is left of the integral (docs/design/plant.md)."""
     sx = _hold_from_cruise()
     assert sx[:10].sum() < 1500            # it stops within about a second ...
     assert np.all(sx[15:] <= 3)            # ... and stays stopped: no runaway into reverse

@@ -8,7 +8,7 @@ Outcomes asserted, with tolerances:
   :func:`arrival_bound` seconds, ``15 s + 7.5 s * N``; the unhindered run takes
   ``2 r / v = 10 s`` on the 1.5 m circle plus up to ``2 pi R_C / v = 3.1 s`` of initial
   hold. Over 200 seeds per N the worst arrival seen was 17, 26, 33, 32, 37, 44, 58 s
-  for N = 2..8 (docs/firmware-notes.md part 3).
+  for N = 2..8 (docs/design/firmware.md, PSoC_GRP).
 """
 
 from __future__ import annotations
@@ -254,7 +254,7 @@ def test_dt_rescales_the_thresholds():
 
 
 # --- §2.2: the GRP with obstacle guards, Fig. 2.8 -------------------------------------------
-# The layout (chosen; the thesis gives none, docs/firmware-notes.md part 3): three rectangles
+# The layout (chosen; the thesis gives none, docs/design/firmware.md, PSoC_GRP): three rectangles
 # forming one cluster whose gaps (0.16 m, 0.24 m) are narrower than a reserved disc (0.5 m),
 # so no disc passes between them; agent 0 starts south-west and must reach the north-east,
 # agent 1 starts south-east and must reach the north-west. Both start in hold (heading

@@ -314,7 +314,7 @@ def test_roll_to_straight_when_heading_meets_phi():
 
 def test_roll_to_straight_when_heading_leaves_cone_as_the_c_does():
     """The C (and SPEC §3.4) leave ROLL for STRAIGHT when theta is out of the cone; the
-    next STATUS then takes STRAIGHT to HOLD. Kept as printed (see docs/firmware-notes.md part 3)."""
+    next STATUS then takes STRAIGHT to HOLD. Kept as printed (see docs/design/firmware.md, PSoC_GRP)."""
     grp = grp_in(State.ROLL)
     assert send(grp, status(120, [LEFT_TOUCHER])) == State.STRAIGHT
     assert send(grp, status(120, [LEFT_TOUCHER])) == State.HOLD
@@ -469,7 +469,7 @@ def test_two_psoc_grp_head_on_resolve(offset_cm):
     Tolerance: the PSoC sees contact only at the first STATUS after it, by when the two
     discs have closed by up to 2 v T (6 cm at 10 Hz) plus pixel rounding; reserved discs
     may overlap by at most that, and so may the robots' safety discs (each robot sits R_C
-    inside its reserved disc). The faithful C does use most of it (docs/firmware-notes.md part 3)."""
+    inside its reserved disc). The faithful C does use most of it (docs/design/firmware.md, PSoC_GRP)."""
     period = 0.1
     starts = [(20.0, 70.0, 0.0), (180.0, 70.0 + offset_cm, math.pi)]
     goals = [(180.0, 70.0, 0.0), (20.0, 70.0 + offset_cm, math.pi)]

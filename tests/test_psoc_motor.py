@@ -219,7 +219,7 @@ def test_negative_saturation_is_the_twins_deviation():
 
 
 # --- a sampled plant: the physics twin's wheel seen once per 100 ms ------------------
-# From hardware/motor.py's figures (docs/firmware-notes.md part 1): steady ticks per sample
+# From hardware/motor.py's figures (docs/design/plant.md): steady ticks per sample
 # G * (duty - D0) with G = 7.2 ticks per duty count and a dead band D0 = 18.6 counts (the
 # gearbox's dry friction over the stall torque, motor.DEAD_BAND_DUTY); between samples the
 # speed relaxes to it with the mechanical time constant 0.12 s, so it keeps

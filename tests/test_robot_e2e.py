@@ -2,7 +2,7 @@
 
 A perfect localiser (:class:`TruthLocaliser`) broadcasts ``Localization.from_world_pose`` of
 each robot at 10 Hz on the radio, goals as FINAL_STATUS first. Measured numbers are
-printed (``pytest -s``) and recorded in docs/firmware-notes.md part 4.
+printed (``pytest -s``) and recorded in docs/design/firmware.md, the TMote side.
 """
 
 from __future__ import annotations
@@ -183,7 +183,7 @@ def test_hold_pivots_on_the_stopped_left_wheel():
 
 CROSSING = [RobotSpec(1, -0.65, -0.45, math.atan2(0.9, 1.3)), RobotSpec(2, 0.65, -0.45, math.atan2(0.9, -1.3))]
 CROSSING_GOALS = {1: (0.65, 0.45, 0.0), 2: (-0.65, 0.45, 0.0)}
-# Touching below 2(R_C+R_s) + 40 cm: covers the reaction delay at 10 Hz (docs/firmware-notes.md part 4)
+# Touching below 2(R_C+R_s) + 40 cm: covers the reaction delay at 10 Hz (docs/design/firmware.md, the TMote side)
 CROSSING_TOUCH_MARGIN_CM = 40.0
 
 
@@ -228,7 +228,7 @@ def test_two_robots_crossing_keep_their_reserved_discs_apart():
     """With the twin's choices (the margin, a COAC cycle on the robot's own status only).
 
     pisa.c's 77 ms cycle on every status overloads each TMote with two robots at 10 Hz
-    (part 4: a third of its own datagrams dropped), and the discs then come to 0.486 m."""
+    (docs/design/firmware.md: a third of its own datagrams dropped), and the discs then come to 0.486 m."""
     scene, stats = _crossing(CROSSING_TOUCH_MARGIN_CM, coac_cycle_on="own_status")
     assert stats["disc"] >= DISC_TOUCH_M
     assert scene.arrived()

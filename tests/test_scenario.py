@@ -63,9 +63,9 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.touch_margin_cm == scenario.TWIN_TOUCH_MARGIN_CM == 30.0 and sc.coac_cycle_on == "own_status"
     assert sc.wheel_table == "thesis"                           # grp_radii is opt-in on either profile
     assert sc.zero_reference_brake and sc.clear_counters_on_start and sc.brake_on_zero_remote
-    assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (notes part 2)
-    assert sc.apf_veto                                          # in the twin profile (notes part 4)
-    assert sc.apf_escape == "none"                              # the escape is opt-in (notes part 16)
+    assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (firmware.md)
+    assert sc.apf_veto                                          # in the twin profile (docs/design/firmware.md)
+    assert sc.apf_escape == "none"                              # the escape is opt-in (docs/design/escape.md)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
                                       "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask"}

@@ -97,7 +97,7 @@ MULTI_SEEDS = range(4)
     ("roundabout", 2, 2, 0, {}), ("roundabout", 3, 2, 1, {})])
 def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots, min_all_arrive, max_touching,
                                                                     policy, tmp_path):
-    """docs/firmware-notes.md part 5: over four seeds at most ``max_touching`` runs touch, and every
+    """docs/results/validation.md, Several robots: over four seeds at most ``max_touching`` runs touch, and every
     robot arrives on at least ``min_all_arrive`` of them; no TMote under the twin profile loses more
     than a few datagrams (its receive path reads every frame into RAM)."""
     sc = replace(scenario.load(name), localization="truth", **policy)
@@ -114,7 +114,7 @@ def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots
 
 
 def test_pisa_c_cycle_on_every_status_overflows_two_tmotes(tmp_path):
-    """pisa.c runs a 77 ms COAC cycle on every status (part 4): two robots at 10 Hz ask for
+    """pisa.c runs a 77 ms COAC cycle on every status (docs/design/firmware.md): two robots at 10 Hz ask for
     154 % of a TMote, so with Contiki 2.0's driver each loses datagrams at the RX FIFO, many of
     them its own."""
     sc = replace(scenario.load("two_agents_grp_apf"), localization="truth", duration_s=10.0,
@@ -126,8 +126,8 @@ def test_pisa_c_cycle_on_every_status_overflows_two_tmotes(tmp_path):
 
 @pytest.mark.parametrize("robots, deaf_to", [(4, (3,)), (6, (3, 4))])
 def test_from_four_robots_the_rx_fifo_overflows_and_the_summary_names_whom(robots, deaf_to, tmp_path, capsys):
-    """The exact timing's phase lock (``[timing] model = "lockstep"``, notes part 15): a frame's
-    datagrams come 100/N ms apart, a 77 ms COAC cycle (part 4) takes three of them at N = 4 and four
+    """The exact timing's phase lock (``[timing] model = "lockstep"``, docs/design/timing.md): a frame's
+    datagrams come 100/N ms apart, a 77 ms COAC cycle (docs/design/firmware.md) takes three of them at N = 4 and four
     at N = 6, and a FIFO that keeps the two frames that fit drops the rest, so robot k never hears
     robot k+3 (and k+4 at N = 6), mod N. The lab's timing has no such lock
     (tests/test_timing.py). The drops are logged per datagram and counted by sender."""

@@ -177,7 +177,7 @@ def _rx_run(tmp_path, n: int, timing: str, **policy):
 
 
 def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path):
-    """The criterion (docs/firmware-notes.md part 15): a TMote's offered load rho is the service
+    """The criterion (docs/design/timing.md): a TMote's offered load rho is the service
     time its arrivals ask for per second. Below 1 no sender is lost every time under the lab's
     clocks, even with Contiki 2.0's flushing driver; lockstep's phase lock breaks that. Above 1 the
     TMote serves at most 1/service a second, so at least 1 - 1/rho of the arrivals are lost."""

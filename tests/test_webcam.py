@@ -277,7 +277,7 @@ def test_in_the_goal_shadow_a_standing_marker_is_seen_and_a_moving_one_is_not(tm
     """lost_localization's goal shadow, 16 headings at the goal: the webcam frame of a standing
     robot is recognised (>= 12/16), of one at the cruise speed 0.3 m/s (§6.1) not (<= 3/16),
     and on the lit floor both are (16/16). The clean render, for contrast, loses the standing
-    marker too (<= 3/16). Prints the table of docs/firmware-notes.md part 6 with ``-s``."""
+    marker too (<= 3/16). Prints the table of docs/design/vision.md with ``-s``."""
     from rain_twin.vision import markers as mk
     from rain_twin.vision.recognizer import SiftRecognizer
     from rain_twin.world.assembly import RobotSpec, compile_world

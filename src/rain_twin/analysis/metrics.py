@@ -5,7 +5,7 @@ from a Log in memory. summary.json itself comes from :mod:`rain_twin.analysis.su
 which folds the same rules over the log's records in bounded memory (the runner folds
 the closed MCAP, a replay its Log) and is tested against :func:`summarize_arrays` bit
 for bit. Each robot gets one outcome word (:data:`OUTCOMES`); the geometry of the
-clearance metric and the outcome rules are in docs/firmware-notes.md part 8.
+clearance metric and the outcome rules are in docs/design/engine.md, the run log.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from rain_twin.scenario.schema import POLICY_KEYS, twin_choices
 
 CONTACT_EPISODE_GAP_S = 0.25     # contact records further apart than this are two episodes
 
-# --- outcomes: one word per robot (docs/firmware-notes.md part 8, "Outcomes") ---------------
+# --- outcomes: one word per robot (docs/design/engine.md, "Outcomes") ---------------
 # "Stopped": over the last STOPPED_WINDOW_S of the poses, no pose-to-pose speed of the
 # centre above STOPPED_SPEED_M_S and no turn rate above STOPPED_YAW_RATE_RAD_S. 1 cm/s is
 # 3 % of cruise (0.3 m/s, §6.1); a robot coasting to rest or pivoting in HOLD (its centre
@@ -595,7 +595,7 @@ def end_of_run(track: PoseTrack, spans: Sequence[tuple[float, float]], t0: float
 
 def outcome_word(e: EndOfRun) -> str:
     """The robot's outcome: the first word of :data:`OUTCOMES` whose rule holds
-    (docs/firmware-notes.md part 8, "Outcomes")."""
+    (docs/design/engine.md, "Outcomes")."""
     stuck = e.end_path_m < PINNED_MAX_PATH_M
     if e.reached:
         return "arrived"
@@ -740,7 +740,7 @@ def blind_exit(view_exit_s: float | None, last_fix_s: float | None, blind_halt_s
     for the last time (None if it ends in view), and ``last_fix_s``, its last own status datagram
     that reached it. A robot that ends out of view with no fix after it left drove on blind on its
     last command: nobody can localise it there, and pisa.c runs its COAC only on a datagram (§5.1's
-    open loop, docs/firmware-notes.md part 5). ``blind_halt_s``: when the twin's watchdog
+    open loop, docs/design/timing.md). ``blind_halt_s``: when the twin's watchdog
     (``[policy] fix_timeout_s``) last halted it for want of its own fixes (None: never)."""
     return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s), "blind_halt_s": _f(blind_halt_s)}
 

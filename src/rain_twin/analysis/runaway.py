@@ -5,7 +5,7 @@ backwards reads as speed, so ``e = ref - ticks`` only gets more negative and the
 full reverse. The C never asks for a reverse (a reference is a byte times 10), so a wheel at full
 reverse duty for :data:`RUNAWAY_MIN_SAMPLES` samples in a row is that lock, whatever set it off:
 a restart after a coast with the coast's edges still in the counters, or a zero-reference wheel
-whose integral wound past what the gearbox holds (docs/firmware-notes.md part 2). The thesis
+whose integral wound past what the gearbox holds (docs/design/firmware.md, PSoC_APF and PSoC_MOTOR). The thesis
 profile keeps it (the C as printed); the twin profile's ``clear_counters_on_start`` and
 ``zero_reference_brake`` remove its triggers.
 

@@ -208,7 +208,7 @@ def fig_6_2_cause(log: Log, summary: dict, rid: int = 1) -> str | None:
 
     * ``"reverse_runaway"``: PSoC_MOTOR's reverse runaway (summary ``reverse_runaway``): a restart
       after the robot coasted out of its goal locked a wheel in reverse (the C's direction-less
-      encoders, docs/firmware-notes.md part 2);
+      encoders, docs/design/firmware.md, PSoC_APF and PSoC_MOTOR);
     * ``"blind"``: no fix of the robot in the last :data:`BLIND_S` and not stopped at the end: the
       control loop left open in the shadow (§5.1), its last command driving on;
     * ``"localised_on_goal"``: a fix came while it crossed its goal, so its COAC's goal test said
@@ -475,7 +475,7 @@ FAMILY_DESCRIPTIONS = {
 }
 FAMILY_PASSABLE_M = 0.09          # the solvability test's disc: half the chassis' 13 cm + 2.5 cm
 FAMILY_START_CLEAR_M = 0.12       # a start's chassis this far from every block and wall: a pivot's
-                                  # front corner swings 7.1 cm past the front face (notes part 4)
+                                  # front corner swings 7.1 cm past the front face (docs/design/firmware.md)
 FAMILY_GOAL_CLEAR_M = 0.22        # as random_layout: a goal this far from every block ...
 FAMILY_GOAL_WALL_M = 0.15         # ... and this far from the walls
 FAMILY_DURATION_S = 60.0

@@ -185,7 +185,7 @@ def outcome_legend() -> str:
             f"{', '.join(OUTCOMES[1:])} that applies: halted_touching = HALT, ending in contact or within "
             f"{TOUCH_CLEARANCE_M * 1000:.0f} mm of a block or wall, halted_clear = HALT clear of everything, "
             "pinned = pressed on something and not moving, grinding = touching again and again while it moves "
-            "(docs/firmware-notes.md part 8)")
+            "(docs/design/engine.md, the run log)")
 
 
 def _print_table(summary: dict) -> None:
@@ -210,26 +210,26 @@ def _print_table(summary: dict) -> None:
         if ra:
             print(f"robot {rid}: PSoC_MOTOR's reverse runaway from {ra['start_s']:.1f} s ({', '.join(ra['wheels'])}, "
                   f"{ra['samples'] / 10:.1f} s at full reverse): the C's direction-less encoders lock a wheel "
-                  "driven backwards (docs/firmware-notes.md part 2)")
+                  "driven backwards (docs/design/firmware.md, the reverse runaway)")
     for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
         gone, fix, halt = r.get("out_of_view_from_s"), r.get("last_fix_s"), r.get("blind_halt_s")
         if gone is not None and not r.get("reverse_runaway") and halt is not None and halt >= gone:
             print(f"robot {rid}: out of every camera's view from {gone:.1f} s, its last fix at "
                   f"{'-' if fix is None else f'{fix:.1f} s'}: the watchdog halted it at {halt:.1f} s "
-                  "([policy] fix_timeout_s, docs/firmware-notes.md part 15)")
+                  "([policy] fix_timeout_s, docs/design/timing.md)")
         elif gone is not None and not r.get("reverse_runaway") and (fix is None or fix <= gone + 0.5):
             print(f"robot {rid}: out of every camera's view from {gone:.1f} s, its last fix at "
                   f"{'-' if fix is None else f'{fix:.1f} s'}: it drove on blind on its last command "
-                  f"({r.get('last_state') or '-'}), unseen by the visual server (docs/firmware-notes.md part 5)")
+                  f"({r.get('last_state') or '-'}), unseen by the visual server (docs/design/timing.md)")
     for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
         vp = r.get("visible_push")
         if vp and (r.get("visible_push_s") or 0) > 1.0:
             print(f"robot {rid} pushed {vp['other']} for {r['visible_push_s']:.1f} s from {vp['start_s']:.1f} s "
-                  f"while {', '.join(vp['sensors'])} could see it (docs/firmware-notes.md part 11)")
+                  f"while {', '.join(vp['sensors'])} could see it (docs/design/layouts.md)")
     if any(r.get("rx_fifo_dropped") for r in summary["robots"].values()):
         print("RX FIFO drops: datagrams a TMote's receive path lost while its main process ran (rx_driver: the "
               "CC2420's FIFO holds two, the 2007 driver flushes it after an overflow, isr_table keeps each robot's newest); "
-              "a robot that drops another's never learns where it is (docs/firmware-notes.md part 4)")
+              "a robot that drops another's never learns where it is (docs/design/firmware.md, the TMote side)")
     matrix = summary.get("rx_matrix") or {}
     if len(matrix) > 1 and any(c["received"] < c["sent"] for row in matrix.values() for c in row.values()):
         from rain_twin.analysis.rx import matrix_lines

@@ -55,7 +55,7 @@ RAY_HINT = "pip install 'rain-twin[ray]'"
 OVERLAP_TOL_M = 1e-9
 # The reference plane is unbounded: the lab roundabout's 0.5 m circle cannot hold N >= 6
 # discs of 2(R_C+R_s) = 0.5 m without an initial overlap, so the reference uses the
-# theory test's 1.5 m circle (docs/firmware-notes.md part 3) unless radius_m is swept.
+# theory test's 1.5 m circle (docs/design/firmware.md, PSoC_GRP) unless radius_m is swept.
 REFERENCE_RADIUS_M = 1.5
 REFERENCE_T_MAX_S = 120.0        # the run stops earlier once every vehicle has arrived
 # Reference seeds are simulated in batches of this many worlds (policy.simulate_batch);

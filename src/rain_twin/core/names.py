@@ -35,7 +35,7 @@ MOTORS = {"left": "motor_left", "right": "motor_right"}
 WHEEL_ANGLE_SENSORS = {"left": "wheel_left_angle", "right": "wheel_right_angle"}
 # IR sensor sites (Sharp GP2D12, beam along the site's +z) in the APF's order S1..S5 (S1 at
 # +90 deg of the firmware frame, which is the robot's physical right: see units.py and
-# docs/firmware-notes.md). hardware/ir.py casts the beams from them; there is no MJCF sensor.
+# docs/design/plant.md). hardware/ir.py casts the beams from them; there is no MJCF sensor.
 IR_SENSORS = ("ir_s1_right", "ir_s2_front_right", "ir_s3_front", "ir_s4_front_left", "ir_s5_left")
 
 # chassis dimensions (full lengths, m) as models/rain2.xml sets them

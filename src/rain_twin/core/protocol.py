@@ -20,7 +20,7 @@ Layouts (2-byte fields are unsigned, high byte first, as ``add_to_buff`` makes t
   (Fig. 4.13), STOP and GO none.
 
 Values the header held but the thesis does not print (message types, state codes,
-I2C addresses) are chosen here; docs/firmware-notes.md lists them.
+I2C addresses) are chosen here; docs/design/firmware.md lists them.
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ Three frames:
 
 The firmware frame is a mirror image of the world. The thesis's formulas (reserved
 disc at ``(x + R_C sin th, y - R_C cos th)``, S1 at +90 deg, HOLD = right wheel only)
-are self-consistent *in the firmware frame*; docs/firmware-notes.md explains what that
+are self-consistent *in the firmware frame*; docs/design/plant.md explains what that
 means physically. Datagram "pixels" are floor-plane pixels: the visual server maps its
 metric floor pose through :func:`world_to_px`, so the firmware's pixel->cm conversion
 yields true floor centimetres.

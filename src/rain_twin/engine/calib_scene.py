@@ -38,7 +38,7 @@ _TEX_PX_PER_SQUARE = 32
 # Where the board lies flat on the floor for the extrinsics: three known places (x, y, yaw),
 # spread over the frame so that solvePnP sees a wide, non-degenerate set of floor points.
 # Held views: 20 poses give focal length ~0.1 % and the principal point ~1 px from the
-# truth in 0.7 s of rendering and solving (docs/firmware-notes.md part 6).
+# truth in 0.7 s of rendering and solving (docs/design/vision.md).
 DEFAULT_N_POSES = 20
 
 FLOOR_PLACES: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (-0.55, 0.32, 0.25), (0.55, -0.32, -0.2))

@@ -77,7 +77,7 @@ class Robot:
     is on a radio, its receiver's loss/jitter come from children spawned from it).
     ``radio`` may be None (feed datagrams with :meth:`receive`). ``touch_margin_cm`` (default
     0, the thesis) makes the COAC and the GRP count discs as touching below
-    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/firmware-notes.md part 4).
+    ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/design/firmware.md, the TMote side).
     ``wheel_table`` (``"thesis"`` or ``"grp_radii"``) picks the Motor stub's table and
     ``coac_cycle_on`` (``"every_status"``, pisa.c, or ``"own_status"``) when the main process
     runs a COAC cycle; the alternatives are listed deviations (firmware/motor_stub.py,

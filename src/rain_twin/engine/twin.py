@@ -76,7 +76,7 @@ FIRST_LOCALISATION_S = 0.5      # after the APF has read every IR sensor once (5
 # STOP_AFTER_GOAL_S, so the summary, which asks the same of the log's last
 # STOPPED_WINDOW_S, calls every robot arrived.
 STOP_AFTER_GOAL_S = STOPPED_WINDOW_S
-# Truth mode: the recogniser's measured accuracy (docs/firmware-notes.md part 6: SIFT 0.21 mm mean
+# Truth mode: the recogniser's measured accuracy (docs/design/vision.md: SIFT 0.21 mm mean
 # position error, 0.15 deg mean heading error on rendered frames).
 TRUTH_NOISE_POS_M = 0.0003
 TRUTH_NOISE_THETA_DEG = 0.2

@@ -2,7 +2,7 @@
 
 The part is the Sharp GP2D12 (10-80 cm, analog output): the thesis's fit
 ``a e^(hV) + c e^(dV)`` is a GP2D12-class curve over the 10-50 cm it evaluates, and
-rules out the GP2D120 (4-30 cm) and GP2Y0A02 (20-150 cm); docs/firmware-notes.md part 1
+rules out the GP2D120 (4-30 cm) and GP2Y0A02 (20-150 cm); docs/design/plant.md
 ("The Sharp IR chain") gives the comparison and every source. Nothing here comes from
 the firmware's fit: the physics is the sensor's own, the firmware keeps its calibration.
 

@@ -23,7 +23,7 @@ from rain_twin.core import names
 
 # DC gearmotor: the class of the Pololu "75:1 Micro Metal Gearmotor LP 6V" (items 2360/2209),
 # figures from Pololu's "Micro Metal Gearmotors" datasheet, Rev 2.0 (May 2018), performance
-# summary, LP 6V rows. The thesis names no motor; docs/firmware-notes.md part 1 derives every
+# summary, LP 6V rows. The thesis names no motor; docs/design/plant.md derives every
 # number below from these five. models/rain2.xml holds the derived ones (test_model checks it).
 BATTERY_V = 7.2            # eq. 4.4
 DATASHEET_V = 6.0          # rated voltage of the datasheet figures
@@ -32,7 +32,7 @@ NO_LOAD_RPM = 180.0        # output shaft, at 6 V
 NO_LOAD_CURRENT_A = 0.02   # at 6 V (LP 6V motors, all ratios)
 STALL_CURRENT_A = 0.36     # extrapolated, at 6 V
 STALL_TORQUE_NM = 6.4e-3 * 9.80665   # 6.4 kg mm at the output shaft, extrapolated, at 6 V
-ROTOR_INERTIA = 2.0e-8     # kg m^2: not published; an 8 mm x 9 mm iron-core rotor (notes part 1)
+ROTOR_INERTIA = 2.0e-8     # kg m^2: not published; an 8 mm x 9 mm iron-core rotor (docs/design/plant.md)
 PWM_LEVELS = 255           # 8-bit PWM8: duty 0..255
 
 MOTOR_R = DATASHEET_V / STALL_CURRENT_A                                          # 16.7 ohm

@@ -6,7 +6,7 @@ on the Philips SAA8116 bridge; the SAA8116 VGA CCD webcams of its time (ToUCam, 
 QuickCam 3000/4000 Pro) carry Sony's ICX098BQ, a 1/4" 640x480 interline CCD with 5.6 um
 pixels. Sony's CCD sheets give no electron figures, so the figures in electrons come from
 the two 1/4" VGA 5.6 um sensors of 2004-2005 whose sheets give them (OV7648, MT9V011).
-docs/firmware-notes.md part 6 "The webcam" derives every constant below.
+docs/design/vision.md "The webcam" derives every constant below.
 
 The render is taken as the scene's linear radiance (MuJoCo's fixed-function lighting is
 linear in the lights, with no display gamma), value 1.0 = a white reflector under the

@@ -16,7 +16,7 @@ The program sees only its registers: an :class:`AdcMux` (``AMUX8_InputSelect`` p
 the sensor power pins, and ``DELSIG11``'s last conversion) and the I2C bytes
 (:meth:`PsocApf.on_write`, :meth:`PsocApf.on_read`). Byte layouts come from
 :mod:`rain_twin.core.protocol`. Constants the thesis does not print (``MIN_ATTRACTION``,
-``K1..K5``, ``Ir_Bytescale``) are chosen here; docs/firmware-notes.md part 2 gives the
+``K1..K5``, ``Ir_Bytescale``) are chosen here; docs/design/firmware.md, PSoC_APF and PSoC_MOTOR gives the
 reasons and every deviation from the C.
 """
 
@@ -65,7 +65,7 @@ PLUS_3_4_PI = 3 * math.pi / 4
 HALF_PI = math.pi / 2
 REPULSION_DIRECTION = (MINUS_HALF_PI, MINUS_3_4_PI, MINUS_PI, PLUS_3_4_PI, HALF_PI)
 
-# --- the APF's chosen gains (docs/firmware-notes.md part 2, "constants") --------------------
+# --- the APF's chosen gains (docs/design/firmware.md, "constants") --------------------
 # Attraction is goal - position in cm, raised to MIN_ATTRACTION when shorter. 100 cm is
 # about half the arena diagonal (242 cm): |F_att| then spans only 100..242 over the
 # floor, so the distance at which an obstacle bends the course changes little with the

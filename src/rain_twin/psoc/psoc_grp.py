@@ -33,7 +33,7 @@ Frame: the firmware frame of :mod:`rain_twin.core.units` (image frame, X right, 
 degrees from +X towards +Y). The thesis's formulas are used there verbatim; every
 coordinate the PSoC receives is a floor-plane pixel, so the cm radii are scaled by
 :data:`SCALING` pixels per cm. Each deliberate deviation from the C is marked
-``DEVIATION`` below and listed in docs/firmware-notes.md part 3.
+``DEVIATION`` below and listed in docs/design/firmware.md, PSoC_GRP.
 """
 
 from __future__ import annotations

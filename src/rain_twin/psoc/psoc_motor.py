@@ -12,7 +12,7 @@ pins, PWM8 pulse widths) and its timer (:class:`IntegrationTimer`). Per-wheel
 variables live in :class:`WheelLoop` under the C's names without the side suffix:
 ``motor.DX.IntegraleErrore`` is the C's ``IntegraleErroreDX``. Gains are provisional
 (module defaults ``KP``, ``KI``, ``KD``, chosen on the physics twin).
-docs/firmware-notes.md part 2 lists the choices and every deviation from the C. By default
+docs/design/firmware.md, PSoC_APF and PSoC_MOTOR lists the choices and every deviation from the C. By default
 the program is the C as printed, with two bugs of the C fixed (the -255 wrap and the
 ``PRT2DR`` typo); three opt-in deviations (``zero_reference_brake``,
 ``clear_counters_on_start``, ``brake_on_zero_remote``) patch what a too-weak plant once
@@ -33,8 +33,8 @@ __all__ = [
     "MotorRegisters", "IntegrationTimer", "WheelLoop", "PsocMotor", "pins_for",
 ]
 
-# --- chosen gains (the listing prints none; docs/firmware-notes.md part 2) -------------------
-# Plant seen by one 100 ms sample (hardware/motor.py, notes part 1): steady ticks per sample
+# --- chosen gains (the listing prints none; docs/design/firmware.md, PSoC_APF and PSoC_MOTOR) -------------------
+# Plant seen by one 100 ms sample (hardware/motor.py, docs/design/plant.md): steady ticks per sample
 # 7.15 * (duty - 18.6), the dead band being the gearbox's dry friction; the mechanical time
 # constant is 0.14 s, longer than the sample. Chosen on the physics twin
 # (benchmarks/pid_step_response.py) for two things: a step to 800 ticks without overshoot
@@ -211,7 +211,7 @@ class PsocMotor:
                 # wrap in (BYTE)uDX. The twin saturates both.
                 w.u = -float(U_MAX)
             if w.RifVel == 0 and self.zero_reference_brake:
-                # OPT-IN DEVIATION (docs/firmware-notes.md part 2): the encoders count edges
+                # OPT-IN DEVIATION (docs/design/firmware.md, PSoC_APF and PSoC_MOTOR): the encoders count edges
                 # without a direction, so around a zero reference the loop has no sign to
                 # work with: any motion reads as positive speed, u goes negative, the wheel
                 # is driven backwards, reads faster, and runs away to full reverse unless
@@ -222,7 +222,7 @@ class PsocMotor:
                 self._write_pins(side, True, True)
                 continue
             if w.u < 0 and self.reverse_output_brake:
-                # OPT-IN DEVIATION (docs/firmware-notes.md part 2): the references are never
+                # OPT-IN DEVIATION (docs/design/firmware.md, PSoC_APF and PSoC_MOTOR): the references are never
                 # negative (REMOTE carries unsigned bytes), so a negative output only ever
                 # means "slower". The C drives the wheel in reverse for it; with encoders
                 # that count edges without a direction, a wheel that then turns backwards
@@ -301,7 +301,7 @@ class PsocMotor:
                     self.wheel(side).reset_stop()
                 self.engine_on = 0x00
                 if self.brake_on_zero_remote:
-                    # OPT-IN DEVIATION (docs/firmware-notes.md part 2): both references zero
+                    # OPT-IN DEVIATION (docs/design/firmware.md, PSoC_APF and PSoC_MOTOR): both references zero
                     # are held by braking. The C opens the bridge (all pins low) and the robot
                     # coasts on its gearbox friction: 9.4 cm from cruise on the twin's plant.
                     for side in SIDES:
@@ -341,7 +341,7 @@ class PsocMotor:
             self._regs.read_encoder(side)
 
     def _start_counting(self) -> None:
-        """OPT-IN DEVIATION (docs/firmware-notes.md part 2): a (re)start clears the counters.
+        """OPT-IN DEVIATION (docs/design/firmware.md, PSoC_APF and PSoC_MOTOR): a (re)start clears the counters.
 
         The C clears them only at STOP and REMOTE 0,0, so the first sample after a start
         holds every edge counted while the loop was off -- a robot that stopped at 0.3 m/s

@@ -8,7 +8,7 @@ datagrams, COAC state, GRP guards, IR bytes, wheels, I2C transfers, contacts, vi
 fixes, faults, events). Timestamps are simulated-time nanoseconds (``log_time`` =
 ``publish_time`` = the message's own timestamp field).
 
-Durability (docs/firmware-notes.md part 8): small chunks (64 KiB), every record the MCAP writer
+Durability (docs/design/engine.md, the run log): small chunks (64 KiB), every record the MCAP writer
 emits goes straight to the OS (a flushing file wrapper), so a process killed outright
 leaves a file whose chunks up to the last 64 KiB are readable without a footer;
 :meth:`RunLog.close` writes the summary and footer and is safe to call from ``finally``

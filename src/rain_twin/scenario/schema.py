@@ -43,7 +43,7 @@ LOCALIZATION_MODES = ("vision", "truth")
 # Truth mode's robots outside every camera's view: "unseen" (the default: no fix, as the visual
 # server, which cannot see them), or "sent" (truth mode before: a datagram anyway, whose floor
 # pixels clamp to 0 beyond the west and north edges and run on past 640 x 480 beyond the east and
-# south ones; kept to compare with older results, docs/firmware-notes.md part 5).
+# south ones; kept to compare with older results, docs/design/engine.md, the scenario runner).
 TRUTH_OUTSIDE_VIEW = ("unseen", "sent")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
@@ -104,7 +104,7 @@ MAX_DURATION_S = LIMITS["duration_s"].hi
 HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degrees either way
 SHADOW_CENTRE_LIMIT_M = 5.0         # a shadow patch's centre: within the 6 x 6 m open floor and then some
 
-# --- what is physically possible at the start (docs/firmware-notes.md part 12) -------------
+# --- what is physically possible at the start (docs/design/engine.md, the scenario checks) -------------
 # Every chassis (names.CHASSIS_*, 14 x 13 cm) starts at least this far from every obstacle,
 # wall and other chassis: more than the 0.3 mm truth-mode pose noise and MuJoCo's contact
 # margin, so no run begins in contact (two chassis overlapping at t = 0 are pushed apart by
@@ -130,19 +130,20 @@ WALL_INNER_M = {"lab": (0.90, 0.65)}
 # --- [policy] profile: the thesis, or the twin's recommended choices --------------------
 # ``profile = "thesis"`` is exactly the thesis: the firmware as the appendix prints it.
 # ``profile = "twin"`` is the set of listed deviations the project recommends for runs of
-# several robots on the twin (docs/firmware-notes.md part 5, "Profiles"). Every key below
+# several robots on the twin (docs/design/engine.md, "Profiles"). Every key below
 # may also be given on its own in [policy]; a key given there overrides the profile.
 PROFILES = ("thesis", "twin")
 # The twin's touching margin for reserved discs: discs count as touching below
 # 2(R_C+R_s) + margin, in the COAC's neighbour test and PSoC_GRP alike, so that a robot starts to
-# hold before its disc can reach a neighbour's. Derived from the lab's timing (notes part 15):
+# hold before its disc can reach a neighbour's. Derived from the lab's timing (docs/design/timing.md):
 # two robots closing head-on at 0.3 m/s each cover 2 v L before either acts, L = the pose's age
 # when its datagram arrives (0.25 s at the 95th percentile) + one COAC cycle (0.077 s) + one PID
 # sample (0.1 s) = 0.43 s, 0.26 m; plus the 5 cm a disc moves while its robot slows into HOLD
-# (grp_radii, notes part 4): 0.31 m, 30 cm. (25 cm was chosen under the exact timing, whose pose
-# was 0.07-0.1 s old.) The roundabout sweep agrees: 2 to 4 robots keep their discs apart more
-# often at 30 than at 25 (docs/firmware-notes.md part 5). two_agents_three_obstacles (grp_obstacle)
-# names its own 40 cm: at 0-20 cm its robots end pressed on a block (notes part 4).
+# (grp_radii, docs/design/firmware.md): 0.31 m, 30 cm. (25 cm was chosen under the exact timing,
+# whose pose was 0.07-0.1 s old.) The roundabout sweep agrees: 2 to 4 robots keep their discs
+# apart more often at 30 than at 25 (docs/design/engine.md, "Profiles"). two_agents_three_obstacles
+# (grp_obstacle) names its own 40 cm: at 0-20 cm its robots end pressed on a block
+# (docs/design/firmware.md).
 THESIS_TOUCH_MARGIN_CM = 0.0      # §2.1: discs touch at 2(R_C+R_s)
 TWIN_TOUCH_MARGIN_CM = 30.0
 # The twin's watchdog on a robot's own fixes (firmware/main_process.py, fix_timeout_s): pisa.c has
@@ -151,8 +152,8 @@ TWIN_TOUCH_MARGIN_CM = 30.0
 # which reaches 2.07 m beyond the arena camera's view (3 m against 0.93 m): 1.5 m, 0.57 m to
 # spare. It is well above every gap between a robot's own datagrams while it stays in view under
 # the lab's timing (961 robots of the roundabout bench: median 0.13 s, 99th percentile 1.30 s,
-# longest 1.82 s; notes part 15), so it halts only a robot that is really unseen, and one that
-# leaves the view for a few seconds on a detour comes back (at 2 s, 3 of 10 truth seeds of
+# longest 1.82 s; docs/design/timing.md), so it halts only a robot that is really unseen, and one
+# that leaves the view for a few seconds on a detour comes back (at 2 s, 3 of 10 truth seeds of
 # two_agents_three_obstacles had a robot halted below the view's edge that came back without it).
 THESIS_FIX_TIMEOUT_S = 0.0
 TWIN_FIX_TIMEOUT_S = 5.0
@@ -173,20 +174,21 @@ POLICY_PROFILES: dict[str, dict[str, Any]] = {
         "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
         "fix_timeout_s": THESIS_FIX_TIMEOUT_S,  # pisa.c: no watchdog, the last command stands without fixes
     },
+    # the twin's choices; the file under docs/design/ that argues each is named at the key
     "twin": {
         "touch_margin_cm": TWIN_TOUCH_MARGIN_CM,
-        "coac_cycle_on": "own_status",        # a cycle on this robot's own status only (notes part 4)
-        "wheel_table": "thesis",              # grp_radii costs single robots near blocks: opt-in (notes part 5)
-        "zero_reference_brake": True,         # PSoC_MOTOR's brakes (notes part 2)
+        "coac_cycle_on": "own_status",        # a cycle on this robot's own status only (firmware.md)
+        "wheel_table": "thesis",              # grp_radii costs single robots near blocks: opt-in (engine.md)
+        "zero_reference_brake": True,         # PSoC_MOTOR's brakes (firmware.md)
         "clear_counters_on_start": True,
         "brake_on_zero_remote": True,
-        "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (notes part 2)
-        "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
-        "ir_robot_mask": True,                # ... but not for IR points on a robot: the GRP's (notes part 15)
-        "apf_escape": "none",                 # opt-in "follow_edge": round a block instead of halting at it (notes part 16)
-        "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
-        "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
-        "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 5 s without an own fix (notes part 15)
+        "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (firmware.md)
+        "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (firmware.md)
+        "ir_robot_mask": True,                # ... but not for IR points on a robot: the GRP's (timing.md)
+        "apf_escape": "none",                 # opt-in "follow_edge": round a block instead of halting at it (escape.md)
+        "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (timing.md)
+        "uart_printf": False,                 # a build without pisa.c's debug prints (timing.md)
+        "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 5 s without an own fix (timing.md)
     },
 }
 POLICY_KEYS = tuple(POLICY_PROFILES["thesis"])
@@ -814,7 +816,7 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
                         f"{src}: {key(i, 'start')}: its reserved-disc centre ({units.R_C_CM:g} cm to its left) "
                         f"is {100 * d:.1f} cm from robot {sc.robots[j].robot_id}'s; with coac = '{sc.coac}' "
                         f"expected at least {100 * GRP_START_DISC_SEPARATION_M:g} cm (the GRP's cone is empty "
-                        f"when they coincide; docs/firmware-notes.md part 12)")
+                        f"when they coincide; docs/design/engine.md, the scenario checks)")
     half = width / 2
     for i, r in enumerate(sc.robots):
         for k, box in enumerate(boxes):

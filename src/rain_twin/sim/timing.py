@@ -14,7 +14,7 @@ scenario's ``[timing] model``:
   every ``1 / camera_hz`` from 0.5 s, a fixed 100 ms recognition shared equally by the
   markers in robot-id order, every mote's CPU at its nominal clock). This module is not used.
 
-What ``"lab"`` draws, and from what (docs/firmware-notes.md, "The lab's timing", has the
+What ``"lab"`` draws, and from what (docs/design/timing.md has the
 derivations and the measurements):
 
 * **The webcam's frame clock.** The camera runs free at its mode's rate, from its own crystal:

@@ -31,7 +31,7 @@ variants of one robot share one :class:`CoacMemory`, so a rebind keeps the goal 
 the localisation tables (a rebinding in CRTK replaces code, and the component data a
 rebinding must hand over are here in one place).
 
-Deviations from the C are marked DEVIATION and listed in docs/firmware-notes.md part 4.
+Deviations from the C are marked DEVIATION and listed in docs/design/firmware.md, the TMote side.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ ICOAC = Interface("icoac", (
 
 # --- the busy waits ``for(nop = 0; nop < 10000; nop++);`` -------------------------------
 # Wait = NOP_ITERATIONS x CYCLES_PER_NOP_ITERATION / MSP430_MCLK_HZ; derivation and sources
-# in docs/firmware-notes.md part 4, "Timing budget of one COAC cycle".
+# in docs/design/firmware.md, "Timing budget of one COAC cycle".
 #
 # MCLK. The thesis's code matches Contiki 2.0 (2007-03) and 2.1 (2007-11): CRTK in the
 # tree, the bit-banged platform/sky/dev/i2c.c. In both, cpu/msp430/msp430.c
@@ -101,13 +101,13 @@ BUSY_WAIT_S = NOP_ITERATIONS * CYCLES_PER_NOP_ITERATION / MSP430_MCLK_HZ   # 0.0
 # would never get one. The twin reads the COAC's RS as the GRP's touching distance
 # 2(R_C + R_s) = 50 cm in floor pixels (164.9 px; RS^2 = 27 192 fits the C's 16-bit int),
 # so the COAC reports exactly the discs PSoC_GRP counts (Fig. 2.9: the GRP drives when
-# discs touch). docs/firmware-notes.md part 4 lists this choice.
+# discs touch). docs/design/firmware.md, the TMote side lists this choice.
 COAC_RS_PX = 2 * units.RESERVED_RADIUS_CM * units.PX_PER_CM
 
 # --- the IR vetoes (IR bytes, 0..255 = 0..50 cm, psoc_apf.Ir_Bytescale) ----------------------
 # HALT when, with the GRP in control (HOLD: S3/S4/S5; ROLL, ROLL2: S1/S2/S3), a sensor reads
 # closer than its threshold. The thesis gives no values; chosen for the Sharp GP2D12 the
-# sensors are (docs/firmware-notes.md part 4, "The HALT thresholds", has the derivation):
+# sensors are (docs/design/firmware.md, "The HALT thresholds", has the derivation):
 # * the sensor peaks at 2.47 V, where the firmware's fit computes 8.6 cm (byte 43): no byte
 #   below ~40 ever occurs, so the 5 cm (byte 25) of the clamped twin sensor could not fire;
 # * at chassis contact (0..1.4 cm along each beam) the output has folded back to 0.4-0.9 V,
@@ -126,7 +126,7 @@ THRESHOLD_S4 = THRESHOLD_S2
 THRESHOLD_S5 = THRESHOLD_S1
 THRESHOLDS = (THRESHOLD_S1, THRESHOLD_S2, THRESHOLD_S3, THRESHOLD_S4, THRESHOLD_S5)
 
-# --- the APF veto (twin, opt-in ``[policy] apf_veto``; DEVIATION, notes part 4) -------------
+# --- the APF veto (twin, opt-in ``[policy] apf_veto``; DEVIATION, docs/design/firmware.md) -------------
 # In the C the HALT veto applies only to the GRP's states: with no neighbour (or the GRP
 # saying STRAIGHT) the APF's state goes to the motors unchecked, and a flush-mounted GP2D12
 # folds back below ~9.5 cm, so the APF hits what it approaches head-on and then pivots a
@@ -150,7 +150,7 @@ APF_PIVOT_FRONT_THRESHOLD = THRESHOLD_S1     # byte 66: 13 cm through the fit
 # 30 cm. The front beam's veto starts there. The corner beams (closing at 0.3 cos 45 deg
 # = 0.21 m/s: 21 cm + 1.4 cm for a corner contact) are bounded from above by corridors:
 # in tests/layouts/corridor.toml (50 cm wide) they read the walls at 24-27 cm, and a
-# 26 cm threshold halts the robot there (measured, notes part 4). A face across the path
+# 26 cm threshold halts the robot there (measured, docs/design/firmware.md). A face across the path
 # meets a corner beam at sqrt(2) x its forward distance, so with S3 dead (faults) the
 # corner veto starts only 16 cm ahead of the front face.
 APF_STRAIGHT_FRONT_CM = 30.0
@@ -734,7 +734,7 @@ class CoacGrpObstacle(CoacBase):
     A.2.1's automaton without §2.2's new guards (the STATUS frame cannot say which toucher
     is virtual), and at 10 Hz without the reference's sampled safety rule; the robots
     weave round the blocks in hold/roll/roll2 instead of following their edges in
-    straight (docs/firmware-notes.md part 4).
+    straight (docs/design/firmware.md, the TMote side).
     """
 
     def __init__(self, bus, memory: CoacMemory | None = None, *,

@@ -1,12 +1,12 @@
 """The APF's escape from a block it cannot pass: follow the block's edge (twin, ``[policy] apf_escape``).
 
-With the COAC's APF veto (``apf_veto``, docs/firmware-notes.md part 4) a robot whose APF keeps
+With the COAC's APF veto (``apf_veto``, docs/design/firmware.md, the TMote side) a robot whose APF keeps
 asking for a move into a block stops in front of it and stays there: the goal behind a block is a
 local minimum of the APF, and the veto turns the push into a halt. ``apf_escape = "follow_edge"``
 gives the COAC §2.2's answer to obstacles, "roll on obstacle": where the APF's move runs into a
 block, the robot follows the block's edge until it is closer to its goal than where it met the
 block and the way to the goal is free (Bug2's leave rule, per encounter), then the APF drives
-again. docs/firmware-notes.md part 16 has the reasons and the measurements.
+again. docs/design/escape.md has the reasons and the measurements.
 
 What the COAC knows: its own pose from the visual server, ten times a second and 0.26 s old when
 it decides; and five IR bytes, each refreshed once per 335 ms and measured 0.27-0.6 s before it is
@@ -103,7 +103,7 @@ POSE_LAG_CYCLES = 1
 PREDICT_WEIGHTS = (0.15, 0.65, 0.9, 0.8)
 CYCLE_S = 0.1
 # Only readings this close are kept: the thesis's fit reads a typical GP2D12 up to 15 % short over
-# 10-40 cm and beyond ~30 cm its noise spreads a byte over +-6 cm (notes part 1), while the follow
+# 10-40 cm and beyond ~30 cm its noise spreads a byte over +-6 cm (docs/design/plant.md), while the follow
 # looks at most LOOK_CM around the centre.
 RECORD_MAX = int(45.0 * IR_BYTES_PER_CM)     # byte 229
 PATCH_BEAMS = (1, 2, 3)         # S2, S3, S4
@@ -126,7 +126,7 @@ AHEAD_CM = 18.0                 # STRAIGHT: 0.3 m/s x (0.1 s pose + 0.1 s cycle 
 SIDE_MARGIN_CM = 3.0
 FRONT_NEAR = int(13.0 * IR_BYTES_PER_CM)    # byte 66: S3 this close blocks whatever the memory says
 # the edge's side beam (S1 or S5) below 11 cm: at the GP2D12's 9.5 cm peak the fit reads 8.6 cm, and
-# 6 to 12 cm all read 8.6-11 cm (notes part 1): the edge may be as near as 6 cm, and nearer reads far
+# 6 to 12 cm all read 8.6-11 cm (docs/design/plant.md): the edge may be as near as 6 cm, and nearer reads far
 SIDE_NEAR = int(11.0 * IR_BYTES_PER_CM)     # byte 56
 SIDE_OPEN = int(30.0 * IR_BYTES_PER_CM)     # ... unless the other side beam sees a wall within 30 cm
 PIVOT_CHECK_DEG = 25.0          # what a pivot sweeps before the next decision can stop it: 2 cycles and the braking

@@ -23,7 +23,7 @@ status datagrams; the others' are stored (``COAC_robPositionInt``) without a cyc
 runs a 77 ms cycle on *every* status, so a TMote can serve ~1.3 datagrams per 100 ms: with
 R robots at 10 Hz it falls behind from R = 2 on, and the RX FIFO drops datagrams -- with
 two robots (two_agents_three_obstacles) about a third of each robot's own
-(docs/firmware-notes.md part 4).
+(docs/design/firmware.md, the TMote side).
 
 ``fix_timeout_s`` (DEVIATION, opt-in; 0 = pisa.c, which has none) is a watchdog on the robot's
 own fixes: pisa.c commands the motors only when a datagram comes, so a robot the camera no
@@ -35,7 +35,7 @@ next own status runs a COAC cycle as before, so a robot that comes back into vie
 
 The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
 is the TMote CPU model's: :class:`rain_twin.hardware.tmote.TMote`. Deviations are listed in
-docs/firmware-notes.md part 4.
+docs/design/firmware.md, the TMote side.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ other          0               0
 
 In the world HOLD pivots on the stopped left wheel (a left turn, toward the reserved
 disc, which is on the robot's physical left: units.py) and ROLL2 on the right one.
-Constants and the HOLD drift are in docs/firmware-notes.md part 4.
+Constants and the HOLD drift are in docs/design/firmware.md, the TMote side.
 
 The operation is a process (:mod:`rain_twin.sim.contiki`):
 ``u = yield from rec1.commandToMotor(command)``; it returns the C's ``u[]`` as
@@ -53,7 +53,7 @@ WHEEL_TABLE: dict[int, tuple[int, int]] = {
 }
 
 
-# --- the opt-in "grp_radii" table (DEVIATION, docs/firmware-notes.md part 4) ----------
+# --- the opt-in "grp_radii" table (DEVIATION, docs/design/firmware.md, the TMote side) ----------
 # The wheel track the stub assumes: models/rain2.xml has the wheels at +-5.75 cm.
 TRACK_CM = 11.5
 

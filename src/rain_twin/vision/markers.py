@@ -8,7 +8,7 @@ same id always gets the same marker. The random layout is asymmetric, so the SIF
 homography alone fixes the heading; a black bar along the front edge makes the heading
 visible to a human too.
 
-Frames (checked in a render, docs/firmware-notes.md part 6):
+Frames (checked in a render, docs/design/vision.md):
 
 * a *design* image has the robot's forward (+x) pointing **up** and its left (+y)
   pointing left, as the robot is seen from above driving up the page;

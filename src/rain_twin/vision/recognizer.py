@@ -36,7 +36,7 @@ from rain_twin.vision.calibration import Calibration
 
 Pose = tuple[float, float, float]          # (x_m, y_m, theta_rad) in the world frame
 
-# --- SIFT matching parameters (chosen; docs/firmware-notes.md part 6 has the measurements) -------
+# --- SIFT matching parameters (chosen; docs/design/vision.md has the measurements) -------
 SIFT_CONTRAST_THRESHOLD = 0.04   # OpenCV's default; 0.02-0.03 found no more markers, only slowed it
 RATIO = 0.8                      # Lowe's ratio test
 RANSAC_PX = 2.0                  # RANSAC inlier threshold, in pixels at the marker plane
@@ -93,7 +93,7 @@ def _gray(image: np.ndarray) -> np.ndarray:
 # OpenCV's SIFT doubles the image first (bilinear, pixel centres aligned) and halves the
 # keypoint positions it finds there, which puts every keypoint this far right of and
 # below where it is. Marker views and frames differ in scale, so the offsets do not
-# cancel: uncorrected, they bias every fix by ~0.8 mm (measured, docs/firmware-notes.md part 6).
+# cancel: uncorrected, they bias every fix by ~0.8 mm (measured, docs/design/vision.md).
 SIFT_KEYPOINT_OFFSET_PX = 0.25
 
 

@@ -94,7 +94,7 @@ _TIME_EPS = 1e-9
 def marker_recognised_at(frame_t_s: float, slot: int, slots: int, latency_s: float = RECOGNITION_LATENCY_S) -> float:
     """When the marker in database slot ``slot`` (0-based, of ``slots``) of a frame taken at
     ``frame_t_s`` is recognised: an equal share of the frame's recognition time per marker
-    model (chosen; the thesis gives only the ~10 frames/s total, firmware-notes part 7)."""
+    model (chosen; the thesis gives only the ~10 frames/s total, docs/design/vision.md)."""
     return frame_t_s + latency_s * (slot + 1) / slots
 
 

@@ -28,7 +28,7 @@ from rain_twin.world.assembly import Obstacle, RobotSpec, World
 
 @dataclass(frozen=True)
 class ShadowPattern:
-    """Pools of spot light on a dim floor (values chosen; docs/firmware-notes.md part 6 shows a frame).
+    """Pools of spot light on a dim floor (values chosen; docs/design/vision.md shows a frame).
 
     ``n_spots`` spotlights hang ``height_m`` above random floor points of the camera's
     view, pointing straight down, each with a cone of ``cutoff_deg`` and a soft edge
