@@ -2,7 +2,7 @@
 
     MUJOCO_GL=egl python benchmarks/bench_multirobot.py [--seeds 20] [--robots 2,3,4,5,6,7,8]
         [--families roundabout,crossing] [--timings lockstep,lab0.5,lab1,lab2] [--profiles thesis,twin]
-        [--workers 2] [--out runs/multirobot] [--doc docs/validation.md] [--policy KEY=VALUE ...]
+        [--workers 2] [--out runs/multirobot] [--doc docs/results/validation.md] [--policy KEY=VALUE ...]
 
 Every run is truth mode (the recogniser's measured noise and votes, no rendering), 60 simulated s,
 one seed of the run's generator tree each. Two families:
@@ -28,7 +28,7 @@ receiver-sender pairs that heard nothing, robots with PSoC_MOTOR's reverse runaw
 reached their goals, robots whose outcome is ``lost`` (out of every camera's view at the end) and
 robots beyond the floor at the end ("left the floor"). Rates
 have Wilson 95 % intervals, means a t interval over runs. With ``--doc`` the tables replace the
-multi-robot section of docs/validation.md, each family between its own markers
+multi-robot section of docs/results/validation.md, each family between its own markers
 (:func:`mark_start`, :func:`mark_end`), with the command that measured it; results.csv keeps
 every run of the invocation.
 """
@@ -57,7 +57,7 @@ from rain_twin.apps.sweep import TwinTask, execute, twin_row
 ROOT = Path(__file__).resolve().parents[1]
 TIMINGS = {"lockstep": ("lockstep", 1.0), "lab0.5": ("lab", 0.5), "lab1": ("lab", 1.0), "lab2": ("lab", 2.0)}
 def mark_start(family: str) -> str:
-    """The line before a family's tables in docs/validation.md (each family's block is its own)."""
+    """The line before a family's tables in docs/results/validation.md (each family's block is its own)."""
     return f"<!-- multi-robot {family}: written by benchmarks/bench_multirobot.py -->"
 
 

@@ -1,12 +1,12 @@
 """The validation report: every number and figure the thesis reports, beside the twin's.
 
-    python benchmarks/validate.py [--seeds 5] [--out runs/validate] [--doc docs/validation.md]
+    python benchmarks/validate.py [--seeds 5] [--out runs/validate] [--doc docs/results/validation.md]
 
 Runs each figure scenario (Fig. 6.1 gap_passage, 6.2 lost_localization, 6.3 clean_run,
 2.8 two_agents_three_obstacles) on ``--seeds`` seeds in vision mode (rendered camera,
 SIFT), judges each figure's claim with :mod:`rain_twin.analysis.validation`, measures the thesis's
 numbers (speed, ticks per sample, R_C, rates, recognitions per second, datagram size, the
-sensor fit) from the same logs, and writes docs/validation.md with a pass/fail per row
+sensor fit) from the same logs, and writes docs/results/validation.md with a pass/fail per row
 and the seed-1 mosaic of each figure beside the thesis's caption. Exit 1 if a row fails.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "validate")
-    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "validation.md")
+    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "results" / "validation.md")
     ap.add_argument("--reuse", action="store_true", help="judge the runs already in --out instead of running them")
     args = ap.parse_args(argv)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
@@ -218,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
 
     # --- mosaics
-    img_dir = args.doc.parent / "images" / "validation"
+    img_dir = ROOT / "docs" / "images" / "validation"      # the docs' pictures stay in docs/images/
+    img_link = Path(os.path.relpath(img_dir, args.doc.resolve().parent)).as_posix()
     img_dir.mkdir(parents=True, exist_ok=True)
     for name in FIGURES:
         src = logs[name, seeds[0]][2] / "mosaic.png"
@@ -282,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
                           for k, v in summ["robots"].items())
         lines += [f"*Twin, seed {seeds[0]}:* {words}.", ""]
         if (img_dir / f"{name}.png").exists():
-            lines += [f"![{name} mosaic, seed {seeds[0]}](images/validation/{name}.png)", ""]
+            lines += [f"![{name} mosaic, seed {seeds[0]}]({img_link}/{name}.png)", ""]
     # the first of KEPT_SECTIONS to the end is not this script's: benchmarks/bench_obstacles.py and
     # benchmarks/bench_multirobot.py write their tables and the ledger beside them is written by
     # hand; kept as it stands

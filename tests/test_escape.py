@@ -217,7 +217,7 @@ def test_the_escape_needs_the_veto_and_refuses_unknown_names():
 # --- on the obstacle families (truth mode, physics) --------------------------------------------
 # Layouts of validation's families where the twin profile without the escape halts in front of the
 # block (halted_clear / halted_touching) and the escape goes round it; two seeds each, so that one
-# seed's timing is not the claim. docs/validation.md "Obstacles: both profiles" has the families.
+# seed's timing is not the claim. docs/results/validation.md "Obstacles: both profiles" has the families.
 ESCAPE_BAND = ("pocket_008", "across_001", "across_003")
 
 

@@ -1,6 +1,6 @@
 """Each thesis figure's claim, on one seed in vision mode (benchmarks/validate.py runs five).
 
-The claims and how they are measured are in rain_twin.analysis.validation; docs/validation.md has
+The claims and how they are measured are in rain_twin.analysis.validation; docs/results/validation.md has
 the five-seed report. A scenario named after a thesis figure is a test of that figure.
 """
 
@@ -50,7 +50,7 @@ def test_fig_6_3_clean_run_is_straighter_than_fig_6_1(runs):
 
 def test_fig_6_2_lost_localization_passes_over_its_goal_and_comes_back(runs):
     """Under the lab's timing Fig. 6.2's pass-turn-return happens on most seeds, not all
-    (docs/validation.md): the shadow always cuts the recognitions, and where the manoeuvre does not
+    (docs/results/validation.md): the shadow always cuts the recognitions, and where the manoeuvre does not
     happen the log names the thesis's reason (validation.fig_6_2_cause: the C's reverse runaway,
     the loop left open in the shadow, or a fix on the goal that stopped it there)."""
     c, _ = runs["clean_run"]
@@ -68,7 +68,7 @@ def test_fig_2_8_two_agents_round_the_obstacles_but_agent_1_does_not_slide(runs)
     toucher and hold swings out, so the robots weave 0.3-0.4 m off the blocks instead of
     following an edge (docs/design/firmware.md, the TMote side; the reference GRP does slide:
     tests/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
-    docs/validation.md; why the others fail: the two tests below)."""
+    docs/results/validation.md; why the others fail: the two tests below)."""
     checks = V.fig_2_8(*runs["two_agents_three_obstacles"])
     slide = [c for c in checks if "slides" in c.claim]
     assert not _failed([c for c in checks if c not in slide])
@@ -107,7 +107,7 @@ def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
 
 
 # What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-10 (vision seeds 1-5 are in
-# docs/validation.md): under the lab's timing both agents arrive on 8 of the 10 (measured
+# docs/results/validation.md): under the lab's timing both agents arrive on 8 of the 10 (measured
 # 2026-12-24), nothing touches, the discs stay apart. A robot that misses passed its goal just
 # outside the COAC's 10 cm goal test with bar points as virtual agents and laps the cluster
 # (timeout), or rolled under the bar beyond the camera's view, where the visual server cannot see

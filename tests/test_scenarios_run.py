@@ -87,7 +87,7 @@ def truth_run(tmp_path_factory):
 # status its TMotes overflow (the next test) and robot 2 halts against a block.
 # Several robots are judged as a band over seeds, not by one seed's words. On the roundabout the
 # twin profile's 3 robots touch in 1-5 of 20 runs (a robot back from a detour out of view, the
-# 5 s watchdog; docs/validation.md, Several robots), so that row allows one touching run of four;
+# 5 s watchdog; docs/results/validation.md, Several robots), so that row allows one touching run of four;
 # 2 robots and two_agents touch in none (benchmarks/bench_multirobot.py has the rates).
 MULTI_SEEDS = range(4)
 

@@ -2,7 +2,7 @@
 
 Each thesis figure says something a test can check (SPEC §6). This module turns each
 claim into measurements over a :class:`~rain_twin.analysis.Log`, so a live run, a replay
-and ``benchmarks/validate.py`` (five seeds each, docs/validation.md) all judge the same
+and ``benchmarks/validate.py`` (five seeds each, docs/results/validation.md) all judge the same
 way; ``tests/test_figures.py`` keeps one seed of each in ``make test``.
 
 * Fig. 6.1 ``gap_passage``: "tenta di raggiungere l'obiettivo seguendo una linea retta.
