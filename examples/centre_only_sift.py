@@ -1,7 +1,7 @@
 """A localiser of your own: the thesis's SIFT recogniser, but trusting only the middle of the image.
 
 Run it:  rain-twin scenario examples/centre_only.toml
-A frame localiser (docs/api.md) gets every overhead frame after the webcam model and
+A frame localiser (docs/guide/python.md) gets every overhead frame after the webcam model and
 the robots' last poses, and returns fixes in the world frame (m, rad). Here: SIFT, then
 fixes farther than USEFUL_RADIUS_M from the arena centre are dropped, as if the lens
 were only sharp in its middle.

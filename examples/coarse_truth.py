@@ -1,7 +1,7 @@
 """A truth-mode localiser of your own: a coarse positioning system instead of the webcam.
 
 Run it:  rain-twin scenario examples/coarse_truth.toml
-A pose localiser (docs/api.md) gets the true poses at the camera rate and returns the fixes
+A pose localiser (docs/guide/python.md) gets the true poses at the camera rate and returns the fixes
 to send; its generator is a child of the run's seed tree, so the same seed is the same run.
 """
 

@@ -175,8 +175,8 @@ def test_a_frame_only_localiser_in_truth_mode_and_vice_versa(tmp_path):
 
 
 def test_docs_api_shows_the_example_coac_as_it_is():
-    """docs/api.md prints examples/left_hand_coac.py's body (its docstring aside), verbatim."""
-    doc = (ROOT / "docs" / "api.md").read_text()
+    """docs/guide/python.md prints examples/left_hand_coac.py's body (its docstring aside), verbatim."""
+    doc = (ROOT / "docs" / "guide" / "python.md").read_text()
     body = (EXAMPLES / "left_hand_coac.py").read_text().split('"""', 2)[2].strip()
     assert f"```python\n{body}\n```" in doc
 

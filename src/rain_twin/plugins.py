@@ -8,7 +8,7 @@ in that folder. The class must implement the interface below; a path that does n
 import, or a class that does not implement it, is a :class:`~rain_twin.core.errors.UserError`
 (one line, exit 2 from the CLI).
 
-The interfaces are the ones the real parts have (docs/api.md has complete examples):
+The interfaces are the ones the real parts have (docs/guide/python.md has complete examples):
 
 * :class:`ICoac` -- CRTK's ``icoac`` (A.1.1, §4.1.3): what the TMote's main process calls.
   A COAC is constructed as ``cls(bus, memory, **coac_kwargs)`` with the robot's

@@ -11,7 +11,7 @@ main process, the I2C bus, the three PSoCs, the radio and the localiser stay in 
 The env names :class:`AgentCoac` as the scenario's COAC (a plug-in by dotted path). Its
 ``COAC_start`` runs the goal test, asks PSoC_APF over I2C, then stops at the *decision
 point*, where the agent's action is taken; the main process sends the state to the Motor
-stub, which writes the REMOTE frame to PSoC_MOTOR. docs/envs.md has the details.
+stub, which writes the REMOTE frame to PSoC_MOTOR. docs/guide/envs.md has the details.
 
 * Ids: ``rain_twin/<Name>-v0`` and ``rain_twin/<Name>Wheels-v0`` for every built-in
   single-robot scenario (GapPassage, CleanRun, LostLocalization); :func:`parallel_env` for
