@@ -222,9 +222,9 @@ def test_robots_on_a_too_small_circle_are_refused_by_with_robots():
         small.with_robots(8)
 
 
-def test_the_readme_documents_every_scenario_key():
+def test_the_reference_documents_every_scenario_key():
     """Every key scenario.parse accepts (the sets it checks unknown keys against, and the
-    [camera] table's fields) is named in the README's scenario file section."""
+    [camera] table's fields) is named in the scenario key reference, docs/reference/scenario-keys.md."""
     import re
 
     from rain_twin.scenario.schema import POLICY_KEYS, CameraConfig
@@ -236,7 +236,6 @@ def test_the_readme_documents_every_scenario_key():
         keys |= set(re.findall(r'"([a-z_0-9]+)"', body))
     keys |= set(CameraConfig.__dataclass_fields__) | set(POLICY_KEYS)
     assert len(keys) > 50, sorted(keys)            # the regex found the parser's tables
-    readme = (root / "README.md").read_text()
-    section = readme[readme.index("## Scenario files"):]
+    section = (root / "docs" / "reference" / "scenario-keys.md").read_text()
     missing = sorted(k for k in keys if not re.search(rf"\b{k}\b", section))
-    assert not missing, f"README's scenario section does not name: {missing}"
+    assert not missing, f"docs/reference/scenario-keys.md does not name: {missing}"
