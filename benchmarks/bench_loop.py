@@ -279,7 +279,7 @@ def main() -> None:
         print(f"truth loop at {100 * wall_phys / wall_t:.0f} % of its floor (MuJoCo alone), "
               f"{100 * wall_phys / wall_bare:.0f} % without the log; "
               f"vision loop at {100 * wall_vis / wall_v:.0f} % of render + SIFT alone "
-              "(issue 15's targets: 80 % each)")
+              "(the aim: 80 % each)")
         frame_wall, frame_cpu = clock.per_frame()
         cores = os.cpu_count() or 1
         floor_frame = wall_vis / frames

@@ -438,7 +438,7 @@ def test_still_creeping_at_the_end_is_not_arrived(tmp_path):
 
 
 def test_crossed_the_goal_blind_and_pushes_on_a_wall_is_pinned(tmp_path):
-    # the case: through its goal at (0.35, 0) at 2 s, on to x = 0.83 (0.48 m past,
+    # the case the rule was written for: through its goal at (0.35, 0) at 2 s, on to x = 0.83 (0.48 m past,
     # the chassis against wall_east) by 3.6 s, then pushing on the wall and rocking: in
     # contact 40 ms of every 50 until the end at 12 s
     def pose(t):

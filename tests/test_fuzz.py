@@ -1,4 +1,4 @@
-"""Fuzzing every input a user or a peer can get wrong (STYLE.md: a clear error, never a
+"""Fuzzing every input a user or a peer can get wrong (docs/design/fuzzing.md: a clear error, never a
 traceback, never a hang, never losing what was recorded).
 
 Four fronts, each with hypothesis (derandomised, so CI sees the same examples):

@@ -1,4 +1,4 @@
-"""The import contract of shared/STYLE.md, over the whole package: each part sees only what its
+"""The import contract of docs/design/layout.md, over the whole package: each part sees only what its
 real counterpart could see. Every import counts, including those inside functions."""
 
 from __future__ import annotations

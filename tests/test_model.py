@@ -162,9 +162,9 @@ def test_same_seed_same_trajectory():
 
 
 def test_a_reversal_plan_converges_at_the_chosen_step():
-    """Issue 11: halving the step by four moves a 2 s reversal plan by < 1 cm and < 3 deg.
+    """The convergence bound: halving the step by four moves a 2 s reversal plan by < 1 cm and < 3 deg.
 
-    benchmarks/bench_convergence.py runs the same plan for 10 s (docs/design/plant.md).
+    benchmarks/bench_convergence.py runs the same plan for 10 s (docs/design/plant.md, "Convergence").
     """
     import sys
     from pathlib import Path

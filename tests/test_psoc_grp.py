@@ -313,7 +313,7 @@ def test_roll_to_straight_when_heading_meets_phi():
 
 
 def test_roll_to_straight_when_heading_leaves_cone_as_the_c_does():
-    """The C (and SPEC §3.4) leave ROLL for STRAIGHT when theta is out of the cone; the
+    """The C leaves ROLL for STRAIGHT when theta is out of the cone; the
     next STATUS then takes STRAIGHT to HOLD. Kept as printed (see docs/design/firmware.md, PSoC_GRP)."""
     grp = grp_in(State.ROLL)
     assert send(grp, status(120, [LEFT_TOUCHER])) == State.STRAIGHT

@@ -131,7 +131,7 @@ def _turn(state, t_cmd=1.0, t_end=3.0, wheel_table="thesis"):
 
 
 def test_the_reserved_disc_is_on_the_side_hold_turns_to_and_roll_turns_away():
-    """SPEC §7: HOLD turns toward the disc, ROLL (and ROLL2) away from it (world frame)."""
+    """The frames (docs/design/plant.md): HOLD turns toward the disc, ROLL (and ROLL2) away from it (world frame)."""
     rows, t_cmd = _turn(State.HOLD, t_end=1.5)
     before = rows[rows[:, 0] < t_cmd][-1]
     x, y, th, cx, cy = before[1:6]

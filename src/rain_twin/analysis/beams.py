@@ -1,6 +1,6 @@
 """What the robot's IR beams could see, from a run log alone: the "visible push" metric.
 
-Issue 11's rule for a trustworthy twin: no robot keeps pushing against an obstacle its
+The rule for a trustworthy twin (docs/design/layouts.md): no robot keeps pushing against an obstacle its
 IR beams can see -- it halts or turns first. Contact is acceptable only where the beam
 geometry cannot see the obstacle. This module measures that from the log, so replay
 gives the same words:
@@ -37,7 +37,7 @@ SEEN_RANGE_M = 0.50          # the firmware's Ir_Bytescale: 0..50 cm -> 0..255, 
 # (hardware/ir.py: 3 deg full angle), widened to +-2.5 deg so that a ray grazing the
 # model's beam edge counts as seen (the metric errs on the side of calling a push visible).
 BEAM_RAYS_DEG = (-2.5, 0.0, 2.5)
-PUSH_LIMIT_S = 1.0           # the issue's "pinned": in contact for longer than 1 s
+PUSH_LIMIT_S = 1.0           # a push that counts: in contact for longer than 1 s
 SAMPLE_S = 0.05              # the grid on which pushes are evaluated
 MERGE_GAP_S = 0.25          # releases shorter than this do not end a contact (analysis.CONTACT_EPISODE_GAP_S)
 NOT_DRIVEN = ("HALT", "GOAL_REACHED")

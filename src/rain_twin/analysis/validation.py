@@ -1,6 +1,6 @@
 """The thesis's figures as checks of their claims, computed from run logs alone.
 
-Each thesis figure says something a test can check (SPEC §6). This module turns each
+Each thesis figure says something a test can check. This module turns each
 claim into measurements over a :class:`~rain_twin.analysis.Log`, so a live run, a replay
 and ``benchmarks/validate.py`` (five seeds each, docs/results/validation.md) all judge the same
 way; ``tests/test_figures.py`` keeps one seed of each in ``make test``.

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 # Installed (a wheel, `pip install .`): the models ship inside the package; in the source
-# tree they are at its top (models/), where the design card puts them.
+# tree they are at its top (models/), data beside the code, as MJCF model collections keep them.
 _INSIDE = Path(__file__).resolve().parents[1] / "models"
 MODELS_DIR = _INSIDE if (_INSIDE / "rain2.xml").is_file() else Path(__file__).resolve().parents[3] / "models"
 ROBOT_XML = MODELS_DIR / "rain2.xml"

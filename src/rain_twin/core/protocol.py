@@ -155,7 +155,7 @@ class Localization:
                      mt: MsgType = MsgType.STATUS) -> "Localization":
         """The datagram for a pose in floor pixels with a firmware heading in degrees.
 
-        The reserved-disc centre is computed in the firmware frame (SPEC §3.4, §7); every
+        The reserved-disc centre is computed in the firmware frame (docs/design/plant.md); every
         field is rounded half up and clamped into 0..65535 (a disc centre off the image
         edge would wrap in the C's unsigned short). The one place a pose becomes a datagram.
         """

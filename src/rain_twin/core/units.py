@@ -1,4 +1,4 @@
-"""Frames and unit conversions, decided once (SPEC §7). Nothing else converts.
+"""Frames and unit conversions, decided once (docs/design/plant.md). Nothing else converts.
 
 Three frames:
 

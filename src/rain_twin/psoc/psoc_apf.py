@@ -76,7 +76,7 @@ MIN_ATTRACTION = 100.0
 # of about -47 along the heading that MIN_ATTRACTION must outweigh. K3 = 5000 makes an
 # obstacle at 15 cm (byte 76) on S2 or S3 take the robot out of STRAIGHT against
 # |F_att| = 100. K grows 5 % per sensor from S1 to S5 because S5 (-90 deg in the
-# firmware frame) is the side of the reserved disc (SPEC §3.3, §7): obstacles there
+# firmware frame) is the side of the reserved disc (docs/design/plant.md, "Handedness"): obstacles there
 # push harder (S4/S5 react from 20 cm, S1/S2 from 15 cm) and a frontal obstacle turns
 # the robot away from the disc side (ROLL2). 10 % per sensor tilted the free-space
 # force by 12 deg of STRAIGHT's 30 deg band; 5 % tilts it 6 deg.

@@ -81,7 +81,7 @@ THETA_EQ_PHI_MIN_COS = 0.25
 SOGLIA_THETA_MAX = 0.12
 SOGLIA_ZERO = SOGLIA_THETA_MAX
 # GOAL_REACHED when the robot is this close to its goal position: 10 cm, the main
-# process's goalThreshold (A.1.3, SPEC §3.5), in pixels. It must exceed half the path
+# process's goalThreshold (A.1.3), in pixels. It must exceed half the path
 # covered between two localisations (3 cm at 0.3 m/s, 10 Hz) plus the disc centre's
 # miss of the final disc centre, or the final hold circle can pass the goal unseen.
 SOGLIA_DIST_NULL_CM = 10.0

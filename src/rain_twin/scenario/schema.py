@@ -211,7 +211,7 @@ class ObstacleConfig:
 
 @dataclass(frozen=True)
 class ShadowPatch:
-    """A disc of floor in shadow (SPEC §6.1's light/shadow areas); its light is ``shadow_level``."""
+    """A disc of floor in shadow (§6.1's light/shadow areas); its light is ``shadow_level``."""
 
     center: tuple[float, float]
     radius: float
@@ -310,7 +310,7 @@ class Scenario:
     shadow_level: float = 0.15
     camera: CameraConfig = CameraConfig()
     cameras: tuple[CameraPlacement, ...] = ()    # [[cameras]]; () = the arena's overhead camera alone
-    # faults (SPEC §6.1's failures and the hardware's): see the [faults] table
+    # faults (lost localisations as §6.1 reports them, and the hardware's): see the [faults] table
     localization_dropout: float = 0.0       # long-run fraction of localisation datagrams lost
     localization_burst_s: float = 0.0       # mean length of a loss burst (0: independent losses)
     radio_loss: float = 0.0                 # per-receiver radio packet loss

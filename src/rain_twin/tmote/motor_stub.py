@@ -5,7 +5,7 @@ REMOTE frame to PSoC_MOTOR: ``0x7D REMOTE DXV SXV 0x7E`` (Fig. 4.13). DX is the 
 wheel, SX the left; the PSoC follows ``byte * 10`` encoder ticks per 100 ms. The stub
 never sends GO or STOP: a non-zero REMOTE starts the PSoC's loop, a 0/0 one stops it.
 
-The wheel table (SPEC §3.2):
+The wheel table (A.1.2):
 
 =============  ==============  ===============
 state          DX (right)      SX (left)

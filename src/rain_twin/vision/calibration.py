@@ -11,7 +11,7 @@ calibration. The twin does the same with OpenCV, as a real user would:
    ``rain_twin.core.units`` (metres, x east, y north, z up).
 
 The rendering rig that produces those views is ``rain_twin.engine.calib_scene``; this
-module only sees images and board geometry (STYLE.md: vision never reads MuJoCo).
+module only sees images and board geometry (vision never reads MuJoCo: docs/design/layout.md).
 :class:`Calibration` is what the visual server uses to map image points to a horizontal
 plane -- the marker plane at ``names.MARKER_TOP_Z_M`` -- and back. It is stored with
 ``cv2.FileStorage`` (YAML), so any OpenCV program can read it.

@@ -17,7 +17,7 @@ image's measurement, logged with that camera's name.
 
 A robot is searched in a camera only where that camera could see it: near its predicted pose
 when the prediction falls inside the camera's image, in every camera's full frame when it
-falls in none (lost, or not seen yet). vision/ sees only images and calibrations (STYLE.md).
+falls in none (lost, or not seen yet). vision/ sees only images and calibrations (docs/design/layout.md).
 """
 
 from __future__ import annotations

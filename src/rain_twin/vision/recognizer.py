@@ -12,7 +12,7 @@ features of a 41 px marker bunched on its shapes, its 8 degrees of freedom extra
 badly to the marker's corners; the plane is parallel to the image, so 3 suffice.)
 :class:`ArucoRecognizer` is a fiducial baseline on the same interface.
 
-Both see only images and the calibration file (STYLE.md); they return world-frame
+Both see only images and the calibration file (docs/design/layout.md); they return world-frame
 poses (metres, radians CCW from +x). The datagram is made elsewhere (the server).
 
 Speed: a full-frame search finds every robot; with ``predicted`` poses each robot is

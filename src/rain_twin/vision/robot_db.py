@@ -15,7 +15,7 @@ Layout (``PRAGMA user_version`` = :data:`SCHEMA_VERSION`, ``PRAGMA application_i
     marker(robot_id -> robot.id ON DELETE CASCADE, orientation_deg REAL, png BLOB,
            PRIMARY KEY (robot_id, orientation_deg))
 
-Ids run 1..:data:`MAX_DB_ROBOT_ID` (16) as the brief for the database asks, but the
+Ids run 1..:data:`MAX_DB_ROBOT_ID` (16: a database may hold more robots than one run streams), but the
 firmware's bit masks hold one byte (``CAC_initParam``: ``numRobot < 9``), so only ids
 1..8 can be streamed; :class:`rain_twin.vision.server.VisualServer` refuses the others.
 
