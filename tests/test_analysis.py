@@ -371,7 +371,7 @@ def write_outcome_run(path: Path, pose, duration: float, *, goal=(0.5, 0.0), are
                       states=lambda t: ("STRAIGHT", "STRAIGHT", "STRAIGHT"), touchers=lambda t: 0,
                       touching=lambda t: None, obstacles=()) -> None:
     """One robot: ``pose(t)`` at 50 Hz, a COAC cycle every 0.1 s (``states(t)`` = state, APF's,
-    GRP's; ``touchers(t)`` the GRP's neighbours), contacts sampled every 10 ms as run.py does
+    GRP's; ``touchers(t)`` the GRP's neighbours), contacts sampled every 10 ms as the engine does
     (``touching(t)`` the geom touched or None: a record when it starts, every 0.25 s while
     it lasts, a release when it ends); ``obstacles`` the scenario's (name, center, size)."""
     sc = {"name": "outcome", "seed": 1, "arena": arena, "goal_threshold_m": 0.10,

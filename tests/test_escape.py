@@ -1,4 +1,4 @@
-"""The APF's escape, ``[policy] apf_escape = "follow_edge"`` (firmware/escape.py), piece by piece.
+"""The APF's escape, ``[policy] apf_escape = "follow_edge"`` (tmote/escape.py), piece by piece.
 
 The geometry on hand-placed points, the obstacle memory and the pose prediction on hand-made
 poses and bytes, and the COAC on recording I2C slaves (as tests/test_coac.py), without physics;

@@ -1,4 +1,4 @@
-"""The webcam model (world/webcam.py): its statistics, its exposure, its blur, its determinism,
+"""The webcam model (hardware/webcam.py): its statistics, its exposure, its blur, its determinism,
 its [camera] table, and what it does to lost_localization's recognitions."""
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ __all__ = ["Twin", "TwinObserver"]
 
 
 def __getattr__(name: str):
-    """``rain_twin.Twin`` and ``rain_twin.TwinObserver`` (engine.py), imported on first use so
+    """``rain_twin.Twin`` and ``rain_twin.TwinObserver`` (engine/twin.py), imported on first use so
     that ``import rain_twin`` stays light (and sets MUJOCO_GL before MuJoCo loads)."""
     if name in __all__:
         from rain_twin.engine import twin as engine

@@ -346,7 +346,7 @@ def camera_view_bounds() -> tuple[float, float]:
 class CameraViews:
     """Where the run's cameras can see a robot: the arena's overhead camera, or the union of a
     scenario's [[cameras]] footprints (each straight down, turned by its yaw), each taken at the
-    marker's top (names.MARKER_TOP_Z_M), as truth mode's ``unseen`` test takes it (engine.py): a
+    marker's top (names.MARKER_TOP_Z_M), as truth mode's ``unseen`` test takes it (engine/twin.py): a
     robot whose centre is inside the floor's footprint but outside the marker's, 2-3 cm in from
     the edge, gets no fix."""
 

@@ -95,7 +95,7 @@ class Reward:
 
 
 class AgentCoac(CoacBase):
-    """A COAC whose decision is the agent's (an ``icoac`` plug-in, firmware/coac.py).
+    """A COAC whose decision is the agent's (an ``icoac`` plug-in, rain_twin.firmware.coac).
 
     ``COAC_start``: the goal test (GOAL_REACHED, no decision); otherwise the APF request
     and PSoC_APF's reply over I2C, then the decision point: ``decisions`` counts up, and

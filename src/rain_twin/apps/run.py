@@ -48,7 +48,7 @@ class RunResult:
 
 
 class McapRecorder(TwinObserver):
-    """Logs every topic of a run to an MCAP file (runlog.RunLog; schemas in runlog.py)."""
+    """Logs every topic of a run to an MCAP file (runlog.writer.RunLog; schemas in runlog/writer.py)."""
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)

@@ -778,7 +778,7 @@ def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--localization", choices=scenario_mod.LOCALIZATION_MODES, default=None,
                    help="twin localisation (default truth: MuJoCo poses + the recogniser's measured noise)")
     p.add_argument("--reference", action="store_true",
-                   help="run the reference GRP (policy.py) on the ideal unicycle instead of the twin")
+                   help="run the reference GRP (apps/policy.py) on the ideal unicycle instead of the twin")
     p.add_argument("--keep-logs", action="store_true", help="keep each run's run.mcap (default: summary.json only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (nor the size line)")
     p.add_argument("--yes", action="store_true",

@@ -1,6 +1,6 @@
 """Plane geometry of rectangles (chassis, obstacle boxes), without numpy.
 
-The scenario checks (scenario.py) ask whether a chassis at its start overlaps an obstacle,
+The scenario checks (scenario/schema.py) ask whether a chassis at its start overlaps an obstacle,
 a wall or another chassis, and how far a goal is from an obstacle; they run on every
 load, so they stay small and exact. analysis/metrics.py has the vectorised versions for logs
 (``rect_corners``, ``convex_quad_distance``); these give the same distances.

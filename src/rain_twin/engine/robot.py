@@ -80,9 +80,9 @@ class Robot:
     ``2(R_C+R_s) + margin``, to cover the reaction delay (docs/design/firmware.md, the TMote side).
     ``wheel_table`` (``"thesis"`` or ``"grp_radii"``) picks the Motor stub's table and
     ``coac_cycle_on`` (``"every_status"``, pisa.c, or ``"own_status"``) when the main process
-    runs a COAC cycle; the alternatives are listed deviations (firmware/motor_stub.py,
-    firmware/main_process.py). ``coac_kwargs`` go to every COAC variant (e.g. ``apf_veto``,
-    firmware/coac.py). ``rx_driver`` is the CC2420 receive path
+    runs a COAC cycle; the alternatives are listed deviations (tmote/motor_stub.py,
+    tmote/main_process.py). ``coac_kwargs`` go to every COAC variant (e.g. ``apf_veto``,
+    tmote/coac.py). ``rx_driver`` is the CC2420 receive path
     (hardware/tmote.py: ``"contiki_2007"``, Contiki 2.0's, ``"keep_queued"`` or ``"isr_table"``), ``uart_printf`` whether
     the main process prints what pisa.c prints (hardware/uart.py), ``mclk_factor`` this TMote's
     MCLK over its nominal 2.4576 MHz (its busy waits and its UART scale with it; sim/timing.py).

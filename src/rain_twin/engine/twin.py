@@ -8,7 +8,7 @@
 One :class:`Twin` builds the world for a :class:`~rain_twin.scenario.schema.Scenario` (MJCF,
 robots with their firmware, the radio, the localiser) and runs every firmware loop,
 the radio and the camera from one scheduler. What happens is told to *observers*
-through explicit hooks (:class:`TwinObserver`): the MCAP log (run.py's ``McapRecorder``),
+through explicit hooks (:class:`TwinObserver`): the MCAP log (apps/run.py's ``McapRecorder``),
 the scenario's faults (:class:`ScenarioFaults`, attached by the Twin itself), the video
 and mosaic, the progress bar, and whatever a user attaches. A Twin with no observer
 but its faults writes nothing.

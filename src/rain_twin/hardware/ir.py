@@ -43,7 +43,7 @@ from rain_twin.core import names
 from rain_twin.sim.scheduler import Scheduler, Task
 
 # --- the PSoC_APF's ADC (the hardware's own copy; tests/test_hardware.py checks it agrees
-# with the firmware's #defines in firmware/psoc_apf.py) -------------------------------------
+# with the firmware's #defines in psoc/psoc_apf.py) -------------------------------------
 ADC_VREF_V = 2.5                 # DELSIG11 reference: input 0..2 Vref = 0..5 V
 ADC_MIN_CODE = -1024             # 11-bit signed result
 ADC_MAX_CODE = 1023
@@ -235,7 +235,7 @@ class IrArray:
         ready = [v for t, v in self._held if t <= now]
         return ready[-1] if ready else V_NO_RETURN     # before the first output: "unstable"
 
-    # --- register face for firmware/psoc_apf.py (AMUX8_InputSelect + VCC pins, DELSIG11) -----
+    # --- register face for psoc/psoc_apf.py (AMUX8_InputSelect + VCC pins, DELSIG11) -----
     def select(self, channel: int) -> None:
         channel = int(channel)
         if self._task is not None:

@@ -156,7 +156,7 @@ class WheelDrive:
             encoders[s] = Encoder(data, int(model.jnt_qposadr[jid]))
         return cls(bridges, encoders)
 
-    # the PSoC_MOTOR register face (firmware/psoc_motor.py's MotorRegisters protocol)
+    # the PSoC_MOTOR register face (psoc/psoc_motor.py's MotorRegisters protocol)
     def read_encoder(self, side: str) -> int:
         return self.encoders[side].read()
 

@@ -1,6 +1,6 @@
 """The TMote Sky's CPU and the CC2420's RX FIFO, for the TMote's main process.
 
-The main process (firmware/main_process.py, A.1.3) is a Contiki process: a generator that
+The main process (tmote/main_process.py, A.1.3) is a Contiki process: a generator that
 yields :class:`~rain_twin.sim.contiki.Wait` for the time its I2C transfers, busy waits and
 UART prints take. :class:`TMote` runs it on the scheduler: each ``Wait`` resumes it after that
 much simulated time. The TMote keeps its own exact clock (I2C bit times and busy waits are not

@@ -47,7 +47,7 @@ LOCALIZATION_MODES = ("vision", "truth")
 TRUTH_OUTSIDE_VIEW = ("unseen", "sent")
 RECOGNIZERS = ("sift", "aruco")
 LIGHTING_MODES = ("uniform", "shadows")
-CAMERA_MODELS = ("webcam", "ideal")       # [camera] model: world/webcam.py's chain, or the clean render
+CAMERA_MODELS = ("webcam", "ideal")       # [camera] model: hardware/webcam.py's chain, or the clean render
 EVENT_KINDS = ("rebind",)
 I2C_SLAVES = ("grp", "apf", "motor")
 MAX_CAMERA_HZ = 30.0
@@ -146,7 +146,7 @@ PROFILES = ("thesis", "twin")
 # (docs/design/firmware.md).
 THESIS_TOUCH_MARGIN_CM = 0.0      # §2.1: discs touch at 2(R_C+R_s)
 TWIN_TOUCH_MARGIN_CM = 30.0
-# The twin's watchdog on a robot's own fixes (firmware/main_process.py, fix_timeout_s): pisa.c has
+# The twin's watchdog on a robot's own fixes (tmote/main_process.py, fix_timeout_s): pisa.c has
 # none (0), so a robot the camera stops seeing drives on its last command off the floor. 5 s is
 # the longest a robot can drive blind at cruise speed (0.3 m/s) and still stop on the open floor,
 # which reaches 2.07 m beyond the arena camera's view (3 m against 0.93 m): 1.5 m, 0.57 m to
@@ -222,7 +222,7 @@ class CameraConfig:
     """The ``[camera]`` table: the webcam model applied to every rendered frame in vision mode.
 
     ``model = "webcam"`` (the default: what the thesis's Logitech camera was) runs
-    world/webcam.py's chain; ``"ideal"`` hands the clean render to the server. Every other
+    hardware/webcam.py's chain; ``"ideal"`` hands the clean render to the server. Every other
     key overrides one of world/webcam.WebcamSpec's sourced figures; None keeps the figure.
     """
 
@@ -736,7 +736,7 @@ def check_coverage(sc: Scenario, robots_key: str = "robots") -> None:
 
 
 def _camera(c: _Ctx, cam: dict) -> CameraConfig:
-    """The [camera] table (world/webcam.py has each figure's source)."""
+    """The [camera] table (hardware/webcam.py has each figure's source)."""
     p = "camera."
     c.unknown(cam, p, {f for f in CameraConfig.__dataclass_fields__})
     kw: dict[str, Any] = {"model": c.choice(cam, "model", p, CAMERA_MODELS, default="webcam"),

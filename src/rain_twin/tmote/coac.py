@@ -508,7 +508,7 @@ class CoacBase(Component, abstract=True):
     def escape(self, apf: ApfReply, command: int) -> int:
         """``apf_escape = "follow_edge"`` (DEVIATION, with ``apf_veto``): the APF's own move if it is clear
         of the obstacle memory and the bytes read now; where it is not, follow the block's edge
-        until Bug2's leave test holds (firmware/escape.py). ``command`` is the APF's state after the
+        until Bug2's leave test holds (tmote/escape.py). ``command`` is the APF's state after the
         byte veto (kept only where the IR sees robots alone); returns the state to drive."""
         e = self.edge
         if e is None or not self.apf_veto:

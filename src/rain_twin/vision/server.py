@@ -45,7 +45,7 @@ datagram leaves then, or ``send_gap_s`` (:data:`SEND_GAP_S`) after the previous 
 the sender is still busy. A frame handed while the recogniser is still busy with the
 previous one is skipped, as the real producer would not have taken it; so hand frames
 every ``latency_s`` (or let the server drop the extra ones). Radio delays are not here:
-the times are when the PC's sender emits. The truth localiser of ``run.py`` uses the same
+the times are when the PC's sender emits. The truth localiser of ``engine/twin.py`` uses the same
 :func:`marker_recognised_at`, so both localisation modes space datagrams alike.
 
 Goals (§5.3 "Set Goal"): typed in pixels or cm, or taken from a frame of the robots
