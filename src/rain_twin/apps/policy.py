@@ -43,7 +43,7 @@ agent* whose disc centre is ``2(R_C + R_s)`` from its own, on the far side of th
 contact point, along the normal to the obstacle's edge there. The cone's max is then the
 edge's tangent, and new guards (:data:`OBSTACLE_TRANSITIONS`) make the vehicle follow
 the edge counter-clockwise in straight, regain a lost contact in roll2, and leave the
-obstacle when phi enters the cone. docs/design/firmware.md, PSoC_GRP lists each guard.
+obstacle when phi enters the cone. docs/design/firmware.md (PSoC_GRP) lists each guard.
 """
 
 from __future__ import annotations
@@ -456,7 +456,7 @@ class ObstacleGuards(GrpGuards):
 
 
 # §2.2 "aggiunta di nuove guardie alla GRP" (Fig. 2.6), reconstructed from its text (the
-# figure's automaton is not in the text we have; docs/design/firmware.md, PSoC_GRP gives the
+# figure's automaton is not in the text we have; docs/design/firmware.md (PSoC_GRP) gives the
 # reading of each sentence). Same four states, same rule format as TRANSITIONS:
 # * hold -> straight also when following ("la guardia a destra dell'or": ThetaEqMax with
 #   an obstacle contact and no agent contact);

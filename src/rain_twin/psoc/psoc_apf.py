@@ -16,7 +16,7 @@ The program sees only its registers: an :class:`AdcMux` (``AMUX8_InputSelect`` p
 the sensor power pins, and ``DELSIG11``'s last conversion) and the I2C bytes
 (:meth:`PsocApf.on_write`, :meth:`PsocApf.on_read`). Byte layouts come from
 :mod:`rain_twin.core.protocol`. Constants the thesis does not print (``MIN_ATTRACTION``,
-``K1..K5``, ``Ir_Bytescale``) are chosen here; docs/design/firmware.md, PSoC_APF and PSoC_MOTOR gives the
+``K1..K5``, ``Ir_Bytescale``) are chosen here; docs/design/firmware.md (PSoC_APF) gives the
 reasons and every deviation from the C.
 """
 

@@ -12,7 +12,7 @@ pins, PWM8 pulse widths) and its timer (:class:`IntegrationTimer`). Per-wheel
 variables live in :class:`WheelLoop` under the C's names without the side suffix:
 ``motor.DX.IntegraleErrore`` is the C's ``IntegraleErroreDX``. Gains are provisional
 (module defaults ``KP``, ``KI``, ``KD``, chosen on the physics twin).
-docs/design/firmware.md, PSoC_APF and PSoC_MOTOR lists the choices and every deviation from the C. By default
+docs/design/firmware.md (PSoC_MOTOR) lists the choices and every deviation from the C. By default
 the program is the C as printed, with two bugs of the C fixed (the -255 wrap and the
 ``PRT2DR`` typo); three opt-in deviations (``zero_reference_brake``,
 ``clear_counters_on_start``, ``brake_on_zero_remote``) patch what a too-weak plant once

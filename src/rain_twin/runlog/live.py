@@ -17,7 +17,7 @@ on simulated time, and the hook is one the twin calls anyway.
 
 :func:`replay_live` reads a run.mcap with the mcap reader and publishes each message at its
 log time, paced the same way. The run.mcap file itself is still written by runlog's mcap
-writer: benchmarks/bench_logging.py and docs/design/engine.md, the live view say why.
+writer: benchmarks/bench_logging.py and docs/design/engine.md (the live view) say why.
 
 The SDK (0.30) speaks the ``foxglove.sdk.v1`` WebSocket subprotocol; the Foxglove app
 negotiates it itself.

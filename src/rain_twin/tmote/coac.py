@@ -101,7 +101,7 @@ BUSY_WAIT_S = NOP_ITERATIONS * CYCLES_PER_NOP_ITERATION / MSP430_MCLK_HZ   # 0.0
 # would never get one. The twin reads the COAC's RS as the GRP's touching distance
 # 2(R_C + R_s) = 50 cm in floor pixels (164.9 px; RS^2 = 27 192 fits the C's 16-bit int),
 # so the COAC reports exactly the discs PSoC_GRP counts (Fig. 2.9: the GRP drives when
-# discs touch). docs/design/firmware.md, the TMote side lists this choice.
+# discs touch). docs/design/firmware.md (the TMote side) lists this choice.
 COAC_RS_PX = 2 * units.RESERVED_RADIUS_CM * units.PX_PER_CM
 
 # --- the IR vetoes (IR bytes, 0..255 = 0..50 cm, psoc_apf.Ir_Bytescale) ----------------------
