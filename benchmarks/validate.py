@@ -48,7 +48,7 @@ FIGURES = {   # scenario -> (figure, the thesis's caption, in English)
 
 
 FIT_BAND_V = 0.4          # half the GP2D12 datasheet's unit-to-unit spread at 10 cm (2.0-2.8 V)
-# Claims the firmware twin does not reproduce, with where the notes say exactly why; the
+# Claims the firmware twin does not reproduce, with where the design notes (docs/design/) say exactly why; the
 # report shows them as "not reproduced" (or on how many seeds they hold) and they do not fail
 # the run (the tests pin them).
 KNOWN_GAPS = {

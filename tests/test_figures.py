@@ -72,7 +72,7 @@ def test_fig_2_8_two_agents_round_the_obstacles_but_agent_1_does_not_slide(runs)
     checks = V.fig_2_8(*runs["two_agents_three_obstacles"])
     slide = [c for c in checks if "slides" in c.claim]
     assert not _failed([c for c in checks if c not in slide])
-    assert not slide[0].passed, "agent 1 now slides along an obstacle: update the notes and this test"
+    assert not slide[0].passed, "agent 1 now slides along an obstacle: update docs/design/firmware.md and this test"
 
 
 FIG28 = "two_agents_three_obstacles"
