@@ -1,12 +1,12 @@
 """The validation report: every number and figure the thesis reports, beside the twin's.
 
-    python benchmarks/validate.py [--seeds 5] [--out runs/validate] [--doc docs/validation.md]
+    python benchmarks/validate.py [--seeds 5] [--out runs/validate] [--doc docs/results/validation.md]
 
 Runs each figure scenario (Fig. 6.1 gap_passage, 6.2 lost_localization, 6.3 clean_run,
 2.8 two_agents_three_obstacles) on ``--seeds`` seeds in vision mode (rendered camera,
 SIFT), judges each figure's claim with :mod:`rain_twin.analysis.validation`, measures the thesis's
 numbers (speed, ticks per sample, R_C, rates, recognitions per second, datagram size, the
-sensor fit) from the same logs, and writes docs/validation.md with a pass/fail per row
+sensor fit) from the same logs, and writes docs/results/validation.md with a pass/fail per row
 and the seed-1 mosaic of each figure beside the thesis's caption. Exit 1 if a row fails.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -47,11 +48,11 @@ FIGURES = {   # scenario -> (figure, the thesis's caption, in English)
 
 
 FIT_BAND_V = 0.4          # half the GP2D12 datasheet's unit-to-unit spread at 10 cm (2.0-2.8 V)
-# Claims the firmware twin does not reproduce, with where the notes say exactly why; the
+# Claims the firmware twin does not reproduce, with where the design notes (docs/design/) say exactly why; the
 # report shows them as "not reproduced" (or on how many seeds they hold) and they do not fail
 # the run (the tests pin them).
 KNOWN_GAPS = {
-    "2.8: agent 1 slides along an obstacle": "docs/firmware-notes.md part 4, Alternative COACs: the robots "
+    "2.8: agent 1 slides along an obstacle": "docs/design/firmware.md, Alternative COACs: the robots "
                                              "weave round the blocks in hold/roll/roll2",
 }
 # Why a claim can fail on a seed, as far as it is understood (printed under the table when it does).
@@ -66,7 +67,7 @@ WHY_IT_FAILS = {
         "parked on its goal (16 s of contact: robot 1 `pinned`, robot 2 `grinding`); on seed 4 it stays out "
         "of view and the watchdog halts it there (`lost`, 0.61 m from its goal, no contact). With a 2 s "
         "watchdog seed 2 too ended `lost` without contact, but in truth mode (seeds 1-10) the 2 s halted "
-        "robots that came back on 3 seeds (docs/firmware-notes.md part 15)",
+        "robots that came back on 3 seeds (docs/design/timing.md)",
     "2.8: agent 1 reaches its goal without contact":
         "seed 2: robot 1, back from under the bar, rolls into robot 2 parked on its goal (above); under the "
         "exact timing also seed 3: robot 2 goes straight toward the gap with no beam on block_east, its first "
@@ -81,7 +82,7 @@ FIG_6_2_RATE_CLAIM = "6.2: light/shadow areas cut the recognition rate (well bel
 # Fig. 6.2's named reasons (rain_twin.analysis.validation.fig_6_2_cause), in the report's words
 FIG_6_2_CAUSES = {
     "reverse_runaway": "PSoC_MOTOR's reverse runaway after the robot coasted out of its goal (the C's "
-                       "direction-less encoders, summary reverse_runaway; docs/firmware-notes.md part 2)",
+                       "direction-less encoders, summary reverse_runaway; docs/design/firmware.md, the reverse runaway)",
     "blind": "the loop left open in the shadow: no fix of the robot in the run's last 10 s, its last command "
              "driving on (§5.1)",
     "localised_on_goal": "a fix came while it crossed its goal, so it stopped there (the pass needs the "
@@ -173,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--first-seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "runs" / "validate")
-    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "validation.md")
+    ap.add_argument("--doc", type=Path, default=ROOT / "docs" / "results" / "validation.md")
     ap.add_argument("--reuse", action="store_true", help="judge the runs already in --out instead of running them")
     args = ap.parse_args(argv)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
@@ -218,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
 
     # --- mosaics
-    img_dir = args.doc.parent / "images" / "validation"
+    img_dir = ROOT / "docs" / "images" / "validation"      # the docs' pictures stay in docs/images/
+    img_link = Path(os.path.relpath(img_dir, args.doc.resolve().parent)).as_posix()
     img_dir.mkdir(parents=True, exist_ok=True)
     for name in FIGURES:
         src = logs[name, seeds[0]][2] / "mosaic.png"
@@ -227,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
             im = cv2.resize(im, (im.shape[1] // 2, im.shape[0] // 2), interpolation=cv2.INTER_AREA)
             cv2.imwrite(str(img_dir / f"{name}.png"), im, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
-    # Fig. 6.2's manoeuvre is a rate under the lab's timing (docs/firmware-notes.md part 15): a seed on
+    # Fig. 6.2's manoeuvre is a rate under the lab's timing (docs/design/timing.md): a seed on
     # which it fails for a reason the log names (validation.fig_6_2_cause, the thesis's) is explained
     causes = {s: V.fig_6_2_cause(*logs["lost_localization", s][:2]) for s in seeds}
 
@@ -282,7 +284,7 @@ def main(argv: list[str] | None = None) -> int:
                           for k, v in summ["robots"].items())
         lines += [f"*Twin, seed {seeds[0]}:* {words}.", ""]
         if (img_dir / f"{name}.png").exists():
-            lines += [f"![{name} mosaic, seed {seeds[0]}](images/validation/{name}.png)", ""]
+            lines += [f"![{name} mosaic, seed {seeds[0]}]({img_link}/{name}.png)", ""]
     # the first of KEPT_SECTIONS to the end is not this script's: benchmarks/bench_obstacles.py and
     # benchmarks/bench_multirobot.py write their tables and the ledger beside them is written by
     # hand; kept as it stands

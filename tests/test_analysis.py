@@ -371,7 +371,7 @@ def write_outcome_run(path: Path, pose, duration: float, *, goal=(0.5, 0.0), are
                       states=lambda t: ("STRAIGHT", "STRAIGHT", "STRAIGHT"), touchers=lambda t: 0,
                       touching=lambda t: None, obstacles=()) -> None:
     """One robot: ``pose(t)`` at 50 Hz, a COAC cycle every 0.1 s (``states(t)`` = state, APF's,
-    GRP's; ``touchers(t)`` the GRP's neighbours), contacts sampled every 10 ms as run.py does
+    GRP's; ``touchers(t)`` the GRP's neighbours), contacts sampled every 10 ms as the engine does
     (``touching(t)`` the geom touched or None: a record when it starts, every 0.25 s while
     it lasts, a release when it ends); ``obstacles`` the scenario's (name, center, size)."""
     sc = {"name": "outcome", "seed": 1, "arena": arena, "goal_threshold_m": 0.10,
@@ -438,7 +438,7 @@ def test_still_creeping_at_the_end_is_not_arrived(tmp_path):
 
 
 def test_crossed_the_goal_blind_and_pushes_on_a_wall_is_pinned(tmp_path):
-    # the issue's case: through its goal at (0.35, 0) at 2 s, on to x = 0.83 (0.48 m past,
+    # the case the rule was written for: through its goal at (0.35, 0) at 2 s, on to x = 0.83 (0.48 m past,
     # the chassis against wall_east) by 3.6 s, then pushing on the wall and rocking: in
     # contact 40 ms of every 50 until the end at 12 s
     def pose(t):

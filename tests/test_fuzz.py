@@ -1,4 +1,4 @@
-"""Fuzzing every input a user or a peer can get wrong (STYLE.md: a clear error, never a
+"""Fuzzing every input a user or a peer can get wrong (docs/design/fuzzing.md: a clear error, never a
 traceback, never a hang, never losing what was recorded).
 
 Four fronts, each with hypothesis (derandomised, so CI sees the same examples):
@@ -16,7 +16,7 @@ Four fronts, each with hypothesis (derandomised, so CI sees the same examples):
 Truncated logs as such are tested once, in test_analysis.py; a run killed with SIGKILL
 and its recovery in test_recovery.py.
 
-docs/firmware-notes.md part 10 lists what this found and fixed.
+docs/design/fuzzing.md lists what this found and fixed.
 """
 
 from __future__ import annotations

@@ -63,9 +63,9 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.touch_margin_cm == scenario.TWIN_TOUCH_MARGIN_CM == 30.0 and sc.coac_cycle_on == "own_status"
     assert sc.wheel_table == "thesis"                           # grp_radii is opt-in on either profile
     assert sc.zero_reference_brake and sc.clear_counters_on_start and sc.brake_on_zero_remote
-    assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (notes part 2)
-    assert sc.apf_veto                                          # in the twin profile (notes part 4)
-    assert sc.apf_escape == "none"                              # the escape is opt-in (notes part 16)
+    assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (firmware.md)
+    assert sc.apf_veto                                          # in the twin profile (docs/design/firmware.md)
+    assert sc.apf_escape == "none"                              # the escape is opt-in (docs/design/escape.md)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
                                       "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask"}
@@ -222,9 +222,9 @@ def test_robots_on_a_too_small_circle_are_refused_by_with_robots():
         small.with_robots(8)
 
 
-def test_the_readme_documents_every_scenario_key():
+def test_the_reference_documents_every_scenario_key():
     """Every key scenario.parse accepts (the sets it checks unknown keys against, and the
-    [camera] table's fields) is named in the README's scenario file section."""
+    [camera] table's fields) is named in the scenario key reference, docs/reference/scenario-keys.md."""
     import re
 
     from rain_twin.scenario.schema import POLICY_KEYS, CameraConfig
@@ -236,7 +236,6 @@ def test_the_readme_documents_every_scenario_key():
         keys |= set(re.findall(r'"([a-z_0-9]+)"', body))
     keys |= set(CameraConfig.__dataclass_fields__) | set(POLICY_KEYS)
     assert len(keys) > 50, sorted(keys)            # the regex found the parser's tables
-    readme = (root / "README.md").read_text()
-    section = readme[readme.index("## Scenario files"):]
+    section = (root / "docs" / "reference" / "scenario-keys.md").read_text()
     missing = sorted(k for k in keys if not re.search(rf"\b{k}\b", section))
-    assert not missing, f"README's scenario section does not name: {missing}"
+    assert not missing, f"docs/reference/scenario-keys.md does not name: {missing}"

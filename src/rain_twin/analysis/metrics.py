@@ -5,7 +5,7 @@ from a Log in memory. summary.json itself comes from :mod:`rain_twin.analysis.su
 which folds the same rules over the log's records in bounded memory (the runner folds
 the closed MCAP, a replay its Log) and is tested against :func:`summarize_arrays` bit
 for bit. Each robot gets one outcome word (:data:`OUTCOMES`); the geometry of the
-clearance metric and the outcome rules are in docs/firmware-notes.md part 8.
+clearance metric and the outcome rules are in docs/design/engine.md, the run log.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from rain_twin.scenario.schema import POLICY_KEYS, twin_choices
 
 CONTACT_EPISODE_GAP_S = 0.25     # contact records further apart than this are two episodes
 
-# --- outcomes: one word per robot (docs/firmware-notes.md part 8, "Outcomes") ---------------
+# --- outcomes: one word per robot (docs/design/engine.md, "Outcomes") ---------------
 # "Stopped": engine.task's STOPPED_* (the engine ends a run on the same rule).
 # "Pinned": in contact (any geom but the floor and its own) for more than PINNED_MIN_S
 # of the run's last PINNED_WINDOW_S. Not "without a break": a robot driving into a wall
@@ -326,7 +326,7 @@ def camera_view_bounds() -> tuple[float, float]:
 class CameraViews:
     """Where the run's cameras can see a robot: the arena's overhead camera, or the union of a
     scenario's [[cameras]] footprints (each straight down, turned by its yaw), each taken at the
-    marker's top (names.MARKER_TOP_Z_M), as truth mode's ``unseen`` test takes it (engine.py): a
+    marker's top (names.MARKER_TOP_Z_M), as truth mode's ``unseen`` test takes it (engine/twin.py): a
     robot whose centre is inside the floor's footprint but outside the marker's, 2-3 cm in from
     the edge, gets no fix."""
 
@@ -533,7 +533,7 @@ def end_of_run(track: PoseTrack, spans: Sequence[tuple[float, float]], t0: float
 
 def outcome_word(e: EndOfRun) -> str:
     """The robot's outcome: the first word of :data:`OUTCOMES` whose rule holds
-    (docs/firmware-notes.md part 8, "Outcomes")."""
+    (docs/design/engine.md, "Outcomes")."""
     stuck = e.end_path_m < PINNED_MAX_PATH_M
     if e.reached:
         return "arrived"
@@ -677,7 +677,7 @@ def blind_exit(view_exit_s: float | None, last_fix_s: float | None, blind_halt_s
     for the last time (None if it ends in view), and ``last_fix_s``, its last own status datagram
     that reached it. A robot that ends out of view with no fix after it left drove on blind on its
     last command: nobody can localise it there, and pisa.c runs its COAC only on a datagram (§5.1's
-    open loop, docs/firmware-notes.md part 5). ``blind_halt_s``: when the twin's watchdog
+    open loop, docs/design/timing.md). ``blind_halt_s``: when the twin's watchdog
     (``[policy] fix_timeout_s``) last halted it for want of its own fixes (None: never)."""
     return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s), "blind_halt_s": _f(blind_halt_s)}
 

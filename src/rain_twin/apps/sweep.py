@@ -55,7 +55,7 @@ RAY_HINT = "pip install 'rain-twin[ray]'"
 OVERLAP_TOL_M = 1e-9
 # The reference plane is unbounded: the lab roundabout's 0.5 m circle cannot hold N >= 6
 # discs of 2(R_C+R_s) = 0.5 m without an initial overlap, so the reference uses the
-# theory test's 1.5 m circle (docs/firmware-notes.md part 3) unless radius_m is swept.
+# theory test's 1.5 m circle (docs/design/firmware.md, PSoC_GRP) unless radius_m is swept.
 REFERENCE_RADIUS_M = 1.5
 REFERENCE_T_MAX_S = 120.0        # the run stops earlier once every vehicle has arrived
 # Reference seeds are simulated in batches of this many worlds (policy.simulate_batch);
@@ -778,7 +778,7 @@ def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--localization", choices=scenario_mod.LOCALIZATION_MODES, default=None,
                    help="twin localisation (default truth: MuJoCo poses + the recogniser's measured noise)")
     p.add_argument("--reference", action="store_true",
-                   help="run the reference GRP (policy.py) on the ideal unicycle instead of the twin")
+                   help="run the reference GRP (apps/policy.py) on the ideal unicycle instead of the twin")
     p.add_argument("--keep-logs", action="store_true", help="keep each run's run.mcap (default: summary.json only)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar (nor the size line)")
     p.add_argument("--yes", action="store_true",

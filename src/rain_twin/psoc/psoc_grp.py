@@ -33,7 +33,7 @@ Frame: the firmware frame of :mod:`rain_twin.core.units` (image frame, X right, 
 degrees from +X towards +Y). The thesis's formulas are used there verbatim; every
 coordinate the PSoC receives is a floor-plane pixel, so the cm radii are scaled by
 :data:`SCALING` pixels per cm. Each deliberate deviation from the C is marked
-``DEVIATION`` below and listed in docs/firmware-notes.md part 3.
+``DEVIATION`` below and listed in docs/design/firmware.md, PSoC_GRP.
 """
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ THETA_EQ_PHI_MIN_COS = 0.25
 SOGLIA_THETA_MAX = 0.12
 SOGLIA_ZERO = SOGLIA_THETA_MAX
 # GOAL_REACHED when the robot is this close to its goal position: 10 cm, the main
-# process's goalThreshold (A.1.3, SPEC §3.5), in pixels. It must exceed half the path
+# process's goalThreshold (A.1.3), in pixels. It must exceed half the path
 # covered between two localisations (3 cm at 0.3 m/s, 10 Hz) plus the disc centre's
 # miss of the final disc centre, or the final hold circle can pass the goal unseen.
 SOGLIA_DIST_NULL_CM = 10.0
