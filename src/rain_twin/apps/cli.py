@@ -185,7 +185,7 @@ def outcome_legend() -> str:
             f"{', '.join(OUTCOMES[1:])} that applies: halted_touching = HALT, ending in contact or within "
             f"{TOUCH_CLEARANCE_M * 1000:.0f} mm of a block or wall, halted_clear = HALT clear of everything, "
             "pinned = pressed on something and not moving, grinding = touching again and again while it moves "
-            "(docs/design/engine.md, the run log)")
+            "(docs/reference/outcomes.md)")
 
 
 def _print_table(summary: dict) -> None:
