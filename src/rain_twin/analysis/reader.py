@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import xml.etree.ElementTree as ET
 import math
-import struct
 import sys
 from array import array
 from collections.abc import Iterator, Mapping, Sequence
@@ -23,9 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from mcap.exceptions import EndOfFile, InvalidMagic, RecordLengthLimitExceeded, UnsupportedCompressionError
-from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader, breakup_chunk
+from mcap.records import Channel, Message, Metadata, Schema
 
 from rain_twin.core import names
 from rain_twin.core.errors import UserError

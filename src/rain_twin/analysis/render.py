@@ -11,10 +11,7 @@ into a mosaic and an mp4 (rain_twin.runlog.video.VideoWriter). Rendering is a co
 from __future__ import annotations
 
 import math
-import queue
-import threading
 from collections.abc import Callable, Iterable, Sequence
-from fractions import Fraction
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 

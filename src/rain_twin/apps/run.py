@@ -16,13 +16,10 @@ run from the logged poses (render.render_log), so truth runs go at the physics' 
 from __future__ import annotations
 
 import json
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
-import numpy as np
 
 from rain_twin.analysis import read_log, summarize_mcap
 from rain_twin.analysis.render import write_mosaic
