@@ -11,7 +11,7 @@ import tomllib
 import zipfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]          # the repository: this file is tests/system/test_packaging.py
 
 
 def test_every_package_folder_is_listed_in_pyproject():

@@ -22,7 +22,8 @@ from rain_twin.apps.run import run_layout
 from rain_twin.analysis import validation as V
 from rain_twin.analysis.beams import PUSH_LIMIT_S
 
-LAYOUTS = sorted((Path(__file__).parent / V.LAYOUT_DIR_NAME).glob("*.toml"))
+# tests/layouts/, beside the tier folders (this file is tests/system/test_layouts.py)
+LAYOUTS = sorted((Path(__file__).resolve().parents[1] / V.LAYOUT_DIR_NAME).glob("*.toml"))
 VISION = {"shadow_over_goal"}
 # Thesis profile, one robot: its outcome, and whether a visible push over 1 s happens
 # (measured 2026-12-24 under the lab's timing; docs/firmware-notes.md part 11 gives the reason for

@@ -178,7 +178,7 @@ def test_the_ready_layout_is_the_generated_one_and_names_logged_topics(live_run)
     from rain_twin.runlog.live import layout_json
     from rain_twin.runlog.writer import IMAGE_TOPIC
 
-    doc = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
+    doc = Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json"
     assert doc.read_text() == layout_json(), "regenerate: python -m rain_twin.runlog.live > docs/foxglove-layout.json"
     text = json.dumps(json.loads(doc.read_text()))
     logged = {t for t, *_ in file_channels(live_run[0])} | {IMAGE_TOPIC}   # truth runs render no image

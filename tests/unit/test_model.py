@@ -168,7 +168,7 @@ def test_a_reversal_plan_converges_at_the_chosen_step():
     """
     import sys
     from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
     import bench_convergence as bc
 
     coarse = bc.run(bc.reversals, 2.0, None)
