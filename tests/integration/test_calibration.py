@@ -94,6 +94,7 @@ def test_extrinsics_do_not_depend_on_which_corner_the_detector_starts_from(resul
     assert rms < 0.3
 
 
+@pytest.mark.unit
 def test_missing_or_incomplete_file_is_a_user_error(tmp_path):
     with pytest.raises(UserError, match="does not exist"):
         Calibration.load(tmp_path / "nope.yaml")
@@ -105,6 +106,7 @@ def test_missing_or_incomplete_file_is_a_user_error(tmp_path):
         Calibration.load(bad)
 
 
+@pytest.mark.unit
 def test_too_few_board_views_is_a_user_error():
     blank = np.zeros((units.RESOLUTION_Y, units.RESOLUTION_X, 3), np.uint8)
     with pytest.raises(UserError, match="found in only 0 views"):

@@ -120,6 +120,7 @@ def _score(fixes_by_frame, truth_by_frame):
 
 
 # --- markers --------------------------------------------------------------------------
+@pytest.mark.unit
 def test_markers_are_deterministic_distinct_and_not_rotationally_symmetric():
     designs = {rid: mk.marker_design(rid) for rid in IDS}
     np.testing.assert_array_equal(designs[7], mk.marker_design(7))
@@ -134,6 +135,7 @@ def test_markers_are_deterministic_distinct_and_not_rotationally_symmetric():
             mk.marker_design(bad)
 
 
+@pytest.mark.unit
 def test_views_put_the_front_bar_ahead_of_the_robot():
     """In a view at heading a, the design's front bar lies at +4.7 cm along the heading."""
     views = mk.marker_views(3, angles_deg=(0.0, 45.0, 90.0, 200.0))
@@ -172,6 +174,7 @@ def test_rendered_texture_up_is_the_robots_heading(sift_scene):
         assert front < 50 and front < min(left, back, right) - 40, (theta, front, left, back, right)
 
 
+@pytest.mark.unit
 def test_aruco_textures_decode_to_their_robot_id():
     import cv2
     det = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(mk.ARUCO_DICT))
@@ -181,6 +184,7 @@ def test_aruco_textures_decode_to_their_robot_id():
         assert ids is not None and ids.ravel().tolist() == [rid]
 
 
+@pytest.mark.unit
 def test_rigid_fit_recovers_a_known_motion():
     rng = np.random.default_rng(0)
     src = rng.uniform(-0.06, 0.06, (12, 2))

@@ -84,6 +84,7 @@ def _obstacle_distance(p: tuple[float, float], ob) -> float:
                               (ob.center[0], ob.center[1], ob.size[0], ob.size[1], math.radians(ob.yaw_deg)))
 
 
+@pytest.mark.unit
 def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
     """Why the firmware twin can only arrive by luck on this layout: §2.2's hypothesis 4 (the
     start and final disc centres at least a disc radius from every obstacle edge) holds for the

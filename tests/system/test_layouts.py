@@ -70,6 +70,7 @@ MULTI = {"eight_on_ring": _eight_on_ring, "three_among_blocks": _three_among_blo
 RANDOM_LAYOUTS = 6
 
 
+@pytest.mark.unit
 def test_every_layout_file_is_pinned():
     assert {p.stem for p in LAYOUTS} == set(EXPECTED) | set(MULTI)
     assert len(LAYOUTS) >= 12

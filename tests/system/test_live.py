@@ -151,6 +151,7 @@ def test_replay_live_plays_the_log_back_on_its_channels(live_run):
     assert client.messages and set(client.messages) <= logged
 
 
+@pytest.mark.unit
 def test_the_pacer_holds_simulated_time_to_the_wall_clock():
     wall = [0.0]
     slept = []

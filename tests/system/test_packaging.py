@@ -11,9 +11,12 @@ import tomllib
 import zipfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]          # the repository: this file is tests/system/test_packaging.py
 
 
+@pytest.mark.unit
 def test_every_package_folder_is_listed_in_pyproject():
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
     found = {".".join(p.relative_to(ROOT / "src").parts) for p in (ROOT / "src" / "rain_twin").rglob("__init__.py")

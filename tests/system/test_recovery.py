@@ -100,6 +100,7 @@ def test_recover_makes_the_log_indexed_keeps_every_message_and_rebuilds_the_vide
     assert (killed_run / "run.mcap").read_bytes() == data
 
 
+@pytest.mark.integration
 def test_recover_on_a_folder_without_a_log_is_one_line(tmp_path, capsys):
     assert main(["recover", str(tmp_path)]) == 2
     err = capsys.readouterr().err

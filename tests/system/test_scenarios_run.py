@@ -33,6 +33,7 @@ def _cli(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
                           env=env, timeout=timeout, **kw)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("name", scenario.builtin_names())
 def test_every_builtin_runs_a_short_segment_clean(name, tmp_path):
     sc = replace(scenario.load(name), duration_s=SHORT_S, localization="truth")
@@ -113,6 +114,7 @@ def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots
     assert all_arrive >= min_all_arrive, all_arrive
 
 
+@pytest.mark.integration
 def test_pisa_c_cycle_on_every_status_overflows_two_tmotes(tmp_path):
     """pisa.c runs a 77 ms COAC cycle on every status (part 4): two robots at 10 Hz ask for
     154 % of a TMote, so with Contiki 2.0's driver each loses datagrams at the RX FIFO, many of
@@ -124,6 +126,7 @@ def test_pisa_c_cycle_on_every_status_overflows_two_tmotes(tmp_path):
         assert r["rx_fifo_dropped_from"].get(rid, 0) > 20, (rid, r)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("robots, deaf_to", [(4, (3,)), (6, (3, 4))])
 def test_from_four_robots_the_rx_fifo_overflows_and_the_summary_names_whom(robots, deaf_to, tmp_path, capsys):
     """The exact timing's phase lock (``[timing] model = "lockstep"``, notes part 15): a frame's
@@ -196,6 +199,7 @@ def test_bad_scenario_files_exit_2_naming_the_problem(text, needle, tmp_path):
     assert needle in proc.stderr and str(path) in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.integration
 def test_unknown_scenario_and_bad_arguments_exit_2(capsys):
     assert main(["scenario", "gap_pasage"]) == 2
     assert "unknown scenario 'gap_pasage'" in capsys.readouterr().err

@@ -453,6 +453,7 @@ def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0, timing=Non
     return run
 
 
+@pytest.mark.system
 def test_grp_obstacle_on_fig28_both_arrive_without_contact(tmp_path):
     """The firmware twin on Fig. 2.8's layout (two_agents_three_obstacles, truth mode, seed
     3, one of the 8 of seeds 1-10 where both arrive: tests/test_figures.py holds the band, and
@@ -481,6 +482,7 @@ def test_grp_obstacle_on_fig28_both_arrive_without_contact(tmp_path):
         assert state_share(log.states(rid), s["sim_time_s"]).get("STRAIGHT", 0.0) < 0.05
 
 
+@pytest.mark.integration
 def test_grp_obstacle_on_fig28_is_pinned_in_hold_without_obstacle_memory(tmp_path):
     """Why the obstacle memory is there: with virtual agents from the current IR bytes only
     (``memory_points=0``) the claim fails. Robot 1 drives at block_west with its front

@@ -222,6 +222,7 @@ def test_the_escape_needs_the_veto_and_refuses_unknown_names():
 ESCAPE_BAND = ("pocket_008", "across_001", "across_003")
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("name", ESCAPE_BAND)
 def test_the_escape_goes_round_where_the_veto_alone_halts(name, tmp_path):
     from dataclasses import replace

@@ -43,6 +43,7 @@ def test_overhead_renders_640x480_and_matches_the_pinhole_model():
             assert abs(u - predicted[0]) < 12 and abs(v - predicted[1]) < 12
 
 
+@pytest.mark.system
 def test_missing_gl_backend_is_a_clear_error_not_a_traceback():
     env = dict(os.environ, MUJOCO_GL="nonsense")
     proc = subprocess.run([sys.executable, "-m", "rain_twin.apps.cli", "drive", "--out", os.devnull],

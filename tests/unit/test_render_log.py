@@ -108,6 +108,7 @@ def test_renderer_projector_matches_the_pinhole_model_and_the_free_camera():
         np.testing.assert_allclose([us.mean(), vs.mean()], top(0.3, -0.2), atol=3.0)
 
 
+@pytest.mark.integration
 @pytest.mark.render
 def test_render_log_makes_a_mosaic_and_a_readable_video(tiny_log, tmp_path):
     out = tmp_path / "out"
@@ -152,6 +153,7 @@ def test_render_log_makes_a_mosaic_and_a_readable_video(tiny_log, tmp_path):
     assert (np.abs(cv2.cvtColor(start, cv2.COLOR_BGR2RGB).astype(int) - again).max(axis=2) > 30).mean() > 0.005  # it moved
 
 
+@pytest.mark.integration
 @pytest.mark.render
 def test_render_log_free_camera_and_errors(tiny_log, tmp_path):
     res = render.render_log(tiny_log, tmp_path / "free", camera="free", width=240, height=180, fps=3, video=False)

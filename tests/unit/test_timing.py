@@ -146,6 +146,7 @@ def test_the_drop_matrix_counts_what_each_receiver_lost_of_each_sender_and_the_l
     assert fold.result() == m and kept < 25
 
 
+@pytest.mark.integration
 def test_a_run_logs_every_frame_on_the_air_and_each_receivers_losses(tmp_path):
     """Four robots in lab timing: /radio/frames and the per-robot loss topics give the matrix, the
     same from the folded summary.json and from the whole log; robot k's own column is its own."""
@@ -176,6 +177,7 @@ def _rx_run(tmp_path, n: int, timing: str, **policy):
     return run_scenario(sc, tmp_path, render=False, progress=False).summary
 
 
+@pytest.mark.integration
 def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path):
     """The criterion (docs/firmware-notes.md part 15): a TMote's offered load rho is the service
     time its arrivals ask for per second. Below 1 no sender is lost every time under the lab's

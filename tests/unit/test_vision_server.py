@@ -437,6 +437,7 @@ def _run(argv, capsys):
     return code, cap.out, cap.err
 
 
+@pytest.mark.integration
 def test_cli_robots_add_list_remove(tmp_path, capsys):
     import cv2
 
@@ -478,6 +479,7 @@ def test_cli_robots_add_list_remove(tmp_path, capsys):
     assert exc.value.code == 2
 
 
+@pytest.mark.integration
 def test_cli_visual_server_prints_and_sends(lab):
     import io
 
@@ -509,6 +511,7 @@ def test_cli_visual_server_prints_and_sends(lab):
     assert lines[-1].startswith("# 4 frames recognised, 0 skipped")
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("case, match", [
     ("missing_video", "--video .*: no such file"),
     ("bad_video", "OpenCV cannot open it as a video|no frame could be read"),
@@ -569,6 +572,7 @@ def test_cli_visual_server_user_errors(lab, capsys, case, match):
     assert re.search(match, err), err
 
 
+@pytest.mark.system
 def test_cli_visual_server_error_exit_code_in_a_subprocess(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "rain_twin.apps.vision_cli", "visual-server", "--video",
                            str(tmp_path / "missing.mp4"), "--calibration", "c.yaml", "--db", "r.db"],
@@ -607,6 +611,7 @@ def _paste_marker(frame_rgb, calibration, robot_id, x, y, theta):
     frame_rgb[inside] = warped[inside][:, None]
 
 
+@pytest.mark.integration
 def test_cli_visual_server_with_the_sift_recogniser_on_a_video(tmp_path, capsys):
     pytest.importorskip("rain_twin.vision.recognizer")
     import cv2

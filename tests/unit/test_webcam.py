@@ -118,6 +118,7 @@ def test_blur_turns_the_patch_about_its_centre():
     assert float(out[cv_ - 1:cv_ + 2, cu + 19:cu + 22].mean()) < 0.6      # the turning dot is smeared
 
 
+@pytest.mark.integration
 def test_run_blur_paths_match_speed_times_exposure(tmp_path):
     """The runner's blur path of a robot at 0.3 m/s over a 20 ms exposure is 0.3 x 0.02 m long
     in the marker plane (f / (Z - marker height) px per m), within 3 %."""
@@ -138,6 +139,7 @@ def test_run_blur_paths_match_speed_times_exposure(tmp_path):
     assert p.u > p.u0 and p.v < p.v0       # moving +x, +y in the world: right and up in the image
 
 
+@pytest.mark.integration
 def test_run_blur_paths_pivot_on_the_stopped_wheel(tmp_path):
     """HOLD at the thesis's V_HOLD: the right wheel at 0.224 m/s, the left one stopped, a yaw rate of
     1.94 rad/s on the 11.5 cm track. Over an 18.5 ms exposure the runner's blur turns the plate
@@ -245,6 +247,7 @@ def test_camera_table_parses_and_rejects_bad_values():
             scenario.parse({**base, "camera": bad}, "t.toml")
 
 
+@pytest.mark.system
 @pytest.mark.render
 def test_lost_localization_shadow_cuts_the_recognitions_where_the_robot_drives(tmp_path):
     """lost_localization, seed 1, the first 5 s (start to just past the goal): frames whose marker
@@ -272,6 +275,7 @@ def test_lost_localization_shadow_cuts_the_recognitions_where_the_robot_drives(t
     assert fixed[lit].mean() >= 0.90, fixed[lit].mean()
 
 
+@pytest.mark.integration
 @pytest.mark.render
 def test_in_the_goal_shadow_a_standing_marker_is_seen_and_a_moving_one_is_not(tmp_path):
     """lost_localization's goal shadow, 16 headings at the goal: the webcam frame of a standing
