@@ -67,7 +67,7 @@ def test_fig_2_8_two_agents_round_the_obstacles_but_agent_1_does_not_slide(runs)
     every 335 ms, and without the reference's sampled safety rule roll/roll2 creep into the
     toucher and hold swings out, so the robots weave 0.3-0.4 m off the blocks instead of
     following an edge (docs/firmware-notes.md part 4; the reference GRP does slide:
-    tests/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
+    tests/unit/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
     docs/validation.md; why the others fail: the two tests below)."""
     checks = V.fig_2_8(*runs["two_agents_three_obstacles"])
     slide = [c for c in checks if "slides" in c.claim]

@@ -133,7 +133,7 @@ def test_from_four_robots_the_rx_fifo_overflows_and_the_summary_names_whom(robot
     datagrams come 100/N ms apart, a 77 ms COAC cycle (part 4) takes three of them at N = 4 and four
     at N = 6, and a FIFO that keeps the two frames that fit drops the rest, so robot k never hears
     robot k+3 (and k+4 at N = 6), mod N. The lab's timing has no such lock
-    (tests/test_timing.py). The drops are logged per datagram and counted by sender."""
+    (tests/unit/test_timing.py). The drops are logged per datagram and counted by sender."""
     sc = replace(scenario.load("roundabout").with_robots(robots), localization="truth", duration_s=3.0, seed=1,
                  timing="lockstep", rx_driver="keep_queued")
     s = run_scenario(sc, tmp_path, render=False, progress=False).summary

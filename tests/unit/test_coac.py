@@ -456,7 +456,7 @@ def _fig28_run(tmp_path, memory_points=None, seed=1, duration_s=60.0, timing=Non
 @pytest.mark.system
 def test_grp_obstacle_on_fig28_both_arrive_without_contact(tmp_path):
     """The firmware twin on Fig. 2.8's layout (two_agents_three_obstacles, truth mode, seed
-    3, one of the 8 of seeds 1-10 where both arrive: tests/test_figures.py holds the band, and
+    3, one of the 8 of seeds 1-10 where both arrive: tests/system/test_figures.py holds the band, and
     docs/firmware-notes.md part 4 the seeds): both robots arrive, nothing touches,
     the reserved discs stay apart, and robot 1 (agent 0) goes round the cluster: its disc
     centre sweeps more than half a turn round it, clockwise in the world, i.e.

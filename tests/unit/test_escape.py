@@ -1,7 +1,7 @@
 """The APF's escape, ``[policy] apf_escape = "follow_edge"`` (firmware/escape.py), piece by piece.
 
 The geometry on hand-placed points, the obstacle memory and the pose prediction on hand-made
-poses and bytes, and the COAC on recording I2C slaves (as tests/test_coac.py), without physics;
+poses and bytes, and the COAC on recording I2C slaves (as tests/unit/test_coac.py), without physics;
 then a band in truth mode: three family layouts (validation.family_layout), two seeds each, where
 the twin profile arrives without a visible push and the veto alone halts.
 """

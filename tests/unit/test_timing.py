@@ -186,7 +186,7 @@ def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path
     from rain_twin.tmote.main_process import CYCLE_PRINT, datagram_print
     from rain_twin.hardware.uart import char_time, slip_debug_bytes
 
-    cycle = 0.07703                             # one COAC cycle (tests/test_main_process.py pins it)
+    cycle = 0.07703                             # one COAC cycle (tests/integration/test_main_process.py pins it)
     rate = 1 / 0.104                            # fixes per robot per second: E[max(recognition, period)]
     # four robots, a cycle on the own status only, no prints: rho = rate x cycle = 0.74
     easy = dict(coac_cycle_on="own_status", uart_printf=False, rx_driver="contiki_2007")
