@@ -176,31 +176,30 @@ def test_tmote_queues_two_frames_in_the_rx_fifo_while_busy_and_drops_the_third()
     assert cycle == pytest.approx(0.07703, abs=1e-5)
 
 
-def test_contiki_2_0s_driver_flushes_the_queued_frame_after_an_overflow():
+@pytest.mark.parametrize("mode, counts, lost, cycles", [
+    # counts: (frames, queued, overflow, flushed, handled)
+    ("contiki_2007", (6, 2, 2, 1, 3), [("overflow", 3), ("overflow", 4), ("flush", 2)], 2),
+    ("keep_queued", (6, 2, 2, 0, 4), [("overflow", 3), ("overflow", 4)], 3),
+], ids=["contiki_2007", "keep_queued"])
+def test_contiki_2_0s_driver_flushes_the_queued_frame_after_an_overflow(mode, counts, lost, cycles):
     """core/dev/cc2420.c of Contiki 2.0: the FIFOP interrupt takes the first waiting frame's header
     (10 bytes), a third frame overflows the 128 bytes, and cc2420_process, after reading the frame in
     the works, strobes SFLUSHRX: the second frame is lost with the third, and so is a fourth that
     comes while the FIFO is overflowed. The twin's other driver ("keep_queued") keeps the second."""
-    got = {}
-    for mode in ("contiki_2007", "keep_queued"):
-        sched = _scheduler()
-        tmote = TMote(sched, rx_driver=mode)
-        fw = Firmware(1, clock=tmote.time)
-        tmote.handler = fw.process.on_datagram
-        lost = []
-        tmote.on_drop.append(lambda p, why, seq: lost.append((why, seq)))
-        sched.at(0.000, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
-        for k in range(5):                        # five statuses 5 ms apart, inside one 77 ms cycle
-            sched.at(0.010 + 0.005 * k, lambda k=k: tmote.receive(status(1, 100 + k, 300), seq=k), name="rx")
-        sched.run_until(0.6)
-        got[mode] = (tmote.counters, lost, fw.process.counters.cycles)
-    c, lost, cycles = got["contiki_2007"]
-    assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == (6, 2, 2, 1, 3)
-    assert lost == [("overflow", 3), ("overflow", 4), ("flush", 2)] and cycles == 2
-    assert c.lost == 3
-    c, lost, cycles = got["keep_queued"]
-    assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == (6, 2, 2, 0, 4)
-    assert lost == [("overflow", 3), ("overflow", 4)] and cycles == 3
+    sched = _scheduler()
+    tmote = TMote(sched, rx_driver=mode)
+    fw = Firmware(1, clock=tmote.time)
+    tmote.handler = fw.process.on_datagram
+    dropped = []
+    tmote.on_drop.append(lambda p, why, seq: dropped.append((why, seq)))
+    sched.at(0.000, lambda: tmote.receive(status(1, 500, 100, 0, MsgType.FINAL_STATUS)), name="goal")
+    for k in range(5):                        # five statuses 5 ms apart, inside one 77 ms cycle
+        sched.at(0.010 + 0.005 * k, lambda k=k: tmote.receive(status(1, 100 + k, 300), seq=k), name="rx")
+    sched.run_until(0.6)
+    c = tmote.counters
+    assert (c.frames, c.queued, c.overflow, c.flushed, c.handled) == counts
+    assert dropped == lost and fw.process.counters.cycles == cycles
+    assert c.lost == len(lost)
 
 
 def test_pisa_c_prints_what_the_listing_prints_and_waits_on_the_uart():

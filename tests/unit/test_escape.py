@@ -148,27 +148,22 @@ def test_leave_needs_progress_and_a_free_corridor_to_the_goal():
     assert not e.may_leave(pose, goal)
 
 
-def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis():
-    e = E.EdgeFollow()
-    for _ in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
-        e.commanded(State.STRAIGHT)
-    assert e.pressing()
-    e = E.EdgeFollow()
-    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0 + 3.0 * k, 100.0, 0.0), (FAR,) * 5)      # moving as commanded
-        e.commanded(State.STRAIGHT)
-    assert not e.pressing()
-    e = E.EdgeFollow()
-    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
-        e.commanded(State.HOLD if k % 2 else State.ROLL2)         # pivots that undo each other
-    assert not e.pressing()
+@pytest.mark.parametrize("pose, command, pressing", [
+    pytest.param(lambda k: (100.0, 100.0, 0.0), lambda k: State.STRAIGHT, True, id="held_straight"),
+    pytest.param(lambda k: (100.0 + 3.0 * k, 100.0, 0.0), lambda k: State.STRAIGHT, False,
+                 id="moving_as_commanded"),
+    pytest.param(lambda k: (100.0, 100.0, 0.0), lambda k: State.HOLD if k % 2 else State.ROLL2, False,
+                 id="pivots_that_undo_each_other"),
+    pytest.param(lambda k: (100.0, 100.0, 0.0), lambda k: State.ROLL if k % 3 == 2 else State.ROLL2, True,
+                 id="both_turn_right_one_held_move"),
+])
+def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis(pose, command, pressing):
+    """Cycle ``k`` sees the chassis at ``pose(k)`` after ``command(k)``, with nothing in range."""
     e = E.EdgeFollow()
     for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
-        e.commanded(State.ROLL if k % 3 == 2 else State.ROLL2)    # both turn right: one held move
-    assert e.pressing()
+        e.observe(pose(k), (FAR,) * 5)
+        e.commanded(command(k))
+    assert e.pressing() is pressing
 
 
 # --- in the COAC -------------------------------------------------------------------------------

@@ -154,48 +154,37 @@ def test_heading_rotates_the_repulsion_with_the_robot():
     assert p.state == State.STRAIGHT
 
 
-def test_obstacle_in_front_at_15cm_is_roll2():
+# One sensor sees an obstacle, the others read free space (byte 255); the robot at (100, 100)
+# faces 0 deg with its goal at (200, 100): F_att = (100, 0). With theta = 0, pVett and pScal are
+# minus the sine and the cosine of the total's angle.
+@pytest.mark.parametrize("sensor, cm, repulsion, total, state", [
     # S3 byte = ir_byte(15) = 76: 5000/76 = 65.789.
     #   S1: (0, -17); S2: (-13, -30); S3: x = int(-13 - 65.789) = -78; S4: (-92, -15); S5: (-92, 6)
     # total = (100 - 92, 6) = (8, 6): angle 36.87 deg, pVett = -0.6 < -0.5, pScal = 0.8 -> ROLL2
-    p = PsocApf(FakeAdc())
-    p.outBuffer[apf.S3] = ir_byte(15.0)
-    p.on_write(request(100, 100, 0, 200, 100))
-    assert p.last.repulsion == (-92, 6)
-    assert p.last.total == (8, 6)
-    assert p.last.pVett == pytest.approx(-0.6)
-    assert p.last.pScal == pytest.approx(0.8)
-    assert p.state == State.ROLL2
-
-
-def test_obstacle_on_s5_disc_side_turns_away_roll2():
+    pytest.param(apf.S3, 15.0, (-92, 6), (8, 6), State.ROLL2, id="in_front_at_15cm_is_roll2"),
     # S5 (-90 deg, the reserved-disc side) at 15 cm: 5500/76 = 72.368, y = int(-15 + 72.368) = 57.
     # x: -46 + 72.368*cos(pi/2), and cos(pi/2) is 6.1e-17 in double, so the sum is
     # -45.999999999999996 and truncates to -45 (the C's int store at an exact integer
     # flips on one ulp; the PSoC's float32 would give -46 -- within the twin's fidelity).
     # total = (55, 57): angle 46.03 deg, pVett = -0.720 < -0.5, pScal = 0.694 -> ROLL2
     # (ROLL2 drives the left wheel only: theta grows, away from S5).
-    p = PsocApf(FakeAdc())
-    p.outBuffer[apf.S5] = ir_byte(15.0)
-    p.on_write(request(100, 100, 0, 200, 100))
-    assert p.last.repulsion == (-45, 57)
-    assert p.last.total == (55, 57)
-    assert p.last.pVett == pytest.approx(-57 / math.hypot(55, 57))
-    assert p.state == State.ROLL2
-
-
-def test_obstacle_on_s1_at_10cm_is_hold():
+    pytest.param(apf.S5, 15.0, (-45, 57), (55, 57), State.ROLL2, id="on_s5_disc_side_turns_away_roll2"),
     # S1 (+90 deg) byte 51: 4500/51 = 88.235
     #   S1: (0, -88); S2: (-13, int(-101.171) = -101); S3: (-32, -101);
     #   S4: (-46, int(-86.442) = -86); S5: (-46, int(-64.431) = -64)
     # total = (54, -64): angle -49.84 deg, pVett = 64/83.74 = +0.7643 > 0.5 -> not STRAIGHT, not ROLL2 -> HOLD
+    pytest.param(apf.S1, 10.0, (-46, -64), (54, -64), State.HOLD, id="on_s1_at_10cm_is_hold"),
+])
+def test_obstacle(sensor, cm, repulsion, total, state):
     p = PsocApf(FakeAdc())
-    p.outBuffer[apf.S1] = ir_byte(10.0)
+    p.outBuffer[sensor] = ir_byte(cm)
     p.on_write(request(100, 100, 0, 200, 100))
-    assert p.last.repulsion == (-46, -64)
-    assert p.last.total == (54, -64)
-    assert p.last.pVett == pytest.approx(64 / math.hypot(54, 64))
-    assert p.state == State.HOLD
+    assert p.last.repulsion == repulsion
+    assert p.last.total == total
+    norm = math.hypot(*total)
+    assert p.last.pVett == pytest.approx(-total[1] / norm)
+    assert p.last.pScal == pytest.approx(total[0] / norm)
+    assert p.state == state
 
 
 def test_k_grows_towards_s5_the_disc_side():

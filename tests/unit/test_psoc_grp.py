@@ -248,13 +248,36 @@ def test_heading_degrees_to_radians():
 
 
 # --- transitions, state by state (DecisionMaking's switch) ---------------------------------
-def test_hold_to_straight_when_heading_meets_phi_window():
-    """ThetaEqPhi: -0.25 < sin(theta - phi) < SOGLIA_THETA_EQ_PHI and cos > 0.25.
-    HOLD turns the heading towards decreasing angles, so it meets phi from above."""
-    for dtheta, expected in ((0, State.STRAIGHT), (10, State.STRAIGHT), (13, State.HOLD),
-                             (-14, State.STRAIGHT), (-15, State.HOLD), (180, State.HOLD)):
-        grp = grp_in(State.HOLD)
-        assert send(grp, status(dtheta)) == expected, dtheta
+# One STATUS to a PSoC driven into ``start``: the state it answers and the guards it computed.
+@pytest.mark.parametrize("start, theta_deg, touchers, expected, guards", [
+    # ThetaEqPhi: -0.25 < sin(theta - phi) < SOGLIA_THETA_EQ_PHI and cos > 0.25.
+    # HOLD turns the heading towards decreasing angles, so it meets phi from above.
+    *(pytest.param(State.HOLD, dtheta, [], expected, {},
+                   id=f"hold_to_straight_when_heading_meets_phi_window_{dtheta:+d}")
+      for dtheta, expected in ((0, State.STRAIGHT), (10, State.STRAIGHT), (13, State.HOLD),
+                               (-14, State.STRAIGHT), (-15, State.HOLD), (180, State.HOLD))),
+    pytest.param(State.STRAIGHT, 0, [at(0, 150)], State.HOLD, {"theta_in_cone": False},
+                 id="straight_to_hold_when_toucher_ahead"),
+    pytest.param(State.STRAIGHT, 20, [], State.HOLD, {"theta_in_cone": True, "theta_eq_phi": False},
+                 id="straight_to_hold_when_heading_leaves_phi"),
+    pytest.param(State.ROLL, 95, [LEFT_TOUCHER], State.ROLL, {}, id="roll_stays_roll_along_max"),
+    pytest.param(State.ROLL, 60, [LEFT_TOUCHER], State.ROLL2, {},          # inside, not at max
+                 id="roll_to_roll2_when_heading_inside"),
+    pytest.param(State.ROLL, 90, [], State.ROLL2, {},                      # no toucher: full cone
+                 id="roll_to_roll2_when_contact_is_lost"),
+    # Bug (a): the C's third term ``Guardie & DistNull_MASK == DistNull_MASK`` is
+    # ``Guardie & 1``, i.e. ThetaInCone with the twin's masks, which would send ROLL2 to
+    # HOLD on every STATUS. The intent (DistNull) keeps ROLL2 here.
+    pytest.param(State.ROLL2, 120, [], State.ROLL2, {"theta_in_cone": True, "dist_null": False},
+                 id="roll2_stays_while_in_cone_and_off_phi"),
+    pytest.param(State.ROLL2, 120, [LEFT_TOUCHER], State.HOLD, {}, id="roll2_to_hold_when_toucher_is_regained_ahead"),
+    pytest.param(State.ROLL2, 175, [], State.HOLD, {}, id="roll2_to_hold_when_heading_meets_phi"),
+])
+def test_transition(start, theta_deg, touchers, expected, guards):
+    grp = grp_in(start)
+    assert send(grp, status(theta_deg, touchers)) == expected
+    for guard, value in guards.items():
+        assert bool(getattr(grp.last_guards, guard)) is value, guard
 
 
 def test_hold_to_roll_at_cone_max_when_phi_is_blocked():
@@ -288,23 +311,6 @@ def test_straight_stays_with_free_or_receding_neighbourhood():
     assert send(grp, status(0, [at(0, TOUCH_DISTANCE_PX + 3)])) == State.STRAIGHT  # not touching
 
 
-def test_straight_to_hold_when_toucher_ahead():
-    grp = grp_in(State.STRAIGHT)
-    assert send(grp, status(0, [at(0, 150)])) == State.HOLD
-    assert not grp.last_guards.theta_in_cone
-
-
-def test_straight_to_hold_when_heading_leaves_phi():
-    grp = grp_in(State.STRAIGHT)
-    assert send(grp, status(20)) == State.HOLD
-    assert grp.last_guards.theta_in_cone and not grp.last_guards.theta_eq_phi
-
-
-def test_roll_stays_roll_along_max():
-    grp = grp_in(State.ROLL)
-    assert send(grp, status(95, [LEFT_TOUCHER])) == State.ROLL
-
-
 def test_roll_to_straight_when_heading_meets_phi():
     grp = PsocGrp()
     send(grp, final_towards(160))
@@ -318,32 +324,6 @@ def test_roll_to_straight_when_heading_leaves_cone_as_the_c_does():
     grp = grp_in(State.ROLL)
     assert send(grp, status(120, [LEFT_TOUCHER])) == State.STRAIGHT
     assert send(grp, status(120, [LEFT_TOUCHER])) == State.HOLD
-
-
-def test_roll_to_roll2_when_contact_is_lost_or_heading_inside():
-    grp = grp_in(State.ROLL)
-    assert send(grp, status(60, [LEFT_TOUCHER])) == State.ROLL2     # inside, not at max
-    grp = grp_in(State.ROLL)
-    assert send(grp, status(90)) == State.ROLL2                      # no toucher: full cone
-
-
-def test_roll2_stays_while_in_cone_and_off_phi():
-    """Bug (a): the C's third term ``Guardie & DistNull_MASK == DistNull_MASK`` is
-    ``Guardie & 1``, i.e. ThetaInCone with the twin's masks, which would send ROLL2 to
-    HOLD on every STATUS. The intent (DistNull) keeps ROLL2 here."""
-    grp = grp_in(State.ROLL2)
-    assert send(grp, status(120)) == State.ROLL2
-    assert grp.last_guards.theta_in_cone and not grp.last_guards.dist_null
-
-
-def test_roll2_to_hold_when_toucher_is_regained_ahead():
-    grp = grp_in(State.ROLL2)
-    assert send(grp, status(120, [LEFT_TOUCHER])) == State.HOLD
-
-
-def test_roll2_to_hold_when_heading_meets_phi():
-    grp = grp_in(State.ROLL2)
-    assert send(grp, status(175)) == State.HOLD
 
 
 # --- the cone ----------------------------------------------------------------------------------
