@@ -3,7 +3,7 @@
 Each thesis figure says something a test can check. This module turns each
 claim into measurements over a :class:`~rain_twin.analysis.Log`, so a live run, a replay
 and ``benchmarks/validate.py`` (five seeds each, docs/results/validation.md) all judge the same
-way; ``tests/test_figures.py`` keeps one seed of each in ``make test``.
+way; ``tests/system/test_figures.py`` keeps one seed of each in ``make test``.
 
 * Fig. 6.1 ``gap_passage``: "tenta di raggiungere l'obiettivo seguendo una linea retta.
   Ogni avvicinamento agli ostacoli provoca un cambio di traiettoria ... il robot riesce a

@@ -42,7 +42,7 @@ import numpy as np
 from rain_twin.core import names
 from rain_twin.sim.scheduler import Scheduler, Task
 
-# --- the PSoC_APF's ADC (the hardware's own copy; tests/test_hardware.py checks it agrees
+# --- the PSoC_APF's ADC (the hardware's own copy; tests/unit/test_hardware.py checks it agrees
 # with the firmware's #defines in psoc/psoc_apf.py) -------------------------------------
 ADC_VREF_V = 2.5                 # DELSIG11 reference: input 0..2 Vref = 0..5 V
 ADC_MIN_CODE = -1024             # 11-bit signed result

@@ -419,7 +419,7 @@ _POSE_MSG = threading.local()       # one reusable PoseInFrame per thread (see _
 def _encode_pose(t_ns: int, v: Any) -> bytes:
     """A pose as PoseInFrame bytes: the same bytes as building the message afresh
     (``PoseInFrame(timestamp=_stamp(t), frame_id=WORLD_FRAME, pose=_pose(x, y, 0, yaw))``, which
-    tests/test_runlog.py checks), three times faster by filling one message in place."""
+    tests/unit/test_runlog.py checks), three times faster by filling one message in place."""
     msg = getattr(_POSE_MSG, "msg", None)
     if msg is None:
         msg = _POSE_MSG.msg = PoseInFrame(frame_id=WORLD_FRAME)
@@ -595,7 +595,7 @@ class RunLog:
         update = SceneUpdate()
         # Obstacles and goals do not move: each entity is built once, without its timestamp,
         # and copied into every scene (serialisation is by field number, so the bytes are
-        # those of building it afresh; tests/test_runlog.py checks).
+        # those of building it afresh; tests/unit/test_runlog.py checks).
         for ob in self._scene_obstacles[1]:
             key = ("obstacle", ob["name"])
             tmpl = self._scene_templates.get(key)
@@ -615,7 +615,7 @@ class RunLog:
             rgba = state_rgba(r.get("state"), bool(r.get("near_obstacle", False)))
             name = state_name(r.get("state"))
             # A robot's entity is copied from its template and filled in place: the bytes of
-            # building it afresh (tests/test_runlog.py checks), at a third of the cost (the
+            # building it afresh (tests/unit/test_runlog.py checks), at a third of the cost (the
             # disc's 48-point outline is most of it).
             key = ("robot", rid)
             tmpl = self._scene_templates.get(key)

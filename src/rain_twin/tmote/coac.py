@@ -730,7 +730,7 @@ class CoacGrpObstacle(CoacBase):
     §2.2's hypotheses 1-2 (tell an obstacle from a robot, know the contact point) do not
     hold for five single rays sampled every 335 ms: without the memory the disc's
     front-left, where HOLD sweeps, is seen late and on the Fig. 2.8 layout robot 1 ends
-    pinned in HOLD against a block (tests/test_coac.py pins both outcomes). PSoC_GRP runs
+    pinned in HOLD against a block (tests/unit/test_coac.py pins both outcomes). PSoC_GRP runs
     A.2.1's automaton without §2.2's new guards (the STATUS frame cannot say which toucher
     is virtual), and at 10 Hz without the reference's sampled safety rule; the robots
     weave round the blocks in hold/roll/roll2 instead of following their edges in

@@ -146,6 +146,7 @@ def test_the_drop_matrix_counts_what_each_receiver_lost_of_each_sender_and_the_l
     assert fold.result() == m and kept < 25
 
 
+@pytest.mark.integration
 def test_a_run_logs_every_frame_on_the_air_and_each_receivers_losses(tmp_path):
     """Four robots in lab timing: /radio/frames and the per-robot loss topics give the matrix, the
     same from the folded summary.json and from the whole log; robot k's own column is its own."""
@@ -176,6 +177,7 @@ def _rx_run(tmp_path, n: int, timing: str, **policy):
     return run_scenario(sc, tmp_path, render=False, progress=False).summary
 
 
+@pytest.mark.integration
 def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path):
     """The criterion (docs/design/timing.md): a TMote's offered load rho is the service
     time its arrivals ask for per second. Below 1 no sender is lost every time under the lab's
@@ -184,7 +186,7 @@ def test_no_receiver_is_deaf_to_a_sender_unless_its_tmote_is_overloaded(tmp_path
     from rain_twin.tmote.main_process import CYCLE_PRINT, datagram_print
     from rain_twin.hardware.uart import char_time, slip_debug_bytes
 
-    cycle = 0.07703                             # one COAC cycle (tests/test_main_process.py pins it)
+    cycle = 0.07703                             # one COAC cycle (tests/integration/test_main_process.py pins it)
     rate = 1 / 0.104                            # fixes per robot per second: E[max(recognition, period)]
     # four robots, a cycle on the own status only, no prints: rho = rate x cycle = 0.74
     easy = dict(coac_cycle_on="own_status", uart_printf=False, rx_driver="contiki_2007")

@@ -22,7 +22,8 @@ from rain_twin.apps.run import run_layout
 from rain_twin.analysis import validation as V
 from rain_twin.analysis.beams import PUSH_LIMIT_S
 
-LAYOUTS = sorted((Path(__file__).parent / V.LAYOUT_DIR_NAME).glob("*.toml"))
+# tests/layouts/, beside the tier folders (this file is tests/system/test_layouts.py)
+LAYOUTS = sorted((Path(__file__).resolve().parents[1] / V.LAYOUT_DIR_NAME).glob("*.toml"))
 VISION = {"shadow_over_goal"}
 # Thesis profile, one robot: its outcome, and whether a visible push over 1 s happens
 # (measured 2026-12-24 under the lab's timing; docs/design/layouts.md gives the reason for
@@ -69,6 +70,7 @@ MULTI = {"eight_on_ring": _eight_on_ring, "three_among_blocks": _three_among_blo
 RANDOM_LAYOUTS = 6
 
 
+@pytest.mark.unit
 def test_every_layout_file_is_pinned():
     assert {p.stem for p in LAYOUTS} == set(EXPECTED) | set(MULTI)
     assert len(LAYOUTS) >= 12

@@ -67,7 +67,7 @@ def test_fig_2_8_two_agents_round_the_obstacles_but_agent_1_does_not_slide(runs)
     every 335 ms, and without the reference's sampled safety rule roll/roll2 creep into the
     toucher and hold swings out, so the robots weave 0.3-0.4 m off the blocks instead of
     following an edge (docs/design/firmware.md, the TMote side; the reference GRP does slide:
-    tests/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
+    tests/unit/test_policy.py). Seed 1 is one of the seeds where both arrive (2 of 5 in vision:
     docs/results/validation.md; why the others fail: the two tests below)."""
     checks = V.fig_2_8(*runs["two_agents_three_obstacles"])
     slide = [c for c in checks if "slides" in c.claim]
@@ -84,6 +84,7 @@ def _obstacle_distance(p: tuple[float, float], ob) -> float:
                               (ob.center[0], ob.center[1], ob.size[0], ob.size[1], math.radians(ob.yaw_deg)))
 
 
+@pytest.mark.unit
 def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
     """Why the firmware twin can only arrive by luck on this layout: §2.2's hypothesis 4 (the
     start and final disc centres at least a disc radius from every obstacle edge) holds for the

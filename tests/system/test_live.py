@@ -151,6 +151,7 @@ def test_replay_live_plays_the_log_back_on_its_channels(live_run):
     assert client.messages and set(client.messages) <= logged
 
 
+@pytest.mark.unit
 def test_the_pacer_holds_simulated_time_to_the_wall_clock():
     wall = [0.0]
     slept = []
@@ -178,7 +179,7 @@ def test_the_ready_layout_is_the_generated_one_and_names_logged_topics(live_run)
     from rain_twin.runlog.live import layout_json
     from rain_twin.runlog.writer import IMAGE_TOPIC
 
-    doc = Path(__file__).resolve().parents[1] / "docs" / "foxglove-layout.json"
+    doc = Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json"
     assert doc.read_text() == layout_json(), "regenerate: python -m rain_twin.runlog.live > docs/foxglove-layout.json"
     text = json.dumps(json.loads(doc.read_text()))
     logged = {t for t, *_ in file_channels(live_run[0])} | {IMAGE_TOPIC}   # truth runs render no image

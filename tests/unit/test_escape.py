@@ -1,7 +1,7 @@
 """The APF's escape, ``[policy] apf_escape = "follow_edge"`` (tmote/escape.py), piece by piece.
 
 The geometry on hand-placed points, the obstacle memory and the pose prediction on hand-made
-poses and bytes, and the COAC on recording I2C slaves (as tests/test_coac.py), without physics;
+poses and bytes, and the COAC on recording I2C slaves (as tests/unit/test_coac.py), without physics;
 then a band in truth mode: three family layouts (validation.family_layout), two seeds each, where
 the twin profile arrives without a visible push and the veto alone halts.
 """
@@ -148,27 +148,22 @@ def test_leave_needs_progress_and_a_free_corridor_to_the_goal():
     assert not e.may_leave(pose, goal)
 
 
-def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis():
-    e = E.EdgeFollow()
-    for _ in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
-        e.commanded(State.STRAIGHT)
-    assert e.pressing()
-    e = E.EdgeFollow()
-    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0 + 3.0 * k, 100.0, 0.0), (FAR,) * 5)      # moving as commanded
-        e.commanded(State.STRAIGHT)
-    assert not e.pressing()
-    e = E.EdgeFollow()
-    for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
-        e.commanded(State.HOLD if k % 2 else State.ROLL2)         # pivots that undo each other
-    assert not e.pressing()
+@pytest.mark.parametrize("pose, command, pressing", [
+    pytest.param(lambda k: (100.0, 100.0, 0.0), lambda k: State.STRAIGHT, True, id="held_straight"),
+    pytest.param(lambda k: (100.0 + 3.0 * k, 100.0, 0.0), lambda k: State.STRAIGHT, False,
+                 id="moving_as_commanded"),
+    pytest.param(lambda k: (100.0, 100.0, 0.0), lambda k: State.HOLD if k % 2 else State.ROLL2, False,
+                 id="pivots_that_undo_each_other"),
+    pytest.param(lambda k: (100.0, 100.0, 0.0), lambda k: State.ROLL if k % 3 == 2 else State.ROLL2, True,
+                 id="both_turn_right_one_held_move"),
+])
+def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis(pose, command, pressing):
+    """Cycle ``k`` sees the chassis at ``pose(k)`` after ``command(k)``, with nothing in range."""
     e = E.EdgeFollow()
     for k in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
-        e.observe((100.0, 100.0, 0.0), (FAR,) * 5)
-        e.commanded(State.ROLL if k % 3 == 2 else State.ROLL2)    # both turn right: one held move
-    assert e.pressing()
+        e.observe(pose(k), (FAR,) * 5)
+        e.commanded(command(k))
+    assert e.pressing() is pressing
 
 
 # --- in the COAC -------------------------------------------------------------------------------
@@ -222,6 +217,7 @@ def test_the_escape_needs_the_veto_and_refuses_unknown_names():
 ESCAPE_BAND = ("pocket_008", "across_001", "across_003")
 
 
+@pytest.mark.system
 @pytest.mark.parametrize("name", ESCAPE_BAND)
 def test_the_escape_goes_round_where_the_veto_alone_halts(name, tmp_path):
     from dataclasses import replace
