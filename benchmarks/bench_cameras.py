@@ -63,9 +63,11 @@ class Tally(TwinObserver):
         w = np.array([g.inliers for g in mine], float)
         fx = float(np.dot(w, [g.x_m for g in mine]) / w.sum())
         fy = float(np.dot(w, [g.y_m for g in mine]) / w.sum())
-        fth = math.atan2(np.dot(w, [math.sin(g.theta_rad) for g in mine]), np.dot(w, [math.cos(g.theta_rad) for g in mine]))
+        fth = math.atan2(np.dot(w, [math.sin(g.theta_rad) for g in mine]),
+                         np.dot(w, [math.cos(g.theta_rad) for g in mine]))
         self.both.append((math.hypot(f.x_m - x, f.y_m - y), math.hypot(fx - x, fy - y),
-                          abs(math.remainder(f.theta_rad - th, 2 * math.pi)), abs(math.remainder(fth - th, 2 * math.pi))))
+                          abs(math.remainder(f.theta_rad - th, 2 * math.pi)),
+                          abs(math.remainder(fth - th, 2 * math.pi))))
 
 
 def run_one(name: str, seed: int, out: Path) -> dict:
@@ -192,7 +194,8 @@ def main() -> None:
                 r = rows[-1]
                 print(f"# {name} seed {seed}: {r['wall_s']:.0f} s wall", flush=True)
     print("| scenario | seed | fixes / frames | in the goal's shadow | lit | first pass over the goal disc | "
-          "passed over and came back | outcome | end (s) | final distance (cm) | mean exposure (ms) | fixes by camera |")
+          "passed over and came back | outcome | end (s) | final distance (cm) | mean exposure (ms) | "
+          "fixes by camera |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | --- | --- | ---: | ---: | --- | --- |")
     for r in rows:
         exp = ", ".join(f"{k} {v:.1f}" for k, v in r["exposure_ms"].items())

@@ -27,7 +27,6 @@ message bytes as runlog's (the reason a switch would be allowed at all).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import tempfile
 import time
@@ -236,7 +235,8 @@ def main() -> None:
         us = per_message(args.repeat, tmp)
         print(f"Table 1: microseconds per message through runlog.RunLog, best of {args.repeat} "
               f"(messages: {', '.join(f'{k} {n}' for k, n in KINDS.items())}); ratio to runlog, same run")
-        print("| writer | " + " | ".join(f"{k} (us)" for k in KINDS) + " | " + " | ".join(f"{k} x" for k in KINDS) + " |")
+        print("| writer | " + " | ".join(f"{k} (us)" for k in KINDS) + " | "
+              + " | ".join(f"{k} x" for k in KINDS) + " |")
         print("| :--- |" + " ---: |" * (2 * len(KINDS)))
         for w in WRITERS:
             print(f"| {w} | " + " | ".join(f"{us[(w, k)]:.1f}" for k in KINDS) + " | "

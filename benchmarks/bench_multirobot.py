@@ -195,7 +195,8 @@ def table(family: str, cells: dict, starts: dict, seeds: int) -> list[str]:
             "left the floor"]
     out = [f"**{family}** ({seeds} seeds a cell; counts of runs with Wilson 95 % intervals, means ± 95 % t):", "",
            "| " + " | ".join(head) + " |", "|" + " ---: |" * 3 + " ---: |" * (len(head) - 3)]
-    for (n, profile, timing), c in sorted(cells.items(), key=lambda kv: (kv[0][0], kv[0][1], list(TIMINGS).index(kv[0][2]))):
+    for (n, profile, timing), c in sorted(cells.items(),
+                                          key=lambda kv: (kv[0][0], kv[0][1], list(TIMINGS).index(kv[0][2]))):
         out.append("| " + " | ".join([
             str(n), profile, timing, str(c["runs"]), _pct(c["arrive"]), _pct(c["overlap"]), _pct(c["contact"]),
             _mean(c["disc"]), f"{starts[n, profile]:.3f}" if starts else "random",

@@ -44,7 +44,8 @@ def irsim_rtf(n: int, seconds: float, tmp: Path) -> float:
             f"  - kinematics: {{name: 'diff'}}\n    shape: {{name: 'rectangle', length: 0.14, width: 0.13}}\n"
             f"    state: [{x:.4f}, {y:.4f}, {a + math.pi:.4f}]\n    goal: [{-x:.4f}, {-y:.4f}, 0]\n"
             f"    behavior: {{name: 'dash'}}\n    vel_min: [-0.3, -2.0]\n    vel_max: [0.3, 2.0]\n"
-            f"    sensors:\n      - {{name: 'lidar2d', range_min: 0.0, range_max: 0.8, angle_range: 3.1416, number: 5}}\n")
+            f"    sensors:\n      - {{name: 'lidar2d', range_min: 0.0, range_max: 0.8, "
+            f"angle_range: 3.1416, number: 5}}\n")
     yaml = tmp / f"ring{n}.yaml"
     yaml.write_text("world:\n  height: 1.5\n  width: 2.0\n  step_time: 0.01\n  sample_time: 0.01\n"
                     "  offset: [-1.0, -0.75]\n  collision_mode: 'unobstructed'\n  control_mode: 'auto'\n"
@@ -80,7 +81,8 @@ def main() -> None:
     try:
         import irsim  # noqa: F401
     except ImportError:
-        raise SystemExit("IR-SIM is not installed: pip install ir-sim (the peer this benchmark compares against)")
+        raise SystemExit(
+            "IR-SIM is not installed: pip install ir-sim (the peer this benchmark compares against)") from None
     rows = []
     with tempfile.TemporaryDirectory() as t:
         tmp = Path(t)

@@ -100,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
             for place, rid in enumerate(sorted(f, key=lambda r: (-f[r], r))):
                 ranks[ids.index(rid), place] += 1
     n = ranks.sum(axis=1)[0]
-    print(f"\nplace of each robot when a frame's fixes are ranked by RANSAC inliers ({n} frames with every robot found):")
+    print(f"\nplace of each robot when a frame's fixes are ranked by RANSAC inliers "
+          f"({n} frames with every robot found):")
     print("| robot | " + " | ".join(f"place {k + 1}" for k in range(len(ids))) + " |")
     print("| ---: |" + " ---: |" * len(ids))
     for i, rid in enumerate(ids):

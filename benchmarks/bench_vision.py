@@ -92,7 +92,8 @@ def main() -> None:
         tmp = Path(tmp)
         calib = calibrate(tmp / "calibration.yaml").calibration
         markers = {rid: mk.marker_views(rid) for rid in IDS}
-        recognizers = {"SIFT": (SiftRecognizer(markers, calib), "sift"), "ArUco": (ArucoRecognizer(calib, robot_ids=IDS), "aruco")}
+        recognizers = {"SIFT": (SiftRecognizer(markers, calib), "sift"),
+                       "ArUco": (ArucoRecognizer(calib, robot_ids=IDS), "aruco")}
         rows = []
         render_ms = None
         for name, (rec, kind) in recognizers.items():
@@ -110,7 +111,8 @@ def main() -> None:
             scene.camera.close()
     base = rows[0][3]["fixes_per_s"]
     print(f"visual server on rendered 640x480 frames, {args.frames} frames per row, one core")
-    print("| recogniser | robots | search | ms / frame | fixes / s | vs SIFT full 1 robot | found | pos err mean (mm) | heading err mean (deg) |")
+    print("| recogniser | robots | search | ms / frame | fixes / s | vs SIFT full 1 robot | found | "
+          "pos err mean (mm) | heading err mean (deg) |")
     print("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for name, n, mode, r in rows:
         print(f"| {name} | {n} | {mode} | {1000 * r['s_per_frame']:.1f} | {r['fixes_per_s']:.0f} | "

@@ -22,7 +22,6 @@ from rain_twin.sim.timer import SchedulerTimer  # noqa: E402
 from rain_twin.core.protocol import MotorCommand, MsgType  # noqa: E402
 from rain_twin.core.units import PID_PERIOD_S, ticks_per_sample_to_mps  # noqa: E402
 from rain_twin.world.assembly import RobotSpec, compile_world  # noqa: E402
-from rain_twin.sim.scheduler import Scheduler  # noqa: E402
 from rain_twin.world.assembly import mujoco_scheduler
 
 

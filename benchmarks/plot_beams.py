@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     ax.add_patch(plt.Rectangle((-L / 2, -W / 2), L, W, fill=False, lw=2, color="k"))
     ax.annotate("", xy=(0.12, 0), xytext=(0.0, 0), arrowprops={"arrowstyle": "->", "color": "k"})
     for s in sensor_sites():
-        for k, off in enumerate(BEAM_RAYS_DEG):
+        for _k, off in enumerate(BEAM_RAYS_DEG):
             a = s.yaw + math.radians(off)
             ax.plot([s.x, s.x + SEEN_RANGE_M * math.cos(a)], [s.y, s.y + SEEN_RANGE_M * math.sin(a)],
                     color="tab:red", lw=0.8, alpha=0.7)

@@ -82,7 +82,8 @@ FIG_6_2_RATE_CLAIM = "6.2: light/shadow areas cut the recognition rate (well bel
 # Fig. 6.2's named reasons (rain_twin.analysis.validation.fig_6_2_cause), in the report's words
 FIG_6_2_CAUSES = {
     "reverse_runaway": "PSoC_MOTOR's reverse runaway after the robot coasted out of its goal (the C's "
-                       "direction-less encoders, summary reverse_runaway; docs/design/firmware.md, the reverse runaway)",
+                       "direction-less encoders, summary reverse_runaway; docs/design/firmware.md, "
+                       "the reverse runaway)",
     "blind": "the loop left open in the shadow: no fix of the robot in the run's last 10 s, its last command "
              "driving on (§5.1)",
     "localised_on_goal": "a fix came while it crossed its goal, so it stopped there (the pass needs the "
@@ -242,10 +243,12 @@ def main(argv: list[str] | None = None) -> int:
         "# Validation: the thesis's numbers and figures beside the twin's",
         "",
         f"Written by `python benchmarks/validate.py --seeds {args.seeds}` "
-        f"({time.strftime('%Y-%m-%d')}; the {len(logs)} runs took {sum(v[1].get('wall_time_s') or 0 for v in logs.values()):.0f} s "
+        f"({time.strftime('%Y-%m-%d')}; the {len(logs)} runs took "
+        f"{sum(v[1].get('wall_time_s') or 0 for v in logs.values()):.0f} s "
         "of wall in all on this project's 2-core machine). "
         "Every figure scenario ran in vision mode (rendered 640 x 480 camera, SIFT, radio, firmware) "
-        f"on seeds {seeds[0]}-{seeds[-1]}; the claims are judged by `rain_twin.analysis.validation` from the logs alone.",
+        f"on seeds {seeds[0]}-{seeds[-1]}; the claims are judged by `rain_twin.analysis.validation` "
+        "from the logs alone.",
         "",
         f"**Overall: {'PASS' if ok else 'FAIL'}**",
         "",

@@ -163,8 +163,8 @@ def resolve_coac(path: str, base_dir: Path | str | None = None, *, what: str = "
     if missing:
         raise UserError(f"{what} = {path!r}: {attr} does not implement icoac (missing {', '.join(missing)}; "
                         f"subclass rain_twin.tmote.coac.CoacBase)")
-    if inspect.isabstract(cls) or getattr(cls, "COAC_start", None) is getattr(
-            importlib.import_module("rain_twin.tmote.coac").CoacBase, "COAC_start"):
+    if inspect.isabstract(cls) or getattr(cls, "COAC_start", None) is (
+            importlib.import_module("rain_twin.tmote.coac").CoacBase.COAC_start):
         raise UserError(f"{what} = {path!r}: {attr} does not implement COAC_start")
     from rain_twin.tmote.crtk import Component
     if not (isinstance(cls, type) and issubclass(cls, Component)):

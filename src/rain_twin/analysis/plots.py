@@ -85,7 +85,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
             ax.plot(track.x, track.y, "-", color=c, lw=1.6, label=f"rain{rid} path")
             times = np.arange(track.t[0], track.t[-1] + 1e-9, every)
             x, y, th = track.at(times)
-            for ti, xi, yi, thi, st in zip(times, x, y, th, state_at(log.states(rid), times)):
+            for _ti, xi, yi, thi, st in zip(times, x, y, th, state_at(log.states(rid), times)):
                 cx, cy = reserved_disc_world(xi, yi, thi)
                 ax.add_patch(Circle((cx, cy), RESERVED_RADIUS_M, fill=False, ec=_rgb(st), lw=1.0, alpha=0.9))
                 ax.add_patch(Polygon(chassis_corners(xi, yi, thi), closed=True, fill=False, ec=c, lw=0.8))
@@ -184,7 +184,7 @@ def plots(log: Log, out_dir: Path | str, disc_every_s: float | None = None) -> l
     errs = {rid: e for rid, e in errs.items() if len(e[0])}
     if errs:
         fig, (a1, a2) = plt.subplots(2, 1, figsize=(10, 5.5), sharex=True)
-        for k, (rid, (t, dp, dth, rec)) in enumerate(errs.items()):
+        for _k, (rid, (t, dp, dth, rec)) in enumerate(errs.items()):
             c = colours(ids.index(rid) % 10)
             a1.plot(t[rec], 100 * dp[rec], ".", color=c, ms=3, label=f"rain{rid} received")
             a2.plot(t[rec], np.degrees(dth[rec]), ".", color=c, ms=3)

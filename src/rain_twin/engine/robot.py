@@ -83,11 +83,11 @@ class Robot:
     runs a COAC cycle; the alternatives are listed deviations (tmote/motor_stub.py,
     tmote/main_process.py). ``coac_kwargs`` go to every COAC variant (e.g. ``apf_veto``,
     tmote/coac.py). ``rx_driver`` is the CC2420 receive path
-    (hardware/tmote.py: ``"contiki_2007"``, Contiki 2.0's, ``"keep_queued"`` or ``"isr_table"``), ``uart_printf`` whether
-    the main process prints what pisa.c prints (hardware/uart.py), ``mclk_factor`` this TMote's
-    MCLK over its nominal 2.4576 MHz (its busy waits and its UART scale with it; sim/timing.py).
-    The APF's PWM interrupt runs from power-on (construction time) every 67 ms; the PID timer
-    starts with the first non-zero REMOTE.
+    (hardware/tmote.py: ``"contiki_2007"``, Contiki 2.0's, ``"keep_queued"`` or ``"isr_table"``),
+    ``uart_printf`` whether the main process prints what pisa.c prints (hardware/uart.py),
+    ``mclk_factor`` this TMote's MCLK over its nominal 2.4576 MHz (its busy waits and its UART
+    scale with it; sim/timing.py). The APF's PWM interrupt runs from power-on (construction
+    time) every 67 ms; the PID timer starts with the first non-zero REMOTE.
     """
 
     def __init__(self, world: World, scheduler: Scheduler, robot_id: int, *,

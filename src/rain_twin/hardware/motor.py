@@ -2,10 +2,10 @@
 
 The motor itself is MuJoCo's ``general`` actuator in models/rain2.xml, which expresses
 the DC gearmotor exactly: wheel torque = eta G k_t (V - G k_e omega) / R with
-V = duty * 7.2 V, minus the gearbox's dry friction (the wheel joint's ``frictionloss``). ``ctrl`` is the signed duty fraction in [-1, 1]; the back-EMF term is
-the actuator's affine velocity bias. What the XML cannot say -- the H-bridge's coast,
-where the open winding carries no current and so no back-EMF torque -- is done here by
-switching that bias off.
+V = duty * 7.2 V, minus the gearbox's dry friction (the wheel joint's ``frictionloss``).
+``ctrl`` is the signed duty fraction in [-1, 1]; the back-EMF term is the actuator's affine
+velocity bias. What the XML cannot say -- the H-bridge's coast, where the open winding
+carries no current and so no back-EMF torque -- is done here by switching that bias off.
 
 These are the only classes that write a robot's MuJoCo actuators or read its wheels.
 """

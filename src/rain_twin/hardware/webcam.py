@@ -176,7 +176,8 @@ class NoiseAhead:
         if self._thread is not None:
             self._thread.join()
             self._thread = None
-            self._carry = self._ahead.pop() if not len(self._carry) else np.concatenate([self._carry, self._ahead.pop()])
+            self._carry = (self._ahead.pop() if not len(self._carry)
+                           else np.concatenate([self._carry, self._ahead.pop()]))
         return self._carry
 
     def take(self, shape: tuple[int, ...]) -> np.ndarray:

@@ -40,8 +40,9 @@ DEFAULT_PORT = 8765                 # the Foxglove app's default connection stri
 SERVER_NAME = "rain-twin"
 SUBPROTOCOL = "foxglove.sdk.v1"     # what foxglove-sdk 0.30's server accepts (it refuses foxglove.websocket.v1)
 # A client subscribes channel by channel: after the first subscription, this long for the rest
-# (--live-wait), and as long for each channel that appears later (a topic's first message). The SDK's server has no flush: it stays up this long after the last message so
-# what is queued for a client reaches it.
+# (--live-wait), and as long for each channel that appears later (a topic's first message).
+# The SDK's server has no flush: it stays up this long after the last message so what is
+# queued for a client reaches it.
 SUBSCRIBE_SETTLE_S = 0.25
 LINGER_S = 1.0
 

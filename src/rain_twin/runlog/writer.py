@@ -50,7 +50,8 @@ from rain_twin.core.protocol import Localization, State
 CHUNK_SIZE = 64 * 1024          # small chunks: a killed run loses at most ~64 KiB of tail
 PROFILE = ""                    # no ROS profile: protobuf + json channels
 LIBRARY = "rain-twin runlog"
-RECOVERY_METADATA = "recovery"  # the metadata record `rain-twin recover` adds to a log it rewrote (rain_twin.runlog.recovery)
+# the metadata record `rain-twin recover` adds to a log it rewrote (rain_twin.runlog.recovery)
+RECOVERY_METADATA = "recovery"
 
 # --- topics -----------------------------------------------------------------------------
 IMAGE_TOPIC = "/overhead/image"

@@ -258,7 +258,8 @@ class EdgeFollow:
         self.gave_up = False
         self.gave_up_reason = ""
         self.commands: deque[int] = deque(maxlen=len(PREDICT_WEIGHTS))   # newest last
-        self.track: deque[list] = deque(maxlen=DEFICIT_CYCLES + DEFICIT_SHIFT + 1 + REVERSAL_CYCLES + 1)   # [pose, command]
+        # entries: [pose, command]
+        self.track: deque[list] = deque(maxlen=DEFICIT_CYCLES + DEFICIT_SHIFT + 1 + REVERSAL_CYCLES + 1)
 
     def reset(self) -> None:
         self.points.clear()

@@ -319,8 +319,8 @@ class ArucoRecognizer(Recognizer):
     """Baseline: ArUco fiducials (DICT_4X4_50, marker id = robot id) on the same interface.
 
     The four detected corners are back-projected onto the marker plane, must make a
-    9 cm square, and their rigid fit is the pose, as for SIFT. ``predicted`` only restricts the search to regions of interest
-    (with full-frame fallback), as for SIFT.
+    9 cm square, and their rigid fit is the pose, as for SIFT. ``predicted`` only restricts
+    the search to regions of interest (with full-frame fallback), as for SIFT.
     """
 
     def __init__(self, calibration: Calibration, robot_ids: Sequence[int] = tuple(range(1, mk.MAX_MARKER_ID + 1)),
