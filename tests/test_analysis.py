@@ -403,15 +403,14 @@ def write_outcome_run(path: Path, pose, duration: float, *, goal=(0.5, 0.0), are
 
 
 def outcome_of(tmp_path, name: str, *args, **kw) -> dict:
-    """The robot's summary; the fold (from the file, bounded, and from a Log) and the whole-array
-    rules give the same bytes on every outcome log."""
-    from rain_twin.analysis import summarize_arrays, summarize_mcap
+    """The robot's summary; the fold of the file (bounded) and of the Log give the same bytes on
+    every outcome log."""
+    from rain_twin.analysis import summarize_mcap
 
     p = tmp_path / f"{name}.mcap"
     write_outcome_run(p, *args, **kw)
     lg = read_log(p)
-    want = json.dumps(summarize_arrays(lg), indent=2, default=str)
-    assert json.dumps(summarize(lg), indent=2, default=str) == want
+    want = json.dumps(summarize(lg), indent=2, default=str)
     assert json.dumps(summarize_mcap(p), indent=2, default=str) == want
     return json.loads(want)["robots"]["1"]
 

@@ -1,13 +1,15 @@
-"""summary.json folded over the log's records (analysis.summary) against the whole-array rules.
+"""summary.json folded over the log's records (analysis.summary): the file read in bounded memory
+and the Log in memory give the same bytes.
 
-The fold must give the bytes :func:`rain_twin.analysis.metrics.summarize_arrays` gives,
-whether it reads the file in bounded memory (``summarize_mcap``, stepped every few records
-here so that every window is cut and let go many times) or folds a Log in memory
-(``summarize``); and its pieces must be numpy's to the last bit: the pairwise sum, unwrap,
-arange. The busy log below is made to cross every rule: a robot wandering in and out of
-its goal disc and spinning through +-pi, one pushing a block its beams see (contacts that
-chatter, release, lapse without a release), one against a wall, datagrams dropped and about
-other robots, a robot known only from the scenario and one only from a topic.
+summary.json has one implementation, the fold; what must hold is that reading the file in
+bounded memory (``summarize_mcap``, stepped every few records here so that every window is
+cut and let go many times) gives the bytes of folding the whole Log (``summarize``, what
+``rain-twin replay`` prints), and that the pieces the file is read in (unwrap, the push grid)
+are the whole Log's numpy calls. The busy log below is made to cross every rule: a robot
+wandering in and out of its goal disc and spinning through +-pi, one pushing a block its beams
+see (contacts that chatter, release, lapse without a release), one against a wall, datagrams
+dropped and about other robots, a robot known only from the scenario and one only from a topic.
+The rules themselves, on small synthetic inputs: tests/test_rules.py.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 import pytest
 
 from rain_twin import analysis
-from rain_twin.analysis import read_log, summarize, summarize_arrays, summarize_mcap
+from rain_twin.analysis import read_log, summarize, summarize_mcap
 from rain_twin.analysis import summary as fold
 from rain_twin.core.protocol import Localization, MsgType
 from rain_twin.runlog.writer import RunLog, localization_payload
@@ -147,25 +149,7 @@ def no_fallback(monkeypatch):
     return calls
 
 
-# --- the pieces: numpy's own numbers ---------------------------------------------------------
-def test_pairwise_sum_is_numpys_sum_to_the_last_bit():
-    rng = np.random.default_rng(2)
-    for n in [*range(0, 300), 1000, 1023, 4097, 8191, 8193, 20_001, 70_000]:
-        v = rng.standard_normal(n) * 10.0 ** rng.integers(-8, 8, n)     # magnitudes where order shows
-        want = float(np.sum(v))
-        for given in (n, None):
-            s = fold.PairwiseSum(given)
-            cuts = np.sort(rng.integers(0, n + 1, 5))
-            for a, b in zip([0, *cuts], [*cuts, n]):
-                s.add(v[a:b])
-            assert s.result() == want, (n, given)
-    s = fold.PairwiseSum(10)
-    s.add(np.ones(9))
-    assert s.result() is None                          # fewer than counted: no answer rather than a wrong one
-    s.add(np.ones(2))
-    assert s.result() is None
-
-
+# --- the pieces the file is read in: the whole Log's numpy calls ----------------------------------
 def test_unwrap_in_pieces_is_numpys_unwrap():
     rng = np.random.default_rng(3)
     for _ in range(50):
@@ -197,15 +181,15 @@ def test_push_grid_is_numpys_arange():
 
 # --- the whole summary --------------------------------------------------------------------------
 @pytest.mark.parametrize("flush", [7, 97, 8192])
-def test_the_folded_summary_is_the_array_summary(busy, flush, monkeypatch, no_fallback):
+def test_the_bounded_fold_of_the_file_is_the_fold_of_the_log(busy, flush, monkeypatch, no_fallback):
     monkeypatch.setattr(fold, "FLUSH", flush)
     kept = []
     extend = fold._Poses.extend
     monkeypatch.setattr(fold._Poses, "extend", lambda self, *a: (extend(self, *a), kept.append(len(self.t))))
-    want = as_json(summarize_arrays(read_log(busy)))
+    lg = read_log(busy)
+    want = as_json(summarize(lg))
     assert as_json(summarize_mcap(busy)) == want
     assert not no_fallback
-    assert as_json(summarize(read_log(busy))) == want
     s = json.loads(want)
     # the busy log does cross the rules it was made for
     assert s["robots"]["2"]["visible_push_s"] > 1.0 and s["robots"]["3"]["visible_push_s"] > 0
@@ -215,6 +199,13 @@ def test_the_folded_summary_is_the_array_summary(busy, flush, monkeypatch, no_fa
     assert s["faults"] and s["robots"]["3"]["localization_error_mean_m"] > 0
     if flush < 8192:
         assert max(kept) < 3 * (60 * HZ) / 2            # poses were let go as the file was read
+    # the sums over the whole run are numpy's, of the whole vector, once
+    r1 = s["robots"]["1"]
+    tr = lg.poses[1]
+    assert r1["path_length_m"] == float(np.sum(np.hypot(np.diff(tr.x), np.diff(tr.y))))
+    _, err, _, received = analysis.localization_errors(lg, 1)
+    assert r1["localization_error_mean_m"] == float(err[received].mean())
+    assert r1["state_share"] == analysis.state_share(lg.states(1), lg.duration_s)
 
 
 def test_a_log_without_its_summary_section_folds_the_same(busy, tmp_path, no_fallback):
@@ -224,14 +215,14 @@ def test_a_log_without_its_summary_section_folds_the_same(busy, tmp_path, no_fal
     assert analysis.mcap_message_counts(cut) is None and analysis.mcap_message_counts(busy) is not None
     lg = read_log(cut)
     assert lg.truncated
-    assert as_json(summarize_mcap(cut)) == as_json(summarize_arrays(lg))
+    assert as_json(summarize_mcap(cut)) == as_json(summarize(lg))
     assert not no_fallback
 
 
 def test_a_record_out_of_order_reads_the_whole_log_instead(tmp_path, no_fallback):
     p = tmp_path / "late.mcap"
     write_busy_run(p, duration_s=20.0, late_record=True)
-    assert as_json(summarize_mcap(p)) == as_json(summarize_arrays(read_log(p)))
+    assert as_json(summarize_mcap(p)) == as_json(summarize(read_log(p)))
     assert no_fallback                                  # it noticed, and read the log whole
 
 
@@ -249,12 +240,12 @@ def test_the_fold_keeps_a_bounded_part_of_a_long_log(tmp_path, monkeypatch, no_f
     print("poses kept at most", max(kept), "spans pending at most", max(pools))
     assert max(kept) < 1200 < 300 * HZ                  # TAIL_S + LAG_S + a step's worth of poses (~17 s)
     assert max(pools) < 50
-    assert got == as_json(summarize_arrays(read_log(p)))
+    assert got == as_json(summarize(read_log(p)))
 
 
 def test_a_run_writes_the_summary_its_log_gives(tmp_path):
-    """The runner folds its closed run.mcap; the whole-array rules on the read log agree, and so
-    does `rain-twin replay` (a Log in memory)."""
+    """A real run: the runner folds its closed run.mcap as it reads it (the live fold), and
+    `rain-twin replay` folds the Log it read (the offline path): the same summary.json."""
     from dataclasses import replace
 
     from rain_twin.scenario import schema as scenario
@@ -264,7 +255,14 @@ def test_a_run_writes_the_summary_its_log_gives(tmp_path):
                  duration_s=20.0)
     res = run_scenario(sc, tmp_path / "run", render=False, progress=False)
     lg = read_log(res.mcap)
-    assert (tmp_path / "run" / "summary.json").read_text() == as_json(summarize_arrays(lg)) == as_json(summarize(lg))
+    assert (tmp_path / "run" / "summary.json").read_text() == as_json(summarize(lg))
+    # the whole-log views are the fold's numbers, not a second computation of them
+    r = res.summary["robots"]["1"]
+    oc = analysis.robot_outcome(lg, 1)
+    assert {k: oc[k] for k in ("outcome", "progress_m", "end_contact_s", "grp_share")} == \
+        {k: r[k] for k in ("outcome", "progress_m", "end_contact_s", "grp_share")}
+    pushes = analysis.visible_pushes(lg)
+    assert max((p.duration_s for p in pushes), default=0.0) == r["visible_push_s"]
     assert res.summary["robots"]["1"]["visible_push_s"] > 0 or res.summary["robots"]["1"]["contact_s"] > 0
 
 
@@ -272,7 +270,7 @@ def test_a_run_writes_the_summary_its_log_gives(tmp_path):
 def test_a_robot_that_drives_out_of_view_blind_is_named_by_when_it_left_and_its_last_fix(tmp_path, monkeypatch,
                                                                                          flush, no_fallback):
     """Robot 1 drives east out of the camera's view (|x| <= 0.93 m) and on off the floor; its fixes
-    stop while it is still in view. Robot 2 leaves and comes back. The fold and the arrays agree."""
+    stop while it is still in view. Robot 2 leaves and comes back. The file's fold and the Log's agree."""
     p = tmp_path / "blind.mcap"
     meta = {"name": "blind", "seed": 1, "arena": "lab",
             "robots": [{"robot_id": 1, "start": [0.0, 0.0, 0.0], "goal": [-0.5, 0.0]},
@@ -291,7 +289,7 @@ def test_a_robot_that_drives_out_of_view_blind_is_named_by_when_it_left_and_its_
         log.close()
     monkeypatch.setattr(fold, "FLUSH", flush)
     got = summarize_mcap(p)
-    assert as_json(got) == as_json(summarize_arrays(read_log(p)))
+    assert as_json(got) == as_json(summarize(read_log(p)))
     r1, r2 = got["robots"]["1"], got["robots"]["2"]
     # the view at the marker's top: |x| <= 0.928 m, left at t = 3.1 s
     assert r1["out_of_view_from_s"] == pytest.approx(3.1) and r1["last_fix_s"] == pytest.approx(2.6)

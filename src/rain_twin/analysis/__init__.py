@@ -1,14 +1,30 @@
 """Read a run log back, compute the run's metrics, draw its plots.
 
-Four parts: :mod:`.reader` (``read_log`` and the :class:`Log` it gives, even from a
-truncated file), :mod:`.metrics` (geometry and the outcome rules over whole arrays),
-:mod:`.summary` (summary.json: ``summarize_mcap`` folds a file's records in bounded
-memory, ``summarize`` a Log in memory, with the same code) and :mod:`.plots` (the PNGs of
-``rain-twin replay``). The names below are re-exported so
-``from rain_twin.analysis import read_log, summarize`` keeps working.
+Five parts: :mod:`.reader` (``read_log`` and the :class:`Log` it gives, even from a
+truncated file), :mod:`.metrics` (the geometry and per-sample series: clearances, goal
+entries, localisation errors), :mod:`.rules` (the outcome rules and the per-record counts,
+each written once), :mod:`.summary` (summary.json, its one implementation: a fold over the
+log's records that ``summarize_mcap`` runs on a file in bounded memory and ``summarize`` on a
+Log in memory) and :mod:`.plots` (the PNGs of ``rain-twin replay``). The names below are
+re-exported so ``from rain_twin.analysis import read_log, summarize`` keeps working.
 """
 
+from rain_twin.analysis.intervals import contact_intervals, state_at, true_runs
 from rain_twin.analysis.metrics import (
+    camera_view_bounds,
+    arena_bounds,
+    chassis_corners,
+    chassis_obstacle_distances,
+    convex_quad_distance,
+    localization_errors,
+    obstacle_clearance,
+    path_length,
+    policy_summary,
+    rect_corners,
+    rect_rect_distance,
+    time_to_goal,
+)
+from rain_twin.analysis.rules import (
     APF_SHARE_MIN,
     CONTACT_EPISODE_GAP_S,
     GRIND_MIN_CONTACT_S,
@@ -27,33 +43,13 @@ from rain_twin.analysis.metrics import (
     STOPPED_YAW_RATE_RAD_S,
     TOUCH_CLEARANCE_M,
     EndOfRun,
-    arena_bounds,
-    arena_walls,
-    camera_view_bounds,
-    chassis_corners,
-    chassis_obstacle_distances,
     contact_episodes,
-    contact_intervals,
-    control_shares,
-    convex_quad_distance,
     end_clearance,
     end_of_run,
-    localization_errors,
-    obstacle_clearance,
     outcome_word,
-    path_length,
-    policy_summary,
-    rect_corners,
-    rect_rect_distance,
-    reserved_disc_min_distance,
-    robot_outcome,
-    state_at,
     state_share,
     step_rates,
     stopped_at_end,
-    summarize_arrays,
-    time_to_goal,
-    true_runs,
 )
 from rain_twin.analysis.plots import plots
 from rain_twin.analysis.reader import (
@@ -66,6 +62,7 @@ from rain_twin.analysis.reader import (
     PoseTrack,
     Series,
     Walk,
+    arena_walls,
     read_log,
     readable_records,
     scenario_ids,
@@ -73,5 +70,15 @@ from rain_twin.analysis.reader import (
     scenario_starts,
     walk_log,
 )
-from rain_twin.analysis.summary import PairwiseSum, SummaryFold, mcap_message_counts, summarize, summarize_mcap
+from rain_twin.analysis.summary import (
+    SummaryFold,
+    control_shares,
+    mcap_message_counts,
+    reserved_disc_min_distance,
+    robot_outcome,
+    summarize,
+    summarize_arrays,
+    summarize_mcap,
+    visible_pushes,
+)
 from rain_twin.runlog.writer import scenario_goals

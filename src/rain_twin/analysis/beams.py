@@ -18,8 +18,10 @@ gives the same words:
   is neither HALT nor GOAL_REACHED (the motors are driven). A push is *visible* at an
   instant when at least one ray of one beam meets the touched rectangle within range.
 
-:func:`visible_pushes` returns every contiguous stretch of visible pushing; the rule is
-broken by a stretch longer than :data:`PUSH_LIMIT_S`.
+The summary fold (:mod:`rain_twin.analysis.summary`) samples each robot's pushes on these
+beams as it reads the log, on a :data:`SAMPLE_S` grid, in blocks of :data:`SAMPLE_BLOCK`
+samples; ``summary.visible_pushes`` gives every contiguous stretch of visible pushing of a Log.
+The rule is broken by a stretch longer than :data:`PUSH_LIMIT_S`.
 """
 
 from __future__ import annotations
@@ -30,7 +32,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rain_twin.analysis.intervals import contact_intervals, state_at, true_runs
 from rain_twin.analysis.reader import arena_walls, scenario_obstacles
 from rain_twin.core import names
 
@@ -132,58 +133,4 @@ def static_rects(log) -> dict[str, tuple[float, float, float, float, float]]:
     return rects
 
 
-def _touch_intervals(log, robot_id: int, other: str) -> list[tuple[float, float]]:
-    """Contact with ``other`` as intervals (analysis.contact_intervals on that geom's records),
-    releases shorter than :data:`MERGE_GAP_S` bridged: a chassis rocking on a block keeps pushing."""
-    c = log.contacts(robot_id)
-    sub = c.take([i for i, o in enumerate(c.values("other", "")) if str(o) == other])
-    spans = contact_intervals(sub, robot_id, float(log.t_end), *log.contact_sampling)
-    merged: list[tuple[float, float]] = []
-    for a, b in spans:
-        if merged and a - merged[-1][1] < MERGE_GAP_S:
-            merged[-1] = (merged[-1][0], max(b, merged[-1][1]))
-        else:
-            merged.append((a, b))
-    return merged
-
-
-SAMPLE_BLOCK = 4096        # samples per block of beam geometry in visible_pushes
-
-
-def visible_pushes(log) -> list[Push]:
-    """Every stretch where a robot pushed a static geom its beams could see (see the module doc)."""
-    rects = static_rects(log)
-    all_sites = sensor_sites()
-    dead = {(int(r), int(k)) for r, k in (log.scenario.get("ir_dead") or [])}
-    out: list[Push] = []
-    for rid in log.robot_ids:
-        # a dead sensor (faults.ir_dead) sees nothing: its beam does not count
-        sites = tuple(s for k, s in enumerate(all_sites, start=1) if (rid, k) not in dead)
-        track = log.poses.get(rid)
-        if track is None or len(track) == 0:
-            continue
-        others = {str(o) for o in log.contacts(rid).values("other", "")} & set(rects)
-        for other in sorted(others):
-            for a, b in _touch_intervals(log, rid, other):
-                b = min(b, float(track.t[-1]))
-                t = np.arange(a, b + 1e-9, SAMPLE_S)
-                if len(t) == 0:
-                    continue
-                # in blocks of samples: a pinned robot's hour-long contact would otherwise build
-                # per-sample lists for the whole hour (benchmarks/bench_memory.py)
-                seen = np.zeros(len(t), dtype=bool)             # ... and driven
-                mask = np.zeros(len(t), dtype=np.uint8)          # bit k: sites[k] saw it
-                bit = {site.name: 1 << k for k, site in enumerate(sites)}
-                states = log.states(rid)
-                for i0 in range(0, len(t), SAMPLE_BLOCK):
-                    tb = t[i0:i0 + SAMPLE_BLOCK]
-                    x, y, th = track.at(tb)
-                    sb, who = beams_see(x, y, th, rects[other], sites)
-                    driven = np.array([st not in NOT_DRIVEN for st in state_at(states, tb)], dtype=bool)
-                    seen[i0:i0 + len(tb)] = sb & driven
-                    mask[i0:i0 + len(tb)] = [sum(bit[n] for n in set(w)) for w in who]
-                for i, j in true_runs(seen):
-                    m = int(np.bitwise_or.reduce(mask[i:j + 1]))
-                    sensors = tuple(sorted(site.name for site in sites if m & bit[site.name]))
-                    out.append(Push(rid, other, float(t[i]), float(t[j] - t[i] + SAMPLE_S), sensors))
-    return out
+SAMPLE_BLOCK = 4096        # samples per block of beam geometry: an hour-long contact is never one array

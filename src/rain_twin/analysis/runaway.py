@@ -9,8 +9,8 @@ whose integral wound past what the gearbox holds (docs/firmware-notes.md part 2)
 profile keeps it (the C as printed); the twin profile's ``clear_counters_on_start`` and
 ``zero_reference_brake`` remove its triggers.
 
-:class:`RunawayTracker` reads the samples in time order; both summaries (analysis.metrics and
-analysis.summary) use it, so the summary names the runaway the same way however it is built.
+:class:`RunawayTracker` reads the samples in time order: the summary fold (analysis.summary)
+feeds it the samples as it reads them, :func:`runaway_of` a whole series.
 """
 
 from __future__ import annotations

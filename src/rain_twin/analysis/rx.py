@@ -17,7 +17,8 @@ the process up to one COAC cycle later). ``all_lost`` says the receiver never he
 :class:`RxMatrix` is fed the records in any order within :data:`RESOLVE_LAG_S` of each other
 and resolves a frame once nothing about it can still come (a flush comes at most one busy
 period after the frame), so the summary's fold keeps about a second of frames, not the run's.
-Both summaries (analysis.metrics and analysis.summary) build the matrix with it.
+The summary fold (analysis.summary) feeds it the records as it reads them; :func:`matrix_from_log`
+feeds it a whole Log's (the plots).
 """
 
 from __future__ import annotations

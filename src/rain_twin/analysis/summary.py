@@ -1,21 +1,25 @@
-"""summary.json as a fold over the log's records: memory bounded however long the run.
+"""summary.json as a fold over the log's records: its one implementation.
 
-:func:`summarize_mcap` reads a run's MCAP once, record by record, and keeps of each robot
-only what the summary still needs: the last seconds of its poses, COAC states and
-contacts (the end-of-run windows of the outcome words), the poses that a pending query
-still needs (a datagram's truth, a push's beam samples, the reserved discs' distance),
-and running sums, minima and counts. :func:`summarize` folds a :class:`Log` already in
-memory with the same code, so a live run (the runner summarises its closed run.mcap) and
-a replay of the file give the same words.
+Every number summary.json holds is computed here, once: :class:`SummaryFold` reads each
+robot's poses and records in time order and feeds the outcome rules of
+:mod:`rain_twin.analysis.rules` and the geometry of :mod:`rain_twin.analysis.metrics` and
+:mod:`rain_twin.analysis.beams`. It has two ways in, the same fold:
+:func:`summarize_mcap` reads a run's MCAP once, record by record, keeping seconds of it
+(below; the runner summarises its closed run.mcap so), and :func:`summarize` folds a
+:class:`~rain_twin.analysis.reader.Log` already in memory (``rain-twin replay``), so a live
+run and a replay of its file give the same bytes. The whole-log views :func:`robot_outcome`,
+:func:`control_shares`, :func:`reserved_disc_min_distance` and :func:`visible_pushes` are this
+fold's numbers for a Log, not a second computation of them.
 
-Both give, to the last bit, what :func:`rain_twin.analysis.metrics.summarize_arrays`
-computes from whole arrays (tests/test_summary.py compares them): each per-sample
-quantity is computed as there, minima are minima, and a sum that numpy takes over a
-whole vector is numpy's pairwise sum of the same vector (:class:`PairwiseSum`), built as
-the values come when the vector's length is known up front (the file's summary section
-counts each topic's messages). What grows with the run is one float per received
-localisation (their mean is such a sum, of a count known only at the end) and, for a log
-without its summary section (a killed run), one float per pose step and per state record.
+Reading the file, the fold keeps of each robot only what the summary still needs: the last
+seconds of its poses, COAC states and contacts (the end-of-run windows of the outcome words),
+the poses that a pending query still needs (a datagram's truth, a push's beam samples, the
+reserved discs' distance), and running minima and counts. A sum of floats depends on its
+order, so the three that summary.json holds (path length, the state shares' total time, the
+mean localisation error) are taken once, by numpy, over the whole vector of their terms, kept
+as it comes: one float (8 bytes) per pose step, per state record and per received
+localisation is what grows with the run. ``np.unwrap`` of the headings and the push grid's
+``np.arange`` are followed piece by piece, so the file read in pieces gives what the Log gives.
 
 The bounded fold relies on each topic being in log-time order and no record being logged
 more than :data:`LAG_S` behind the newest; where a file breaks that (or a finalised window
@@ -31,30 +35,35 @@ import struct
 import zlib
 from array import array
 from collections import Counter, deque
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rain_twin.core import names, units
+from rain_twin.core import names
+from rain_twin.analysis.intervals import ContactSpans, contact_record, merge_spans
 from rain_twin.analysis.metrics import (
+    CameraViews,
+    arena_bounds,
+    nearest_obstacle,
+    obstacle_minima,
+    own_fix,
+    policy_summary,
+    time_to_goal,
+)
+from rain_twin.analysis.rules import (
     CONTACT_EPISODE_GAP_S,
     PINNED_WINDOW_S,
-    POSE_BLOCK,
     PROGRESS_WINDOW_S,
     STOPPED_WINDOW_S,
-    _push_fields,
-    arena_bounds,
-    CameraViews,
-    chassis_obstacle_distances,
+    ContactEpisodes,
+    StateShares,
+    end_contact,
     end_of_run,
     outcome_word,
-    robot_record,
-    run_record,
     shares_of_control,
     stopped_at_end,
-    time_to_goal,
-    blind_exit,
 )
 from rain_twin.analysis.reader import (
     NS,
@@ -70,9 +79,9 @@ from rain_twin.analysis.reader import (
 from rain_twin.analysis.runaway import RunawayTracker
 from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
 from rain_twin.analysis.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Push, beams_see, sensor_sites, static_rects
-from rain_twin.core.protocol import MsgType
 from rain_twin.runlog.writer import (
     FAULTS_TOPIC,
+    RESERVED_RADIUS_M,
     reserved_disc_world,
     scenario_goals,
     split_robot_topic,
@@ -92,96 +101,6 @@ def _topic(rid: int, kind: str) -> str:
 
 class Unbounded(Exception):
     """The file breaks an assumption of the bounded fold: fold the whole log in memory instead."""
-
-
-# --- numpy's sums, piece by piece ------------------------------------------------------------
-_PW_BLOCK = 128        # numpy's PW_BLOCKSIZE
-
-
-def _leaf(v: list[float]) -> float:
-    """numpy's pairwise_sum on at most 128 values: eight interleaved accumulators, then the rest."""
-    n = len(v)
-    if n < 8:
-        res = 0.0
-        for x in v:
-            res += x
-        return res
-    r0, r1, r2, r3, r4, r5, r6, r7 = v[:8]
-    m = n - n % 8
-    for i in range(8, m, 8):
-        r0 += v[i]
-        r1 += v[i + 1]
-        r2 += v[i + 2]
-        r3 += v[i + 3]
-        r4 += v[i + 4]
-        r5 += v[i + 5]
-        r6 += v[i + 6]
-        r7 += v[i + 7]
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    for i in range(m, n):
-        res += v[i]
-    return res
-
-
-def _tree(n: int):
-    """The pairwise tree over ``n`` values as a coroutine: it yields the size of the next leaf it
-    needs, is sent that leaf's values, and returns the sum."""
-    if n <= _PW_BLOCK:
-        return _leaf((yield n))
-    half = n // 2
-    half -= half % 8
-    left = yield from _tree(half)
-    right = yield from _tree(n - half)
-    return left + right
-
-
-class PairwiseSum:
-    """``float(np.sum(v))`` of a float64 vector handed over in pieces, to the last bit.
-
-    numpy sums a vector by pairwise summation (``pairwise_sum`` in numpy's
-    ``loops_utils.h.src``): up to 128 values in eight interleaved accumulators, a longer
-    vector as two halves split at a multiple of 8. Where the halves split depends on the
-    vector's length, so given ``n`` the sum is built leaf by leaf as the values come (it
-    holds at most one leaf and the tree's depth); without ``n`` the values are kept and
-    summed at the end. :meth:`result` is None when more or fewer than ``n`` values came.
-    """
-
-    def __init__(self, n: int | None = None) -> None:
-        self.n, self.count = n, 0
-        self._kept = array("d") if n is None else None
-        self._pending: list[float] = []
-        self._sum: float | None = None
-        if n is not None:
-            self._gen = _tree(n)
-            self._need = next(self._gen)
-            self._drain()
-
-    def add(self, values: Any) -> None:
-        vals = values.tolist() if isinstance(values, np.ndarray) else list(values)
-        self.count += len(vals)
-        if self._kept is not None:
-            self._kept.extend(vals)
-        elif self.count <= self.n:
-            self._pending.extend(vals)
-            self._drain()
-
-    def _drain(self) -> None:
-        pos = 0
-        while self._sum is None and len(self._pending) - pos >= self._need:
-            leaf = self._pending[pos:pos + self._need]
-            pos += self._need
-            try:
-                self._need = self._gen.send(leaf)
-            except StopIteration as done:
-                self._sum = done.value
-        del self._pending[:pos]
-
-    def result(self) -> float | None:
-        if self._kept is not None:
-            return float(np.sum(np.array(self._kept, dtype=float)))
-        if self.count != self.n or self._sum is None:
-            return None
-        return 0.0 + self._sum            # numpy starts the reduction from its identity
 
 
 class _Unwrap:
@@ -280,18 +199,10 @@ class _Poses:
             self.t, self.x, self.y, self.th = (a[i:].copy() for a in (self.t, self.x, self.y, self.th))
 
 
-class _Geom:
-    """One geom's contact, as analysis.contact_intervals follows it: open since, last touching record."""
-
-    __slots__ = ("since", "last")
-
-    def __init__(self, since: float, last: float) -> None:
-        self.since, self.last = since, last
-
-
 class _PushGroup:
     """The contact with one static geom, spans merged across releases shorter than MERGE_GAP_S
-    (beams._touch_intervals), sampled every SAMPLE_S as beams.visible_pushes does."""
+    (a chassis rocking on a block keeps pushing), sampled every SAMPLE_S for the visible push
+    (analysis.beams: the beams' geometry and the rule)."""
 
     def __init__(self, start: float) -> None:
         self.start = start
@@ -311,8 +222,7 @@ class _Robot:
         self.poses = _Poses(bounded)
         self.runaway = RunawayTracker()
         self.n_wheels = 0
-        n_poses, n_states = fold.expected(rid, "truth/pose"), fold.expected(rid, "coac/state")
-        self.path = PairwiseSum(None if n_poses is None else max(n_poses - 1, 0))
+        self.steps = array("d")               # the path's steps: path_length_m is their sum, taken once
         self.left_arena = self.left_view = False
         self.view_exit: float | None = None       # the first pose of the stretch out of view it ends in
         self.last_fix: float | None = None        # its last own status datagram that reached it
@@ -324,10 +234,8 @@ class _Robot:
         self.entry: float | None = None       # the first entry into the goal disc after the last pose outside it
         # COAC states
         self.n_states = 0
-        self.state_t: float | None = None     # the last record: time, names
-        self.state_names: tuple[str, str, str] | None = None
-        self.share: dict[str, float] = {}
-        self.durations = PairwiseSum(n_states)
+        self.state_names: tuple[str, str, str] | None = None     # the last record's
+        self.shares = StateShares()
         self.pending_states: deque = deque()  # (t, names) whose touching flag waits for the guards
         self.guards: deque = deque()          # (t, touchers) not yet passed
         self.guard_now: float | None = None   # touchers of the last guards record passed
@@ -337,9 +245,9 @@ class _Robot:
         self.asof_driven: list[bool] = []
         self.asof_dropped = False
         # contacts
-        self.episodes: dict[str, int] = {}
-        self.ep_last: dict[str, tuple[float, bool]] = {}
-        self.open: dict[str, _Geom] = {}
+        self.episodes = ContactEpisodes()
+        self.contacts = ContactSpans(fold.period, fold.repeat, on_open=self._opened, on_close=self._span)
+        self.open = self.contacts.open                 # geom -> its contact not yet closed
         self.pool: list[tuple[float, float]] = []     # closed spans not yet merged for good
         self.contact_s: float = 0
         self.longest = 0.0
@@ -347,11 +255,11 @@ class _Robot:
         self.span_tail: deque = deque()               # merged spans of the last TAIL_S
         self.span_dropped_end: float | None = None
         self.groups: dict[str, list[_PushGroup]] = {}  # static geom -> its groups, the last one open
-        self.pushes: dict[str, list[tuple[float, float, int]]] = {}
+        self.pushes_by_geom: dict[str, list[tuple[float, float, int]]] = {}
         # localisation and radio
         self.n_logged = self.n_received = 0
         self.pending_fixes: deque = deque()           # (t, wx, wy, received) waiting for the truth around t
-        self.errors = PairwiseSum(None)
+        self.errors = array("d")                      # of the received fixes: their mean, taken once
         self.n_drops = 0
         self.drops_from: Counter = Counter()
         dead = {(int(r), int(k)) for r, k in (sc.get("ir_dead") or [])}
@@ -367,7 +275,7 @@ class _Robot:
         else:
             steps = np.hypot(np.diff(x), np.diff(y))
             prev = None
-        self.path.add(steps)
+        self.steps.frombytes(np.ascontiguousarray(steps, dtype=float).tobytes())
         ax, ay = fold.arena
         self.left_arena = self.left_arena or bool(np.any((np.abs(x) > ax) | (np.abs(y) > ay)))
         outside = fold.view.outside(x, y)
@@ -379,10 +287,7 @@ class _Robot:
         elif self.view_exit is None:      # out of view since this block began (or since the start)
             self.view_exit = float(t[0])
         if self.clear is not None:
-            for i in range(0, len(t), POSE_BLOCK):
-                d = chassis_obstacle_distances(x[i:i + POSE_BLOCK], y[i:i + POSE_BLOCK], th[i:i + POSE_BLOCK],
-                                               fold.obstacles).min(axis=1)
-                self.clear = np.minimum(self.clear, d)
+            self.clear = np.minimum(self.clear, obstacle_minima(x, y, th, fold.obstacles))
         if self.goal is not None:
             self._goal_entries(t, x, y, th, prev)
         buf.extend(t, x, y, th)
@@ -425,12 +330,9 @@ class _Robot:
     # --- records --------------------------------------------------------------------------
     def feed_state(self, t: float, row: dict) -> None:
         nm = (state_name(row.get("state")), state_name(row.get("grp_state")), state_name(row.get("apf_state")))
-        if self.state_t is not None:
-            d = t - self.state_t
-            self.share[self.state_names[0]] = self.share.get(self.state_names[0], 0.0) + d
-            self.durations.add([d])
+        self.shares.feed(t, nm[0])
         self.n_states += 1
-        self.state_t, self.state_names = t, nm
+        self.state_names = nm
         self.pending_states.append((t, nm))
         self.asof_t.append(t)
         self.asof_driven.append(nm[0] not in NOT_DRIVEN)
@@ -444,43 +346,22 @@ class _Robot:
         if int(r.get("id", rid)) == rid:
             self.n_logged += 1
             self.n_received += bool(r.get("received", True))
-        if int(r.get("id", rid)) == rid and int(r.get("mt", MsgType.STATUS)) == MsgType.STATUS:
-            if r.get("received", True):
+        fix = own_fix(r, rid)
+        if fix is not None:
+            wx, wy, _, received = fix
+            if received:
                 self.last_fix = t
-            wx, wy = units.px_to_world(r["sx"], r["sy"])
-            units.heading_fw_deg_to_world(r["or"])      # as localization_errors reads it
-            self.pending_fixes.append((t, wx, wy, bool(r.get("received", True))))
+            self.pending_fixes.append((t, wx, wy, received))
 
     def feed_drop(self, t: float, r: dict) -> None:
         self.n_drops += 1
         self.drops_from[str(r.get("from_id"))] += 1
 
     def feed_contact(self, t: float, row: dict) -> None:
-        other = str(row.get("other", ""))
-        if other == names.FLOOR_GEOM or other.endswith("/" + names.FLOOR_GEOM) or other.startswith(self.own):
-            return
-        touching = float(row.get("force_n", 1.0) or 0.0) > 0.0
-        # contact_episodes
-        prev = self.ep_last.get(other)
-        if touching and (prev is None or not prev[1] or t - prev[0] > CONTACT_EPISODE_GAP_S):
-            self.episodes[other] = self.episodes.get(other, 0) + 1
-        self.ep_last[other] = (t, touching)
-        # contact_intervals
-        period, late = self.fold.period, self.fold.late
-        cur = self.open.get(other)
-        if cur is not None and t - cur.last > late:        # no re-log: it ended after its last sample
-            self._span(other, cur.since, cur.last + period)
-            cur = None
-            del self.open[other]
-        if touching:
-            if cur is None:
-                self.open[other] = _Geom(t, t)
-                self._opened(other, t)
-            else:
-                cur.last = t
-        elif cur is not None:
-            self._span(other, cur.since, t)
-            del self.open[other]
+        rec = contact_record(row, self.own)
+        if rec is not None:
+            self.episodes.feed(t, *rec)
+            self.contacts.feed(t, *rec)          # its spans open (_opened) and close (_span)
 
     def _opened(self, other: str, since: float) -> None:
         if other not in self.fold.rects:
@@ -500,10 +381,7 @@ class _Robot:
     def advance(self, w: float, ended: bool) -> None:
         fold = self.fold
         if not ended:
-            for other, cur in list(self.open.items()):     # no record of it can come before w now
-                if w - cur.last > fold.late:
-                    self._span(other, cur.since, cur.last + fold.period)
-                    del self.open[other]
+            self.contacts.lapse(w)            # no record of them can come before w now
         self._resolve_states(w, ended)
         self._merge_spans(min([g.since for g in self.open.values()] + [w]) if not ended else math.inf, w)
         self._resolve_fixes(w, ended)
@@ -530,13 +408,7 @@ class _Robot:
         spans = self.pool + [(g.since, g.last) for g in self.open.values()]
         if not spans:
             return
-        spans.sort()
-        groups: list[list[float]] = []
-        for a, b in spans:
-            if groups and a <= groups[-1][1]:
-                groups[-1][1] = max(groups[-1][1], b)
-            else:
-                groups.append([a, b])
+        groups = merge_spans(spans)
         k = 0
         while k < len(groups) and groups[k][1] < before:
             a, b = groups[k]
@@ -545,7 +417,7 @@ class _Robot:
                 self.longest, self.has_longest = b - a, True
             self.span_tail.append((a, b))
             k += 1
-        self.pool = [(a, b) for a, b in groups[k:]]
+        self.pool = groups[k:]
         if self.fold.bounded and before != math.inf:
             while self.span_tail and self.span_tail[0][1] < w - TAIL_S:
                 self.span_dropped_end = self.span_tail.popleft()[1]
@@ -568,7 +440,7 @@ class _Robot:
         x, y, _ = buf.at(t)
         err = np.hypot(np.array([b[1] for b in batch]) - x, np.array([b[2] for b in batch]) - y)
         rec = np.array([b[3] for b in batch], dtype=bool)
-        self.errors.add(err[rec])
+        self.errors.frombytes(np.ascontiguousarray(err[rec], dtype=float).tobytes())
 
     def _driven(self, q: np.ndarray) -> np.ndarray:
         """state_at(states, q) not in NOT_DRIVEN, from the states kept."""
@@ -579,7 +451,7 @@ class _Robot:
         return np.array([flags[i] if i >= 0 else True for i in idx], dtype=bool)      # "UNKNOWN" is driven
 
     def _sample_pushes(self, other: str, w: float, ended: bool) -> None:
-        """beams.visible_pushes on this geom's groups, as far as the records so far decide them."""
+        """The visible pushes (analysis.beams) of this geom's groups, as far as the records so far decide them."""
         buf = self.poses
         groups = self.groups[other]
         done = 0
@@ -614,7 +486,7 @@ class _Robot:
             if not final:
                 break
             if g.run is not None:
-                self.pushes.setdefault(other, []).append(tuple(g.run))
+                self.pushes_by_geom.setdefault(other, []).append(tuple(g.run))
                 g.run = None
             done += 1
         del groups[:done]
@@ -634,7 +506,7 @@ class _Robot:
                     g.run[1] = float(t[i])
                     g.run[2] |= m
             elif g.run is not None:
-                self.pushes.setdefault(other, []).append(tuple(g.run))
+                self.pushes_by_geom.setdefault(other, []).append(tuple(g.run))
                 g.run = None
 
     def _trim(self, w: float) -> None:
@@ -664,10 +536,9 @@ class _Robot:
     def close_contacts(self, t_end_outcome: float, t_end_log: float) -> None:
         """Contacts still open at the end: contact_intervals' closing rule, with the outcome's t_end
         (the run's duration) for the contact seconds and the log's t_end for the pushes."""
-        period, late = self.fold.period, self.fold.late
         for other, cur in self.open.items():
             for t_end, outcome in ((t_end_outcome, True), (t_end_log, False)):
-                b = t_end if t_end - cur.last <= late else cur.last + period
+                b = self.contacts.closing(cur, t_end)
                 if outcome:
                     self.pool.append((cur.since, b))
                 elif other in self.fold.rects:
@@ -676,12 +547,12 @@ class _Robot:
         self.open.clear()
 
     def outcome(self, t_end: float) -> dict[str, Any]:
-        """robot_outcome's dict, from what was kept."""
+        """The robot's outcome keys (see :func:`robot_outcome`), from what was kept."""
         fold = self.fold
         spans = list(self.span_tail)
-        # robot_outcome sums over every span; a span let go ended before the window and added 0.0
-        at_end = sum((max(0.0, min(b, t_end) - max(a, t_end - PINNED_WINDOW_S)) for a, b in spans),
-                     0.0 if self.span_dropped_end is not None else 0)
+        at_end = end_contact(spans, t_end)
+        if self.span_dropped_end is not None:     # a span let go ended before the window and added 0.0
+            at_end = float(at_end)
         if self.span_dropped_end is not None and self.span_dropped_end > t_end - PINNED_WINDOW_S:
             raise Unbounded("a contact span of the pinned window was let go")
         last_state = self.state_names[0] if self.n_states else None
@@ -738,20 +609,13 @@ class _Robot:
             raise Unbounded("a state record of the progress window was let go")
         return shares_of_control(np.array([r[0] for r in tail]), [r[1] for r in tail], [r[2] for r in tail], t0, t1)
 
-    def state_share(self, t_end: float) -> dict[str, float]:
-        if self.n_states == 0:
-            return {}
-        last = self.state_t
-        d = float(np.diff(np.array([last, max(t_end, last)]))[0])
-        share = dict(self.share)
-        share[self.state_names[0]] = share.get(self.state_names[0], 0.0) + d
-        self.durations.add([d])
-        total = self.durations.result()
-        if total is None:
-            raise Unbounded("state records other than counted")
-        if total <= 0:
-            return {self.state_names[0]: 1.0}
-        return {k: v / total for k, v in sorted(share.items())}
+    def pushes(self) -> list[Push]:
+        """Its visible pushes, by geom and in time (analysis.beams.Push)."""
+        if not self.poses.n:
+            return []
+        return [Push(self.rid, other, start, last - start + SAMPLE_S,
+                     tuple(sorted(site.name for site in self.sites if m & self.bit[site.name])))
+                for other in sorted(self.pushes_by_geom) for start, last, m in self.pushes_by_geom[other]]
 
 
 class SummaryFold:
@@ -769,8 +633,7 @@ class SummaryFold:
         self.goals = scenario_goals(scenario)
         self.obstacles = scenario_obstacles(scenario)
         self.thr = meta.goal_threshold_m
-        self.period, repeat = meta.contact_sampling
-        self.late = repeat + self.period + 1e-9          # contact_intervals' "late"
+        self.period, self.repeat = meta.contact_sampling      # how the contacts were sampled
         self.arena = arena_bounds(str(scenario.get("arena", "lab")))
         self.view = CameraViews(scenario)
         self.rects = static_rects(meta)
@@ -788,12 +651,8 @@ class SummaryFold:
         receivers = scenario_ids(scenario)
         self.rx: RxMatrix | None = RxMatrix(receivers) if receivers else None
         self._rx_pending: list[tuple[str, int, str, dict]] = []
-
-    def expected(self, rid: int, kind: str) -> int | None:
-        """How many records of robot ``rid``'s topic ``kind`` the log holds, if known up front."""
-        if self.counts is None:
-            return None
-        return self.counts.get(_topic(rid, kind), 0)
+        self.t_end: float | None = None          # the run's end, once the log has ended (close)
+        self.ids: set[int] = set()               # the log's robots, then
 
     def robot(self, rid: int) -> _Robot:
         r = self.robots.get(rid)
@@ -960,51 +819,142 @@ class SummaryFold:
         return best, pair, when
 
     # --- the end ------------------------------------------------------------------------
-    def finish(self, log: Log) -> dict:
-        """The summary (analysis.metrics.summarize_arrays' dict, key for key). ``log``: a Log of the
-        run's metadata, counts and t_end (its poses and topics are not read)."""
-        t_end = log.duration_s
+    def close(self, log: Log, t_end: float | None = None) -> None:
+        """The log has ended: close the contacts still open and resolve what is pending (once).
+        ``log``: a Log of the run's metadata, counts and t_end (its poses and topics are not read);
+        ``t_end``: the run's end that the outcome's windows and contacts read (its duration,
+        ``log.duration_s``, unless given)."""
+        if self.t_end is not None:
+            return
+        t_end = log.duration_s if t_end is None else t_end
         t_end_log = float(log.t_end)
-        ids = set(self.robots) | set(self.goals) | scenario_ids(log.scenario) | self.other_ids
-        for rid in sorted(ids):
+        self.ids = set(self.robots) | set(self.goals) | scenario_ids(log.scenario) | self.other_ids
+        for rid in sorted(self.ids):
             self.robot(rid)
         if self.bounded and t_end < t_end_log:     # contacts were closed, and merged, as if it did not
             raise Unbounded("the run's duration ends before its last record")
         for r in self.robots.values():
             r.close_contacts(t_end, t_end_log)
         self.advance(math.inf, ended=True)
+        self.t_end = t_end
+
+    def finish(self, log: Log) -> dict:
+        """The summary (see :func:`summarize`), after :meth:`close`."""
+        self.close(log)
+        t_end = self.t_end
         run = log.run or {}
         thr = log.goal_threshold_m
         sim_time = _f(run.get("sim_time_s")) if run.get("sim_time_s") is not None else log.t_end
         robots: dict[str, dict] = {}
-        for rid in sorted(ids):
+        for rid in sorted(self.ids):
             r = self.robots[rid]
             goal = self.goals.get(rid)
             oc = r.outcome(t_end)
             if r.clear is not None and r.poses.n:
-                k = int(np.argmin(r.clear))
-                clear, closest = float(r.clear[k]), self.obstacles[k]["name"]
+                clear, closest = nearest_obstacle(r.clear, self.obstacles)
             else:
                 clear, closest = None, None
-            if r.poses.n > 1:
-                path = r.path.result()
-                if path is None:
-                    raise Unbounded("poses other than counted")
-            else:
-                path = 0.0
-            errors = np.array(r.errors._kept, dtype=float)
-            pushes = [Push(rid, other, start, last - start + SAMPLE_S,
-                           tuple(sorted(site.name for site in r.sites if m & r.bit[site.name])))
-                      for other in sorted(r.pushes) for start, last, m in r.pushes[other]] if r.poses.n else []
+            path = float(np.sum(np.frombuffer(r.steps, dtype=float))) if r.poses.n > 1 else 0.0
+            errors = np.frombuffer(r.errors, dtype=float)
             robots[str(rid)] = robot_record(
-                goal, thr, oc, path, r.poses.n, clear, closest, r.episodes, r.n_received, r.n_logged,
-                _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.state_share(t_end),
-                _push_fields(pushes, rid), r.runaway.result() if r.n_wheels else None,
+                goal, thr, oc, path, r.poses.n, clear, closest, r.episodes.counts, r.n_received, r.n_logged,
+                _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.shares.result(t_end),
+                _push_fields(r.pushes()), r.runaway.result() if r.n_wheels else None,
                 blind_exit(r.view_exit if r.poses.n else None, r.last_fix, r.blind_halt))
         if self.rx is None:
-            self._rx_start(rx_receivers(log.scenario, ids))
+            self._rx_start(rx_receivers(log.scenario, self.ids))
         return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),
                           self.rx.result())
+
+
+# --- summary.json, key for key ------------------------------------------------------------------
+def _push_fields(pushes: list[Push]) -> dict:
+    """A robot's longest *visible push* (analysis.beams: pushing, motors driven, a static geom its
+    IR beams could see) and all of them: with the geom, when, and the sensors that saw it."""
+    worst = max(pushes, key=lambda p: p.duration_s, default=None)
+    return {
+        "visible_push_s": _f(worst.duration_s) if worst else 0.0,
+        "visible_push_total_s": _f(sum(p.duration_s for p in pushes)),
+        "visible_push": ({"other": worst.other, "start_s": _f(worst.start_s), "sensors": list(worst.sensors)}
+                         if worst else None),
+    }
+
+
+def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
+                 closest: Any, episodes: dict, n_received: int, n_logged: int, error_mean_m: float | None,
+                 n_drops: int, drops_from: Mapping[str, int], share: dict, push_fields: dict,
+                 runaway: dict | None, blind: dict) -> dict:
+    """One robot's entry of summary.json, key for key: ``oc`` is its outcome keys (its ``outcome``
+    is taken out); ``runaway`` PSoC_MOTOR's reverse runaway (analysis/runaway.py) or None;
+    ``blind`` :func:`blind_exit`'s keys."""
+    return {
+        "goal": list(goal) if goal is not None else None,
+        "goal_threshold_m": thr,
+        "outcome": oc.pop("outcome"),
+        **{k: (_f(v) if isinstance(v, float) else v) for k, v in oc.items()},
+        "final_distance_to_goal_m": _f(oc["final_distance_m"]),     # the older name, for older readers
+        "path_length_m": path_m,
+        "pose_samples": pose_samples,
+        "min_obstacle_clearance_m": _f(clear),
+        "closest_obstacle": closest,
+        "collisions": int(sum(episodes.values())),
+        "collisions_by_geom": episodes,
+        "localizations_received": int(n_received),
+        "localizations_logged": n_logged,
+        "localization_error_mean_m": error_mean_m,
+        "rx_fifo_dropped": n_drops,
+        "rx_fifo_dropped_from": dict(sorted(drops_from.items())),
+        "state_share": share,
+        **push_fields,
+        "reverse_runaway": runaway,
+        **blind,
+    }
+
+
+def blind_exit(view_exit_s: float | None, last_fix_s: float | None, blind_halt_s: float | None = None) -> dict:
+    """Where a robot went blind for good: ``out_of_view_from_s``, when it left every camera's view
+    for the last time (None if it ends in view), and ``last_fix_s``, its last own status datagram
+    that reached it. A robot that ends out of view with no fix after it left drove on blind on its
+    last command: nobody can localise it there, and pisa.c runs its COAC only on a datagram (§5.1's
+    open loop, docs/firmware-notes.md part 5). ``blind_halt_s``: when the twin's watchdog
+    (``[policy] fix_timeout_s``) last halted it for want of its own fixes (None: never)."""
+    return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s), "blind_halt_s": _f(blind_halt_s)}
+
+
+def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float | None,
+               faults: dict[str, int], rx_matrix: dict) -> dict:
+    """summary.json around its robots' entries: ``disc`` is (min reserved-disc distance, pair,
+    time), as :func:`reserved_disc_min_distance` gives it; ``rx_matrix`` the drop matrix
+    (analysis/rx.py)."""
+    run = log.run or {}
+    dmin, pair, when = disc
+    wall = _f(run.get("wall_time_s"))
+    rtf = _f(run.get("rtf", run.get("real_time_factor")))
+    if rtf is None and wall and sim_time is not None:
+        rtf = sim_time / wall
+    return {
+        "robots": robots,
+        "policy": policy_summary(log.scenario),
+        "outcomes": dict(sorted(Counter(r["outcome"] for r in robots.values() if r["outcome"]).items())),
+        "min_reserved_disc_distance_m": _f(dmin),
+        "min_reserved_disc_gap_m": _f(dmin - 2 * RESERVED_RADIUS_M) if dmin is not None else None,
+        "min_reserved_disc_pair": list(pair) if pair else None,
+        "min_reserved_disc_time_s": _f(when),
+        "reserved_disc_radius_m": RESERVED_RADIUS_M,
+        "sim_time_s": _f(sim_time),
+        "wall_time_s": wall,
+        "setup_s": _f(run.get("setup_s")),
+        "loop_wall_s": _f(run.get("loop_wall_s")),
+        "real_time_factor": _f(rtf),
+        "seed": run.get("seed", log.scenario.get("seed")),
+        "mujoco_warnings": dict(run.get("mujoco_warnings", {}) or {}),
+        # unknown (null) without the run record: a log cut before its end cannot say how the run ended
+        "interrupted": bool(run.get("interrupted", False)) if log.run is not None else None,
+        "truncated": bool(log.truncated),
+        "faults": faults,
+        "rx_matrix": rx_matrix,
+        "messages": dict(sorted(log.topic_counts.items())),
+    }
 
 
 # --- the two ways in ------------------------------------------------------------------------------
@@ -1017,23 +967,16 @@ def _meta_log(scenario: dict, **kw: Any) -> Log:
     return Log(**fields)
 
 
-def summarize(log: Log) -> dict:
-    """The run's summary.json from a Log in memory (the fold of :func:`summarize_mcap`, unbounded).
-
-    Per robot: goal, goal_threshold_m, the outcome keys of
-    :func:`~rain_twin.analysis.metrics.robot_outcome` (goal_reached = within the threshold
-    and stopped at the end; outcome, one of metrics.OUTCOMES), path_length_m,
-    min_obstacle_clearance_m (+ closest_obstacle), collisions (contact episodes, + by geom),
-    localizations_received/_logged, localization_error_mean_m, rx_fifo_dropped(_from: the
-    sender ids of the datagrams the RX FIFO dropped), state_share, the longest visible push.
-    Overall: policy (the scenario's profile and resolved [policy] keys, and which of them are
-    twin choices), outcomes (robots per word), min_reserved_disc_distance_m and _gap_m (null
-    for one robot), sim_time_s, wall_time_s, real_time_factor, seed, interrupted (null when
-    the log has no run record, as a truncated one), truncated, faults, messages.
-    """
+def _fold_log(log: Log, goals: dict | None = None, rects: dict | None = None) -> SummaryFold:
+    """The fold fed a whole Log in memory (unbounded), not yet closed; ``goals`` and ``rects``
+    stand in for the scenario's goals (by robot) and static geoms where given."""
     counts = {_topic(rid, "truth/pose"): len(tr) for rid, tr in log.poses.items()}
     counts.update({topic: len(s) for topic, s in log.topics.items()})
     fold = SummaryFold(log.scenario, counts, bounded=False)
+    if goals:
+        fold.goals.update(goals)
+    if rects is not None:
+        fold.rects = dict(rects)
     for rid in sorted(log.poses):
         tr = log.poses[rid]
         fold.known(rid)
@@ -1044,7 +987,78 @@ def summarize(log: Log) -> dict:
         if fold.reads(topic):
             for t, row in zip(np.asarray(series.t, float).tolist(), series.rows):
                 fold.record(topic, t, row)
-    return fold.finish(log)
+    return fold
+
+
+def summarize(log: Log) -> dict:
+    """The run's summary.json from a Log in memory (the fold of :func:`summarize_mcap`, unbounded).
+
+    Per robot: goal, goal_threshold_m, the outcome keys of :func:`robot_outcome`
+    (goal_reached = within the threshold and stopped at the end; outcome, one of
+    rules.OUTCOMES), path_length_m, min_obstacle_clearance_m (+ closest_obstacle),
+    collisions (contact episodes, + by geom), localizations_received/_logged,
+    localization_error_mean_m, rx_fifo_dropped(_from: the sender ids of the datagrams the RX
+    FIFO dropped), state_share, the longest visible push, reverse_runaway, where it went blind.
+    Overall: policy (the scenario's profile and resolved [policy] keys, and which of them are
+    twin choices), outcomes (robots per word), min_reserved_disc_distance_m and _gap_m (null
+    for one robot), sim_time_s, wall_time_s, real_time_factor, seed, interrupted (null when
+    the log has no run record, as a truncated one), truncated, faults, rx_matrix, messages.
+    """
+    return _fold_log(log).finish(log)
+
+
+def summarize_arrays(log: Log) -> dict:
+    """:func:`summarize`, under the name it had when a second, whole-array computation of the
+    summary stood beside the fold; there is one now."""
+    return summarize(log)
+
+
+_FROM_SCENARIO: Any = object()     # robot_outcome's goal when not given: the scenario's
+
+
+def robot_outcome(log: Log, robot_id: int, goal: tuple[float, float] | None = _FROM_SCENARIO,
+                  t_end: float | None = None, rects: dict | None = None) -> dict[str, Any]:
+    """Where the robot ended and why, from its poses, contacts and COAC states (one outcome word):
+    the fold's outcome keys for one robot of a Log.
+
+    Keys: goal_reached, first_within_s, time_to_goal_s (when it entered the goal disc for
+    the last time, if goal_reached), final_distance_m, stopped, contact_s,
+    longest_contact_s, end_contact_s (contact in the last PINNED_WINDOW_S), left_arena,
+    left_camera_view, progress_m, grp_share, apf_share (the last three over the last
+    PROGRESS_WINDOW_S), last_state, outcome (rules.OUTCOMES, None without a goal or poses).
+    ``goal`` (None: no goal), ``t_end`` (the run's end) and ``rects`` (the static geoms, by
+    name) stand in for the log's own where given.
+    """
+    fold = _fold_log(log, None if goal is _FROM_SCENARIO else {robot_id: goal}, rects)
+    fold.close(log, t_end)
+    return fold.robot(robot_id).outcome(fold.t_end)
+
+
+def control_shares(log: Log, robot_id: int, t0: float, t1: float) -> tuple[float, float]:
+    """Shares of [t0, t1] in which the GRP and the APF decided the robot's COAC state
+    (rules.shares_of_control over the robot's records, each with the GRP's last STATUS before it)."""
+    fold = _fold_log(log)
+    fold.close(log)
+    return fold.robot(robot_id).control_shares(t0, t1)
+
+
+def reserved_disc_min_distance(log: Log) -> tuple[float | None, tuple[int, int] | None, float | None]:
+    """Minimum over time of the centre-to-centre distance of two robots' reserved discs.
+
+    Poses are interpolated onto the union of all pose times within the span every robot
+    covers. Returns (distance m, (id_a, id_b), time s); Nones for fewer than two robots.
+    """
+    fold = _fold_log(log)
+    fold.close(log)
+    return fold._disc_result()
+
+
+def visible_pushes(log: Log) -> list[Push]:
+    """Every stretch where a robot pushed a static geom its beams could see (analysis.beams'
+    rule, sampled every SAMPLE_S), by robot, geom and time."""
+    fold = _fold_log(log)
+    fold.close(log)
+    return [push for rid in sorted(fold.robots) for push in fold.robots[rid].pushes()]
 
 
 _MCAP_MAGIC = b"\x89MCAP0\r\n"

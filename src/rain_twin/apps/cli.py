@@ -179,7 +179,7 @@ def _fmt(v, spec: str) -> str:
 
 def outcome_legend() -> str:
     """The result table's legend line: the outcome words in their order of precedence (analysis.OUTCOMES)."""
-    from rain_twin.analysis.metrics import OUTCOMES, TOUCH_CLEARANCE_M
+    from rain_twin.analysis.rules import OUTCOMES, TOUCH_CLEARANCE_M
 
     return ("outcome: arrived = within the goal threshold and stopped at the end; otherwise the first of "
             f"{', '.join(OUTCOMES[1:])} that applies: halted_touching = HALT, ending in contact or within "
