@@ -400,7 +400,8 @@ _SCENARIO_PROBES: dict[str, Any] = {
     "contact_repeat_s": lambda s: float(s["contact_repeat_s"]),
 }
 _RUN_PROBES: dict[str, Any] = {k: (lambda r, k=k: _f(r[k]))
-                               for k in ("sim_time_s", "wall_time_s", "setup_s", "loop_wall_s", "rtf", "real_time_factor")}
+                               for k in ("sim_time_s", "wall_time_s", "setup_s", "loop_wall_s", "rtf",
+                                         "real_time_factor")}
 
 
 def _drop_unreadable(meta: dict, record: str, probes: dict[str, Any]) -> list[str]:

@@ -5,7 +5,8 @@ overhead frames in time order, left to right, top to bottom, with the goal as a 
 :func:`mosaic` and :func:`annotate` make those from any frames (the runner's live
 frames); :func:`render_log` rebuilds the world from a log's scenario and re-renders the
 run from its logged true poses, from the overhead webcam or a free orbiting camera,
-into a mosaic and an mp4 (rain_twin.runlog.video.VideoWriter). Rendering is a consumer of states: nothing here steps physics.
+into a mosaic and an mp4 (rain_twin.runlog.video.VideoWriter). Rendering is a consumer of states:
+nothing here steps physics.
 """
 
 from __future__ import annotations

@@ -78,7 +78,16 @@ from rain_twin.analysis.reader import (
 )
 from rain_twin.analysis.runaway import RunawayTracker
 from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
-from rain_twin.analysis.beams import MERGE_GAP_S, NOT_DRIVEN, SAMPLE_BLOCK, SAMPLE_S, Push, beams_see, sensor_sites, static_rects
+from rain_twin.analysis.beams import (
+    MERGE_GAP_S,
+    NOT_DRIVEN,
+    SAMPLE_BLOCK,
+    SAMPLE_S,
+    Push,
+    beams_see,
+    sensor_sites,
+    static_rects,
+)
 from rain_twin.runlog.writer import (
     FAULTS_TOPIC,
     RESERVED_RADIUS_M,

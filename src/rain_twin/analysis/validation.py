@@ -306,7 +306,8 @@ def fig_2_8(log: Log, summary: dict) -> list[Check]:
                      sweep >= ROUND_SWEEP_RAD))
     slid, which = slide_time(log, a1)
     out.append(Check("2.8", "agent 1 slides along an obstacle",
-                     f"{slid:.1f} s moving within {SLIDE_NEAR_M * 100:.0f} cm of {which}, out of HOLD and contact", slid >= SLIDE_MIN_S))
+                     f"{slid:.1f} s moving within {SLIDE_NEAR_M * 100:.0f} cm of {which}, out of HOLD and contact",
+                     slid >= SLIDE_MIN_S))
     dmin = summary.get("min_reserved_disc_gap_m")
     out.append(Check("2.8", "the reserved discs never overlap",
                      f"closest gap {dmin * 100:.1f} cm" if dmin is not None else "n/a",
@@ -329,8 +330,9 @@ def state_time_near(log: Log, rid: int, states: tuple[str, ...], near_m: float) 
     return float(sum(dt[i] for i in range(len(t)) if s[i] in states and d[i] < near_m))
 
 
-__all__ = ["Check", "fig_6_1", "fig_6_2", "fig_6_3", "fig_2_8", "slide_time", "sweep_round_obstacles", "straight_line_blocker", "approaches", "straightness",
-           "recognition_rate", "pass_and_return", "states_of", "state_time_near"]
+__all__ = ["Check", "fig_6_1", "fig_6_2", "fig_6_3", "fig_2_8", "slide_time", "sweep_round_obstacles",
+           "straight_line_blocker", "approaches", "straightness", "recognition_rate", "pass_and_return",
+           "states_of", "state_time_near"]
 
 
 # --- layouts nobody tuned ---------------------------------------------------------------------
@@ -350,13 +352,14 @@ def random_layout(rng: np.random.Generator, index: int = 0) -> dict:
     while True:
         blocks = []
         for k in range(int(rng.integers(RANDOM_BLOCKS[0], RANDOM_BLOCKS[1] + 1))):
-            blocks.append({"name": f"block{k}", "center": [float(rng.uniform(-0.45, 0.45)), float(rng.uniform(-0.45, 0.45))],
+            blocks.append({"name": f"block{k}",
+                           "center": [float(rng.uniform(-0.45, 0.45)), float(rng.uniform(-0.45, 0.45))],
                            "size": [float(rng.uniform(*RANDOM_BLOCK_SIDE_M)), float(rng.uniform(*RANDOM_BLOCK_SIDE_M))],
                            "yaw_deg": float(rng.uniform(0.0, 180.0))})
         start = [float(rng.uniform(-0.75, -0.55)), float(rng.uniform(-0.45, 0.45)), float(rng.uniform(-180.0, 180.0))]
         goal = [float(rng.uniform(0.50, 0.72)), float(rng.uniform(-0.45, 0.45))]
 
-        def clear(p: list[float]) -> bool:
+        def clear(p: list[float], blocks: list[dict] = blocks) -> bool:
             return all(rect_rect_distance((p[0], p[1], 0.0, 0.0, 0.0),
                                           (b["center"][0], b["center"][1], b["size"][0], b["size"][1],
                                            math.radians(b["yaw_deg"]))) >= RANDOM_CLEAR_M for b in blocks)
@@ -549,7 +552,8 @@ def _family_gap(rng: np.random.Generator) -> tuple[list[dict], list]:
     hy = _LAB_HALF_M[1]
     yg = float(rng.uniform(-hy + w / 2 + 0.10, hy - w / 2 - 0.10))
     lo, hi = yg - w / 2, yg + w / 2
-    blocks = [_box("barrier_south", x0, (-hy + lo) / 2, t, lo + hy), _box("barrier_north", x0, (hi + hy) / 2, t, hy - hi)]
+    blocks = [_box("barrier_south", x0, (-hy + lo) / 2, t, lo + hy),
+              _box("barrier_north", x0, (hi + hy) / 2, t, hy - hi)]
     return blocks, [_start_goal(rng)]
 
 
