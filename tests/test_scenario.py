@@ -223,19 +223,15 @@ def test_robots_on_a_too_small_circle_are_refused_by_with_robots():
 
 
 def test_the_readme_documents_every_scenario_key():
-    """Every key scenario.parse accepts (the sets it checks unknown keys against, and the
-    [camera] table's fields) is named in the README's scenario file section."""
+    """Every key scenario.parse accepts (every key of every table the schema declares) is named
+    in the README's scenario file section."""
     import re
 
-    from rain_twin.scenario.schema import POLICY_KEYS, CameraConfig
+    from rain_twin.scenario import keys as schema_keys
 
     root = Path(__file__).resolve().parents[1]
-    src = (root / "src" / "rain_twin" / "scenario" / "schema.py").read_text()
-    keys = set()
-    for body in re.findall(r"c\.unknown\([^,]+,\s*[^,]+,\s*\{([^}]*)\}", src):
-        keys |= set(re.findall(r'"([a-z_0-9]+)"', body))
-    keys |= set(CameraConfig.__dataclass_fields__) | set(POLICY_KEYS)
-    assert len(keys) > 50, sorted(keys)            # the regex found the parser's tables
+    keys = {name for _, name, _, _ in schema_keys.walk(scenario.ScenarioFile)}
+    assert len(keys) > 50, sorted(keys)            # the walk found the schema's tables
     readme = (root / "README.md").read_text()
     section = readme[readme.index("## Scenario files"):]
     missing = sorted(k for k in keys if not re.search(rf"\b{k}\b", section))

@@ -1,29 +1,70 @@
-"""Scenario files: TOML data, validated on load.
+"""Scenario files: TOML data, validated on load against one declarative schema.
 
 A scenario sets the arena and its obstacles, the robots (id, start pose, goal), the
 policy (which COAC component; the profile, ``thesis`` or ``twin``, and the named twin
-choices on top of it: :data:`POLICY_PROFILES`), localisation (vision or truth, camera rate, recogniser),
-lighting, faults, the duration, the seed and timed events (e.g. a COAC rebind). Every
-problem raises :class:`~rain_twin.core.errors.UserError` naming the file, the key, the value
-and what was expected. Built-in scenarios live in ``rain_twin/scenarios/*.toml``.
+choices on top of it: :data:`POLICY_PROFILES`), localisation (vision or truth, camera rate,
+recogniser), lighting, faults, the duration, the seed and timed events (e.g. a COAC rebind).
+Built-in scenarios live in ``rain_twin/scenario/builtin/*.toml``.
 
 Coordinates are world-frame: metres, x east, y north, headings in degrees
 counter-clockwise from east (units.py has the frames).
+
+**The schema.** Each table of a file is a class below (:class:`ScenarioFile` at the top) and
+each key is declared once in it, by a builder of :mod:`rain_twin.scenario.keys`: its type,
+its default (for ``[policy]``, its default under each profile), its bounds (a :class:`Limit`),
+its choices and a one-line description. The same declarations check a file (:func:`parse`),
+bound the command line's ``--seed``, ``--duration`` and ``--robots`` (apps/cliargs.py) and the
+sweep's ``--param`` values (apps/sweep.py puts a value into the file's data and parses it),
+and write the scenario-key reference, docs/reference/scenario-keys.md
+(``python -m rain_twin.scenario.reference``). What one key cannot say alone (a position inside
+the arena, an event before the end, unique names, a start the floor can hold) is checked in
+:func:`parse` once every key has its value. Every problem raises
+:class:`~rain_twin.core.errors.UserError` naming the file, the key path (``robots[2].start``),
+the value and what was expected.
+
+**Why pydantic (v2).** The checks a scenario needs are the ones pydantic-core makes in
+compiled code: strict types (a TOML string is never read as a number, nor a boolean as an
+integer), bounds, list lengths (checked before any item is read: a file of 100,000 obstacles
+costs one ``len``), no unknown keys. And it reports each failure as data, the location as a
+tuple (``('robots', 2, 'start')``), the input and the violated bound, from which the messages
+are written as before (keys.refusal). msgspec validates as fast but reports a failure as one
+English sentence ("Expected `int`, got `str` - at `$.seed`"), from which the key path would
+have to be parsed back (and a TOML key may hold a backtick or a newline); a hand-written walker
+is what this module had (270 lines of checks, a second range type in the sweep and the bounds
+restated in the README). The cost: about 50 ms to import pydantic, once per process.
 """
 
 from __future__ import annotations
 
 import math
+import re
 import tomllib
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
-from collections.abc import Mapping
 from typing import Any
+
+from pydantic import ValidationError
 
 from rain_twin.core import geometry, names, units
 from rain_twin.core.errors import UserError
 from rain_twin.core.protocol import MAX_ROBOTS
+from rain_twin.scenario import keys
+from rain_twin.scenario.keys import (
+    REQUIRED,
+    Limit,
+    Table,
+    choice,
+    flag,
+    integer,
+    number,
+    plugin,
+    table,
+    tables,
+    text,
+    vector,
+)
 
 ARENA_LIMITS_M = {            # where a robot's centre may be: inside the walls and the camera's view
     "lab": (0.80, 0.55),      # walls at +-0.90 x +-0.65 m, minus a chassis' reach
@@ -50,30 +91,13 @@ LIGHTING_MODES = ("uniform", "shadows")
 CAMERA_MODELS = ("webcam", "ideal")       # [camera] model: world/webcam.py's chain, or the clean render
 EVENT_KINDS = ("rebind",)
 I2C_SLAVES = ("grp", "apf", "motor")
+PROFILES = ("thesis", "twin")
 MAX_CAMERA_HZ = 30.0
 MAX_TOUCH_MARGIN_CM = 100.0
+MAX_FIX_TIMEOUT_S = 60.0
 
 
-# --- the bounds: one table for the file parser, the CLI flags and sweep overrides ---------
-@dataclass(frozen=True)
-class Limit:
-    """An inclusive range (``open_lo``: the low end excluded) and why it is there."""
-
-    lo: float
-    hi: float
-    unit: str
-    why: str
-    open_lo: bool = False
-
-    def ok(self, value: float) -> bool:
-        return (value > self.lo if self.open_lo else value >= self.lo) and value <= self.hi
-
-    def expected(self) -> str:
-        lo = f"> {self.lo:g}" if self.open_lo else f">= {self.lo:g}"
-        hi = "2**63 - 1" if self.hi == 2 ** 63 - 1 else f"{self.hi:g}"
-        return f"{lo} and <= {hi}{f' {self.unit}' if self.unit else ''} ({self.why})"
-
-
+# --- the bounds that a table of counts, a file and the CLI share ----------------------------
 LIMITS: dict[str, Limit] = {
     # a file is refused by its size before it is parsed: the built-ins are 1-4 kB, and
     # tomllib reads 256 kB in well under a second on the 2-core machine
@@ -84,25 +108,28 @@ LIMITS: dict[str, Limit] = {
     "robots": Limit(1, MAX_ROBOTS, "robots", "the firmware's one-byte masks hold 8"),
     "events": Limit(0, 1000, "events", "timed events in one scenario"),
     "shadows": Limit(0, 100, "patches", "shadow patches in one scenario"),
-    "duration_s": Limit(0.0, 3600.0, "s", "simulated time of one run", open_lo=True),
-    "seed": Limit(0, 2 ** 63 - 1, "", "numpy's SeedSequence takes it whole"),
-    "name_chars": Limit(1, 80, "characters", "a scenario or obstacle name"),
-    "description_chars": Limit(0, 500, "characters", "one line for `rain-twin scenarios`"),
+    "duration_s": Limit(0, 3600, "s", "simulated time of one run", open_lo=True),
+    "seed": Limit(0, keys.SEED_MAX, "", "numpy's SeedSequence takes it whole", span=True),
+    "name_chars": Limit(1, 80, "characters", "a scenario or obstacle name", span=True),
+    "description_chars": Limit(0, 500, "characters", "one line for `rain-twin scenarios`", span=True),
     # [[cameras]]: each camera is rendered, put through the webcam model and searched by SIFT
     # on every frame (about 0.1 s of CPU per camera per frame on the 2-core machine)
     "cameras": Limit(0, 8, "cameras", "webcams in one scenario, each rendered and searched every frame"),
     "camera_height_m": Limit(0.5, 2.4, "m", "a camera's height: above the robots (markers at 0.087 m) "
                              "and well clear of them, below the shadow occluders at 2.5 m"),
-    "camera_offset_m": Limit(0.0, 3.0, "m", "|x| and |y| of a camera: over the 6 x 6 m open floor"),
-    "camera_fovy_deg": Limit(10.0, 100.0, "deg", "a camera's vertical field of view: a pinhole lens "
+    "camera_offset_m": Limit(0, 3, "m", "|x| and |y| of a camera: over the 6 x 6 m open floor"),
+    "camera_fovy_deg": Limit(10, 100, "deg", "a camera's vertical field of view: a pinhole lens "
                              "(the renderer has no distortion to model a wider one)"),
     "camera_width_px": Limit(160, 1280, "px", "a camera's image width (the thesis's is 640)"),
     "camera_height_px": Limit(120, 960, "px", "a camera's image height (the thesis's is 480)"),
-    "camera_name_chars": Limit(1, 32, "characters", "a camera name: letters, digits, _ (it names a topic)"),
+    "camera_name_chars": Limit(1, 32, "characters", "a camera name: letters, digits, _ (it names a topic)",
+                               span=True),
 }
 MAX_DURATION_S = LIMITS["duration_s"].hi
 HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degrees either way
 SHADOW_CENTRE_LIMIT_M = 5.0         # a shadow patch's centre: within the 6 x 6 m open floor and then some
+HEADING = Limit(-HEADING_LIMIT_DEG, HEADING_LIMIT_DEG, "deg")
+MAX_OBSTACLE_SIDE_M = 2.0           # an obstacle's side: longer than the lab's 1.80 m floor
 
 # --- what is physically possible at the start (docs/firmware-notes.md part 12) -------------
 # Every chassis (names.CHASSIS_*, 14 x 13 cm) starts at least this far from every obstacle,
@@ -130,9 +157,10 @@ WALL_INNER_M = {"lab": (0.90, 0.65)}
 # --- [policy] profile: the thesis, or the twin's recommended choices --------------------
 # ``profile = "thesis"`` is exactly the thesis: the firmware as the appendix prints it.
 # ``profile = "twin"`` is the set of listed deviations the project recommends for runs of
-# several robots on the twin (docs/firmware-notes.md part 5, "Profiles"). Every key below
-# may also be given on its own in [policy]; a key given there overrides the profile.
-PROFILES = ("thesis", "twin")
+# several robots on the twin (docs/firmware-notes.md part 5, "Profiles"). Every key of
+# [policy] but coac and profile has a default under each profile (its ``profiles``); a key
+# given in the file overrides the profile.
+#
 # The twin's touching margin for reserved discs: discs count as touching below
 # 2(R_C+R_s) + margin, in the COAC's neighbour test and PSoC_GRP alike, so that a robot starts to
 # hold before its disc can reach a neighbour's. Derived from the lab's timing (notes part 15):
@@ -156,41 +184,325 @@ TWIN_TOUCH_MARGIN_CM = 30.0
 # two_agents_three_obstacles had a robot halted below the view's edge that came back without it).
 THESIS_FIX_TIMEOUT_S = 0.0
 TWIN_FIX_TIMEOUT_S = 5.0
-MAX_FIX_TIMEOUT_S = 60.0
+
+
+def _profiles(thesis: Any, twin: Any) -> dict[str, Any]:
+    return {"thesis": thesis, "twin": twin}
+
+
+# --- the tables of a scenario file, each key once ------------------------------------------
+class Policy(Table):
+    """The COAC component, the profile, and the keys the profile sets."""
+
+    coac: str = plugin("grp_apf", COAC_CHOICES, "COAC",
+                       "the COAC component: grp_apf (the thesis), apf_only, grp_obstacle (the §2.2 variant), "
+                       "or \"module:Class\" (your own, docs/api.md)")
+    profile: str = choice("thesis", PROFILES, "thesis (the firmware as the appendix prints it) or twin (the twin's "
+                                              "recommended deviations); sets every key below the file does not give")
+    touch_margin_cm: float = number(THESIS_TOUCH_MARGIN_CM, Limit(0.0, MAX_TOUCH_MARGIN_CM, "cm"),
+                                    "reserved discs count as touching below 2(R_C+R_s) + margin",
+                                    profiles=_profiles(THESIS_TOUCH_MARGIN_CM, TWIN_TOUCH_MARGIN_CM))
+    coac_cycle_on: str = choice("every_status", COAC_CYCLE_ON,
+                                "a COAC cycle on every status datagram (pisa.c) or on the robot's own only "
+                                "(notes part 4)", profiles=_profiles("every_status", "own_status"))
+    wheel_table: str = choice("thesis", WHEEL_TABLES,
+                              "A.1.2's table (HOLD/ROLL2 pivot on a stopped wheel) or grp_radii, the §2.1 radii "
+                              "(opt-in on either profile: it costs single robots near blocks, notes part 5)",
+                              profiles=_profiles("thesis", "thesis"))
+    zero_reference_brake: bool = flag(False, "PSoC_MOTOR brakes a zero-reference wheel (A.2.3 as printed: it "
+                                             "does not; notes part 2)", profiles=_profiles(False, True))
+    clear_counters_on_start: bool = flag(False, "PSoC_MOTOR clears the encoder counters at a start (A.2.3 as "
+                                                "printed: a start keeps the counted edges)",
+                                         profiles=_profiles(False, True))
+    brake_on_zero_remote: bool = flag(False, "PSoC_MOTOR brakes on REMOTE 0,0 instead of coasting (A.2.3 as "
+                                             "printed: all pins low)", profiles=_profiles(False, True))
+    reverse_output_brake: bool = flag(False, "PSoC_MOTOR brakes a wheel its PID would drive backwards, no reverse "
+                                             "runaway (A.2.3 as printed drives it in reverse; notes part 2)",
+                                      profiles=_profiles(False, True))
+    apf_veto: bool = flag(False, "the COAC vetoes APF moves into what the IR sees and halts a stall (A.1.1 as "
+                                 "printed: the APF's state is never vetoed; notes part 4)",
+                          profiles=_profiles(False, True))
+    ir_robot_mask: bool = flag(False, "the COAC's HALT vetoes ignore IR points that lie on another robot's "
+                                      "chassis: robots are the GRP's (notes part 15)",
+                               profiles=_profiles(False, True))
+    apf_escape: str = choice("none", APF_ESCAPES,
+                             "with apf_veto: none (the veto's halt stands) or follow_edge (opt-in: the APF's "
+                             "moves checked on an obstacle memory, a block's edge followed round it; notes "
+                             "part 16)", profiles=_profiles("none", "none"))
+    rx_driver: str = choice("contiki_2007", RX_DRIVERS,
+                            "the CC2420 receive path: Contiki 2.0's cc2420.c (an RX FIFO overflow flushes the "
+                            "queue), keep_queued, or isr_table (every frame read into RAM in the FIFOP "
+                            "interrupt; notes part 15)", profiles=_profiles("contiki_2007", "isr_table"))
+    uart_printf: bool = flag(True, "pisa.c's printfs hold the TMote on its UART, 9.5 ms a datagram (false: a "
+                                   "build without them; notes part 15)", profiles=_profiles(True, False))
+    fix_timeout_s: float = number(THESIS_FIX_TIMEOUT_S, Limit(0.0, MAX_FIX_TIMEOUT_S, "s"),
+                                  "a watchdog: HALT after this many s without an own fix (0 = pisa.c: none; "
+                                  "notes part 15)", profiles=_profiles(THESIS_FIX_TIMEOUT_S, TWIN_FIX_TIMEOUT_S))
+
+
+class Localization(Table):
+    """How the robots learn their poses."""
+
+    mode: str = choice("vision", LOCALIZATION_MODES,
+                       "vision (rendered frames and the recogniser) or truth (MuJoCo poses with the "
+                       "recogniser's measured noise)")
+    camera_hz: float = number(10.0, Limit(0.0, MAX_CAMERA_HZ, "Hz", open_lo=True),
+                              "the rate at which the camera's frames are localised")
+    recognizer: str = plugin("sift", RECOGNIZERS, "localiser",
+                             "sift, aruco, or \"module:Class\" (your own localiser, docs/api.md)")
+    truth_outside_view: str = choice("unseen", TRUTH_OUTSIDE_VIEW,
+                                     "truth mode, a robot out of every camera's view: unseen (no fix, as the "
+                                     "visual server) or sent (truth mode before: a datagram anyway, its pixels "
+                                     "clamped beyond the west and north edges; notes part 5)")
+
+
+class Timing(Table):
+    """The lab's clocks (src/rain_twin/sim/timing.py, docs/firmware-notes.md part 15)."""
+
+    model: str = choice("lab", TIMING_MODELS,
+                        "lab (a free-running camera, random recognition times, drifting motes) or lockstep "
+                        "(exact)")
+    jitter_scale: float = number(1.0, Limit(0.0, MAX_JITTER_SCALE),
+                                 "lab: every spread times this (0 keeps the means, 2 doubles the spreads)")
+
+
+def _in_floor(centre: list[float]) -> str | None:
+    return None if max(abs(v) for v in centre) <= SHADOW_CENTRE_LIMIT_M else \
+        f"x, y within +-{SHADOW_CENTRE_LIMIT_M:g} m"
+
+
+class Shadow(Table):
+    """One shadow patch: a disc of floor in shadow, its light ``shadow_level``."""
+
+    center: list[float] = vector(REQUIRED, 2, "x, y in m", "the disc's centre", check=_in_floor,
+                                 bound=f"x, y within +-{SHADOW_CENTRE_LIMIT_M:g} m")
+    radius: float = number(REQUIRED, Limit(0.0, 2.0, "m", open_lo=True), "the disc's radius")
+
+
+class Lighting(Table):
+    """The floor's light (SPEC §6.1's light and shadow areas)."""
+
+    mode: str = choice("uniform", LIGHTING_MODES, "uniform, or shadows (the patches below)")
+    shadows: list[Shadow] = tables([], Shadow, LIMITS["shadows"],
+                                   "discs of floor in shadow, {center = [x, y], radius} (m); at least one "
+                                   "with mode = \"shadows\"")
+    shadow_level: float = number(0.15, Limit(0.0, 1.0), "the light left in a shadow")
+
+
+COMPRESSION_BYTES = "an integer number of bytes per frame: 0 (no compression) or 1000..10000000"
+
+
+class Camera(Table):
+    """The webcam model on every rendered frame in vision mode (world/webcam.py has each figure's
+    source); every key but model and motion_blur overrides one of webcam.WebcamSpec's figures (not
+    set: the figure)."""
+
+    model: str = choice("webcam", CAMERA_MODELS, "webcam (the 2007 camera) or ideal (the clean render)")
+    frame_rate_hz: float = number(None, Limit(1.0, 60.0, "Hz"),
+                                  "the sensor's frame rate (not set: the pwc VGA mode at or above camera_hz)")
+    full_well_e: float = number(None, Limit(100.0, 1e7, "e-"), "electrons at saturation")
+    read_noise_e: float = number(None, Limit(0.0, 1e4, "e- rms"), "read noise")
+    white_rate_e_per_s: float = number(None, Limit(0.0, 1e12, "e-/s", open_lo=True),
+                                       "electrons per second a white floor pixel collects (not set: from the "
+                                       "lab's light)")
+    ae_target: float = number(None, Limit(0.0, 1.0, open_lo=True), "auto-exposure's target mean output")
+    max_gain_db: float = number(None, Limit(0.0, 48.0, "dB"), "the AGC's largest gain")
+    gamma: float = number(None, Limit(0.1, 1.0), "output gamma")
+    exposure_max_s: float = number(None, Limit(0.0, 1.0, "s", open_lo=True),
+                                   "the longest exposure (not set: one frame period)")
+    exposure_min_s: float = number(None, Limit(0.0, 1.0, "s", open_lo=True),
+                                   "the shortest exposure, at most exposure_max_s (not set: one row time)")
+    motion_blur: bool = flag(True, "integrate each marker's motion over the exposure")
+    compression_bytes: int = integer(None, Limit(0, 10_000_000, "bytes"),
+                                     "bytes per frame after the USB 1.1 compression (not set: the pwc budget; "
+                                     "0: none)",
+                                     check=lambda v: None if v == 0 or v >= 1000 else COMPRESSION_BYTES,
+                                     expected=COMPRESSION_BYTES, bound="0 or 1000..10000000 bytes")
+
+
+ROBOT_REF = "the id of a robot in this scenario"
+ROBOT_REF_TYPE = f"an integer, {ROBOT_REF}"
+
+
+def _camera_name(name: str) -> str | None:
+    if not re.fullmatch(r"[A-Za-z0-9_]+", name):
+        return "letters, digits and _ only (it names the MJCF camera and a log topic)"
+    if name == names.OVERHEAD_CAMERA:
+        return (f"another name: '{names.OVERHEAD_CAMERA}' is the arena's own 2 m camera, used when there "
+                f"is no [[cameras]]")
+    return None
+
+
+def _over_floor(position: list[float]) -> str | None:
+    off = LIMITS["camera_offset_m"]
+    return None if off.ok(abs(position[0])) and off.ok(abs(position[1])) else f"|x| and |y| {off.expected()}"
+
+
+def _image_size(resolution: list[int]) -> str | None:
+    for v, limit in zip(resolution, ("camera_width_px", "camera_height_px")):
+        if not LIMITS[limit].ok(v):
+            return f"width, height with {limit[7:-3]} {LIMITS[limit].expected()}"
+    return None
+
+
+class MountedCamera(Table):
+    """A webcam hung straight down over ``position`` (the thesis's §6.1 proposal: several, lower);
+    the defaults are the thesis's one camera, the arena's ``overhead``. Each gets the [camera]
+    webcam model with its own auto-exposure and noise stream."""
+
+    name: str = text(REQUIRED, LIMITS["camera_name_chars"],
+                     "names the MJCF camera, the log topic /camera/NAME/image and calibration-NAME.yaml",
+                     check=_camera_name, bound=f"letters, digits and _; not '{names.OVERHEAD_CAMERA}'; unique")
+    position: list[float] = vector([0.0, 0.0], 2, "x, y in m", "the floor point under it", check=_over_floor,
+                                   bound=f"|x| and |y| {LIMITS['camera_offset_m'].bounds()}")
+    height_m: float = number(units.CAMERA_HEIGHT_M, LIMITS["camera_height_m"], "its height over the floor")
+    fovy_deg: float = number(units.CAMERA_FOVY_DEG, LIMITS["camera_fovy_deg"], "its vertical field of view")
+    resolution: list[int] = vector([units.RESOLUTION_X, units.RESOLUTION_Y], 2, "width, height in px",
+                                   "its image size", integers=True, check=_image_size,
+                                   bound=f"width {LIMITS['camera_width_px'].bounds()}, height "
+                                         f"{LIMITS['camera_height_px'].bounds()}")
+    yaw_deg: float = number(0.0, HEADING, "turned about the vertical, counter-clockwise; every camera looks "
+                                          "straight down")
+
+
+class IrDead(Table):
+    """A dead IR sensor: it outputs nothing (far range)."""
+
+    robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
+                         bound=ROBOT_REF)
+    sensor: int = integer(REQUIRED, Limit(1, 5, why="S1 right .. S5 left", span=True),
+                          "the sensor that outputs nothing", noun="a sensor number")
+
+
+class I2cNack(Table):
+    """An I2C slave that stops acknowledging."""
+
+    robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
+                         bound=ROBOT_REF)
+    slave: str = choice(REQUIRED, I2C_SLAVES, "the I2C slave that stops acknowledging")
+    at_s: float = number(0.0, Limit(0.0, MAX_DURATION_S, "s"), "from this simulated time on")
+
+
+class Faults(Table):
+    """Failures of the hardware and the localisation (SPEC §6.1's and the hardware's); every key
+    optional, each applied fault logged on /faults."""
+
+    localization_dropout: float = number(0.0, Limit(0.0, 1.0),
+                                         "long-run fraction of localisation datagrams lost before the radio")
+    localization_burst_s: float = number(0.0, Limit(0.0, 60.0, "s"),
+                                         "mean length of a loss burst (0: independent losses; else a Gilbert "
+                                         "chain)")
+    radio_loss: float = number(0.0, Limit(0.0, 1.0), "per-receiver radio packet loss")
+    radio_latency_s: float = number(0.0, Limit(0.0, 1.0, "s"), "extra radio latency per receiver")
+    ir_noise_v: float = number(None, Limit(0.0, 1.0, "V rms"),
+                               "IR output noise (not set: the GP2D12's, hardware/ir.py)")
+    ir_dead: list[IrDead] = tables([], IrDead, None, "sensors that output nothing, {robot, sensor}")
+    i2c_nack: list[I2cNack] = tables([], I2cNack, None, "I2C slaves that stop acknowledging, {robot, slave, at_s}")
+    motor_imbalance: float = number(0.0, Limit(0.0, 0.9),
+                                    "the left motor's torque constant is lower by this fraction")
+    tyre_friction: float = number(None, Limit(0.01, 2.0),
+                                  "the tyres' sliding friction, wheel slip (not set: the model's 0.8)")
+
+
+INSIDE = ("inside the arena: |x| <= {0[0]}, |y| <= {0[1]} m in the lab, {1[0]}, {1[1]} on the open floor, "
+          "{2[0]}, {2[1]} on the open floor with [[cameras]]").format(
+              ARENA_LIMITS_M["lab"], ARENA_LIMITS_M["open_floor"], OPEN_FLOOR_CAMERAS_LIMITS_M)
+
+
+def _side_lengths(size: list[float]) -> str | None:
+    return None if min(size) > 0 and max(size) <= MAX_OBSTACLE_SIDE_M else \
+        f"lengths > 0 and <= {MAX_OBSTACLE_SIDE_M:g} m"
+
+
+class Obstacle(Table):
+    """A box, 12 cm high."""
+
+    name: str = text(REQUIRED, LIMITS["name_chars"], "names the box", bound="unique")
+    center: list[float] = vector(REQUIRED, 2, "x, y in m", "its centre", bound=INSIDE)
+    size: list[float] = vector(REQUIRED, 2, "x, y lengths in m", "its sides", check=_side_lengths,
+                               bound=f"lengths > 0 and <= {MAX_OBSTACLE_SIDE_M:g} m")
+    yaw_deg: float = number(0.0, HEADING, "turned counter-clockwise")
+
+
+def _heading(start: list[float]) -> str | None:
+    return None if HEADING.ok(start[2]) else f"a heading within +-{HEADING_LIMIT_DEG:g} deg"
+
+
+class Robot(Table):
+    """A robot: its id, where it starts and where it goes."""
+
+    id: int = integer(REQUIRED, Limit(1, MAX_ROBOTS, why="the firmware's one-byte masks", span=True),
+                      "the robot's id (unique)")
+    start: list[float] = vector(REQUIRED, 3, "x m, y m, heading deg", "its start pose", check=_heading,
+                                bound=f"{INSIDE}; heading within +-{HEADING_LIMIT_DEG:g} deg; clear of every "
+                                      f"obstacle, wall and robot (notes part 12)")
+    goal: list[float] = vector(REQUIRED, 2, "x m, y m", "its goal", bound=f"{INSIDE}; half a chassis from every "
+                                                                         f"obstacle")
+
+
+class Event(Table):
+    """A timed event: Fig. 3.6's rebinding of a robot's COAC component."""
+
+    at_s: float = number(REQUIRED, Limit(0.0, MAX_DURATION_S, "s"), "when", bound=">= 0.0 and <= duration_s")
+    kind: str = choice(REQUIRED, EVENT_KINDS, "rebind: the robot's COAC component is replaced")
+    robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
+                         bound=ROBOT_REF)
+    coac: str = plugin(REQUIRED, COAC_CHOICES, "COAC", "its new COAC component, as [policy] coac")
+
+
+class Roundabout(Table):
+    """Instead of [[robots]]: N robots evenly on a circle, each facing the centre and going to the
+    antipodal point (``--robots N`` changes N)."""
+
+    radius_m: float = number(REQUIRED, Limit(0.0, max(OPEN_FLOOR_CAMERAS_LIMITS_M), "m", open_lo=True),
+                             "the circle's radius",
+                             bound="> 0.0 and <= the arena's half-width (lab 0.55, open_floor 0.62, "
+                                   "open_floor with [[cameras]] 2.8 m)")
+    robots: int = integer(REQUIRED, Limit(2, MAX_ROBOTS, why="the firmware's one-byte masks hold 8 robots",
+                                          span=True), "how many robots")
+
+
+class ScenarioFile(Table):
+    """A scenario file: its top-level keys and tables (each table below)."""
+
+    name: str = text(REQUIRED, LIMITS["name_chars"], "the scenario's name (its runs' folders are named by it)")
+    description: str = text("", LIMITS["description_chars"], "one line for `rain-twin scenarios`")
+    seed: int = integer(REQUIRED, LIMITS["seed"], "every random draw of the run derives from it",
+                        noun="a non-negative integer")
+    duration_s: float = number(REQUIRED, LIMITS["duration_s"], "how long a run lasts, in simulated time")
+    arena: str = choice("lab", tuple(ARENA_LIMITS_M), "lab (1.80 x 1.30 m, walled) or open_floor (6 x 6 m)")
+    policy: Policy = table(Policy, "the COAC component, the profile and the twin's choices on top of it")
+    localization: Localization = table(Localization, "how the robots are localised")
+    timing: Timing = table(Timing, "the lab's clocks")
+    lighting: Lighting = table(Lighting, "the floor's light and shadows")
+    camera: Camera = table(Camera, "the webcam model on every rendered frame")
+    cameras: list[MountedCamera] = tables([], MountedCamera, LIMITS["cameras"],
+                                        "webcams hung over the floor (none: the thesis's one camera, the "
+                                        "arena's overhead, 2 m, 40 deg, 640 x 480)")
+    faults: Faults = table(Faults, "failures of the hardware and the localisation")
+    robots: list[Robot] = tables(None, Robot, LIMITS["robots"], "the robots (required unless [roundabout])")
+    obstacles: list[Obstacle] = tables([], Obstacle, LIMITS["obstacles"], "boxes, 12 cm high")
+    events: list[Event] = tables([], Event, LIMITS["events"],
+                                 "timed events: rebind a robot's COAC component (Fig. 3.6)")
+    roundabout: Roundabout = table(Roundabout, "N robots on a circle instead of [[robots]]", optional=True)
+
+
 POLICY_PROFILES: dict[str, dict[str, Any]] = {
-    "thesis": {
-        "touch_margin_cm": THESIS_TOUCH_MARGIN_CM,
-        "coac_cycle_on": "every_status",      # pisa.c: a COAC cycle on every status datagram
-        "wheel_table": "thesis",              # A.1.2's table: HOLD/ROLL2 pivot on a stopped wheel
-        "zero_reference_brake": False,        # A.2.3 as printed: a zero reference is not braked
-        "clear_counters_on_start": False,     # A.2.3 as printed: a start keeps the counted edges
-        "brake_on_zero_remote": False,        # A.2.3 as printed: REMOTE 0,0 sets all pins low (coast)
-        "reverse_output_brake": False,        # A.2.3 as printed: a negative output drives the wheel in reverse
-        "apf_veto": False,                    # A.1.1 as printed: the APF's state is never vetoed
-        "ir_robot_mask": False,               # A.1.1 as printed: its HALT veto reads every IR byte, robots too
-        "apf_escape": "none",                 # A.1.1 has no veto to escape from (with apf_veto: the veto's halt stands)
-        "rx_driver": "contiki_2007",        # Contiki 2.0's cc2420.c: SFLUSHRX after an overflow loses the queue
-        "uart_printf": True,                  # pisa.c's printfs wait on the sky's UART (9.5 ms a datagram)
-        "fix_timeout_s": THESIS_FIX_TIMEOUT_S,  # pisa.c: no watchdog, the last command stands without fixes
-    },
-    "twin": {
-        "touch_margin_cm": TWIN_TOUCH_MARGIN_CM,
-        "coac_cycle_on": "own_status",        # a cycle on this robot's own status only (notes part 4)
-        "wheel_table": "thesis",              # grp_radii costs single robots near blocks: opt-in (notes part 5)
-        "zero_reference_brake": True,         # PSoC_MOTOR's brakes (notes part 2)
-        "clear_counters_on_start": True,
-        "brake_on_zero_remote": True,
-        "reverse_output_brake": True,         # a negative output brakes: no reverse runaway (notes part 2)
-        "apf_veto": True,                     # the COAC vetoes APF moves into what the IR sees (notes part 4)
-        "ir_robot_mask": True,                # ... but not for IR points on a robot: the GRP's (notes part 15)
-        "apf_escape": "none",                 # opt-in "follow_edge": round a block instead of halting at it (notes part 16)
-        "rx_driver": "isr_table",             # every frame read into RAM in the FIFOP interrupt (notes part 15)
-        "uart_printf": False,                 # a build without pisa.c's debug prints (notes part 15)
-        "fix_timeout_s": TWIN_FIX_TIMEOUT_S,  # HALT after 5 s without an own fix (notes part 15)
-    },
-}
+    profile: {name: keys.key_of(f).profiles[profile] for name, f in Policy.model_fields.items()
+              if keys.key_of(f).profiles is not None}
+    for profile in PROFILES}
 POLICY_KEYS = tuple(POLICY_PROFILES["thesis"])
 POLICY_FLAGS = tuple(k for k, v in POLICY_PROFILES["thesis"].items() if isinstance(v, bool))   # true/false keys
+_LOC, _TIMING, _LIGHT, _FAULTS = (keys.defaults(t) for t in (Localization, Timing, Lighting, Faults))
+_CAM, _MOUNT = keys.defaults(Camera), keys.defaults(MountedCamera)
+
+
+def check_key(path: str, value: Any) -> Any:
+    """``value`` as the scenario key at ``path`` (``duration_s``, ``roundabout.robots``) takes it,
+    or ValueError saying what was expected: the command line's flags are bounded so."""
+    return keys.check_key(ScenarioFile, path, value)
+
+
 
 @dataclass(frozen=True)
 class RobotConfig:
@@ -221,21 +533,22 @@ class CameraConfig:
 
     ``model = "webcam"`` (the default: what the thesis's Logitech camera was) runs
     world/webcam.py's chain; ``"ideal"`` hands the clean render to the server. Every other
-    key overrides one of world/webcam.WebcamSpec's sourced figures; None keeps the figure.
+    key overrides one of world/webcam.WebcamSpec's sourced figures; None keeps the figure. The
+    defaults are the table's (:class:`Camera`).
     """
 
-    model: str = "webcam"
-    frame_rate_hz: float | None = None      # None: the pwc VGA mode at or above camera_hz (5/10/15 fps)
-    full_well_e: float | None = None
-    read_noise_e: float | None = None
-    white_rate_e_per_s: float | None = None
-    ae_target: float | None = None
-    max_gain_db: float | None = None
-    gamma: float | None = None
-    exposure_max_s: float | None = None
-    exposure_min_s: float | None = None
-    motion_blur: bool = True
-    compression_bytes: int | None = None    # None: the pwc budget; 0: no compression
+    model: str = _CAM["model"]
+    frame_rate_hz: float | None = _CAM["frame_rate_hz"]    # None: the pwc VGA mode at or above camera_hz
+    full_well_e: float | None = _CAM["full_well_e"]
+    read_noise_e: float | None = _CAM["read_noise_e"]
+    white_rate_e_per_s: float | None = _CAM["white_rate_e_per_s"]
+    ae_target: float | None = _CAM["ae_target"]
+    max_gain_db: float | None = _CAM["max_gain_db"]
+    gamma: float | None = _CAM["gamma"]
+    exposure_max_s: float | None = _CAM["exposure_max_s"]
+    exposure_min_s: float | None = _CAM["exposure_min_s"]
+    motion_blur: bool = _CAM["motion_blur"]
+    compression_bytes: int | None = _CAM["compression_bytes"]    # None: the pwc budget; 0: no compression
 
 
 @dataclass(frozen=True)
@@ -243,16 +556,16 @@ class CameraPlacement:
     """One ``[[cameras]]`` table: a webcam hung straight down over ``position`` (world/camera.CameraMount).
 
     No [[cameras]] is the thesis's one camera, the arena's ``overhead`` (2 m, 40 deg, 640 x 480);
-    the defaults below are its figures. Each camera gets the ``[camera]`` webcam model with its own
+    the defaults are its figures (the table's, :class:`MountedCamera`). Each camera gets the ``[camera]`` webcam model with its own
     auto-exposure and noise stream.
     """
 
     name: str
-    position: tuple[float, float] = (0.0, 0.0)
-    height_m: float = units.CAMERA_HEIGHT_M
-    fovy_deg: float = units.CAMERA_FOVY_DEG
-    resolution: tuple[int, int] = (units.RESOLUTION_X, units.RESOLUTION_Y)
-    yaw_deg: float = 0.0
+    position: tuple[float, float] = tuple(_MOUNT["position"])        # type: ignore[assignment]
+    height_m: float = _MOUNT["height_m"]
+    fovy_deg: float = _MOUNT["fovy_deg"]
+    resolution: tuple[int, int] = tuple(_MOUNT["resolution"])         # type: ignore[assignment]
+    yaw_deg: float = _MOUNT["yaw_deg"]
 
     def half_extent_m(self, z: float = 0.0) -> tuple[float, float]:
         return geometry.camera_half_extent(self.height_m, self.fovy_deg, *self.resolution, z)
@@ -278,46 +591,47 @@ class Scenario:
     arena: str
     robots: tuple[RobotConfig, ...]
     obstacles: tuple[ObstacleConfig, ...] = ()
-    coac: str = "grp_apf"
+    coac: str = keys.defaults(Policy)["coac"]
     # [policy]: the profile and its resolved keys (POLICY_PROFILES); ``policy_explicit``
-    # names the keys the file gave itself, which override the profile
-    profile: str = "thesis"
-    touch_margin_cm: float = THESIS_TOUCH_MARGIN_CM
-    wheel_table: str = "thesis"
-    coac_cycle_on: str = "every_status"
-    zero_reference_brake: bool = False
-    clear_counters_on_start: bool = False
-    brake_on_zero_remote: bool = False
-    reverse_output_brake: bool = False
-    apf_veto: bool = False
-    ir_robot_mask: bool = False
-    apf_escape: str = "none"
-    rx_driver: str = "contiki_2007"
-    uart_printf: bool = True
-    fix_timeout_s: float = THESIS_FIX_TIMEOUT_S
+    # names the keys the file gave itself, which override the profile. The defaults of these
+    # and of the keys below are the tables' (the thesis profile's for [policy])
+    profile: str = keys.defaults(Policy)["profile"]
+    touch_margin_cm: float = POLICY_PROFILES["thesis"]["touch_margin_cm"]
+    wheel_table: str = POLICY_PROFILES["thesis"]["wheel_table"]
+    coac_cycle_on: str = POLICY_PROFILES["thesis"]["coac_cycle_on"]
+    zero_reference_brake: bool = POLICY_PROFILES["thesis"]["zero_reference_brake"]
+    clear_counters_on_start: bool = POLICY_PROFILES["thesis"]["clear_counters_on_start"]
+    brake_on_zero_remote: bool = POLICY_PROFILES["thesis"]["brake_on_zero_remote"]
+    reverse_output_brake: bool = POLICY_PROFILES["thesis"]["reverse_output_brake"]
+    apf_veto: bool = POLICY_PROFILES["thesis"]["apf_veto"]
+    ir_robot_mask: bool = POLICY_PROFILES["thesis"]["ir_robot_mask"]
+    apf_escape: str = POLICY_PROFILES["thesis"]["apf_escape"]
+    rx_driver: str = POLICY_PROFILES["thesis"]["rx_driver"]
+    uart_printf: bool = POLICY_PROFILES["thesis"]["uart_printf"]
+    fix_timeout_s: float = POLICY_PROFILES["thesis"]["fix_timeout_s"]
     policy_explicit: tuple[str, ...] = ()
     # [timing]: the lab's clocks drawn from the seed tree ("lab"), or exact ("lockstep"); sim/timing.py
-    timing: str = "lab"
-    jitter_scale: float = 1.0
-    localization: str = "vision"
-    truth_outside_view: str = "unseen"      # [localization] truth_outside_view: TRUTH_OUTSIDE_VIEW
-    camera_hz: float = 10.0
-    recognizer: str = "sift"
-    lighting: str = "uniform"
+    timing: str = _TIMING["model"]
+    jitter_scale: float = _TIMING["jitter_scale"]
+    localization: str = _LOC["mode"]
+    truth_outside_view: str = _LOC["truth_outside_view"]    # [localization] truth_outside_view: TRUTH_OUTSIDE_VIEW
+    camera_hz: float = _LOC["camera_hz"]
+    recognizer: str = _LOC["recognizer"]
+    lighting: str = _LIGHT["mode"]
     shadows: tuple[ShadowPatch, ...] = ()
-    shadow_level: float = 0.15
+    shadow_level: float = _LIGHT["shadow_level"]
     camera: CameraConfig = CameraConfig()
     cameras: tuple[CameraPlacement, ...] = ()    # [[cameras]]; () = the arena's overhead camera alone
     # faults (SPEC §6.1's failures and the hardware's): see the [faults] table
-    localization_dropout: float = 0.0       # long-run fraction of localisation datagrams lost
-    localization_burst_s: float = 0.0       # mean length of a loss burst (0: independent losses)
-    radio_loss: float = 0.0                 # per-receiver radio packet loss
-    radio_latency_s: float = 0.0            # extra radio latency per receiver
-    ir_noise_v: float | None = None         # IR output noise (V rms); None: hardware/ir.IR_NOISE_V
+    localization_dropout: float = _FAULTS["localization_dropout"]    # long-run fraction of localisation datagrams lost
+    localization_burst_s: float = _FAULTS["localization_burst_s"]    # mean length of a loss burst (0: independent)
+    radio_loss: float = _FAULTS["radio_loss"]                        # per-receiver radio packet loss
+    radio_latency_s: float = _FAULTS["radio_latency_s"]              # extra radio latency per receiver
+    ir_noise_v: float | None = _FAULTS["ir_noise_v"]                 # IR output noise (V rms); None: hardware/ir.IR_NOISE_V
     ir_dead: tuple[tuple[int, int], ...] = ()            # (robot, sensor 1..5) stuck at far range
     i2c_nack: tuple[tuple[int, str, float], ...] = ()    # (robot, slave, from time s)
-    motor_imbalance: float = 0.0            # the left motor's torque constant is lower by this fraction
-    tyre_friction: float | None = None      # the tyres' sliding friction (wheel slip); None: the model's
+    motor_imbalance: float = _FAULTS["motor_imbalance"]    # the left motor's torque constant is lower by this fraction
+    tyre_friction: float | None = _FAULTS["tyre_friction"]  # the tyres' sliding friction (wheel slip); None: the model's
     events: tuple[EventConfig, ...] = ()
     roundabout_radius_m: float | None = None
     source: str = ""
@@ -350,8 +664,10 @@ class Scenario:
         if self.roundabout_radius_m is None:
             raise UserError(f"{self.source}: --robots applies only to roundabout scenarios "
                             f"(this one has no [roundabout] table)")
-        if not 2 <= n <= MAX_ROBOTS:
-            raise UserError(f"--robots {n}: expected 2..{MAX_ROBOTS} (the firmware's bit masks hold 8 robots)")
+        try:
+            n = check_key("roundabout.robots", n)       # the bounds of a file's [roundabout] robots
+        except ValueError as exc:
+            raise UserError(f"--robots {n}: expected {exc}") from None
         sc = replace(self, robots=roundabout_robots(n, self.roundabout_radius_m))
         check_physical(sc, "roundabout")
         return sc
@@ -374,109 +690,8 @@ def roundabout_robots(n: int, radius: float) -> tuple[RobotConfig, ...]:
     return tuple(robots)
 
 
-# --- validation helpers --------------------------------------------------------------
-class _Ctx:
-    def __init__(self, source: str) -> None:
-        self.source = source
 
-    def fail(self, key: str, value: Any, expected: str) -> UserError:
-        return UserError(f"{self.source}: key '{key}' = {value!r}: expected {expected}")
-
-    def get(self, table: dict, key: str, path: str, kind: type | tuple, *, default: Any = ...,
-            expected: str | None = None) -> Any:
-        full = f"{path}{key}"
-        if key not in table:
-            if default is ...:
-                raise UserError(f"{self.source}: missing key '{full}'"
-                                f"{f' ({expected})' if expected else ''}")
-            return default
-        value = table[key]
-        kinds = kind if isinstance(kind, tuple) else (kind,)
-        if float in kinds and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if isinstance(value, bool) and bool not in kinds or not isinstance(value, kinds):
-            names = " or ".join(k.__name__ for k in kinds)
-            raise self.fail(full, value, expected or f"a {names}")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise self.fail(full, value, "a finite number")
-        return value
-
-    def number(self, table: dict, key: str, path: str, lo: float, hi: float, *, default: Any = ...,
-               open_lo: bool = False) -> float:
-        lo_s = f"> {lo}" if open_lo else f">= {lo}"
-        v = self.get(table, key, path, float, default=default, expected=f"a number {lo_s} and <= {hi}")
-        if v is default and default is not ...:
-            return v
-        if v < lo or v > hi or (open_lo and v == lo):
-            raise self.fail(f"{path}{key}", v, f"a number {lo_s} and <= {hi}")
-        return v
-
-    def choice(self, table: dict, key: str, path: str, choices: tuple[str, ...], *, default: Any = ...) -> str:
-        v = self.get(table, key, path, str, default=default)
-        if v not in choices:
-            raise self.fail(f"{path}{key}", v, f"one of {', '.join(choices)}")
-        return v
-
-    def plugin(self, table: dict, key: str, path: str, choices: tuple[str, ...], kind: str, *,
-               default: Any = ...) -> str:
-        """A built-in name from ``choices``, or a dotted path ``module:Class`` to a plug-in
-        (rain_twin.plugins), resolved now so that a bad one fails at load time."""
-        v = self.get(table, key, path, str, default=default)
-        if v in choices:
-            return v
-        from rain_twin import plugins
-        if not plugins.is_dotted(v):
-            raise self.fail(f"{path}{key}", v, f"one of {', '.join(choices)}, or a dotted path "
-                                               f"'module:Class' to your own {kind}")
-        base = Path(self.source).parent if self.source.endswith(".toml") else None
-        try:
-            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(v, base, what=f"{path}{key}")
-        except UserError as exc:
-            raise UserError(f"{self.source}: {exc}") from None
-        return v
-
-    def vector(self, table: dict, key: str, path: str, n: int, what: str) -> tuple[float, ...]:
-        v = self.get(table, key, path, list, expected=f"a list of {n} numbers ({what})")
-        if len(v) != n or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-            raise self.fail(f"{path}{key}", v, f"a list of {n} numbers ({what})")
-        if not all(math.isfinite(x) for x in v):
-            raise self.fail(f"{path}{key}", v, "finite numbers")
-        return tuple(float(x) for x in v)
-
-    def within(self, key: str, value: float, limit: Limit, what: str) -> None:
-        if not limit.ok(value):
-            raise self.fail(key, value, f"{what} {limit.expected()}")
-
-    def items(self, table: dict, key: str, path: str, limit: Limit) -> list:
-        """A list of tables, its length checked against ``limit`` before any item is read."""
-        v = self.get(table, key, path, list, default=[], expected="a list of tables")
-        if not limit.ok(len(v)):
-            raise UserError(f"{self.source}: key '{path}{key}' holds {len(v)} {limit.unit}: expected "
-                            f"{limit.expected()}")
-        return v
-
-    def text(self, table: dict, key: str, path: str, limit: Limit, *, default: Any = ...) -> str:
-        """A string of ``limit`` characters, not blank, with no control characters."""
-        v = self.get(table, key, path, str, default=default)
-        if v is default and default is not ...:
-            return v
-        if limit.lo > 0 and not v.strip():
-            raise self.fail(f"{path}{key}", v, "a name that is not blank")
-        if not limit.ok(len(v)):
-            raise self.fail(f"{path}{key}", v if len(v) <= 100 else v[:60] + "...",
-                            f"{limit.expected()}")
-        if any(ord(ch) < 32 or ord(ch) == 127 for ch in v):
-            raise self.fail(f"{path}{key}", v, "text on one line, without control characters")
-        return v
-
-    def unknown(self, table: dict, path: str, known: set[str]) -> None:
-        extra = sorted(set(table) - known)
-        if extra:
-            # repr: a quoted TOML key may hold a newline, and the CLI prints one line
-            raise UserError(f"{self.source}: unknown key {path + extra[0]!r} (known here: "
-                            f"{', '.join(sorted(known))})")
-
-
+# --- parsing: the schema's checks, then what one key cannot say alone ----------------------
 def arena_limits(arena: str, cameras: tuple = ()) -> tuple[float, float]:
     """|x|, |y| bounds of a robot's centre: the walls and the arena's camera, or, on the open floor
     with [[cameras]], the floor (the cameras' views are checked by check_coverage)."""
@@ -485,232 +700,112 @@ def arena_limits(arena: str, cameras: tuple = ()) -> tuple[float, float]:
     return ARENA_LIMITS_M[arena]
 
 
-def _inside(ctx: _Ctx, key: str, xy: tuple[float, ...], arena: str, cameras: tuple = ()) -> None:
-    lx, ly = arena_limits(arena, cameras)
-    if abs(xy[0]) > lx or abs(xy[1]) > ly:
-        where = "the open floor" if arena == "open_floor" and cameras else f"the '{arena}' arena and the camera's view"
-        raise ctx.fail(key, list(xy), f"a position within |x| <= {lx} m and |y| <= {ly} m (inside {where})")
-
-
 def parse(data: dict[str, Any], source: str) -> Scenario:
     """Validate parsed TOML data into a :class:`Scenario`."""
-    c = _Ctx(source)
-    c.unknown(data, "", {"name", "description", "seed", "duration_s", "arena", "policy", "localization",
-                         "timing", "lighting", "camera", "cameras", "faults", "robots", "obstacles", "events",
-                         "roundabout"})
-    name = c.text(data, "name", "", LIMITS["name_chars"])
-    description = c.text(data, "description", "", LIMITS["description_chars"], default="")
-    seed = c.get(data, "seed", "", int, expected="a non-negative integer")
-    c.within("seed", seed, LIMITS["seed"], "an integer")
-    duration = c.get(data, "duration_s", "", float)
-    c.within("duration_s", duration, LIMITS["duration_s"], "a number")
-    arena = c.choice(data, "arena", "", tuple(ARENA_LIMITS_M), default="lab")
+    try:
+        file = ScenarioFile.model_validate(data)
+    except ValidationError as exc:
+        raise keys.refusal(exc, ScenarioFile, data, source) from None
 
-    policy = c.get(data, "policy", "", dict, default={})
-    c.unknown(policy, "policy.", {"coac", "profile", *POLICY_KEYS})
-    coac = c.plugin(policy, "coac", "policy.", COAC_CHOICES, "COAC", default="grp_apf")
-    profile = c.choice(policy, "profile", "policy.", PROFILES, default="thesis")
-    chosen = POLICY_PROFILES[profile]
-    resolved: dict[str, Any] = {
-        "touch_margin_cm": c.number(policy, "touch_margin_cm", "policy.", 0.0, MAX_TOUCH_MARGIN_CM,
-                                    default=chosen["touch_margin_cm"]),
-        "wheel_table": c.choice(policy, "wheel_table", "policy.", WHEEL_TABLES, default=chosen["wheel_table"]),
-        "coac_cycle_on": c.choice(policy, "coac_cycle_on", "policy.", COAC_CYCLE_ON, default=chosen["coac_cycle_on"]),
-        "rx_driver": c.choice(policy, "rx_driver", "policy.", RX_DRIVERS, default=chosen["rx_driver"]),
-        "fix_timeout_s": c.number(policy, "fix_timeout_s", "policy.", 0.0, MAX_FIX_TIMEOUT_S,
-                                  default=chosen["fix_timeout_s"]),
-        "apf_escape": c.choice(policy, "apf_escape", "policy.", APF_ESCAPES, default=chosen["apf_escape"]),
-        **{k: c.get(policy, k, "policy.", bool, default=chosen[k], expected="true or false")
-           for k in POLICY_FLAGS},
-    }
-    explicit = tuple(k for k in POLICY_KEYS if k in policy)
+    def fail(path: str, value: Any, expected: str) -> UserError:
+        return keys.fail(source, path, value, expected)
 
-    loc = c.get(data, "localization", "", dict, default={})
-    c.unknown(loc, "localization.", {"mode", "camera_hz", "recognizer", "truth_outside_view"})
-    mode = c.choice(loc, "mode", "localization.", LOCALIZATION_MODES, default="vision")
-    truth_outside_view = c.choice(loc, "truth_outside_view", "localization.", TRUTH_OUTSIDE_VIEW, default="unseen")
-    camera_hz = c.number(loc, "camera_hz", "localization.", 0.0, MAX_CAMERA_HZ, default=10.0, open_lo=True)
-    recognizer = c.plugin(loc, "recognizer", "localization.", RECOGNIZERS, "localiser", default="sift")
+    def resolve(path: str, value: str, choices: tuple[str, ...], kind: str) -> str:
+        """A built-in name, or a plug-in's dotted path imported now (rain_twin.plugins)."""
+        if value in choices:
+            return value
+        from rain_twin import plugins
+        base = Path(source).parent if source.endswith(".toml") else None
+        try:
+            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(value, base, what=path)
+        except UserError as exc:
+            raise UserError(f"{source}: {exc}") from None
+        return value
 
-    timing_t = c.get(data, "timing", "", dict, default={})
-    c.unknown(timing_t, "timing.", {"model", "jitter_scale"})
-    timing = c.choice(timing_t, "model", "timing.", TIMING_MODELS, default=Scenario.timing)
-    jitter_scale = c.number(timing_t, "jitter_scale", "timing.", 0.0, MAX_JITTER_SCALE, default=1.0)
+    policy, loc, light, cam, faults = file.policy, file.localization, file.lighting, file.camera, file.faults
+    coac = resolve("policy.coac", policy.coac, COAC_CHOICES, "COAC")
+    explicit = tuple(k for k in POLICY_KEYS if k in policy.model_fields_set)
+    resolved = {k: getattr(policy, k) if k in explicit else POLICY_PROFILES[policy.profile][k] for k in POLICY_KEYS}
+    recognizer = resolve("localization.recognizer", loc.recognizer, RECOGNIZERS, "localiser")
 
-    light = c.get(data, "lighting", "", dict, default={})
-    c.unknown(light, "lighting.", {"mode", "shadows", "shadow_level"})
-    lighting = c.choice(light, "mode", "lighting.", LIGHTING_MODES, default="uniform")
-    shadows = []
-    for i, patch in enumerate(c.items(light, "shadows", "lighting.", LIMITS["shadows"])):
-        p = f"lighting.shadows[{i}]."
-        if not isinstance(patch, dict):
-            raise c.fail(p[:-1], patch, "a table {center, radius}")
-        c.unknown(patch, p, {"center", "radius"})
-        centre = c.vector(patch, "center", p, 2, "x, y in m")
-        if max(abs(v) for v in centre) > SHADOW_CENTRE_LIMIT_M:
-            raise c.fail(f"{p}center", list(centre), f"x, y within +-{SHADOW_CENTRE_LIMIT_M:g} m")
-        shadows.append(ShadowPatch(centre, c.number(patch, "radius", p, 0.0, 2.0, open_lo=True)))  # type: ignore[arg-type]
-    shadow_level = c.number(light, "shadow_level", "lighting.", 0.0, 1.0, default=0.15)
-    if lighting == "shadows" and not shadows:
-        raise c.fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
+    if light.mode == "shadows" and not light.shadows:
+        raise fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
+    if cam.exposure_min_s is not None and cam.exposure_max_s is not None and cam.exposure_min_s > cam.exposure_max_s:
+        raise fail("camera.exposure_min_s", cam.exposure_min_s, f"at most camera.exposure_max_s ({cam.exposure_max_s})")
+    cameras = tuple(CameraPlacement(c.name, tuple(c.position), c.height_m, c.fovy_deg,  # type: ignore[arg-type]
+                                    tuple(c.resolution), c.yaw_deg) for c in file.cameras)
+    _unique("cameras[].name", [c.name for c in cameras], "unique camera names", fail)
 
-    camera = _camera(c, c.get(data, "camera", "", dict, default={}))
-    cameras = _cameras(c, data)
-
-    faults = c.get(data, "faults", "", dict, default={})
-    c.unknown(faults, "faults.", {"localization_dropout", "localization_burst_s", "radio_loss", "radio_latency_s",
-                                  "ir_noise_v", "ir_dead", "i2c_nack", "motor_imbalance", "tyre_friction"})
-    f: dict[str, Any] = {
-        "localization_dropout": c.number(faults, "localization_dropout", "faults.", 0.0, 1.0, default=0.0),
-        "localization_burst_s": c.number(faults, "localization_burst_s", "faults.", 0.0, 60.0, default=0.0),
-        "radio_loss": c.number(faults, "radio_loss", "faults.", 0.0, 1.0, default=0.0),
-        "radio_latency_s": c.number(faults, "radio_latency_s", "faults.", 0.0, 1.0, default=0.0),
-        "ir_noise_v": c.number(faults, "ir_noise_v", "faults.", 0.0, 1.0, default=None),
-        "motor_imbalance": c.number(faults, "motor_imbalance", "faults.", 0.0, 0.9, default=0.0),
-        "tyre_friction": c.number(faults, "tyre_friction", "faults.", 0.01, 2.0, default=None),
-    }
-    dead = []
-    for i, item in enumerate(c.get(faults, "ir_dead", "faults.", list, default=[])):
-        p = f"faults.ir_dead[{i}]."
-        if not isinstance(item, dict):
-            raise c.fail(p[:-1], item, "a table {robot, sensor}")
-        c.unknown(item, p, {"robot", "sensor"})
-        sensor = c.get(item, "sensor", p, int, expected="a sensor number 1..5")
-        if not 1 <= sensor <= 5:
-            raise c.fail(f"{p}sensor", sensor, "a sensor number 1..5 (S1 right .. S5 left)")
-        dead.append((c.get(item, "robot", p, int), sensor))
-    nacks = []
-    for i, item in enumerate(c.get(faults, "i2c_nack", "faults.", list, default=[])):
-        p = f"faults.i2c_nack[{i}]."
-        if not isinstance(item, dict):
-            raise c.fail(p[:-1], item, "a table {robot, slave, at_s}")
-        c.unknown(item, p, {"robot", "slave", "at_s"})
-        nacks.append((c.get(item, "robot", p, int), c.choice(item, "slave", p, I2C_SLAVES),
-                      c.number(item, "at_s", p, 0.0, MAX_DURATION_S, default=0.0)))
+    def inside(path: str, xy: tuple[float, ...]) -> None:
+        lx, ly = arena_limits(file.arena, cameras)
+        if abs(xy[0]) > lx or abs(xy[1]) > ly:
+            where = ("the open floor" if file.arena == "open_floor" and cameras
+                     else f"the '{file.arena}' arena and the camera's view")
+            raise fail(path, list(xy), f"a position within |x| <= {lx} m and |y| <= {ly} m (inside {where})")
 
     obstacles = []
-    for i, ob in enumerate(c.items(data, "obstacles", "", LIMITS["obstacles"])):
-        p = f"obstacles[{i}]."
-        if not isinstance(ob, dict):
-            raise c.fail(p[:-1], ob, "a table {name, center, size, yaw_deg}")
-        c.unknown(ob, p, {"name", "center", "size", "yaw_deg"})
-        size = c.vector(ob, "size", p, 2, "x, y lengths in m")
-        if min(size) <= 0 or max(size) > 2.0:
-            raise c.fail(f"{p}size", list(size), "lengths > 0 and <= 2 m")
-        center = c.vector(ob, "center", p, 2, "x, y in m")
-        _inside(c, f"{p}center", center, arena, cameras)
-        obstacles.append(ObstacleConfig(c.text(ob, "name", p, LIMITS["name_chars"]), center, size,  # type: ignore[arg-type]
-                                        c.number(ob, "yaw_deg", p, -HEADING_LIMIT_DEG, HEADING_LIMIT_DEG,
-                                                 default=0.0)))
-    names_ = [o.name for o in obstacles]
-    if len(set(names_)) != len(names_):
-        raise c.fail("obstacles[].name", names_, "unique obstacle names")
+    for i, ob in enumerate(file.obstacles):
+        inside(f"obstacles[{i}].center", ob.center)
+        obstacles.append(ObstacleConfig(ob.name, tuple(ob.center), tuple(ob.size), ob.yaw_deg))  # type: ignore[arg-type]
+    _unique("obstacles[].name", [o.name for o in obstacles], "unique obstacle names", fail)
 
-    roundabout = c.get(data, "roundabout", "", dict, default=None)
     radius = None
-    robots: list[RobotConfig] = []
-    if roundabout is not None:
-        c.unknown(roundabout, "roundabout.", {"radius_m", "robots"})
-        radius = c.number(roundabout, "radius_m", "roundabout.", 0.0, min(arena_limits(arena, cameras)), open_lo=True)
-        n = c.get(roundabout, "robots", "roundabout.", int, expected=f"an integer 2..{MAX_ROBOTS}")
-        if not 2 <= n <= MAX_ROBOTS:
-            raise c.fail("roundabout.robots", n, f"an integer 2..{MAX_ROBOTS}")
-        if "robots" in data:
+    if file.roundabout is not None:
+        radius = file.roundabout.radius_m
+        reach = Limit(0.0, min(arena_limits(file.arena, cameras)), "m", open_lo=True)
+        if not reach.ok(radius):
+            raise fail("roundabout.radius_m", radius, f"a number {reach.bounds()} (inside the '{file.arena}' "
+                                                      f"arena{' and its cameras' if cameras else ''})")
+        if file.robots is not None:
             raise UserError(f"{source}: give either [roundabout] or [[robots]], not both")
-        robots = list(roundabout_robots(n, radius))
+        robots = roundabout_robots(file.roundabout.robots, radius)
+    elif file.robots is None:
+        raise UserError(f"{source}: missing key 'robots' (at least one [[robots]] table, or a [roundabout] table)")
     else:
-        c.get(data, "robots", "", list, expected="at least one [[robots]] table")
-        for i, rb in enumerate(c.items(data, "robots", "", LIMITS["robots"])):
-            p = f"robots[{i}]."
-            if not isinstance(rb, dict):
-                raise c.fail(p[:-1], rb, "a table {id, start, goal}")
-            c.unknown(rb, p, {"id", "start", "goal"})
-            rid = c.get(rb, "id", p, int, expected=f"an integer 1..{MAX_ROBOTS}")
-            if not 1 <= rid <= MAX_ROBOTS:
-                raise c.fail(f"{p}id", rid, f"an integer 1..{MAX_ROBOTS}")
-            start = c.vector(rb, "start", p, 3, "x m, y m, heading deg")
-            if abs(start[2]) > HEADING_LIMIT_DEG:
-                raise c.fail(f"{p}start", list(start), f"a heading within +-{HEADING_LIMIT_DEG:g} deg")
-            goal = c.vector(rb, "goal", p, 2, "x m, y m")
-            _inside(c, f"{p}start", start[:2], arena, cameras)
-            _inside(c, f"{p}goal", goal, arena, cameras)
-            robots.append(RobotConfig(rid, start, goal))  # type: ignore[arg-type]
-        ids = [r.robot_id for r in robots]
-        if len(set(ids)) != len(ids):
-            raise c.fail("robots[].id", ids, "unique robot ids")
+        for i, rb in enumerate(file.robots):
+            inside(f"robots[{i}].start", rb.start[:2])
+            inside(f"robots[{i}].goal", rb.goal)
+        robots = tuple(RobotConfig(rb.id, tuple(rb.start), tuple(rb.goal))  # type: ignore[arg-type]
+                       for rb in file.robots)
+        _unique("robots[].id", [r.robot_id for r in robots], "unique robot ids", fail)
 
     ids = {r.robot_id for r in robots}
-    for key, rid in [*((f"faults.ir_dead[{i}].robot", d[0]) for i, d in enumerate(dead)),
-                     *((f"faults.i2c_nack[{i}].robot", n[0]) for i, n in enumerate(nacks))]:
-        if rid not in ids:
-            raise c.fail(key, rid, f"the id of a robot in this scenario ({sorted(ids)})")
-    events = []
-    for i, ev in enumerate(c.items(data, "events", "", LIMITS["events"])):
-        p = f"events[{i}]."
-        if not isinstance(ev, dict):
-            raise c.fail(p[:-1], ev, "a table {at_s, kind, robot, coac}")
-        c.unknown(ev, p, {"at_s", "kind", "robot", "coac"})
-        at = c.number(ev, "at_s", p, 0.0, duration)
-        kind = c.choice(ev, "kind", p, EVENT_KINDS)
-        rid = c.get(ev, "robot", p, int)
-        if rid not in ids:
-            raise c.fail(f"{p}robot", rid, f"the id of a robot in this scenario ({sorted(ids)})")
-        events.append(EventConfig(at, kind, rid, c.plugin(ev, "coac", p, COAC_CHOICES, "COAC")))
 
-    sc = Scenario(name=name, description=description, seed=seed, duration_s=duration, arena=arena,
-                  robots=tuple(robots), obstacles=tuple(obstacles), coac=coac,
-                  profile=profile, **resolved, policy_explicit=explicit, localization=mode,
-                  truth_outside_view=truth_outside_view, camera_hz=camera_hz, recognizer=recognizer,
-                  timing=timing, jitter_scale=jitter_scale, lighting=lighting, shadows=tuple(shadows),
-                  shadow_level=shadow_level, camera=camera, cameras=cameras, ir_dead=tuple(dead), i2c_nack=tuple(nacks), **f,
-                  events=tuple(events), roundabout_radius_m=radius,
-                  source=source)
+    def robot(path: str, rid: int) -> int:
+        if rid not in ids:
+            raise fail(path, rid, f"{ROBOT_REF} ({sorted(ids)})")
+        return rid
+    dead = tuple((robot(f"faults.ir_dead[{i}].robot", d.robot), d.sensor) for i, d in enumerate(faults.ir_dead))
+    nacks = tuple((robot(f"faults.i2c_nack[{i}].robot", n.robot), n.slave, n.at_s)
+                  for i, n in enumerate(faults.i2c_nack))
+    events = []
+    for i, ev in enumerate(file.events):
+        ends = Limit(0.0, file.duration_s)
+        if not ends.ok(ev.at_s):
+            raise fail(f"events[{i}].at_s", ev.at_s, f"a number {ends.bounds()} (duration_s)")
+        events.append(EventConfig(ev.at_s, ev.kind, robot(f"events[{i}].robot", ev.robot),
+                                  resolve(f"events[{i}].coac", ev.coac, COAC_CHOICES, "COAC")))
+
+    sc = Scenario(
+        name=file.name, description=file.description, seed=file.seed, duration_s=file.duration_s, arena=file.arena,
+        robots=robots, obstacles=tuple(obstacles), coac=coac, profile=policy.profile, **resolved,
+        policy_explicit=explicit, localization=loc.mode, truth_outside_view=loc.truth_outside_view,
+        camera_hz=loc.camera_hz, recognizer=recognizer, timing=file.timing.model,
+        jitter_scale=file.timing.jitter_scale, lighting=light.mode,
+        shadows=tuple(ShadowPatch(tuple(p.center), p.radius) for p in light.shadows),  # type: ignore[arg-type]
+        shadow_level=light.shadow_level, camera=CameraConfig(**{k: getattr(cam, k) for k in _CAM}),
+        cameras=cameras, ir_dead=dead, i2c_nack=nacks,
+        **{k: getattr(faults, k) for k in ("localization_dropout", "localization_burst_s", "radio_loss",
+                                           "radio_latency_s", "ir_noise_v", "motor_imbalance", "tyre_friction")},
+        events=tuple(events), roundabout_radius_m=radius, source=source)
     check_physical(sc, "roundabout" if radius is not None else "robots")
     check_coverage(sc, "roundabout" if radius is not None else "robots")
     return sc
 
 
-def _cameras(c: _Ctx, data: dict) -> tuple[CameraPlacement, ...]:
-    """The [[cameras]] tables, each key in its LIMITS bounds."""
-    import re
-
-    out: list[CameraPlacement] = []
-    for i, cam in enumerate(c.items(data, "cameras", "", LIMITS["cameras"])):
-        p = f"cameras[{i}]."
-        if not isinstance(cam, dict):
-            raise c.fail(p[:-1], cam, "a table {name, position, height_m, fovy_deg, resolution, yaw_deg}")
-        c.unknown(cam, p, {"name", "position", "height_m", "fovy_deg", "resolution", "yaw_deg"})
-        name = c.text(cam, "name", p, LIMITS["camera_name_chars"])
-        if not re.fullmatch(r"[A-Za-z0-9_]+", name):
-            raise c.fail(f"{p}name", name, "letters, digits and _ only (it names the MJCF camera and a log topic)")
-        if name == names.OVERHEAD_CAMERA:
-            raise c.fail(f"{p}name", name, f"another name: '{names.OVERHEAD_CAMERA}' is the arena's own 2 m "
-                                           f"camera, used when there is no [[cameras]]")
-        pos = c.vector(cam, "position", p, 2, "x, y in m") if "position" in cam else (0.0, 0.0)
-        off = LIMITS["camera_offset_m"]
-        if not (off.ok(abs(pos[0])) and off.ok(abs(pos[1]))):
-            raise c.fail(f"{p}position", list(pos), f"|x| and |y| {off.expected()}")
-        kw: dict[str, Any] = {}
-        for key, limit in (("height_m", "camera_height_m"), ("fovy_deg", "camera_fovy_deg")):
-            if key in cam:
-                kw[key] = c.get(cam, key, p, float)
-                c.within(f"{p}{key}", kw[key], LIMITS[limit], "a number")
-        if "yaw_deg" in cam:
-            kw["yaw_deg"] = c.number(cam, "yaw_deg", p, -HEADING_LIMIT_DEG, HEADING_LIMIT_DEG)
-        if "resolution" in cam:
-            res = c.get(cam, "resolution", p, list, expected="a list of 2 integers (width, height in px)")
-            if len(res) != 2 or not all(isinstance(v, int) and not isinstance(v, bool) for v in res):
-                raise c.fail(f"{p}resolution", res, "a list of 2 integers (width, height in px)")
-            for v, limit in zip(res, ("camera_width_px", "camera_height_px")):
-                if not LIMITS[limit].ok(v):
-                    raise c.fail(f"{p}resolution", res, f"width, height with {limit[7:-3]} "
-                                                        f"{LIMITS[limit].expected()}")
-            kw["resolution"] = (int(res[0]), int(res[1]))
-        out.append(CameraPlacement(name, pos, **kw))  # type: ignore[arg-type]
-    seen = [cam.name for cam in out]
-    if len(set(seen)) != len(seen):
-        raise c.fail("cameras[].name", seen, "unique camera names")
-    return tuple(out)
+def _unique(path: str, values: list, expected: str, fail) -> None:
+    if len(set(values)) != len(values):
+        raise fail(path, values, expected)
 
 
 def check_coverage(sc: Scenario, robots_key: str = "robots") -> None:
@@ -733,27 +828,6 @@ def check_coverage(sc: Scenario, robots_key: str = "robots") -> None:
                                 f"(with the whole 12 cm marker); expected a camera over it ({views})")
 
 
-def _camera(c: _Ctx, cam: dict) -> CameraConfig:
-    """The [camera] table (world/webcam.py has each figure's source)."""
-    p = "camera."
-    c.unknown(cam, p, {f for f in CameraConfig.__dataclass_fields__})
-    kw: dict[str, Any] = {"model": c.choice(cam, "model", p, CAMERA_MODELS, default="webcam"),
-                          "motion_blur": c.get(cam, "motion_blur", p, bool, default=True)}
-    for key, lo, hi, open_lo in (("frame_rate_hz", 1.0, 60.0, False), ("full_well_e", 100.0, 1e7, False),
-                                 ("read_noise_e", 0.0, 1e4, False), ("white_rate_e_per_s", 0.0, 1e12, True),
-                                 ("ae_target", 0.0, 1.0, True), ("max_gain_db", 0.0, 48.0, False),
-                                 ("gamma", 0.1, 1.0, False), ("exposure_max_s", 0.0, 1.0, True),
-                                 ("exposure_min_s", 0.0, 1.0, True)):
-        kw[key] = c.number(cam, key, p, lo, hi, default=None, open_lo=open_lo)
-    if kw["exposure_min_s"] is not None and kw["exposure_max_s"] is not None \
-            and kw["exposure_min_s"] > kw["exposure_max_s"]:
-        raise c.fail(f"{p}exposure_min_s", kw["exposure_min_s"], f"at most camera.exposure_max_s "
-                                                                  f"({kw['exposure_max_s']})")
-    comp = c.get(cam, "compression_bytes", p, int, default=None, expected="an integer number of bytes (0: off)")
-    if comp is not None and not (comp == 0 or 1000 <= comp <= 10_000_000):
-        raise c.fail(f"{p}compression_bytes", comp, "0 (no compression) or 1000..10000000 bytes per frame")
-    kw["compression_bytes"] = comp
-    return CameraConfig(**kw)
 
 
 def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
