@@ -15,16 +15,17 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.apps.cliargs import integer, limited, number, run_command
+from rain_twin.apps.cliargs import integer, number, run_command, scenario_key
 from rain_twin.core.errors import EGL_HELP, UserError
-from rain_twin.scenario.schema import LIMITS, folder_name
+from rain_twin.scenario.schema import LIMITS, LOCALIZATION_MODES, PROFILES, folder_name
 
 RUNS_DIR = Path("runs")
 _POSITIVE = number(positive=True)
-_SEED = limited(LIMITS["seed"], "an integer", int)
-_DURATION = limited(LIMITS["duration_s"], "a number")
+# the scenario's own keys: bounded by their declarations in the scenario schema
+_SEED = scenario_key("seed")
+_DURATION = scenario_key("duration_s")
+_ROBOTS = scenario_key("roundabout.robots")
 _POSES = integer(12, 200, "a number of board poses")
-_ROBOTS = integer(2, int(LIMITS["robots"].hi), "an integer number of robots")
 _PIXELS = integer(16, 4096, "pixels")
 _PORT = integer(0, 65535, "a TCP port (0: a free one)")
 _RATE = number(non_negative=True)
@@ -381,15 +382,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scenario", help="run a scenario end to end (camera -> SIFT -> radio -> firmware -> physics)")
     p.add_argument("name", help="a built-in scenario (see `rain-twin scenarios`) or a .toml file")
-    p.add_argument("--seed", type=_SEED, default=None, help="override the scenario's seed (0 .. 2**63 - 1)")
+    p.add_argument("--seed", type=_SEED, default=None,
+                   help=f"override the scenario's seed ({LIMITS['seed'].bounds()})")
     p.add_argument("--duration", type=_DURATION, default=None,
                    help=f"override the duration (simulated s, <= {LIMITS['duration_s'].hi:g})")
     p.add_argument("--out", type=Path, default=None, help="run folder (default runs/<UTC stamp>-<name>)")
     p.add_argument("--force", action="store_true", help="--out holds a run: remove that run's files first")
     p.add_argument("--robots", type=_ROBOTS, default=None, help="number of robots (roundabout scenarios)")
-    p.add_argument("--localization", choices=("vision", "truth"), default=None,
+    p.add_argument("--localization", choices=LOCALIZATION_MODES, default=None,
                    help="vision: rendered frames + SIFT; truth: MuJoCo poses + the recogniser's measured noise")
-    p.add_argument("--profile", choices=("thesis", "twin"), default=None,
+    p.add_argument("--profile", choices=PROFILES, default=None,
                    help="thesis: the firmware as printed; twin: the twin's recommended deviations "
                         "(keys the scenario file sets itself still override it)")
     p.add_argument("--no-render", action="store_true", help="no video or mosaic (vision mode still renders its frames)")

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from typing import Callable
+from typing import Any, Callable
 
 from rain_twin.core.errors import UserError
 
@@ -46,19 +46,17 @@ def number(*, positive: bool = False, non_negative: bool = False) -> Callable[[s
     return parse
 
 
-def limited(limit, what: str, kind: type = float) -> Callable[[str], float]:
-    """An argparse type checked against a :class:`rain_twin.scenario.schema.Limit` (the one bounds
-    table the scenario parser and the sweep use too): an ``int`` or a finite ``float``."""
-    def parse(text: str) -> float:
+def scenario_key(path: str) -> Callable[[str], Any]:
+    """An argparse type for a flag that sets the scenario key at ``path`` (``duration_s``,
+    ``seed``, ``roundabout.robots``): its text read as the key's type and checked by the key's
+    declaration in the scenario schema, the one that checks a file and a sweep's values."""
+    from rain_twin.scenario import keys, schema
+
+    def parse(text: str) -> Any:
         try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
-        if kind is float and not math.isfinite(value):
-            raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-        if not limit.ok(value):
-            raise argparse.ArgumentTypeError(f"expected {what} {limit.expected()}, got {text}")
-        return value
+            return keys.check_text(schema.ScenarioFile, path, text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"expected {exc}, got {text!r}") from None
     return parse
 
 
