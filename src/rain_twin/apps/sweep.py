@@ -42,7 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from rain_twin.scenario import keys
 from rain_twin.scenario import schema as scenario_mod
+from rain_twin.scenario.keys import Limit
 from rain_twin.apps.cliargs import integer
 from rain_twin.core.errors import UserError
 from rain_twin.scenario.schema import Scenario
@@ -76,29 +78,10 @@ SUMMARY_COLUMNS = (
 
 
 # --- what may be swept ---------------------------------------------------------------------
-@dataclass(frozen=True)
-class _Check:
-    lo: float | None = None
-    hi: float | None = None
-    open_lo: bool = False
-    choices: tuple[str, ...] | None = None
-
-    def expected(self, kind: type) -> str:
-        if self.choices is not None:
-            return f"one of {', '.join(self.choices)}"
-        name = "an integer" if kind is int else "a number"
-        return f"{name} {'>' if self.open_lo else '>='} {self.lo:g} and <= {self.hi:g}"
-
-    def ok(self, value: Any) -> bool:
-        if self.choices is not None:
-            return value in self.choices
-        return (value > self.lo or (not self.open_lo and value == self.lo)) and value <= self.hi
-
-
 # Scenario keys a sweep may set: the flat name (a Scenario field) and its path in a
 # scenario file. ``--param`` takes either, or any other file path (``camera.gamma``); the
 # value goes into the scenario's TOML data and scenario.parse checks it exactly as it
-# checks a file, with the same bounds (scenario.LIMITS). ``robots`` is the roundabout's N;
+# checks a file, by the same declarations (rain_twin.scenario.schema). ``robots`` is the roundabout's N;
 # ``seed`` is --seeds/--first-seed.
 TWIN_KEYS: dict[str, str] = {
     "duration_s": "duration_s",
@@ -129,15 +112,22 @@ SWEEP_CONFIRM_RUNS = 1000
 REFERENCE_CONFIRM_RUNS = 100_000
 # The worker pool can take seconds to start; the progress bar redraws at least this often.
 PROGRESS_REFRESH_S = 1.0
-# The reference GRP's knobs (policy.roundabout / simulate_batch), SI units.
-REFERENCE_KEYS: dict[str, tuple[type, _Check]] = {
-    "robots": (int, _Check(1, 64)),
-    "radius_m": (float, _Check(0.0, 100.0, open_lo=True)),
-    "t_max_s": (float, _Check(0.0, scenario_mod.MAX_DURATION_S, open_lo=True)),
-    "dt_s": (float, _Check(0.0, 0.1, open_lo=True)),
-    "pos_jitter_m": (float, _Check(0.0, 1.0)),
-    "heading_jitter_rad": (float, _Check(0.0, math.pi)),
-}
+
+
+class ReferenceKnobs(keys.Table):
+    """The reference GRP's knobs (policy.roundabout, policy.simulate_batch), SI units: what
+    ``--reference --param`` sets, declared and checked as a scenario file's keys are."""
+
+    robots: int = keys.integer(keys.REQUIRED, Limit(1, 64), "vehicles on the circle (default: the scenario's N)")
+    radius_m: float = keys.number(REFERENCE_RADIUS_M, Limit(0.0, 100.0, "m", open_lo=True), "the circle's radius")
+    t_max_s: float = keys.number(REFERENCE_T_MAX_S, scenario_mod.LIMITS["duration_s"],
+                            "simulated time of one world (it stops earlier once every vehicle has arrived)")
+    dt_s: float = keys.number(0.01, Limit(0.0, 0.1, "s", open_lo=True), "the integration step")
+    pos_jitter_m: float = keys.number(0.05, Limit(0.0, 1.0, "m"), "start offsets of up to this much per axis")
+    heading_jitter_rad: float = keys.number(0.3, Limit(0.0, math.pi, "rad"), "heading offsets of up to this much")
+
+
+_REFERENCE = keys.defaults(ReferenceKnobs)
 
 
 def parse_param_args(texts: Iterable[str]) -> dict[str, list[str]]:
@@ -157,31 +147,15 @@ def parse_param_args(texts: Iterable[str]) -> dict[str, list[str]]:
     return out
 
 
-def _convert(key: str, raw: Any, kind: type, check: _Check) -> Any:
+def _reference_value(key: str, raw: Any) -> Any:
+    """A ``--param`` value of a reference GRP knob, checked by its declaration (:class:`ReferenceKnobs`)."""
     text = str(raw).strip()
-    what = f"--param {key}={text}"
-    if kind is int:
-        try:
-            value: Any = int(text)
-        except ValueError:
-            raise UserError(f"{what}: expected {check.expected(int)}") from None
-    elif kind is float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise UserError(f"{what}: expected {check.expected(float)}") from None
-        if not math.isfinite(value):
-            raise UserError(f"{what}: expected a finite number")
-    elif kind is bool:
-        value = {"true": True, "false": False}.get(text.lower()) if isinstance(raw, str) else raw
-        if not isinstance(value, bool):
-            raise UserError(f"{what}: expected true or false")
-        return value
-    else:
-        value = text
-    if not check.ok(value):
-        raise UserError(f"{what}: expected {check.expected(kind)}")
-    return value
+    try:
+        if isinstance(raw, str):
+            return keys.check_text(ReferenceKnobs, key, text)
+        return keys.check_key(ReferenceKnobs, key, raw)
+    except ValueError as exc:
+        raise UserError(f"--param {key}={text}: expected {exc}") from None
 
 
 def twin_path(key: str) -> str:
@@ -242,7 +216,7 @@ def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool, name: 
     """Each key's values converted to its type and checked; unknown keys and bad values
     raise :class:`UserError` naming them. Twin values are checked one at a time on scenario
     ``name`` through scenario.parse (the bounds of a file are the bounds of a sweep)."""
-    known = REFERENCE_KEYS if reference else TWIN_KEYS
+    known = ReferenceKnobs.model_fields if reference else TWIN_KEYS
     base = None if reference else _base(name, localization)
     out: dict[str, tuple] = {}
     for key, values in params.items():
@@ -253,8 +227,7 @@ def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool, name: 
         if not values:
             raise UserError(f"--param {key}: no values")
         if reference:
-            kind, check = REFERENCE_KEYS[key]
-            conv = tuple(_convert(key, v, kind, check) for v in values)
+            conv = tuple(_reference_value(key, v) for v in values)
         else:
             twin_path(key)
             conv = tuple(_typed(key, _parse_combo(*base, {key: _scalar(v)}, f"{key}={str(v).strip()}"), _scalar(v))
@@ -294,11 +267,11 @@ class ReferenceTask:
     combo: int
     seeds: tuple[int, ...]
     robots: int
-    radius_m: float = REFERENCE_RADIUS_M
-    t_max_s: float = REFERENCE_T_MAX_S
-    dt_s: float = 0.01
-    pos_jitter_m: float = 0.05
-    heading_jitter_rad: float = 0.3
+    radius_m: float = _REFERENCE["radius_m"]
+    t_max_s: float = _REFERENCE["t_max_s"]
+    dt_s: float = _REFERENCE["dt_s"]
+    pos_jitter_m: float = _REFERENCE["pos_jitter_m"]
+    heading_jitter_rad: float = _REFERENCE["heading_jitter_rad"]
 
 
 Task = TwinTask | ReferenceTask
@@ -769,7 +742,7 @@ def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--first-seed", type=_int_at_least(0), default=0, help="first seed S (default 0)")
     p.add_argument("--param", action="append", default=[], metavar="KEY=V1,V2",
                    help="sweep a scenario field (repeatable; the grid is the product); with --reference: "
-                        f"{', '.join(REFERENCE_KEYS)}")
+                        f"{', '.join(ReferenceKnobs.model_fields)}")
     p.add_argument("--workers", type=_int_at_least(1), default=None,
                    help="parallel workers (default: the CPU count)")
     p.add_argument("--backend", choices=BACKENDS, default="local",
