@@ -236,3 +236,38 @@ def test_the_readme_documents_every_scenario_key():
     section = readme[readme.index("## Scenario files"):]
     missing = sorted(k for k in keys if not re.search(rf"\b{k}\b", section))
     assert not missing, f"README's scenario section does not name: {missing}"
+
+
+def test_the_scenario_key_reference_is_written_from_the_schema():
+    """docs/reference/scenario-keys.md is what the generator writes from the schema, and names
+    every table and key."""
+    from rain_twin.scenario import keys as schema_keys
+    from rain_twin.scenario import reference
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "reference" / "scenario-keys.md").read_text()
+    assert text == reference.markdown(), \
+        "regenerate: python -m rain_twin.scenario.reference > docs/reference/scenario-keys.md"
+    declared = list(schema_keys.walk(scenario.ScenarioFile))
+    for _, name, _, _ in declared:
+        assert f"| `{name}` |" in text, name
+    assert text.count("\n## ") == 1 + sum(key.table is not None for *_, key in declared)   # the top, each table
+
+
+def test_one_declaration_bounds_a_file_a_flag_and_a_sweep_value():
+    """--duration, --seed and --robots, and a sweep's value, are refused exactly where a file's key is."""
+    import argparse
+
+    from rain_twin.apps.cliargs import scenario_key
+    from rain_twin.apps.sweep import parse_values
+
+    for path, kind, good, bad in (("duration_s", float, "3600", "3600.5"), ("seed", int, "0", "-1"),
+                                  ("roundabout.robots", int, "8", "9")):
+        assert scenario_key(path)(good) == scenario.check_key(path, kind(good)) == kind(good)
+        with pytest.raises(argparse.ArgumentTypeError, match="expected"):
+            scenario_key(path)(bad)
+        with pytest.raises(ValueError):
+            scenario.check_key(path, kind(bad))
+    with pytest.raises(UserError, match=r"--param robots=9: .* key 'roundabout.robots' = 9: expected an integer 2..8"):
+        parse_values({"robots": ["9"]}, reference=False, name="roundabout")
+    with pytest.raises(UserError, match="--robots 9: expected an integer 2..8"):
+        scenario.load("roundabout").with_robots(9)
