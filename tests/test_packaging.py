@@ -30,7 +30,7 @@ def test_a_built_wheel_runs_gap_passage_from_anywhere(tmp_path):
     (whl,) = wheel_dir.glob("rain_twin-*.whl")
     names = zipfile.ZipFile(whl).namelist()
     assert {"rain_twin/models/rain2.xml", "rain_twin/models/arena/arena.xml",
-            "rain_twin/scenarios/gap_passage.toml"} <= set(names)
+            "rain_twin/scenario/builtin/gap_passage.toml"} <= set(names)
     with zipfile.ZipFile(whl) as z:
         z.extractall(site)                   # what pip install puts in site-packages
     elsewhere.mkdir()
