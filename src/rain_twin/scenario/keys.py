@@ -157,11 +157,11 @@ def choice(default: Any, choices: tuple[str, ...], doc: str, *, profiles: Mappin
 def plugin(default: Any, choices: tuple[str, ...], what: str, doc: str) -> Any:
     """One of ``choices`` or a dotted path ``module:Class`` to the user's own ``what``
     (rain_twin.plugins); schema.parse imports it, so a bad one fails at load time."""
-    from rain_twin import plugins
-
     expected = f"one of {', '.join(choices)}, or a dotted path 'module:Class' to your own {what}"
 
     def named(value: str) -> str:
+        from rain_twin import plugins     # here: it imports numpy, which a file of built-in names never needs
+
         if value not in choices and not plugins.is_dotted(value):
             raise refuse(expected)
         return value

@@ -31,7 +31,9 @@ are written as before (keys.refusal). msgspec validates as fast but reports a fa
 English sentence ("Expected `int`, got `str` - at `$.seed`"), from which the key path would
 have to be parsed back (and a TOML key may hold a backtick or a newline); a hand-written walker
 is what this module had (270 lines of checks, a second range type in the sweep and the bounds
-restated in the README). The cost: about 50 ms to import pydantic, once per process.
+restated in the README). The cost is once per process: importing pydantic and building the
+tables' validators takes about 0.1 s (the module imports in 0.2 s instead of 0.1 s on the 2-core
+machine); a built-in then parses in half a millisecond, as it did.
 """
 
 from __future__ import annotations
