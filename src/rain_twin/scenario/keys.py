@@ -226,6 +226,7 @@ def _checked(check: Callable[[Any], str | None]) -> Callable[[Any], Any]:
 
 # --- reading the declarations ---------------------------------------------------------------
 def key_of(field: FieldInfo) -> Key:
+    """The Key a builder attached to ``field``."""
     return next(m for m in field.metadata if isinstance(m, Key))
 
 
@@ -250,10 +251,10 @@ def find(model: type[Table], path: str) -> tuple[FieldInfo, Key]:
     """The field and Key at a dotted ``path`` (``localization.camera_hz``); KeyError if none."""
     *tables_, leaf = path.split(".")
     for name in tables_:
-        sub = key_of(model.model_fields[name]).table
-        if sub is None or key_of(model.model_fields[name]).kind != "table":
+        key = key_of(model.model_fields[name])
+        if key.kind != "table":
             raise KeyError(path)
-        model = sub
+        model = key.table            # type: ignore[assignment]
     field = model.model_fields[leaf]
     return field, key_of(field)
 
@@ -267,7 +268,7 @@ def _adapter(model: type[Table], path: str) -> TypeAdapter:
 def check_key(model: type[Table], path: str, value: Any) -> Any:
     """``value`` as the key at ``path`` takes it (an integer for a number becomes a float), or
     ValueError whose text is what was expected (the command line's flags, the sweep's values)."""
-    field, key = find(model, path)
+    _, key = find(model, path)
     try:
         return _adapter(model, path).validate_python(value)
     except ValidationError as exc:
