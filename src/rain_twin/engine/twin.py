@@ -265,7 +265,7 @@ class ScenarioFaults(TwinObserver):
 
 
 def webcam_spec(sc: Scenario, mount: Any = None):
-    """The world/webcam.WebcamSpec of a scenario: the sourced figures, with its [camera] overrides.
+    """The hardware/webcam.WebcamSpec of a scenario: the sourced figures, with its [camera] overrides.
 
     For a camera ``mount`` of another resolution than the thesis's 640 x 480 the USB frame budget
     scales with the pixel count (a twin choice: the pwc driver's table covers only its own modes)."""
@@ -977,7 +977,7 @@ class CameraChannel:
     (in a rendering run) and what its auto-exposure chose."""
 
     mount: Any                      # world/camera.CameraMount
-    webcam: Any = None              # world/webcam.Webcam
+    webcam: Any = None              # hardware/webcam.Webcam
     chassis_px: float = 0.0         # a chassis' half-diagonal in its image (the blur patch)
     renderer: Any = None            # world/camera.OverheadCamera
     exposures: _Stats = field(default_factory=_Stats)
