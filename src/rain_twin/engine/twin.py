@@ -49,7 +49,7 @@ import numpy as np
 
 from rain_twin.core import names, units
 from rain_twin.core.errors import UserError
-from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
+from rain_twin.engine.sensing import CONTACT_PERIOD_S, ContactSensor
 from rain_twin.engine.task import GOAL_THRESHOLD_M, STOPPED_SPEED_M_S, STOPPED_WINDOW_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
 from rain_twin.plugins import LocaliserSetup, build_localiser, is_dotted, resolve_coac, resolve_localiser
@@ -472,22 +472,10 @@ class Twin:
         self.last_frame: np.ndarray | None = None
         self.last_frames: list[np.ndarray] = []
         self._last_datagram: dict[int, tuple[float, bytes]] = {}
-        self._touching: dict[tuple[int, int], float] = {}
-        self._contacts_now: dict[int, tuple[str, ...]] = {rid: () for rid in self.robots}
         self._goal_since: float | None = None
         self._last_pose: dict[int, tuple[float, float, float, float]] = {}
-        self._geom_robot = self._map_geoms()
-        self._geom_owner = np.full(self.world.model.ngeom, -1, dtype=np.int64)   # geom id -> robot id, or -1
-        for gid, rid in self._geom_robot.items():
-            self._geom_owner[gid] = rid
-        self._floor_geom = self.world.model.geom(names.FLOOR_GEOM).id
-        # geom pair -> "a chassis against anything but the floor and its own robot", flattened
-        # (i * ngeom + j), so a step's contacts are judged with one gather
-        owner = self._geom_owner
-        pair = ((owner[:, None] >= 0) | (owner[None, :] >= 0)) & (owner[:, None] != owner[None, :])
-        pair[self._floor_geom, :] = pair[:, self._floor_geom] = False
-        self._pair_hit = bytes(pair.ravel())      # g1 * ngeom + g2 -> 1: a contact _contacts looks at
-        self._no_contacts = {rid: () for rid in self.robots}
+        self.contacts = ContactSensor(self.world, self.scheduler, self.robots,
+                                      lambda rid, other, force: self._tell("on_contact", rid, other, force))
         m = self.world.model
         self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
         self.channels: list[CameraChannel] = []
@@ -574,13 +562,6 @@ class Twin:
         self.localiser = recognizer
         self.server = VisualServer(_FixTap(recognizer, self), ids)
 
-    def _map_geoms(self) -> dict[int, int]:
-        """geom id -> robot id for every robot geom (by the attachment frame's root body)."""
-        m = self.world.model
-        roots = {m.body(names.robot_prefix(rid) + "/").id: rid for rid in self.world.robot_ids}
-        return {g: roots[int(m.body_rootid[m.geom_bodyid[g]])] for g in range(m.ngeom)
-                if int(m.body_rootid[m.geom_bodyid[g]]) in roots}
-
     def _schedule_loops(self) -> None:
         s = self.scheduler
         for t in GOAL_SEND_TIMES_S:
@@ -592,7 +573,7 @@ class Twin:
             self._schedule_capture()
         s.every(POSE_PERIOD_S, self._poses, name="poses", phase_s=0.0)
         s.every(SCENE_PERIOD_S, self._scene, name="scene", phase_s=0.0)
-        s.every(CONTACT_PERIOD_S, self._contacts, name="contacts")
+        s.every(CONTACT_PERIOD_S, self.contacts.sample, name="contacts")
 
     def _schedule_events(self) -> None:
         s = self.scheduler
@@ -671,7 +652,7 @@ class Twin:
                 ir_bytes=robot.ir_bytes,
                 wheel_ref=(robot.motor.DX.RifVel, robot.motor.SX.RifVel),
                 wheel_ticks=(robot.motor.DX.MisuraEncoder, robot.motor.SX.MisuraEncoder),
-                contacts=self._contacts_now.get(rid, ()), rx_fifo_dropped=robot.tmote.counters.lost)
+                contacts=self.contacts.current.get(rid, ()), rx_fifo_dropped=robot.tmote.counters.lost)
         return Observation(self.now, out)
 
     def rebind(self, robot_id: int, coac: str) -> None:
@@ -687,6 +668,11 @@ class Twin:
         event = robot.rebind_coac(comp)
         self.event({"kind": "rebind", "detail": {"robot_id": robot_id, "component": event.component,
                                                  "previous": event.previous, "t": event.time}})
+
+    def _tell(self, hook: str, *args: Any) -> None:
+        """Tell every observer of ``hook`` (the parts' way to reach them: sensing's contacts, ...)."""
+        for fn in self._hooks[hook]:
+            fn(self, *args)
 
     def fault(self, record: dict) -> None:
         for fn in self._hooks["on_fault"]:
@@ -879,42 +865,6 @@ class Twin:
     def _scene(self) -> None:
         for fn in self._hooks["on_scene"]:
             fn(self)
-
-    def _contacts(self) -> None:
-        import mujoco
-        m, d = self.world.model, self.world.data
-        candidates: list[int] = []
-        if d.ncon:                   # (ncon, 2) geom ids in one copy; a few contacts: Python beats numpy's calls
-            hit, ng = self._pair_hit, m.ngeom
-            candidates = [i for i, (g1, g2) in enumerate(d.contact.geom.tolist()) if hit[g1 * ng + g2]]
-        if not candidates and not self._touching:
-            self._contacts_now = self._no_contacts               # nothing touches, nothing ended
-            return
-        now = self.now
-        seen: dict[tuple[int, int], float] = {}
-        f6 = np.zeros(6)
-        for i, (g1, g2) in zip(candidates, d.contact.geom[candidates].tolist()):
-            for mine, other in ((g1, g2), (g2, g1)):
-                rid = self._geom_robot.get(mine)
-                if rid is None or self._geom_robot.get(other) == rid:
-                    continue
-                mujoco.mj_contactForce(m, d, i, f6)
-                key = (rid, other)
-                seen[key] = max(seen.get(key, 0.0), abs(float(f6[0])))
-        hooks = self._hooks["on_contact"]
-        now_by_robot: dict[int, list[str]] = {rid: [] for rid in self.robots}
-        for key, force in seen.items():
-            now_by_robot[key[0]].append(m.geom(key[1]).name)
-            last = self._touching.get(key)
-            if last is None or now - last >= CONTACT_REPEAT_S - 1e-9:
-                self._touching[key] = now
-                for fn in hooks:
-                    fn(self, key[0], m.geom(key[1]).name, force)
-        for key in [k for k in self._touching if k not in seen]:
-            del self._touching[key]
-            for fn in hooks:
-                fn(self, key[0], m.geom(key[1]).name, 0.0)
-        self._contacts_now = {rid: tuple(v) for rid, v in now_by_robot.items()}
 
     # --- what the end of an episode reports --------------------------------------------------
     def webcam_stats(self, channel: "CameraChannel | None" = None) -> dict[str, Any]:
