@@ -119,7 +119,7 @@ def overlap_accuracy(n: int = 48) -> np.ndarray:
     """Both cameras of lost_localization_two_cameras on single webcam frames of a standing robot in
     their overlap: per pose (best position error, fused position error, best heading error, fused
     heading error), where both recognised it. Each camera is calibrated as the twin calibrates it."""
-    from rain_twin.engine.twin import camera_mounts, webcam_spec
+    from rain_twin.engine.sensing import camera_mounts, webcam_spec
     from rain_twin.vision import markers as mk
     from rain_twin.vision.multicam import MultiCameraRecognizer
     from rain_twin.vision.recognizer import SiftRecognizer

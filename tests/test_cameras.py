@@ -24,7 +24,7 @@ EAST = {**WEST, "name": "east", "position": [0.45, 0.0]}
 
 
 def test_no_cameras_table_is_the_thesis_overhead_camera():
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
     from rain_twin.engine.calib_scene import FLOOR_PLACES, floor_places
     from rain_twin.hardware.camera import OVERHEAD_MOUNT
 
@@ -66,7 +66,7 @@ def test_a_bad_cameras_key_is_one_line_naming_it(cameras, key):
 
 
 def test_each_camera_is_in_the_mjcf_where_the_scenario_hangs_it():
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
     from rain_twin.world.assembly import RobotSpec, compile_world
     from rain_twin.hardware.camera import pinhole_intrinsics, project_world
 
@@ -91,7 +91,7 @@ def test_each_camera_is_in_the_mjcf_where_the_scenario_hangs_it():
 def test_a_lower_camera_is_calibrated_as_well_as_the_overhead(tmp_path):
     """The calibration rig under the 1.2 m west camera: focal length within 0.2 %, principal point
     within 1 px, camera position within 3 mm of the rendered camera (the overhead: 0.05 %, 0.6 px, 1.3 mm)."""
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
     from rain_twin.engine.calib_scene import calibrate
 
     west = camera_mounts(scenario.load(TWO))[0]

@@ -131,7 +131,7 @@ def test_run_blur_paths_match_speed_times_exposure(tmp_path):
     run.world.place(rid, 0.0, 0.0, 0.0)
     dof = int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id])
     d.qvel[dof:dof + 2] = (0.3 * math.cos(0.5), 0.3 * math.sin(0.5))
-    (p,) = run.twin._blur_paths(0.02)
+    (p,) = run.twin.sensing.blur_paths(0.02)
     f = pinhole_intrinsics(m)[0, 0]
     z = float(m.cam_pos[m.camera(names.OVERHEAD_CAMERA).id][2]) - names.MARKER_TOP_Z_M
     assert math.hypot(p.u - p.u0, p.v - p.v0) == pytest.approx(0.3 * 0.02 * f / z, rel=0.03)
@@ -158,7 +158,7 @@ def test_run_blur_paths_pivot_on_the_stopped_wheel(tmp_path):
     # pivot on the left wheel (body +y): the centre moves forward at wz * half_track
     d.qvel[dof:dof + 2] = (wz * half_track * math.cos(th), wz * half_track * math.sin(th))
     d.qvel[dof + 5] = wz
-    (p,) = run.twin._blur_paths(t)
+    (p,) = run.twin.sensing.blur_paths(t)
     assert abs(p.turn_rad) == pytest.approx(wz * t, rel=0.03)
     z = names.MARKER_TOP_Z_M
 

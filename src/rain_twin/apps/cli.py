@@ -153,7 +153,7 @@ def _calibration_targets(args: argparse.Namespace) -> list:
     """(camera mount, YAML path) to calibrate: the arena's overhead camera, or a scenario's
     [[cameras]] (``--camera NAME`` one of them; all of them, to <out>-<name>.yaml, without it)."""
     from rain_twin.scenario import schema as scenario
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
 
     if args.scenario is None:
         if args.camera not in (None, "overhead"):

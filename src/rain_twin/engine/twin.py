@@ -41,7 +41,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -49,13 +49,13 @@ import numpy as np
 
 from rain_twin.core import names, units
 from rain_twin.core.errors import UserError
-from rain_twin.engine.sensing import CONTACT_PERIOD_S, ContactSensor
+from rain_twin.engine.sensing import CONTACT_PERIOD_S, FIRST_LOCALISATION_S, CameraChannel, Sensing, camera_mounts
 from rain_twin.engine.task import GOAL_THRESHOLD_M, STOPPED_SPEED_M_S, STOPPED_WINDOW_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
-from rain_twin.plugins import LocaliserSetup, build_localiser, is_dotted, resolve_coac, resolve_localiser
+from rain_twin.plugins import is_dotted, resolve_coac
 from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.scenario.schema import Scenario
-from rain_twin.sim.timing import LabTiming, Recognition
+from rain_twin.sim.timing import LabTiming
 from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
 from rain_twin.engine.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
 from rain_twin.world.assembly import mujoco_scheduler
@@ -63,21 +63,15 @@ from rain_twin.world.assembly import mujoco_scheduler
 POSE_PERIOD_S = 0.02            # on_poses (and /rain<id>/truth/pose) at 50 Hz
 SCENE_PERIOD_S = 0.1            # on_scene at 10 Hz
 GOAL_SEND_TIMES_S = (0.2, 0.3, 0.4)   # FINAL_STATUS goals, repeated: the radio may lose one
-FIRST_LOCALISATION_S = 0.5      # after the APF has read every IR sensor once (5 x 67 ms)
 # A run is done early once every robot's COAC says GOAL_REACHED and every robot has been
 # within GOAL_THRESHOLD_M of its goal and stopped (analysis.stopped_at_end: every logged
 # pose-to-pose step below STOPPED_SPEED_M_S and STOPPED_YAW_RATE_RAD_S) for
 # STOP_AFTER_GOAL_S, so the summary, which asks the same of the log's last
 # STOPPED_WINDOW_S, calls every robot arrived.
 STOP_AFTER_GOAL_S = STOPPED_WINDOW_S
-# Truth mode: the recogniser's measured accuracy (docs/firmware-notes.md part 6: SIFT 0.21 mm mean
-# position error, 0.15 deg mean heading error on rendered frames).
-TRUTH_NOISE_POS_M = 0.0003
-TRUTH_NOISE_THETA_DEG = 0.2
 # The built-in COACs, by the name a scenario gives them, and the component each is registered as.
 COAC_NAMES = {"grp_apf": COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacle": COAC_GRP_OBSTACLE}
 GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "dist_null")
-CHASSIS_HALF_DIAGONAL_M = 0.5 * math.hypot(names.CHASSIS_LENGTH_M, names.CHASSIS_WIDTH_M)   # §4.1
 
 HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses", "on_scene",
          "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
@@ -180,26 +174,6 @@ class Observation:
     robots: dict[int, RobotObservation]
 
 
-class NoisyTruth:
-    """The built-in truth-mode localiser: each true pose plus the recogniser's measured noise."""
-
-    def __init__(self, setup: LocaliserSetup) -> None:
-        from rain_twin.vision.recognizer import Fix     # at set-up: the loop never imports (or compiles) a module
-        self.rng = setup.rng if setup.rng is not None else np.random.default_rng(0)
-        self._fix = Fix
-
-    def locate(self, t_s: float, true_poses: Mapping[int, tuple[float, float, float]]) -> list:
-        Fix = self._fix
-        out = []
-        for rid in sorted(true_poses):
-            x, y, th = true_poses[rid]
-            x += TRUTH_NOISE_POS_M * self.rng.standard_normal()
-            y += TRUTH_NOISE_POS_M * self.rng.standard_normal()
-            th += math.radians(TRUTH_NOISE_THETA_DEG) * self.rng.standard_normal()
-            out.append(Fix(rid, x, y, th, 0, 0, 0.0, 0.0))
-        return out
-
-
 class ScenarioFaults(TwinObserver):
     """The scenario's [faults] on the twin: hardware faults at t = 0, I2C NACKs at their
     times, and localisation dropouts (independent, or a two-state Gilbert chain when bursty).
@@ -262,29 +236,6 @@ class ScenarioFaults(TwinObserver):
         bad = (self.rng.random() >= p_bad_to_good) if bad else (self.rng.random() < p_good_to_bad)
         self._bad[rid] = bad
         return bad
-
-
-def webcam_spec(sc: Scenario, mount: Any = None):
-    """The world/webcam.WebcamSpec of a scenario: the sourced figures, with its [camera] overrides.
-
-    For a camera ``mount`` of another resolution than the thesis's 640 x 480 the USB frame budget
-    scales with the pixel count (a twin choice: the pwc driver's table covers only its own modes)."""
-    from rain_twin.hardware.webcam import WebcamSpec, pwc_mode_fps
-    cam = sc.camera
-    kw: dict[str, Any] = {"frame_rate_hz": cam.frame_rate_hz if cam.frame_rate_hz is not None
-                          else float(pwc_mode_fps(sc.camera_hz)), "motion_blur": cam.motion_blur}
-    for key in ("full_well_e", "read_noise_e", "white_rate_e_per_s", "ae_target", "gamma",
-                "exposure_max_s", "exposure_min_s", "compression_bytes"):
-        if getattr(cam, key) is not None:
-            kw[key] = getattr(cam, key)
-    if cam.max_gain_db is not None:
-        kw["max_gain"] = 10 ** (cam.max_gain_db / 20)
-    if (mount is not None and (mount.width, mount.height) != (units.RESOLUTION_X, units.RESOLUTION_Y)
-            and cam.compression_bytes is None):
-        from rain_twin.hardware.webcam import pwc_frame_budget_bytes
-        kw["compression_bytes"] = round(pwc_frame_budget_bytes(kw["frame_rate_hz"]) * mount.width * mount.height
-                                        / (units.RESOLUTION_X * units.RESOLUTION_Y))
-    return WebcamSpec(**kw)
 
 
 def scenario_base_dir(sc: Scenario) -> Path | None:
@@ -427,15 +378,6 @@ class Twin:
         self.vision = sc.localization == "vision"
         self.renders = self.render_frames or self.vision
         mounts = camera_mounts(sc)
-        webcams: list[Any] = [None] * len(mounts)
-        if self.vision and sc.camera.model == "webcam":
-            from rain_twin.hardware.webcam import Webcam
-            # the first camera's noise is the localiser's first child, as with one camera; each
-            # further camera's is a child of that one, so adding a camera changes no other stream
-            first = loc_seq.spawn(1)[0]
-            webcams = [Webcam(webcam_spec(sc, m), np.random.default_rng(q))
-                       for m, q in zip(mounts, [first, *first.spawn(len(mounts) - 1)])]
-        self.webcam = webcams[0]
         marker_dir = self.out_dir / "markers" if self.renders else None
         self.world: World = compile_world(_robot_specs(sc, marker_dir), _obstacles(sc), sc.arena,
                                           decorate=_decorate(sc), cameras=mounts if sc.cameras else ())
@@ -465,41 +407,10 @@ class Twin:
             self.robots[r.robot_id] = robot
             self._wire(r.robot_id, robot)
         self.goals = {r.robot_id: r.goal for r in sc.robots}
-        self.camera = None
-        self.server = None
-        self.localiser: Any = None
-        self.frames = 0
-        self.last_frame: np.ndarray | None = None
-        self.last_frames: list[np.ndarray] = []
         self._last_datagram: dict[int, tuple[float, bytes]] = {}
         self._goal_since: float | None = None
         self._last_pose: dict[int, tuple[float, float, float, float]] = {}
-        self.contacts = ContactSensor(self.world, self.scheduler, self.robots,
-                                      lambda rid, other, force: self._tell("on_contact", rid, other, force))
-        m = self.world.model
-        self._root_dof = {rid: int(m.jnt_dofadr[m.joint(names.robot_root_joint(rid)).id]) for rid in self.robots}
-        self.channels: list[CameraChannel] = []
-        for mount, webcam in zip(mounts, webcams):
-            cid = m.camera(mount.name).id
-            # the patch that moves with a robot: its chassis' half-diagonal (14 x 13 cm, §4.1) in pixels
-            chassis_px = CHASSIS_HALF_DIAGONAL_M * mount.height / (
-                2.0 * math.tan(math.radians(float(m.cam_fovy[cid])) / 2.0)
-                * (float(m.cam_pos[cid][2]) - names.MARKER_TOP_Z_M))
-            self.channels.append(CameraChannel(mount, webcam, chassis_px))
-        self.exposures = self.channels[0].exposures
-        if self.renders:
-            from rain_twin.hardware.camera import OverheadCamera
-            for ch in self.channels:
-                ch.renderer = OverheadCamera(self.world.model, ch.name, ch.mount.width, ch.mount.height)
-            self.camera = self.channels[0].renderer
-        # truth mode, truth_outside_view = "unseen": no fix for a robot whose marker centre is in no
-        # camera's image (the SIFT server finds a marker while about half of it is in the image)
-        self._unseen = None
-        if not self.vision and sc.truth_outside_view == "unseen":
-            views = [ch.mount for ch in self.channels]
-            z = names.MARKER_TOP_Z_M
-            self._unseen = lambda rid: not any(v.sees(*self.world.pose(rid)[:2], z) for v in views)
-        self._start_localiser(loc_seq)
+        self.sensing = Sensing(self, mounts, loc_seq, base_dir)
 
     def _wire(self, rid: int, robot: Robot) -> None:
         def datagram(payload: bytes) -> None:
@@ -514,66 +425,17 @@ class Twin:
         robot.on_pid.append(lambda s: [fn(self, rid, s) for fn in self._hooks["on_pid"]])
         robot.bus.subscribe(lambda rec: [fn(self, rid, rec) for fn in self._hooks["on_i2c"]])
 
-    def _start_localiser(self, loc_seq: np.random.SeedSequence) -> None:
-        sc = self.sc
-        base_dir = scenario_base_dir(sc)
-        plugin = resolve_localiser(sc.recognizer, base_dir) if is_dotted(sc.recognizer) else None
-        ids = tuple(sorted(self.robots))
-        if not self.vision:
-            from rain_twin.vision.server import SEND_GAP_S, marker_recognised_at
-            self._recognised_at = marker_recognised_at     # _localise's, imported here, before t = 0
-            self._send_gap_s = SEND_GAP_S
-            if plugin is not None and callable(getattr(plugin, "locate", None)):
-                self.localiser = build_localiser(plugin, LocaliserSetup(ids, rng=self.loc_rng), sc.recognizer)
-            else:
-                self.localiser = NoisyTruth(LocaliserSetup(ids, rng=self.loc_rng))
-            return
-        from rain_twin.vision.markers import marker_views
-        from rain_twin.vision.robot_db import RobotDB
-        from rain_twin.vision.server import VisualServer
-        from rain_twin.engine.calib_scene import calibrate
-
-        single = len(self.channels) == 1
-        calibs = [calibrate(self.out_dir / ("calibration.yaml" if single else f"calibration-{ch.name}.yaml"),
-                            seed=sc.seed, mount=ch.mount).calibration for ch in self.channels]
-        with RobotDB(self.out_dir / "robots.sqlite") as db:
-            for rid in self.robots:
-                db.add_robot(rid, f"172.16.0.{rid}", marker_views(rid))
-            markers = db.markers_by_id()
-        if plugin is not None:
-            if not callable(getattr(plugin, "detect", None)):
-                raise UserError(f"localization.recognizer = {sc.recognizer!r}: {plugin.__name__} has no "
-                                f"detect(image, predicted), so it cannot localise from frames (mode vision)")
-            first = loc_seq.spawn(1)[0]          # one child, as with one camera; more cameras: its children
-            recognizers = [build_localiser(plugin, LocaliserSetup(ids, calib, markers, np.random.default_rng(q)),
-                                           sc.recognizer)
-                           for calib, q in zip(calibs, [first, *first.spawn(len(calibs) - 1)])]
-        elif sc.recognizer == "sift":
-            from rain_twin.vision.recognizer import SiftRecognizer
-            recognizers = [SiftRecognizer(markers, calib) for calib in calibs]
-        else:
-            from rain_twin.vision.recognizer import ArucoRecognizer
-            recognizers = [ArucoRecognizer(calib, robot_ids=ids) for calib in calibs]
-        if single:
-            recognizer = recognizers[0]
-        else:
-            from rain_twin.vision.multicam import MultiCameraRecognizer
-            recognizer = MultiCameraRecognizer([(ch.name, r) for ch, r in zip(self.channels, recognizers)])
-        self.localiser = recognizer
-        self.server = VisualServer(_FixTap(recognizer, self), ids)
-
     def _schedule_loops(self) -> None:
         s = self.scheduler
         for t in GOAL_SEND_TIMES_S:
             s.at(t, self._send_goals, name="goals")
         if self.timing is None:
-            s.every(1.0 / self.sc.camera_hz, self._localise, name="localise", phase_s=FIRST_LOCALISATION_S)
+            s.every(1.0 / self.sc.camera_hz, self.sensing.localise, name="localise", phase_s=FIRST_LOCALISATION_S)
         else:
-            self._sender_free_at = -math.inf
-            self._schedule_capture()
+            self.sensing.start_capture()
         s.every(POSE_PERIOD_S, self._poses, name="poses", phase_s=0.0)
         s.every(SCENE_PERIOD_S, self._scene, name="scene", phase_s=0.0)
-        s.every(CONTACT_PERIOD_S, self.contacts.sample, name="contacts")
+        s.every(CONTACT_PERIOD_S, self.sensing.contacts.sample, name="contacts")
 
     def _schedule_events(self) -> None:
         s = self.scheduler
@@ -626,6 +488,57 @@ class Twin:
     def robot(self, robot_id: int) -> Robot:
         return self.robots[robot_id]
 
+    # --- what sensing holds, as the twin's own attributes ------------------------------------------
+    @property
+    def localiser(self) -> Any:
+        """The run's localiser: the recogniser (vision mode), or the truth localiser."""
+        return self.sensing.localiser
+
+    @property
+    def server(self) -> Any:
+        """The visual server (vision mode; None in truth mode)."""
+        return self.sensing.server
+
+    @property
+    def channels(self) -> list[CameraChannel]:
+        """Every camera of the run (:class:`~rain_twin.engine.sensing.CameraChannel`), in the scenario's order."""
+        return self.sensing.channels
+
+    @property
+    def camera(self) -> Any:
+        """The first camera's renderer (None when the run renders nothing, or after close)."""
+        return self.sensing.channels[0].renderer
+
+    @property
+    def webcam(self) -> Any:
+        """The first camera's webcam model (None without ``[camera] model = "webcam"`` in vision mode)."""
+        return self.sensing.channels[0].webcam
+
+    @property
+    def frames(self) -> int:
+        """How many frames have been rendered."""
+        return self.sensing.frames
+
+    @property
+    def last_frame(self) -> np.ndarray | None:
+        """The last frame ``on_frame`` got."""
+        return self.sensing.last_frame
+
+    @property
+    def last_frames(self) -> list[np.ndarray]:
+        """The last frame of each camera, as ``on_camera_frame`` got them."""
+        return self.sensing.last_frames
+
+    @property
+    def frame_tiles(self) -> list[tuple[str, int, int, int]]:
+        """Where each camera's image lies in the frame ``on_frame`` gets: (name, x0, width, height)."""
+        return self.sensing.frame_tiles
+
+    def webcam_stats(self, channel: CameraChannel | None = None) -> dict[str, Any]:
+        """What a camera's (default: the first's) auto-exposure and encoder chose over the episode
+        (min / mean / max)."""
+        return self.sensing.webcam_stats(channel)
+
     def observe(self) -> Observation:
         """Per robot: true pose, last own datagram, COAC state, GRP guards, IR bytes, wheel
         references and ticks, current contacts."""
@@ -652,7 +565,7 @@ class Twin:
                 ir_bytes=robot.ir_bytes,
                 wheel_ref=(robot.motor.DX.RifVel, robot.motor.SX.RifVel),
                 wheel_ticks=(robot.motor.DX.MisuraEncoder, robot.motor.SX.MisuraEncoder),
-                contacts=self.contacts.current.get(rid, ()), rx_fifo_dropped=robot.tmote.counters.lost)
+                contacts=self.sensing.contacts.current.get(rid, ()), rx_fifo_dropped=robot.tmote.counters.lost)
         return Observation(self.now, out)
 
     def rebind(self, robot_id: int, coac: str) -> None:
@@ -689,20 +602,13 @@ class Twin:
             return {}
         self._closed = True
         end = {"interrupted": self.interrupted, "sim_time_s": self.now, "seed": self.sc.seed,
-               "frames_rendered": self.frames, "mujoco_warnings": self.mujoco_warnings()}
-        if self.webcam is not None:
-            end["webcam"] = self.webcam_stats()
-            if len(self.channels) > 1:
-                end["webcams"] = {ch.name: self.webcam_stats(ch) for ch in self.channels}
+               "frames_rendered": self.sensing.frames, "mujoco_warnings": self.mujoco_warnings(),
+               **self.sensing.webcam_report()}
         try:
             for fn in self._hooks["on_close"]:
                 fn(self, end)
         finally:
-            for ch in self.channels:
-                if ch.renderer is not None:
-                    ch.renderer.close()
-                    ch.renderer = None
-            self.camera = None
+            self.sensing.close()
             if self._tmp is not None:
                 shutil.rmtree(self._tmp, ignore_errors=True)
                 self._tmp = None
@@ -723,116 +629,16 @@ class Twin:
         self.scheduler.after(delay, lambda: self.radio.broadcast(payload), name="datagram")
 
     def _send_goals(self) -> None:
-        if self.server is not None:
+        server = self.sensing.server
+        if server is not None:
             for rid, (gx, gy) in self.goals.items():
                 x_cm, y_cm = units.world_to_cm(gx, gy)
-                self.server.set_goal_cm(rid, x_cm, y_cm, stamp=self.now)
-            for e in self.server.drain(self.now):
+                server.set_goal_cm(rid, x_cm, y_cm, stamp=self.now)
+            for e in server.drain(self.now):
                 self._broadcast_at(e.t_s, e.datagram)
         else:
             for rid, (gx, gy) in self.goals.items():
                 self.radio.broadcast(Localization.from_world_pose(rid, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
-
-    def _schedule_capture(self) -> None:
-        t = self.timing.frames.next_capture_s
-        self.scheduler.after(max(0.0, t - self.now), self._capture, name="capture")
-
-    def _capture(self) -> None:
-        """Lab timing: the camera's next frame; the recogniser takes it or skips it."""
-        rec = self.timing.frames.capture()
-        self._schedule_capture()
-        if rec is not None:
-            self._localise(rec)
-
-    def _localise(self, rec: Recognition | None = None) -> None:
-        """One frame: rendered (vision, or with --video), recognised, its fixes sent. ``rec`` is
-        the lab timing's recognition of it; None is lockstep."""
-        now = self.now
-        frame = None
-        frames: list[np.ndarray] = []
-        if self.renders:
-            for ch in self.channels:
-                f = ch.renderer.render(self.world.data)
-                if ch.webcam is not None:
-                    f = ch.webcam.capture(f, lambda t, ch=ch: self._blur_paths(t, ch))
-                    ch.exposures.add(ch.webcam.last)
-                frames.append(f)
-                for fn in self._hooks["on_camera_frame"]:
-                    fn(self, ch.name, f)
-            frame = frames[0] if len(frames) == 1 else compose_frames(frames)
-            self.frames += 1
-            self.last_frame = frame
-            self.last_frames = frames
-            for fn in self._hooks["on_frame"]:
-                fn(self, frame)
-        if self.server is not None:
-            image = frames[0] if len(frames) == 1 else tuple(frames)
-            emitted = (self.server.step(image, now) if rec is None
-                       else self.server.step_ready(image, now, rec.ready_s))
-            for e in emitted:
-                self._broadcast_at(e.t_s, e.datagram)
-            return
-        ids = sorted(self.robots)
-        if rec is None:
-            marker_recognised_at = self._recognised_at
-            send_at = lambda rid: marker_recognised_at(now, ids.index(rid), len(ids))   # noqa: E731
-        else:
-            ids = self.timing.fix_order(ids)           # truth mode has no votes to rank its fixes by
-            send_at = self._lab_send_time(rec)
-        unseen = self._unseen
-        if isinstance(self.localiser, NoisyTruth):
-            # one robot at a time, so its noise and its dropout draw interleave on the one generator
-            batches = [lambda rid=rid: self.localiser.locate(now, {rid: self.world.pose(rid)}) for rid in ids]
-        else:
-            batches = [lambda: self.localiser.locate(now, {rid: self.world.pose(rid) for rid in sorted(ids)})]
-        for batch in batches:
-            for f in batch():
-                rid = int(f.robot_id)
-                if rid not in self.robots:
-                    continue
-                if unseen is not None and unseen(rid):
-                    continue        # outside every camera's view: the visual server would not see it
-                for fn in self._hooks["on_fix"]:
-                    fn(self, f)
-                self._broadcast_at(send_at(rid), Localization.from_world_pose(rid, f.x_m, f.y_m, f.theta_rad).encode())
-
-    def _lab_send_time(self, rec: Recognition) -> Callable[[int], float]:
-        """Truth mode under lab timing: each fix leaves when the frame is recognised, one after the
-        other, as the visual server's sender sends them (vision/server.SEND_GAP_S apart)."""
-        def send_at(_rid: int) -> float:
-            t = max(rec.ready_s, self._sender_free_at)
-            self._sender_free_at = t + self._send_gap_s
-            return t
-        return send_at
-
-    def _blur_paths(self, exposure_s: float, channel: "CameraChannel | None" = None) -> list:
-        """Each robot's marker in the image now and ``exposure_s`` ago (from its velocities), for
-        the motion blur of ``channel``'s webcam (default: the first camera): the centre's path and the plate's turn about it (a pivot on a
-        wheel at HOLD's 1.9 rad/s turns the plate's corners ~1 px in 18 ms, as far as the centre
-        moves; a spin at 5.5 rad/s ~3 px)."""
-        from rain_twin.hardware.camera import project_world
-        from rain_twin.hardware.webcam import BlurPath
-        m, d = self.world.model, self.world.data
-        channel = channel if channel is not None else self.channels[0]
-        z = names.MARKER_TOP_Z_M
-        cam, w, h = channel.name, channel.mount.width, channel.mount.height
-        ahead = names.MARKER_SIZE_M / 2          # a point on the marker's forward axis, for the image turn
-        paths = []
-        for rid in self.robots:
-            x, y, th = self.world.pose(rid)
-            dof = self._root_dof[rid]
-            vx, vy = float(d.qvel[dof]), float(d.qvel[dof + 1])   # a free joint's linear velocity: world frame
-            wz = float(d.qvel[dof + 5])          # its angular velocity (body frame; the chassis is level)
-            x0, y0, th0 = x - vx * exposure_s, y - vy * exposure_s, th - wz * exposure_s
-            uv = project_world(m, d, [x, y, z], cam, w, h)
-            uv0 = project_world(m, d, [x0, y0, z], cam, w, h)
-            fw = project_world(m, d, [x + ahead * math.cos(th), y + ahead * math.sin(th), z], cam, w, h)
-            fw0 = project_world(m, d, [x0 + ahead * math.cos(th0), y0 + ahead * math.sin(th0), z], cam, w, h)
-            turn = math.remainder(math.atan2(fw[1] - uv[1], fw[0] - uv[0])
-                                  - math.atan2(fw0[1] - uv0[1], fw0[0] - uv0[0]), 2 * math.pi)
-            paths.append(BlurPath(float(uv[0]), float(uv[1]), float(uv0[0]), float(uv0[1]), channel.chassis_px,
-                                  float(turn)))
-        return paths
 
     def _poses(self) -> None:
         settled, step_start = True, None
@@ -866,115 +672,10 @@ class Twin:
         for fn in self._hooks["on_scene"]:
             fn(self)
 
-    # --- what the end of an episode reports --------------------------------------------------
-    def webcam_stats(self, channel: "CameraChannel | None" = None) -> dict[str, Any]:
-        """What a camera's (default: the first's) auto-exposure and encoder chose over the episode
-        (min / mean / max)."""
-        ch = channel if channel is not None else self.channels[0]
-        s = ch.exposures
-        if not s.n:
-            return {"frames": 0}
-        return {"frames": s.n, **s.summary(), "spec": {k: v for k, v in vars(ch.webcam.spec).items()}}
-
-    @property
-    def frame_tiles(self) -> list[tuple[str, int, int, int]]:
-        """Where each camera's image lies in the frame ``on_frame`` gets: (name, x0, width, height)."""
-        out, x0 = [], 0
-        for ch in self.channels:
-            out.append((ch.name, x0, ch.mount.width, ch.mount.height))
-            x0 += ch.mount.width + (FRAME_TILE_GAP_PX if len(self.channels) > 1 else 0)
-        return out
-
     def mujoco_warnings(self) -> dict[str, int]:
         """MuJoCo's warning counters now (instability, contact overflow, ...)."""
         import mujoco
         return {mujoco.mjtWarning(i).name: int(w.number) for i, w in enumerate(self.world.data.warning) if w.number}
-
-
-class _Stats:
-    """Running min / mean / max of the webcam's per-frame choices (no per-frame history)."""
-
-    FIELDS = (("exposure_s", "time_s"), ("gain", "gain"), ("jpeg_quality", "jpeg_quality"),
-              ("jpeg_bytes", "jpeg_bytes"))
-
-    def __init__(self) -> None:
-        self.n = 0
-        self.acc: dict[str, list[float]] = {}
-
-    def add(self, exposure: Any) -> None:
-        self.n += 1
-        for key, attr in self.FIELDS:
-            v = getattr(exposure, attr, None)
-            if v is None:
-                continue
-            a = self.acc.setdefault(key, [math.inf, 0.0, -math.inf, 0])
-            a[0] = min(a[0], v)
-            a[1] += v
-            a[2] = max(a[2], v)
-            a[3] += 1
-
-    def summary(self) -> dict[str, list]:
-        out: dict[str, list] = {}
-        for key, _ in self.FIELDS:
-            a = self.acc.get(key)
-            out[key] = [a[0], a[1] / a[3], a[2]] if a else []
-        return out
-
-
-@dataclass
-class CameraChannel:
-    """One webcam of the run: where it hangs, its webcam model (None: the clean render), its renderer
-    (in a rendering run) and what its auto-exposure chose."""
-
-    mount: Any                      # world/camera.CameraMount
-    webcam: Any = None              # world/webcam.Webcam
-    chassis_px: float = 0.0         # a chassis' half-diagonal in its image (the blur patch)
-    renderer: Any = None            # world/camera.OverheadCamera
-    exposures: _Stats = field(default_factory=_Stats)
-
-    @property
-    def name(self) -> str:
-        return self.mount.name
-
-
-FRAME_TILE_GAP_PX = 4               # between the cameras' images in the frame on_frame gets
-
-
-def compose_frames(frames: list[np.ndarray]) -> np.ndarray:
-    """The cameras' frames side by side, top-aligned, FRAME_TILE_GAP_PX of black between them."""
-    h = max(f.shape[0] for f in frames)
-    w = sum(f.shape[1] for f in frames) + FRAME_TILE_GAP_PX * (len(frames) - 1)
-    out = np.zeros((h, w, 3), np.uint8)
-    x0 = 0
-    for f in frames:
-        out[:f.shape[0], x0:x0 + f.shape[1]] = f[..., :3]
-        x0 += f.shape[1] + FRAME_TILE_GAP_PX
-    return out
-
-
-def camera_mounts(sc: Scenario) -> list:
-    """The world/camera.CameraMount of each of a scenario's cameras: its [[cameras]], or the arena's
-    ``overhead`` alone (the thesis) when it has none."""
-    from rain_twin.hardware.camera import OVERHEAD_MOUNT, CameraMount
-    if not sc.cameras:
-        return [OVERHEAD_MOUNT]
-    return [CameraMount(c.name, c.position[0], c.position[1], c.height_m, c.fovy_deg, c.resolution[0],
-                        c.resolution[1], c.yaw_deg) for c in sc.cameras]
-
-
-class _FixTap:
-    """The recogniser as the visual server sees it, telling each fix to the twin's ``on_fix``."""
-
-    def __init__(self, inner: Any, twin: Twin) -> None:
-        self.inner = inner
-        self.twin = twin
-
-    def detect(self, image: np.ndarray, predicted: Any) -> list:
-        fixes = self.inner.detect(image, predicted)
-        for f in fixes:
-            for fn in self.twin._hooks["on_fix"]:
-                fn(self.twin, f)
-        return fixes
 
 
 def known_state_name(state: int | None) -> str | None:
