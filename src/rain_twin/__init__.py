@@ -19,6 +19,6 @@ def __getattr__(name: str):
         from rain_twin.runlog.recorders import Twin
         return Twin
     if name == "TwinObserver":
-        from rain_twin.engine.twin import TwinObserver
+        from rain_twin.engine.observer import TwinObserver
         return TwinObserver
     raise AttributeError(f"module 'rain_twin' has no attribute {name!r}")

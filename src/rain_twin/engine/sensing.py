@@ -325,9 +325,9 @@ class Sensing:
 
     def blur_paths(self, exposure_s: float, channel: CameraChannel | None = None) -> list:
         """Each robot's marker in the image now and ``exposure_s`` ago (from its velocities), for
-        the motion blur of ``channel``'s webcam (default: the first camera): the centre's path and the plate's turn about it (a pivot on a
-        wheel at HOLD's 1.9 rad/s turns the plate's corners ~1 px in 18 ms, as far as the centre
-        moves; a spin at 5.5 rad/s ~3 px)."""
+        the motion blur of ``channel``'s webcam (default: the first camera): the centre's path and
+        the plate's turn about it (a pivot on a wheel at HOLD's 1.9 rad/s turns the plate's corners
+        ~1 px in 18 ms, as far as the centre moves; a spin at 5.5 rad/s ~3 px)."""
         from rain_twin.hardware.camera import project_world
         from rain_twin.hardware.webcam import BlurPath
         m, d = self.world.model, self.world.data

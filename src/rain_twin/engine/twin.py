@@ -6,12 +6,29 @@
             print(obs.t, obs.robots[1].state, obs.robots[1].pose)
 
 One :class:`Twin` builds the world for a :class:`~rain_twin.scenario.schema.Scenario` (MJCF,
-robots with their firmware, the radio, the localiser) and runs every firmware loop,
-the radio and the camera from one scheduler. What happens is told to *observers*
-through explicit hooks (:class:`TwinObserver`): the MCAP log (run.py's ``McapRecorder``),
-the scenario's faults (:class:`ScenarioFaults`, attached by the Twin itself), the video
-and mosaic, the progress bar, and whatever a user attaches. A Twin with no observer
-but its faults writes nothing.
+robots with their firmware, the radio) and runs every firmware loop, the radio and the camera
+from one scheduler. It is split the way ``dm_control.rl.control`` splits an Environment from
+its Task, in four parts:
+
+* this module, the Environment: the world, the scheduler and the stepping (:meth:`Twin.advance`,
+  :meth:`Twin.run`, :attr:`Twin.done`), the observers and the dispatch of their hooks,
+  :meth:`Twin.observe`, :meth:`Twin.rebind`, episodes (:meth:`Twin.reset`, :meth:`Twin.close`);
+* engine/task.py, the :class:`~rain_twin.engine.task.Task`: the goals, arrival, the scenario's
+  faults (:class:`~rain_twin.engine.task.ScenarioFaults`, an observer) and events;
+* engine/sensing.py, :class:`~rain_twin.engine.sensing.Sensing`: the contacts, the cameras
+  (render, webcam model, motion blur) and the localiser (truth, or the visual server);
+* engine/robot.py, each :class:`~rain_twin.engine.robot.Robot`'s stack.
+
+The Twin calls into the task and sensing at fixed points: it builds both after the robots, attaches the
+task's faults among the observers, and schedules every periodic task itself, in one place
+(:meth:`Twin._schedule_loops`), so that their order on the scheduler (same-step tasks run by
+priority, then creation order) is the one of the log. They call back only to tell the observers
+(``_tell``, :meth:`fault`, :meth:`event`), to send a localisation (``_broadcast_at``) and to rebind.
+
+What happens is told to *observers* through explicit hooks
+(:class:`~rain_twin.engine.observer.TwinObserver`): the MCAP log (runlog.recorders'
+``McapRecorder``), the scenario's faults, the video and mosaic, the progress bar, and whatever a
+user attaches. A Twin with no observer but its faults writes nothing.
 
 Randomness: one ``np.random.SeedSequence(seed)`` is split into the radio, the localiser
 (truth noise, dropouts; it spawns the webcam's noise: the first camera's, whose own
@@ -24,14 +41,6 @@ Timing (``[timing] model``): ``"lab"`` runs the camera free, takes each frame th
 is free for, and sends a frame's fixes once it is recognised, through the gateway's SLIP line
 (sim/timing.py, hardware/radio.py); ``"lockstep"`` takes a frame every ``1 / camera_hz`` and
 spreads its fixes over a fixed 100 ms (vision/server.marker_recognised_at).
-
-Localisation: in vision mode every camera's rendered frame (the arena's ``overhead``, or the
-scenario's ``[[cameras]]``, each with its own calibration; vision/multicam.py picks the best
-camera's fix per robot) goes through the webcam model (``[camera]``) and then the visual server (vision/server.py) with the scenario's
-recogniser, a built-in (``sift``, ``aruco``) or a plug-in (rain_twin.plugins); in truth
-mode a :class:`~rain_twin.plugins.PoseLocaliser` gets the true poses (the built-in
-:class:`NoisyTruth` adds the recogniser's measured noise), and its fixes leave at the
-times the visual server would send them.
 """
 
 from __future__ import annotations
@@ -40,111 +49,30 @@ import math
 import shutil
 import tempfile
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rain_twin.core import names, units
 from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import Localization, State
+from rain_twin.engine.observer import HOOKS, TwinObserver
+from rain_twin.engine.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
 from rain_twin.engine.sensing import CONTACT_PERIOD_S, FIRST_LOCALISATION_S, CameraChannel, Sensing, camera_mounts
-from rain_twin.engine.task import GOAL_THRESHOLD_M, STOPPED_SPEED_M_S, STOPPED_WINDOW_S, STOPPED_YAW_RATE_RAD_S
+from rain_twin.engine.task import DEFAULT_COAC, GOAL_SEND_TIMES_S, Task
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
 from rain_twin.plugins import is_dotted, resolve_coac
-from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.scenario.schema import Scenario
 from rain_twin.sim.timing import LabTiming
-from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world
-from rain_twin.engine.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTACLE, Robot
-from rain_twin.world.assembly import mujoco_scheduler
+from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world, mujoco_scheduler
 
 POSE_PERIOD_S = 0.02            # on_poses (and /rain<id>/truth/pose) at 50 Hz
 SCENE_PERIOD_S = 0.1            # on_scene at 10 Hz
-GOAL_SEND_TIMES_S = (0.2, 0.3, 0.4)   # FINAL_STATUS goals, repeated: the radio may lose one
-# A run is done early once every robot's COAC says GOAL_REACHED and every robot has been
-# within GOAL_THRESHOLD_M of its goal and stopped (analysis.stopped_at_end: every logged
-# pose-to-pose step below STOPPED_SPEED_M_S and STOPPED_YAW_RATE_RAD_S) for
-# STOP_AFTER_GOAL_S, so the summary, which asks the same of the log's last
-# STOPPED_WINDOW_S, calls every robot arrived.
-STOP_AFTER_GOAL_S = STOPPED_WINDOW_S
 # The built-in COACs, by the name a scenario gives them, and the component each is registered as.
-COAC_NAMES = {"grp_apf": COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacle": COAC_GRP_OBSTACLE}
+COAC_NAMES = {DEFAULT_COAC: COAC_COMPONENT, "apf_only": COAC_APF_ONLY, "grp_obstacle": COAC_GRP_OBSTACLE}
 GUARD_ATTRS = ("theta_in_cone", "theta_eq_phi", "theta_eq_max", "phi_in_cone", "dist_null")
-
-HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses", "on_scene",
-         "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
-
-
-class TwinObserver:
-    """Something that watches a :class:`Twin`. Override the hooks you need; each gets the
-    twin first (``twin.now``, ``twin.now_ns`` give the simulated time).
-
-    Hooks run inside the simulation loop, in attachment order. Only overridden hooks are
-    called (a base-class no-op costs nothing).
-    """
-
-    def on_start(self, twin: "Twin") -> None:
-        """The episode is assembled, before the first step (schedule your own tasks here:
-        ``twin.scheduler.every(...)``)."""
-
-    def on_air(self, twin: "Twin", record: Any) -> None:
-        """A frame's time on the air is decided (hardware/radio.FrameRecord: its ``seq``, ``payload``,
-        ``t_start`` and ``t_end``; ``t_start`` None when channel access failed)."""
-
-    def on_datagram(self, twin: "Twin", robot_id: int, payload: bytes) -> None:
-        """A radio frame reached robot ``robot_id``'s TMote (before the RX FIFO)."""
-
-    def on_drop(self, twin: "Twin", robot_id: int, payload: bytes, reason: str, seq: int) -> None:
-        """A frame for ``robot_id``'s TMote never reached its process: ``reason`` ``"overflow"``
-        (its CC2420 RX FIFO was full), ``"flush"`` (the driver's SFLUSHRX cleared it after an
-        overflow) or ``"radio"`` (the radio lost it); ``seq`` is the frame's number on the air."""
-
-    def on_cycle(self, twin: "Twin", robot_id: int, command: int) -> None:
-        """A COAC cycle ended with ``command`` sent to the motors (``twin.robot(id)`` has the rest)."""
-
-    def on_blind_halt(self, twin: "Twin", robot_id: int) -> None:
-        """``fix_timeout_s``: the main process's watchdog halted a robot whose own fixes stopped."""
-
-    def on_pid(self, twin: "Twin", robot_id: int, sample: Any) -> None:
-        """A PSoC_MOTOR interrupt (world/robot.PidSample)."""
-
-    def on_i2c(self, twin: "Twin", robot_id: int, record: Any) -> None:
-        """One I2C transfer on the robot's bus (hardware/i2c.I2CRecord, with its exact times)."""
-
-    def on_poses(self, twin: "Twin", poses: Mapping[int, tuple[float, float, float]]) -> None:
-        """Every POSE_PERIOD_S: each robot's true world pose (m, m, rad)."""
-
-    def on_scene(self, twin: "Twin") -> None:
-        """Every SCENE_PERIOD_S."""
-
-    def on_contact(self, twin: "Twin", robot_id: int, other: str, force_n: float) -> None:
-        """A chassis contact began, continues (every CONTACT_REPEAT_S) or ended (``force_n`` 0)."""
-
-    def on_camera_frame(self, twin: "Twin", camera: str, frame: np.ndarray) -> None:
-        """One camera's rendered frame (after its webcam model), RGB at its resolution: every
-        camera of the run (``twin.channels``) in turn, ``overhead`` alone without [[cameras]]."""
-
-    def on_frame(self, twin: "Twin", frame: np.ndarray) -> None:
-        """The run's rendered frame (after the webcam model), RGB 640 x 480; with [[cameras]], the
-        cameras' frames side by side (``twin.frame_tiles`` says where each one is)."""
-
-    def on_fix(self, twin: "Twin", fix: Any) -> None:
-        """The localiser recognised a robot (a vision/recognizer.Fix-like object)."""
-
-    def on_send(self, twin: "Twin", payload: bytes) -> bool:
-        """A localisation datagram is about to be broadcast; return False to lose it."""
-        return True
-
-    def on_fault(self, twin: "Twin", record: dict) -> None:
-        """A fault was applied (``{"kind", "robot_id", "detail"}``)."""
-
-    def on_event(self, twin: "Twin", record: dict) -> None:
-        """A scenario event ran (e.g. ``{"kind": "rebind", ...}``)."""
-
-    def on_close(self, twin: "Twin", end: dict) -> None:
-        """The episode ends (``end["interrupted"]``); write what you hold."""
 
 
 @dataclass(frozen=True)
@@ -172,70 +100,6 @@ class RobotObservation:
 class Observation:
     t: float
     robots: dict[int, RobotObservation]
-
-
-class ScenarioFaults(TwinObserver):
-    """The scenario's [faults] on the twin: hardware faults at t = 0, I2C NACKs at their
-    times, and localisation dropouts (independent, or a two-state Gilbert chain when bursty).
-    Each applied fault is told through ``on_fault``."""
-
-    def __init__(self, sc: Scenario, rng: np.random.Generator) -> None:
-        self.sc = sc
-        self.rng = rng
-        self._bad: dict[int, bool] = {}
-
-    def on_start(self, twin: "Twin") -> None:
-        sc, m = self.sc, twin.world.model
-        self._bad = {rid: False for rid in twin.robots}
-        for rid, robot in twin.robots.items():
-            if sc.ir_noise_v is not None:
-                robot.ir.noise_v = sc.ir_noise_v
-                twin.fault({"kind": "ir_noise", "robot_id": rid, "detail": {"noise_v": sc.ir_noise_v}})
-            dead = frozenset(s - 1 for r, s in sc.ir_dead if r == rid)
-            if dead:
-                robot.ir.dead = dead
-                twin.fault({"kind": "ir_dead", "robot_id": rid, "detail": {"sensors": sorted(d + 1 for d in dead)}})
-            if sc.motor_imbalance:
-                aid = m.actuator(names.robot(rid, names.MOTORS["left"])).id
-                m.actuator_gainprm[aid, 0] *= 1.0 - sc.motor_imbalance
-                twin.fault({"kind": "motor_imbalance", "robot_id": rid,
-                            "detail": {"left_gain_factor": 1.0 - sc.motor_imbalance}})
-            if sc.tyre_friction is not None:
-                for side in ("left", "right"):
-                    m.geom_friction[m.geom(names.robot(rid, f"wheel_{side}_collision")).id, 0] = sc.tyre_friction
-                twin.fault({"kind": "wheel_slip", "robot_id": rid, "detail": {"tyre_friction": sc.tyre_friction}})
-            if sc.radio_loss or sc.radio_latency_s:
-                twin.fault({"kind": "radio", "robot_id": rid, "detail": {
-                    "loss": sc.radio_loss, "extra_latency_s": sc.radio_latency_s}})
-        for rid, slave, at in sc.i2c_nack:
-            twin.scheduler.at(at, lambda rid=rid, slave=slave: self._nack(twin, rid, slave),
-                              name=f"nack rain{rid} {slave}")
-
-    def _nack(self, twin: "Twin", rid: int, slave: str) -> None:
-        twin.robots[rid].bus.set_nack(I2CAddress[slave.upper()], True)
-        twin.fault({"kind": "i2c_nack", "robot_id": rid, "detail": {"slave": slave}})
-
-    def on_send(self, twin: "Twin", payload: bytes) -> bool:
-        if payload[1] == MsgType.STATUS and self._dropped(int(payload[0])):
-            twin.fault({"kind": "localization_dropout", "robot_id": int(payload[0]), "detail": {}})
-            return False
-        return True
-
-    def _dropped(self, rid: int) -> bool:
-        p = self.sc.localization_dropout
-        if not p:
-            return False
-        if p >= 1.0:
-            return True
-        if self.sc.localization_burst_s <= 0:
-            return bool(self.rng.random() < p)
-        mean_burst = max(1.0, self.sc.localization_burst_s * self.sc.camera_hz)   # in localisations
-        p_bad_to_good = 1.0 / mean_burst
-        p_good_to_bad = p * p_bad_to_good / (1.0 - p)      # stationary loss fraction = p
-        bad = self._bad.get(rid, False)
-        bad = (self.rng.random() >= p_bad_to_good) if bad else (self.rng.random() < p_good_to_bad)
-        self._bad[rid] = bad
-        return bad
 
 
 def scenario_base_dir(sc: Scenario) -> Path | None:
@@ -266,6 +130,10 @@ class Twin:
     raises); ``None`` writes nothing.
     ``render`` renders the overhead camera even in truth mode (vision mode always does).
     ``observers`` are attached before the first episode starts.
+
+    Each episode has its own ``task`` (:class:`~rain_twin.engine.task.Task`) and ``sensing``
+    (:class:`~rain_twin.engine.sensing.Sensing`); what they hold that the twin always showed
+    (``goals``, ``arrived``, ``localiser``, ``channels``, ``frame_tiles``, ``frames``, ...) reads through to them.
     """
 
     def __init__(self, scenario: "Scenario | str | Path", *, seed: int | None = None,
@@ -314,7 +182,7 @@ class Twin:
         observers: list[TwinObserver] = []
         if self.log_dir is not None:
             observers += self.recorders(self.out_dir, self.render_frames)
-        observers.append(ScenarioFaults(self.sc, self.loc_rng))
+        observers.append(self.task.faults)
         self._hooks: dict[str, list[Callable]] = {h: [] for h in HOOKS}
         self.observers: list[TwinObserver] = []
         for o in [*observers, *self.user_observers]:
@@ -324,7 +192,7 @@ class Twin:
         self._schedule_loops()
         for fn in self._hooks["on_start"]:
             fn(self)
-        self._schedule_events()
+        self.task.start_events(self)
         if self.progress:       # last: its ticks change no task's order
             self._attach(bar := self.progress_bar())
             bar.on_start(self)
@@ -364,6 +232,8 @@ class Twin:
             self._hooks[h].append(getattr(observer, h))
 
     def _build(self) -> None:
+        """The episode's world from the scenario: the generator tree, the lab's clocks, the MJCF,
+        the scheduler and the radio, the robots (engine/robot.py), then the task and sensing."""
         sc = self.sc
         seq = np.random.SeedSequence(sc.seed)
         radio_seq, loc_seq, *robot_seqs = seq.spawn(2 + len(sc.robots))
@@ -406,10 +276,8 @@ class Twin:
                           mclk_factor=self.timing.mclk[r.robot_id] if self.timing is not None else 1.0)
             self.robots[r.robot_id] = robot
             self._wire(r.robot_id, robot)
-        self.goals = {r.robot_id: r.goal for r in sc.robots}
         self._last_datagram: dict[int, tuple[float, bytes]] = {}
-        self._goal_since: float | None = None
-        self._last_pose: dict[int, tuple[float, float, float, float]] = {}
+        self.task = Task(sc, self.robots, self.loc_rng)
         self.sensing = Sensing(self, mounts, loc_seq, base_dir)
 
     def _wire(self, rid: int, robot: Robot) -> None:
@@ -426,9 +294,13 @@ class Twin:
         robot.bus.subscribe(lambda rec: [fn(self, rid, rec) for fn in self._hooks["on_i2c"]])
 
     def _schedule_loops(self) -> None:
+        """Every periodic task of the episode, created here in this order (the scheduler runs
+        same-step tasks by priority, then creation order, so the order is the log's): the task's
+        goals, sensing's frames (lockstep) or free-running camera (lab), the poses (to the task's
+        arrival and the observers), the scene, and sensing's contact samples."""
         s = self.scheduler
         for t in GOAL_SEND_TIMES_S:
-            s.at(t, self._send_goals, name="goals")
+            s.at(t, lambda: self.task.send_goals(self), name="goals")
         if self.timing is None:
             s.every(1.0 / self.sc.camera_hz, self.sensing.localise, name="localise", phase_s=FIRST_LOCALISATION_S)
         else:
@@ -436,14 +308,6 @@ class Twin:
         s.every(POSE_PERIOD_S, self._poses, name="poses", phase_s=0.0)
         s.every(SCENE_PERIOD_S, self._scene, name="scene", phase_s=0.0)
         s.every(CONTACT_PERIOD_S, self.sensing.contacts.sample, name="contacts")
-
-    def _schedule_events(self) -> None:
-        s = self.scheduler
-        for ev in self.sc.events:
-            s.at(ev.at_s, lambda ev=ev: self.rebind(ev.robot_id, ev.coac), name=f"rebind rain{ev.robot_id}")
-        if self.sc.coac != "grp_apf":
-            for rid in self.robots:
-                self.rebind(rid, self.sc.coac)
 
     # --- stepping ----------------------------------------------------------------------------------
     @property
@@ -456,17 +320,18 @@ class Twin:
 
     @property
     def arrived(self) -> bool:
-        """Every robot settled on its goal (COAC GOAL_REACHED, within the threshold, still) for
-        STOP_AFTER_GOAL_S: what the summary will call arrived."""
-        if self._goal_since is None:         # polled after every batch of tasks: the usual answer first
-            return False
-        last = next(iter(self._last_pose.values()), None)
-        return last is not None and last[0] - self._goal_since >= STOP_AFTER_GOAL_S - 1e-9
+        """Every robot settled on its goal for the task's STOP_AFTER_GOAL_S (:attr:`Task.arrived`)."""
+        return self.task.arrived
 
     @property
     def done(self) -> bool:
-        """The scenario's duration is over, or every robot has arrived."""
-        return self.now >= self.sc.duration_s - 1e-9 or self.arrived
+        """The scenario's duration is over, or every robot has arrived (:meth:`Task.done`)."""
+        return self.task.done(self.now)
+
+    @property
+    def goals(self) -> dict[int, tuple[float, float]]:
+        """Each robot's world goal (m), the task's."""
+        return self.task.goals
 
     def advance(self, seconds: float, *, until: Callable[[], bool] | None = None) -> Observation:
         """Run every firmware loop, the radio and the camera for ``seconds`` of simulated time
@@ -481,8 +346,9 @@ class Twin:
 
     def run(self, *, should_stop: Callable[[], bool] | None = None) -> Observation:
         """Advance until :attr:`done` (duration over or every robot arrived), or ``should_stop``."""
-        stop = (lambda: self.arrived or should_stop()) if should_stop is not None else (lambda: self.arrived)
-        self.scheduler.run_until(self.sc.duration_s, stop)
+        task = self.task
+        stop = (lambda: task.arrived or should_stop()) if should_stop is not None else (lambda: task.arrived)
+        self.scheduler.run_until(task.duration_s, stop)
         return self.observe()
 
     def robot(self, robot_id: int) -> Robot:
@@ -583,15 +449,17 @@ class Twin:
                                                  "previous": event.previous, "t": event.time}})
 
     def _tell(self, hook: str, *args: Any) -> None:
-        """Tell every observer of ``hook`` (the parts' way to reach them: sensing's contacts, ...)."""
+        """Tell every observer of ``hook`` (sensing's way to reach them: contacts, frames, fixes)."""
         for fn in self._hooks[hook]:
             fn(self, *args)
 
     def fault(self, record: dict) -> None:
+        """Tell the observers a fault was applied (the task's ScenarioFaults call it)."""
         for fn in self._hooks["on_fault"]:
             fn(self, record)
 
     def event(self, record: dict) -> None:
+        """Tell the observers a scenario event ran (a rebind)."""
         for fn in self._hooks["on_event"]:
             fn(self, record)
 
@@ -622,51 +490,21 @@ class Twin:
 
     # --- periodic work ---------------------------------------------------------------------------
     def _broadcast_at(self, t_s: float, payload: bytes) -> None:
+        """The PC's datagram ``payload`` on the radio at ``t_s``, unless an ``on_send`` hook loses it
+        (the task's localisation dropouts)."""
         for fn in self._hooks["on_send"]:
             if fn(self, payload) is False:
                 return
         delay = max(0.0, t_s - self.now)
         self.scheduler.after(delay, lambda: self.radio.broadcast(payload), name="datagram")
 
-    def _send_goals(self) -> None:
-        server = self.sensing.server
-        if server is not None:
-            for rid, (gx, gy) in self.goals.items():
-                x_cm, y_cm = units.world_to_cm(gx, gy)
-                server.set_goal_cm(rid, x_cm, y_cm, stamp=self.now)
-            for e in server.drain(self.now):
-                self._broadcast_at(e.t_s, e.datagram)
-        else:
-            for rid, (gx, gy) in self.goals.items():
-                self.radio.broadcast(Localization.from_world_pose(rid, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
-
     def _poses(self) -> None:
-        settled, step_start = True, None
-        poses = {}
-        now_s = self.now
-        for rid, robot in self.robots.items():
-            pose = self.world.pose(rid)
-            poses[rid] = pose
-            now = (now_s, *pose)
-            prev = self._last_pose.get(rid)
-            self._last_pose[rid] = now
-            settled = settled and prev is not None and self._settled_step(rid, robot, prev, now)
-            step_start = prev[0] if prev is not None else None
-        if not settled:
-            self._goal_since = None
-        elif self._goal_since is None:
-            self._goal_since = step_start        # the streak's first step starts at the previous pose
+        """Every POSE_PERIOD_S: each robot's true pose, to the task (arrival) and the observers."""
+        pose = self.world.pose
+        poses = {rid: pose(rid) for rid in self.robots}
+        self.task.after_poses(self.scheduler.now, poses)
         for fn in self._hooks["on_poses"]:
             fn(self, poses)
-
-    def _settled_step(self, rid: int, robot: Robot, prev: tuple, now: tuple) -> bool:
-        """On its goal and still on the logged step prev -> now, as analysis.summarize judges it."""
-        dt = max(now[0] - prev[0], 1e-12)
-        gx, gy = self.goals[rid]
-        return (robot.last_command == State.GOAL_REACHED
-                and math.hypot(now[1] - gx, now[2] - gy) <= GOAL_THRESHOLD_M
-                and math.hypot(now[1] - prev[1], now[2] - prev[2]) / dt < STOPPED_SPEED_M_S
-                and abs(math.remainder(now[3] - prev[3], 2 * math.pi)) / dt < STOPPED_YAW_RATE_RAD_S)
 
     def _scene(self) -> None:
         for fn in self._hooks["on_scene"]:
