@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
 
-import rain_twin.apps.run as run_module  # noqa: E402
+import rain_twin.engine.task as task_module  # noqa: E402
 from rain_twin.analysis import read_log  # noqa: E402
 from rain_twin.apps.cli import main as cli_main  # noqa: E402
 
@@ -55,7 +55,7 @@ def main() -> None:
     parser.add_argument("--scenarios", nargs="+", default=list(BUILT_INS))
     parser.add_argument("--out", type=Path, default=Path("/tmp/check_goals"))
     args = parser.parse_args()
-    run_module.STOP_AFTER_GOAL_S = args.hold
+    task_module.STOP_AFTER_GOAL_S = args.hold      # Task.arrived reads it at each poll
     print("| scenario | seed | robot | first within threshold (s) | final distance (cm) | moved in last 5 s (cm) | contacts | on goal at the end |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     for name in args.scenarios:
