@@ -787,7 +787,6 @@ def test_main_process_never_raises_and_counts_every_datagram(robot_id, codes, da
        frames=st.lists(st.tuples(st.integers(0, 300), st.one_of(datagram_like, st.binary(max_size=120))),
                        max_size=25))
 def test_tmote_fifo_and_main_process_never_raise_and_account_for_every_frame(codes, frames):
-    import mujoco
 
     from rain_twin.hardware.tmote import TMote
     from rain_twin.sim.scheduler import Scheduler

@@ -118,6 +118,7 @@ def test_wheel_slip_from_low_tyre_friction(tmp_path):
     assert result.summary["faults"]["wheel_slip"] == 1
 
 
+@pytest.mark.unit
 def test_fault_keys_are_validated(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name="x"\nseed=1\nduration_s=5.0\n[faults]\nir_dead=[{robot=2, sensor=3}]\n'
@@ -144,14 +145,12 @@ def _lossy_gap_passage(tmp_path, seeds: int) -> tuple[int, float]:
     return reached, worst_force
 
 
-@pytest.mark.slow       # the study (40 s): `pytest -m slow`; make test runs the 10-seed check below
-def test_gap_passage_with_30_percent_localisation_loss_reaches_the_goal_in_95_of_100_seeds(tmp_path):
-    reached, worst_force = _lossy_gap_passage(tmp_path, 100)
-    assert reached >= 95, reached
+@pytest.mark.parametrize("seeds, need", [
+    pytest.param(10, 9, marks=pytest.mark.system, id="9_of_10"),
+    # the study (40 s): `pytest -m studies`; make test runs the 10-seed check above
+    pytest.param(100, 95, marks=pytest.mark.slow, id="95_of_100"),
+])
+def test_gap_passage_with_30_percent_localisation_loss_reaches_the_goal(tmp_path, seeds, need):
+    reached, worst_force = _lossy_gap_passage(tmp_path, seeds)
+    assert reached >= need, reached
     assert worst_force <= MAX_IMPACT_N, worst_force     # never harder than the thesis robot could
-
-
-def test_gap_passage_with_30_percent_localisation_loss_reaches_the_goal_in_9_of_10_seeds(tmp_path):
-    reached, worst_force = _lossy_gap_passage(tmp_path, 10)
-    assert reached >= 9, reached
-    assert worst_force <= MAX_IMPACT_N, worst_force

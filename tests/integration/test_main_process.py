@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import mujoco
 import pytest
 
 from rain_twin.tmote.crtk import Runtime

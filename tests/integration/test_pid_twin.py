@@ -10,7 +10,6 @@ from rain_twin.sim.timer import SchedulerTimer
 from rain_twin.core.protocol import MotorCommand, MsgType
 from rain_twin.core.units import PID_PERIOD_S
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.sim.scheduler import Scheduler
 from rain_twin.world.assembly import mujoco_scheduler
 
 REF_BYTE = 80                       # V_STRAIGHT: 80 * 10 = 800 ticks per 100 ms

@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from rain_twin.core import names, units
+from rain_twin.core import units
 from rain_twin.tmote.motor_stub import V_HOLD
 from rain_twin.hardware.radio import RadioMedium
 from rain_twin.core.protocol import State
@@ -23,7 +23,6 @@ from rain_twin.engine.robot import (
     TruthLocaliser,
     disc_centre_world,
 )
-from rain_twin.sim.scheduler import Scheduler
 from rain_twin.world.assembly import mujoco_scheduler
 
 DISC_TOUCH_M = 2 * units.RESERVED_RADIUS_CM / 100          # 2 (R_C + R_s) = 0.5 m

@@ -251,6 +251,7 @@ def test_every_cut_of_a_file_says_truncated_and_keeps_a_prefix(known, tmp_path):
         read_log(cut)
 
 
+@pytest.mark.integration
 def test_replay_of_a_cut_log_says_truncated_and_recovers_it(known, tmp_path, capsys):
     """`replay` names the cut, not an interruption; an unknown wall time is unknown; the log
     is rewritten complete (the indexed reader opens it) with the original kept beside it."""
@@ -613,6 +614,7 @@ def test_summary_names_the_policy_that_ran(tmp_path):
                                           "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask"])
 
 
+@pytest.mark.system
 def test_summary_json_is_the_replay_of_its_log(tmp_path):
     """A real truth-mode run: summary.json equals summarize(read_log(run.mcap)), and the run's
     early stop agrees with the summary's definition of arrived."""

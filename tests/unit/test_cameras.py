@@ -24,7 +24,7 @@ EAST = {**WEST, "name": "east", "position": [0.45, 0.0]}
 
 
 def test_no_cameras_table_is_the_thesis_overhead_camera():
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
     from rain_twin.engine.calib_scene import FLOOR_PLACES, floor_places
     from rain_twin.hardware.camera import OVERHEAD_MOUNT
 
@@ -66,7 +66,7 @@ def test_a_bad_cameras_key_is_one_line_naming_it(cameras, key):
 
 
 def test_each_camera_is_in_the_mjcf_where_the_scenario_hangs_it():
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
     from rain_twin.world.assembly import RobotSpec, compile_world
     from rain_twin.hardware.camera import pinhole_intrinsics, project_world
 
@@ -88,10 +88,11 @@ def test_each_camera_is_in_the_mjcf_where_the_scenario_hangs_it():
 
 
 @pytest.mark.render
+@pytest.mark.integration
 def test_a_lower_camera_is_calibrated_as_well_as_the_overhead(tmp_path):
     """The calibration rig under the 1.2 m west camera: focal length within 0.2 %, principal point
     within 1 px, camera position within 3 mm of the rendered camera (the overhead: 0.05 %, 0.6 px, 1.3 mm)."""
-    from rain_twin.engine.twin import camera_mounts
+    from rain_twin.engine.sensing import camera_mounts
     from rain_twin.engine.calib_scene import calibrate
 
     west = camera_mounts(scenario.load(TWO))[0]
@@ -152,6 +153,7 @@ def test_the_server_gets_one_fix_per_robot_from_the_camera_with_most_inliers():
 
 
 @pytest.mark.render
+@pytest.mark.integration
 def test_adding_a_camera_changes_no_other_random_stream():
     """The first camera's webcam noise is the one-camera run's stream; the second camera's is new;
     the radio's and the robots' are the same (one seeded tree, each camera a child of the first's)."""
@@ -183,6 +185,7 @@ def fig_6_2_runs(tmp_path_factory):
 
 
 @pytest.mark.render
+@pytest.mark.system
 def test_two_lower_cameras_recognise_more_than_one_at_2_m_and_the_run_still_arrives(fig_6_2_runs):
     """Fig. 6.2's lighting, seed 1, vision: two webcams 1.2 m up recognise the robot on more frames
     than the one 2 m up, and each run passes over the goal, comes back and arrives, or fails for a
@@ -206,6 +209,7 @@ def test_two_lower_cameras_recognise_more_than_one_at_2_m_and_the_run_still_arri
 
 
 @pytest.mark.render
+@pytest.mark.system
 def test_each_camera_has_its_calibration_and_its_image_topic_in_the_run_folder(fig_6_2_runs):
     from mcap.reader import make_reader
 
@@ -225,6 +229,7 @@ def test_each_camera_has_its_calibration_and_its_image_topic_in_the_run_folder(f
 
 
 @pytest.mark.render
+@pytest.mark.system
 def test_two_cameras_same_seed_same_run():
     """Two cameras, seed 1, 1.6 s of vision twice: the same fixes (pose, inliers, camera) and the same
     true poses, array-equal."""

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import pytest
 
 from rain_twin.sim.contiki import ProcessClock, Wait

@@ -6,7 +6,6 @@ import itertools
 import math
 import socket
 
-import mujoco
 import numpy as np
 import pytest
 

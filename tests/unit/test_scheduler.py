@@ -6,7 +6,7 @@ import mujoco
 import pytest
 
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.sim.scheduler import RateError, Scheduler
+from rain_twin.sim.scheduler import RateError
 from rain_twin.world.assembly import mujoco_scheduler
 
 

@@ -47,6 +47,7 @@ def local_sweeps(tmp_path_factory):
     return {k: run_sweep("gap_passage", SEEDS, workers=k, out=base / f"w{k}", progress=False) for k in (1, 2)}
 
 
+@pytest.mark.system
 def test_two_workers_give_the_same_runs_as_one(local_sweeps):
     one, two = local_sweeps[1], local_sweeps[2]
     assert [(r["combo"], r["seed"]) for r in one.rows] == [(0, s) for s in range(SEEDS)]
@@ -57,6 +58,7 @@ def test_two_workers_give_the_same_runs_as_one(local_sweeps):
     assert one.summary[0]["min_reserved_disc_distance_m"] is None     # one robot: no disc pairs
 
 
+@pytest.mark.system
 def test_run_folders_keep_only_the_summary(local_sweeps):
     res = local_sweeps[2]
     folders = sorted((res.out_dir / "runs").glob("*/seed-*"))
@@ -66,6 +68,7 @@ def test_run_folders_keep_only_the_summary(local_sweeps):
         assert json.loads((f / "summary.json").read_text())["seed"] == int(f.name.split("-")[1])
 
 
+@pytest.mark.system
 def test_csv_files_have_the_expected_columns(local_sweeps):
     res = local_sweeps[1]
     with res.files["results"].open() as f:
@@ -81,6 +84,7 @@ def test_csv_files_have_the_expected_columns(local_sweeps):
     assert meta["seeds"] == SEEDS and meta["interrupted"] is False and meta["localization"] == "truth"
 
 
+@pytest.mark.integration
 def test_swept_keys_become_columns(tmp_path):
     res = run_sweep("roundabout", 2, {"robots": ["2", "3"], "radius_m": ["1.5"]}, reference=True, workers=1,
                     out=tmp_path / "s", progress=False)
@@ -163,6 +167,7 @@ def test_a_sweep_is_checked_by_the_scenario_parser_down_to_the_physical_checks(t
         plan("roundabout", [0], {"roundabout_radius_m": ["0.2"], "robots": ["8"]}, out_dir=tmp_path)
 
 
+@pytest.mark.integration
 def test_a_big_sweep_says_its_size_and_needs_yes(tmp_path, capsys):
     with pytest.raises(UserError, match=r"2 combinations x 1000 seeds = 2000 runs, more than 1000; give --yes"):
         run_sweep("gap_passage", 1000, {"camera_hz": ["5", "10"]}, out=tmp_path / "big", yes=False)
@@ -287,6 +292,7 @@ def test_twin_row_from_a_summary():
 
 
 # --- failures ------------------------------------------------------------------------------
+@pytest.mark.integration
 def test_a_run_that_raises_is_a_failed_row(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("")
@@ -301,6 +307,7 @@ def test_a_run_that_raises_is_a_failed_row(tmp_path):
 
 
 # --- the reference GRP ---------------------------------------------------------------------
+@pytest.mark.integration
 def test_reference_roundabout_has_no_overlaps(tmp_path):
     res = run_sweep("roundabout", 5, {"robots": ["2", "3", "4"]}, reference=True, workers=2, first_seed=100,
                     out=tmp_path / "ref", progress=False)
@@ -312,6 +319,7 @@ def test_reference_roundabout_has_no_overlaps(tmp_path):
     assert [r["seed"] for r in res.rows[:5]] == list(range(100, 105))
 
 
+@pytest.mark.integration
 def test_reference_rows_do_not_depend_on_batching():
     seeds = (3, 4, 5)
     batched = execute(ReferenceTask(0, seeds, robots=4))
@@ -322,6 +330,7 @@ def test_reference_rows_do_not_depend_on_batching():
     assert batched[1]["time_to_goal_s"] == np.max(r.arrival_time)
 
 
+@pytest.mark.integration
 def test_the_command_line(tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="rain-twin")
     sweep.add_sweep_command(parser.add_subparsers(dest="command", required=True))
@@ -345,6 +354,7 @@ def _ray_unavailable() -> str | None:
 
 
 @pytest.mark.skipif(_ray_unavailable() is not None, reason=str(_ray_unavailable()))
+@pytest.mark.system
 def test_ray_backend_gives_the_same_runs_as_local(local_sweeps, tmp_path):
     res = run_sweep("gap_passage", SEEDS, workers=2, backend="ray", out=tmp_path / "ray", progress=False)
     assert _deterministic(res.rows) == _deterministic(local_sweeps[1].rows)
@@ -356,6 +366,7 @@ def test_ray_backend_gives_the_same_runs_as_local(local_sweeps, tmp_path):
 
 
 # --- Ctrl-C --------------------------------------------------------------------------------
+@pytest.mark.system
 def test_ctrl_c_stops_the_pool_and_writes_what_finished(tmp_path):
     out = tmp_path / "int"
     script = tmp_path / "go.py"

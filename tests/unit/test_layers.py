@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-PKG = Path(__file__).resolve().parents[1] / "src" / "rain_twin"
+PKG = Path(__file__).resolve().parents[2] / "src" / "rain_twin"
 
 #: bottom to top; a part may import itself and any part before it, never one after it
 ORDER = (

@@ -85,6 +85,7 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert d["policy_explicit"] == ("coac_cycle_on",)
 
 
+@pytest.mark.integration
 def test_apf_veto_is_a_policy_key_on_either_profile_and_reaches_the_coac(tmp_path):
     sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\napf_veto = true\n'))
     assert sc.profile == "thesis" and sc.apf_veto and sc.twin_choices() == {"apf_veto": True}
@@ -183,6 +184,7 @@ def test_roundabout_robots_on_a_circle_facing_the_centre():
         scenario.load("gap_passage").with_robots(3)
 
 
+@pytest.mark.integration
 def test_the_scenarios_listing_names_each_profile(capsys):
     from rain_twin.apps.cli import main
     assert main(["scenarios"]) == 0
@@ -193,7 +195,7 @@ def test_the_scenarios_listing_names_each_profile(capsys):
 
 
 # --- what the floor can hold: every shipped layout passes the physical checks ---------------
-_LAYOUTS = sorted((Path(__file__).parent / "layouts").glob("*.toml"))
+_LAYOUTS = sorted((Path(__file__).parents[1] / "layouts").glob("*.toml"))
 
 
 @pytest.mark.parametrize("source", [*scenario.builtin_names(), *map(str, _LAYOUTS)],
@@ -228,7 +230,7 @@ def test_the_scenario_key_reference_is_written_from_the_schema():
     from rain_twin.scenario import keys as schema_keys
     from rain_twin.scenario import reference
 
-    text = (Path(__file__).resolve().parents[1] / "docs" / "reference" / "scenario-keys.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "reference" / "scenario-keys.md").read_text()
     assert text == reference.markdown(), \
         "regenerate: python -m rain_twin.scenario.reference > docs/reference/scenario-keys.md"
     declared = list(schema_keys.walk(scenario.ScenarioFile))

@@ -15,7 +15,7 @@ from rain_twin.scenario import schema as scenario
 from rain_twin import Twin, TwinObserver
 from rain_twin.core.errors import UserError
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 EXAMPLES = ROOT / "examples"
 
 
@@ -98,6 +98,7 @@ def test_observers_get_only_the_hooks_they_define():
     assert seen["cycle"] >= 10 and seen["datagram"] >= seen["cycle"] and seen["pid"] >= 10 and seen["closed"]
 
 
+@pytest.mark.system
 def test_the_example_coac_runs_and_never_pushes_a_block(tmp_path):
     """examples/left_hand_coac.py, named by dotted path in examples/left_hand.toml."""
     proc = _cli("scenario", str(EXAMPLES / "left_hand.toml"), "--out", str(tmp_path / "run"), "--no-progress",
@@ -112,6 +113,7 @@ def test_the_example_coac_runs_and_never_pushes_a_block(tmp_path):
         assert twin.observe().robots[1].state == "HOLD"       # the block ahead: it turns
 
 
+@pytest.mark.system
 def test_the_example_localisers_run(tmp_path):
     from rain_twin.analysis import read_log, summarize
     from rain_twin.apps.run import ScenarioRun
@@ -149,6 +151,7 @@ def test_plugins_rebind_by_event(tmp_path):
     ("coac", "nonsense", "or a dotted path"),
     ("recognizer", "bad_policy:NotACoac", "is not a localiser"),
 ])
+@pytest.mark.system
 def test_bad_plugin_paths_get_one_line_and_exit_2(tmp_path, key, value, expect):
     (tmp_path / "bad_policy.py").write_text("class NotACoac:\n    def step(self):\n        pass\n")
     (tmp_path / "broken_import.py").write_text("import does_not_exist_anywhere\n")
@@ -174,6 +177,7 @@ def test_a_frame_only_localiser_in_truth_mode_and_vice_versa(tmp_path):
         Twin(f)
 
 
+@pytest.mark.unit
 def test_docs_api_shows_the_example_coac_as_it_is():
     """docs/guide/python.md prints examples/left_hand_coac.py's body (its docstring aside), verbatim."""
     doc = (ROOT / "docs" / "guide" / "python.md").read_text()

@@ -243,6 +243,7 @@ def test_the_fold_keeps_a_bounded_part_of_a_long_log(tmp_path, monkeypatch, no_f
     assert got == as_json(summarize(read_log(p)))
 
 
+@pytest.mark.integration
 def test_a_run_writes_the_summary_its_log_gives(tmp_path):
     """A real run: the runner folds its closed run.mcap as it reads it (the live fold), and
     `rain-twin replay` folds the Log it read (the offline path): the same summary.json."""
@@ -251,7 +252,7 @@ def test_a_run_writes_the_summary_its_log_gives(tmp_path):
     from rain_twin.scenario import schema as scenario
     from rain_twin.apps.run import run_scenario
 
-    sc = replace(scenario.load(str(Path(__file__).parent / "layouts" / "u_trap.toml")), localization="truth",
+    sc = replace(scenario.load(str(Path(__file__).parents[1] / "layouts" / "u_trap.toml")), localization="truth",
                  duration_s=20.0)
     res = run_scenario(sc, tmp_path / "run", render=False, progress=False)
     lg = read_log(res.mcap)
