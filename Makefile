@@ -31,6 +31,7 @@ run: $(VENV)/.installed-run
 	MUJOCO_GL=egl $(VENV)/bin/rain-twin scenario gap_passage
 
 test: $(VENV)/.installed-test
+	$(VENV)/bin/ruff check src tests benchmarks examples
 	MUJOCO_GL=egl $(PY) -m pytest -m "not studies" -n 2 --durations=25
 
 bench: $(VENV)/.installed-test

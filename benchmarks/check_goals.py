@@ -56,7 +56,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("/tmp/check_goals"))
     args = parser.parse_args()
     task_module.STOP_AFTER_GOAL_S = args.hold      # Task.arrived reads it at each poll
-    print("| scenario | seed | robot | first within threshold (s) | final distance (cm) | moved in last 5 s (cm) | contacts | on goal at the end |")
+    print("| scenario | seed | robot | first within threshold (s) | final distance (cm) "
+          "| moved in last 5 s (cm) | contacts | on goal at the end |")
     print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
     for name in args.scenarios:
         for seed in args.seeds:

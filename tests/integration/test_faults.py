@@ -61,7 +61,8 @@ def test_radio_loss_and_latency(tmp_path):
     rx = lossy_run.robots[1].receiver
     assert rx.latency_s == pytest.approx(base_run.robots[1].receiver.latency_s + 0.02)
     assert 0.35 < rx.stats.lost / rx.stats.sent < 0.65
-    assert lossy.summary["robots"]["1"]["localizations_received"] < 0.7 * base.summary["robots"]["1"]["localizations_received"]
+    assert (lossy.summary["robots"]["1"]["localizations_received"]
+            < 0.7 * base.summary["robots"]["1"]["localizations_received"])
     assert lossy.summary["faults"]["radio"] == 1
 
 

@@ -4,7 +4,8 @@ Robots carrying the markers of rain_twin.vision.markers are put at known poses w
 World.place, rendered by the overhead camera, and recognised with a calibration made
 by `rain-twin calibrate` (never the renderer's true camera). Tolerances are what the
 datagram can carry: mean position error <= 0.5 cm (under two of its 3 mm floor pixels), mean
-heading error <= 1 deg (its resolution), every robot found, none confused. Speeds are printed (``pytest -s``), not asserted.
+heading error <= 1 deg (its resolution), every robot found, none confused. Speeds are printed
+(``pytest -s``), not asserted.
 """
 
 from __future__ import annotations

@@ -186,7 +186,8 @@ def test_render_rerenders_from_the_log(truth_run, tmp_path):
 
 @pytest.mark.parametrize("text, needle", [
     ('name = "x"\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [0.3, 0]\n', "missing key 'seed'"),
-    ('name = "x"\nseed = "a"\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [0.3, 0]\n', "key 'seed'"),
+    ('name = "x"\nseed = "a"\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [0.3, 0]\n',
+     "key 'seed'"),
     ('name = "x"\nseed = 1\nduration_s = 5.0\n[[robots]]\nid = 1\nstart = [0, 0, 0]\ngoal = [3.0, 0]\n',
      "key 'robots[0].goal' = [3.0, 0.0]"),
 ])

@@ -66,7 +66,8 @@ def write_known_run(path: Path, finish: bool = True, chunk_size: int = 64 * 1024
                     raw = Localization.from_world_pose(rid, *truth(rid, t)).encode()
                     log.json(f"/rain{rid}/localization", t_ns, localization_payload(raw, received=k % 20 != 0))
                     log.json(f"/rain{rid}/ir", t_ns, {"bytes": [255, 255, max(0, 255 - 3 * k), 255, 255]})
-                    log.json(f"/rain{rid}/wheels", t_ns, {"ref_dx": 800, "ref_sx": 800, "ticks_dx": 800 - 50 * math.exp(-t),
+                    log.json(f"/rain{rid}/wheels", t_ns, {"ref_dx": 800, "ref_sx": 800,
+                                                           "ticks_dx": 800 - 50 * math.exp(-t),
                                                            "ticks_sx": 800 - 80 * math.exp(-t), "duty_dx": 100,
                                                            "duty_sx": 110})
                 log.image(t_ns, rng.integers(0, 255, (120, 160, 3), dtype=np.uint8))
@@ -102,7 +103,8 @@ def test_rectangle_distances_by_hand():
     assert rect_rect_distance((0, 0, 0.1, 0.1, math.pi / 4), (0.1, 0.1, 0.1, 0.1, math.pi / 4)) == \
         pytest.approx(0.1 * math.sqrt(2) - 0.1)
     # the chassis turned 90 deg: its 0.13 m side now faces +x
-    assert rect_rect_distance((0, 0, 0.14, 0.13, math.pi / 2), (0.2, 0, 0.1, 0.1, 0)) == pytest.approx(0.2 - 0.065 - 0.05)
+    assert rect_rect_distance((0, 0, 0.14, 0.13, math.pi / 2), (0.2, 0, 0.1, 0.1, 0)) == \
+        pytest.approx(0.2 - 0.065 - 0.05)
     # a chassis turned 30 deg, nearest a box below it: its lowest corner is at y = -(0.07 sin30 + 0.065 cos30)
     low = 0.07 * math.sin(math.pi / 6) + 0.065 * math.cos(math.pi / 6)
     assert rect_rect_distance((0, 0, 0.14, 0.13, math.pi / 6), (0.0, -0.3, 0.5, 0.1, 0)) == pytest.approx(0.25 - low)

@@ -105,8 +105,8 @@ def test_firmware_imports_only_protocol_units_and_stdlib():
         if isinstance(node, ast.Import):
             mods.update(a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom):
-            mods.update({f"{node.module}.{a.name}" for a in node.names} if node.module in ("rain_twin", "rain_twin.core")
-                        else {node.module})
+            mods.update({f"{node.module}.{a.name}" for a in node.names}
+                        if node.module in ("rain_twin", "rain_twin.core") else {node.module})
     assert mods <= {"__future__", "math", "dataclasses", "typing", "collections.abc", "rain_twin.core.units",
                     "rain_twin.core.protocol"}, mods
 

@@ -150,7 +150,8 @@ def test_render_log_makes_a_mosaic_and_a_readable_video(tiny_log, tmp_path):
     diff = np.abs(again.astype(int) - expected.astype(int))
     assert diff.mean() < 0.05 and (diff.max(axis=2) > 10).mean() < 1e-3
     start = cv2.imread(str(plain["frames"][0]))
-    assert (np.abs(cv2.cvtColor(start, cv2.COLOR_BGR2RGB).astype(int) - again).max(axis=2) > 30).mean() > 0.005  # it moved
+    # it moved
+    assert (np.abs(cv2.cvtColor(start, cv2.COLOR_BGR2RGB).astype(int) - again).max(axis=2) > 30).mean() > 0.005
 
 
 @pytest.mark.integration

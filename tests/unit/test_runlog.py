@@ -91,7 +91,8 @@ def write_run(path: Path, duration_s: float = 3.0, pose_hz: int = 50, chunk_size
                     log.json(f"/rain{rid}/wheels", t_ns, {"ref_dx": 800, "ref_sx": 800, "ticks_dx": 790.0,
                                                            "ticks_sx": np.float32(805.0), "duty_dx": 120,
                                                            "duty_sx": -3})
-                    log.json(f"/rain{rid}/i2c", t_ns, {"addr": 0x12, "rw": "w", "data": bytes([0x7D, 0x12, 80, 80, 0x7E]),
+                    log.json(f"/rain{rid}/i2c", t_ns, {"addr": 0x12, "rw": "w",
+                                                        "data": bytes([0x7D, 0x12, 80, 80, 0x7E]),
                                                         "acked": True, "t_end_ns": t_ns + 500_000})
                 log.json("/vision/fixes", t_ns, {"robot_id": 1, "x": truth(1, t)[0], "y": -0.3, "theta": 0.0,
                                                   "inliers": 42})

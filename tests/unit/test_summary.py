@@ -82,7 +82,7 @@ def write_busy_run(path: Path, duration_s: float = 60.0, seed: int = 0, finish: 
                 out.append(("/rain2/contacts", {"other": "rain2/wheel_left_geom", "force_n": 1.0}))
                 out.append(("/rain3/contacts", {"other": "rain1/chassis_collision", "force_n": 2.0}))
             if k % 5 == 0:
-                for rid, (x, y, th) in pose.items():
+                for rid, (_x, _y, _th) in pose.items():
                     if rng.random() < 0.1:
                         state[rid] = str(rng.choice(STATES))
                     s = state[rid]

@@ -125,7 +125,8 @@ def test_the_drop_matrix_counts_what_each_receiver_lost_of_each_sender_and_the_l
     assert m["1"]["2"]["lost"] == {"radio": 0, "overflow": 0, "flush": 20, "superseded": 0}
     assert m["1"]["2"]["longest_gap_s"] == pytest.approx(2.1)             # k = 19 .. 40
     assert m["2"]["1"]["lost"]["radio"] == 10 and m["2"]["1"]["longest_gap_s"] == pytest.approx(0.2)
-    assert m["3"]["1"] == {"sent": 100, "received": 100, "lost": {"radio": 0, "overflow": 0, "flush": 0, "superseded": 0},
+    assert m["3"]["1"] == {"sent": 100, "received": 100,
+                           "lost": {"radio": 0, "overflow": 0, "flush": 0, "superseded": 0},
                            "longest_gap_s": pytest.approx(0.1), "all_lost": False}
     # a receiver that hears none of a sender: the whole span, and all_lost
     deaf = matrix_of({1, 2}, frames, [(1, "rx_fifo_drop", {"from_id": 2, "mt": 1, "seq": f["seq"],

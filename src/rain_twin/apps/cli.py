@@ -34,7 +34,8 @@ _RATE = number(non_negative=True)
 def _add_live_flags(p: argparse.ArgumentParser, what: str) -> None:
     """--live and its options (rain_twin.runlog.live): the same on `scenario` and `replay`."""
     p.add_argument("--live", action="store_true",
-                   help=f"stream {what} to Foxglove over its WebSocket protocol (Open connection -> Foxglove WebSocket)")
+                   help=f"stream {what} to Foxglove over its WebSocket protocol "
+                        "(Open connection -> Foxglove WebSocket)")
     p.add_argument("--port", type=_PORT, default=8765, help="--live: the WebSocket port (default 8765)")
     p.add_argument("--live-rate", type=_RATE, default=1.0,
                    help="--live: simulated seconds per wall second (default 1 = real time; 0 = as fast as possible)")
@@ -137,7 +138,8 @@ def cmd_drive(args: argparse.Namespace) -> int:
 
 
 def cmd_calibrate(args: argparse.Namespace) -> int:
-    """Render a checkerboard at many poses, calibrate a camera (the overhead, or a scenario's), write FileStorage YAML."""
+    """Render a checkerboard at many poses, calibrate a camera (the overhead, or a scenario's), write FileStorage
+    YAML."""
     from rain_twin.engine.calib_scene import calibrate
 
     try:
@@ -229,8 +231,9 @@ def _print_table(summary: dict) -> None:
                   f"while {', '.join(vp['sensors'])} could see it (docs/design/layouts.md)")
     if any(r.get("rx_fifo_dropped") for r in summary["robots"].values()):
         print("RX FIFO drops: datagrams a TMote's receive path lost while its main process ran (rx_driver: the "
-              "CC2420's FIFO holds two, the 2007 driver flushes it after an overflow, isr_table keeps each robot's newest); "
-              "a robot that drops another's never learns where it is (docs/design/firmware.md, the TMote side)")
+              "CC2420's FIFO holds two, the 2007 driver flushes it after an overflow, isr_table keeps each robot's "
+              "newest); a robot that drops another's never learns where it is (docs/design/firmware.md, the TMote "
+              "side)")
     matrix = summary.get("rx_matrix") or {}
     if len(matrix) > 1 and any(c["received"] < c["sent"] for row in matrix.values() for c in row.values()):
         from rain_twin.analysis.rx import matrix_lines

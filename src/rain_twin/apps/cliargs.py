@@ -23,7 +23,8 @@ def integer(lo: int | None = None, hi: int | None = None, what: str = "an intege
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
         if (lo is not None and n < lo) or (hi is not None and n > hi):
-            span = f"{lo}..{hi}" if lo is not None and hi is not None else (f">= {lo}" if lo is not None else f"<= {hi}")
+            span = (f"{lo}..{hi}" if lo is not None and hi is not None
+                    else (f">= {lo}" if lo is not None else f"<= {hi}"))
             raise argparse.ArgumentTypeError(f"expected {what} {span}, got {n}")
         return n
     return parse

@@ -14,8 +14,9 @@ from typing import Any
 import numpy as np
 
 # every hook of TwinObserver, by name: the Twin keeps one list of callables per hook
-HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses", "on_scene",
-         "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event", "on_close")
+HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses",
+         "on_scene", "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event",
+         "on_close")
 
 
 class TwinObserver:

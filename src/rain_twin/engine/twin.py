@@ -425,7 +425,8 @@ class Twin:
                 robot_id=rid, pose=pose, goal=(gx, gy), goal_distance_m=math.hypot(pose[0] - gx, pose[1] - gy),
                 datagram=loc, datagram_t=last[0] if last else None,
                 state=known_state_name(robot.last_command),
-                apf_state=known_state_name(cyc.apf_reply.state) if cyc is not None and cyc.apf_reply is not None else None,
+                apf_state=(known_state_name(cyc.apf_reply.state)
+                           if cyc is not None and cyc.apf_reply is not None else None),
                 grp_state=known_state_name(cyc.grp_state) if cyc is not None else None,
                 guards=({a: bool(getattr(g, a)) for a in GUARD_ATTRS} if g is not None else None),
                 ir_bytes=robot.ir_bytes,

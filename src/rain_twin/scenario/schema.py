@@ -239,7 +239,8 @@ class Policy(Table):
                                    "build without them; docs/design/timing.md)", profiles=_profiles(True, False))
     fix_timeout_s: float = number(THESIS_FIX_TIMEOUT_S, Limit(0.0, MAX_FIX_TIMEOUT_S, "s"),
                                   "a watchdog: HALT after this many s without an own fix (0 = pisa.c: none; "
-                                  "docs/design/timing.md)", profiles=_profiles(THESIS_FIX_TIMEOUT_S, TWIN_FIX_TIMEOUT_S))
+                                  "docs/design/timing.md)",
+                                  profiles=_profiles(THESIS_FIX_TIMEOUT_S, TWIN_FIX_TIMEOUT_S))
 
 
 class Localization(Table):
@@ -558,8 +559,8 @@ class CameraPlacement:
     """One ``[[cameras]]`` table: a webcam hung straight down over ``position`` (world/camera.CameraMount).
 
     No [[cameras]] is the thesis's one camera, the arena's ``overhead`` (2 m, 40 deg, 640 x 480);
-    the defaults are its figures (the table's, :class:`MountedCamera`). Each camera gets the ``[camera]`` webcam model with its own
-    auto-exposure and noise stream.
+    the defaults are its figures (the table's, :class:`MountedCamera`). Each camera gets the ``[camera]`` webcam
+    model with its own auto-exposure and noise stream.
     """
 
     name: str
@@ -629,11 +630,13 @@ class Scenario:
     localization_burst_s: float = _FAULTS["localization_burst_s"]    # mean length of a loss burst (0: independent)
     radio_loss: float = _FAULTS["radio_loss"]                        # per-receiver radio packet loss
     radio_latency_s: float = _FAULTS["radio_latency_s"]              # extra radio latency per receiver
-    ir_noise_v: float | None = _FAULTS["ir_noise_v"]                 # IR output noise (V rms); None: hardware/ir.IR_NOISE_V
+    # IR output noise (V rms); None: hardware/ir.IR_NOISE_V
+    ir_noise_v: float | None = _FAULTS["ir_noise_v"]
     ir_dead: tuple[tuple[int, int], ...] = ()            # (robot, sensor 1..5) stuck at far range
     i2c_nack: tuple[tuple[int, str, float], ...] = ()    # (robot, slave, from time s)
     motor_imbalance: float = _FAULTS["motor_imbalance"]    # the left motor's torque constant is lower by this fraction
-    tyre_friction: float | None = _FAULTS["tyre_friction"]  # the tyres' sliding friction (wheel slip); None: the model's
+    # the tyres' sliding friction (wheel slip); None: the model's
+    tyre_friction: float | None = _FAULTS["tyre_friction"]
     events: tuple[EventConfig, ...] = ()
     roundabout_radius_m: float | None = None
     source: str = ""
@@ -821,10 +824,12 @@ def check_coverage(sc: Scenario, robots_key: str = "robots") -> None:
         for what in ("start", "goal"):
             xy = tuple(getattr(r, what)[:2])
             if not any(cam.sees(xy, names.MARKER_TOP_Z_M, margin) for cam in sc.cameras):
-                where = f"'robots[{i}].{what}'" if robots_key == "robots" else f"'roundabout' robot {r.robot_id}'s {what}"
+                where = (f"'robots[{i}].{what}'" if robots_key == "robots"
+                         else f"'roundabout' robot {r.robot_id}'s {what}")
                 views = "; ".join(
                     f"{cam.name}: {cam.position[0]:+.2f}, {cam.position[1]:+.2f} m +- "
-                    f"{cam.half_extent_m(names.MARKER_TOP_Z_M)[0]:.2f} x {cam.half_extent_m(names.MARKER_TOP_Z_M)[1]:.2f} m"
+                    f"{cam.half_extent_m(names.MARKER_TOP_Z_M)[0]:.2f} x "
+                    f"{cam.half_extent_m(names.MARKER_TOP_Z_M)[1]:.2f} m"
                     f"{f' turned {cam.yaw_deg:g} deg' if cam.yaw_deg else ''}" for cam in sc.cameras)
                 raise UserError(f"{sc.source}: key 'cameras': {where} = {list(xy)} is in no camera's view "
                                 f"(with the whole 12 cm marker); expected a camera over it ({views})")
