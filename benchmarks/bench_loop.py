@@ -207,10 +207,13 @@ def _area(filename: str, func: str) -> str:
     if "rain_twin/" in filename:
         part = filename.split("rain_twin/", 1)[1]
         sub = part.split("/", 1)[0] if "/" in part else part
-        return {"runlog.py": "MCAP logging (runlog.py)", "analysis": "summary from the closed log (analysis/)",
-                "firmware": "firmware ports", "hardware": "hardware models (I2C, radio, IR, motors)",
-                "world": "world (scheduler, robot, TMote)", "run.py": "run observers (run.py)",
-                "engine.py": "engine (engine.py)"}.get(sub, f"rain_twin/{sub}")
+        return {"runlog": "logging: MCAP writer and recorders (runlog/)",
+                "analysis": "summary from the closed log (analysis/)",
+                "psoc": "firmware ports (psoc/, tmote/)", "tmote": "firmware ports (psoc/, tmote/)",
+                "hardware": "hardware models (I2C, radio, IR, motors, webcam)",
+                "sim": "simulated time (sim/)", "world": "world assembly (world/)",
+                "engine": "engine: stepping, task, sensing, robots (engine/)",
+                "apps": "the runner (apps/)"}.get(sub, f"rain_twin/{sub}")
     if any(k in filename for k in ("mcap", "foxglove", "google", "protobuf")):
         return "MCAP / protobuf libraries"
     if "json" in filename:
