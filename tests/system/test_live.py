@@ -40,6 +40,7 @@ class Client:
         self.port = port
         self.late_s = late_s          # how long it takes over subscribing to a channel advertised later
         self.channels: dict[int, dict] = {}
+        self.info: dict = {}
         self.messages: list[tuple[str, int, bytes]] = []
         self.error: BaseException | None = None
         self.thread = threading.Thread(target=self._main, daemon=True)
@@ -66,6 +67,8 @@ class Client:
             async for m in ws:
                 if isinstance(m, str):
                     d = json.loads(m)
+                    if d["op"] == "serverInfo":
+                        self.info = d
                     if d["op"] == "advertise":
                         if topic_of and self.late_s:
                             await asyncio.sleep(self.late_s)      # a slow viewer (or a starved thread)
@@ -185,3 +188,38 @@ def test_the_ready_layout_is_the_generated_one_and_names_logged_topics(live_run)
     logged = {t for t, *_ in file_channels(live_run[0])} | {IMAGE_TOPIC}   # truth runs render no image
     for topic in ("/scene", "/rain1/truth/pose", "/overhead/image", "/rain1/coac/state", "/rain1/ir", "/rain1/wheels"):
         assert f'"{topic}' in text and topic in logged
+
+
+def test_without_control_the_server_takes_no_input(live_run):
+    """--control is off unless asked for: no client publishing, no services."""
+    _, client = live_run
+    caps = set(client.info["capabilities"])
+    assert "time" in caps and not caps & {"clientPublish", "services"}
+
+
+def test_the_control_layout_is_the_generated_one_with_the_panels_control_needs():
+    from pathlib import Path
+
+    from rain_twin.runlog.control import SERVICES
+    from rain_twin.runlog.live import layout_json
+
+    doc = Path(__file__).resolve().parents[2] / "docs" / "foxglove-control-layout.json"
+    assert doc.read_text() == layout_json(control=True), \
+        "regenerate: python -m rain_twin.runlog.live --control > docs/foxglove-control-layout.json"
+    layout = json.loads(doc.read_text())
+    found: dict[str, list] = {}
+
+    def walk(node):
+        if isinstance(node, dict):
+            if node.get("type") == "panel":
+                found.setdefault(node["panelType"], []).append(node["config"])
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+    walk(layout)
+    assert [c["topic"] for c in found["Teleop"]] == ["/rain1/cmd_vel"]
+    (scene,) = found["ThreeDee"]
+    assert scene["publish"]["type"] == "point" and scene["publish"]["pointTopic"] == "/rain1/goal"
+    assert {c["serviceName"] for c in found["ServiceCall"]} == set(SERVICES)

@@ -37,6 +37,9 @@ def _add_live_flags(p: argparse.ArgumentParser, what: str) -> None:
                    help=f"stream {what} to Foxglove over its WebSocket protocol "
                         "(Open connection -> Foxglove WebSocket)")
     p.add_argument("--port", type=_PORT, default=8765, help="--live: the WebSocket port (default 8765)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="--live: the interface to bind (default 127.0.0.1, this machine only; 0.0.0.0 exposes "
+                        "the stream, and with --control the run's control, to the network, unauthenticated)")
     p.add_argument("--live-rate", type=_RATE, default=1.0,
                    help="--live: simulated seconds per wall second (default 1 = real time; 0 = as fast as possible)")
     p.add_argument("--live-wait", type=_RATE, default=0.0,
@@ -276,10 +279,16 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     from rain_twin.apps.run import run_scenario
 
     out, made = _run_dir(args.out, sc.name, force=args.force)
-    observers = ()
+    if args.control and not args.live:
+        raise UserError("--control needs --live (the control panel is the live view's)")
+    observers: tuple = ()
+    if args.replay_events is not None:
+        from rain_twin.runlog.control import EventReplay, read_events
+        observers = (EventReplay(read_events(args.replay_events)),)
     if args.live:
         from rain_twin.runlog.live import LiveView
-        observers = (LiveView(args.port, rate=args.live_rate, wait_s=args.live_wait, announce=print),)
+        observers = (*observers, LiveView(args.port, host=args.host, rate=args.live_rate, wait_s=args.live_wait,
+                                          announce=print, control=args.control))
     try:
         result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
                               observers=observers)
@@ -308,7 +317,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     """Recompute the summary and write plots from a run's MCAP alone (or, --live, play it to Foxglove)."""
     if args.live:
         from rain_twin.runlog.live import replay_live
-        n = replay_live(args.mcap, port=args.port, rate=args.live_rate, wait_s=args.live_wait)
+        n = replay_live(args.mcap, host=args.host, port=args.port, rate=args.live_rate, wait_s=args.live_wait)
         print(f"played {n} messages of {args.mcap}")
         return 0
     from rain_twin.analysis import plots, read_log, summarize, summarize_mcap
@@ -402,6 +411,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write video.mp4 (default: in vision mode only; a truth run then renders every frame)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     _add_live_flags(p, "every topic while the run goes")
+    p.add_argument("--control", action="store_true",
+                   help="--live: Foxglove's panels drive the run (goal by click, Teleop, pause/resume/step, "
+                        "rebind; docs/guide/live.md); every input is logged on /control/events")
+    p.add_argument("--replay-events", type=_existing_file, default=None, metavar="RUN.mcap",
+                   help="apply the /control/events of a run's log at their simulated times "
+                        "(a rerun of a controlled run)")
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("scenarios", help="list the built-in scenarios, each with the policy profile it runs")
     p.set_defaults(func=cmd_scenarios)

@@ -60,6 +60,21 @@ def ticks_per_sample_to_mps(ticks: float) -> float:
     return ticks / (TICKS_PER_M * PID_PERIOD_S)
 
 
+def twist_to_speed_bytes(v_mps: float, w_rad_s: float, track_m: float) -> tuple[int, int]:
+    """A body twist (forward m/s, counter-clockwise rad/s) -> REMOTE's (DXV, SXV) bytes.
+
+    The differential drive's wheel speeds, right (DX) ``v + w b / 2`` and left (SX)
+    ``v - w b / 2`` for a track ``b``, in ticks per 100 ms, then ``byte * SPEED_BYTE_TICKS``
+    to the nearest byte. REMOTE carries unsigned bytes (Fig. 4.13): a wheel cannot be driven
+    backwards, so a negative speed is 0; above 255 is 255.
+    """
+    def byte(v: float) -> int:
+        b = round(mps_to_ticks_per_sample(v) / SPEED_BYTE_TICKS) if math.isfinite(v) else 0
+        return min(max(b, 0), 0xFF)
+    half = w_rad_s * track_m / 2
+    return byte(v_mps + half), byte(v_mps - half)
+
+
 # --- world <-> firmware (cm, degrees) <-> floor pixels ---------------------------------
 def world_to_cm(x_m: float, y_m: float) -> tuple[float, float]:
     """World metres -> firmware-frame centimetres (X right, Y down, origin top-left)."""

@@ -16,7 +16,7 @@ import numpy as np
 # every hook of TwinObserver, by name: the Twin keeps one list of callables per hook
 HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses",
          "on_scene", "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event",
-         "on_close")
+         "on_control", "on_close")
 
 
 class TwinObserver:
@@ -84,6 +84,9 @@ class TwinObserver:
 
     def on_event(self, twin, record: dict) -> None:
         """A scenario event ran (e.g. ``{"kind": "rebind", ...}``)."""
+
+    def on_control(self, twin, record: dict) -> None:
+        """A user's input was applied (``{"kind", "robot_id", "values"}``, engine/control.py)."""
 
     def on_close(self, twin, end: dict) -> None:
         """The episode ends (``end["interrupted"]``); write what you hold."""

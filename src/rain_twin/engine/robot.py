@@ -35,7 +35,7 @@ from rain_twin.tmote.coac import (
     CoacStub,
 )
 from rain_twin.tmote.main_process import COAC_COMPONENT, MOTOR_COMPONENT, WATCHDOG_PERIOD_S, PudpProcess
-from rain_twin.tmote.motor_stub import MotorStub
+from rain_twin.tmote.motor_stub import REMOTE_COMPONENT, MotorStub, RemoteMotorStub
 from rain_twin.psoc.psoc_apf import PWM_PERIOD_S, PsocApf
 from rain_twin.psoc.psoc_grp import PsocGrp
 from rain_twin.psoc.psoc_motor import PsocMotor
@@ -156,6 +156,7 @@ class Robot:
             self.runtime.register(comp, cname)
         self.motor_stub = MotorStub(self.bus, table=wheel_table)
         self.runtime.register(self.motor_stub, MOTOR_COMPONENT)
+        self.remote_stub: RemoteMotorStub | None = None     # remote mode's, made on first use
         self.process = PudpProcess(self.runtime, robot_id, cycle_on=coac_cycle_on, uart=self.uart,
                                    fix_timeout_s=fix_timeout_s, clock=self.tmote.time)
         self.tmote.handler = self.process.on_datagram
@@ -200,6 +201,28 @@ class Robot:
         """Dynamic rebinding (Fig. 3.6): ``connect(name, &rec)`` while the robot runs."""
         self.runtime.connect(name, self.process.rec)
         return self.runtime.events[-1]
+
+    def drive_remote(self, dxv: int, sxv: int) -> None:
+        """Remote mode: the main process's motor receptacle ``rec1`` rebound (Fig. 3.6) to a
+        :class:`~rain_twin.tmote.motor_stub.RemoteMotorStub` holding these REMOTE speed bytes,
+        and an event posted to the main process that writes them to PSoC_MOTOR at once
+        through ``rec1.commandToMotor``; every later COAC cycle writes them again."""
+        if self.remote_stub is None:
+            self.remote_stub = RemoteMotorStub(self.bus)
+            self.runtime.register(self.remote_stub, REMOTE_COMPONENT)
+        if self.process.rec1.bound_to != REMOTE_COMPONENT:
+            self.runtime.connect(REMOTE_COMPONENT, self.process.rec1)
+        self.remote_stub.set_speed_bytes(dxv, sxv)
+        rec1 = self.process.rec1
+
+        def remote_event():
+            yield from rec1.commandToMotor(int(State.HALT))   # the remote stub writes the hand's bytes
+        self.tmote.post(remote_event)
+
+    def release_remote(self) -> None:
+        """Back from remote mode: ``rec1`` bound to the wheel-table Motor stub again."""
+        if self.process.rec1.bound_to == REMOTE_COMPONENT:
+            self.runtime.connect(MOTOR_COMPONENT, self.process.rec1)
 
     @property
     def coac(self):

@@ -85,6 +85,20 @@ class Task:
             for rid, (gx, gy) in self.goals.items():
                 twin.radio.broadcast(Localization.from_world_pose(rid, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
 
+    def send_goal(self, twin, robot_id: int, gx: float, gy: float) -> None:
+        """A new goal for one robot (a user's, engine/control.py), sent as :meth:`send_goals`
+        sends the scenario's, once, now; arrival is judged on it from now on."""
+        self.goals[robot_id] = (float(gx), float(gy))
+        server = twin.sensing.server
+        now = twin.now
+        if server is not None:
+            x_cm, y_cm = units.world_to_cm(gx, gy)
+            server.set_goal_cm(robot_id, x_cm, y_cm, stamp=now)
+            for e in server.drain(now):
+                twin._broadcast_at(e.t_s, e.datagram)
+        else:
+            twin.radio.broadcast(Localization.from_world_pose(robot_id, gx, gy, 0.0, MsgType.FINAL_STATUS).encode())
+
     # --- arrival ---------------------------------------------------------------------------------------
     def after_poses(self, now_s: float, poses: Mapping[int, tuple[float, float, float]]) -> None:
         """A pose sample (every POSE_PERIOD_S, each robot's true pose): the streak of samples on

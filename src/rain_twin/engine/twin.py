@@ -449,6 +449,16 @@ class Twin:
         self.event({"kind": "rebind", "detail": {"robot_id": robot_id, "component": event.component,
                                                  "previous": event.previous, "t": event.time}})
 
+    def control(self, record: dict) -> dict:
+        """Apply a user's input now (engine/control.py: a goal, remote driving, a rebind, or the
+        live view's pause, resume and step) and tell the observers (``on_control``). Returns the
+        record as applied; a bad one raises UserError and changes nothing."""
+        from rain_twin.engine.control import apply_control
+        rec = apply_control(self, record)
+        for fn in self._hooks["on_control"]:
+            fn(self, rec)
+        return rec
+
     def _tell(self, hook: str, *args: Any) -> None:
         """Tell every observer of ``hook`` (sensing's way to reach them: contacts, frames, fixes)."""
         for fn in self._hooks[hook]:

@@ -39,6 +39,7 @@ DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765                 # the Foxglove app's default connection string
 SERVER_NAME = "rain-twin"
 SUBPROTOCOL = "foxglove.sdk.v1"     # what foxglove-sdk 0.30's server accepts (it refuses foxglove.websocket.v1)
+CONTROL_ENCODING = "json"           # what the Teleop and 3-D panels publish in (with a ROS schema name)
 # A client subscribes channel by channel: after the first subscription, this long for the rest
 # (--live-wait), and as long for each channel that appears later (a topic's first message).
 # The SDK's server has no flush: it stays up this long after the last message so what is
@@ -105,22 +106,31 @@ class FoxgloveWriter:
 
 
 def start_server(context: Any, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
-                 listener: Any = None, playback_range: tuple[int, int] | None = None) -> Any:
+                 listener: Any = None, playback_range: tuple[int, int] | None = None,
+                 services: list[Any] | None = None) -> Any:
     """The SDK's WebSocket server on ``context`` (port 0: a free one), with the Time capability so
-    Foxglove's clock follows simulated time. A port in use is a UserError."""
+    Foxglove's clock follows simulated time; with ``services`` (the control panel,
+    runlog/control.py) also ClientPublish and Services, clients publishing JSON. A port in use,
+    or a host it cannot bind, is a UserError."""
     fg = _foxglove()
     from foxglove.websocket import Capability
+    caps = [Capability.Time]
+    extra: dict[str, Any] = {}
+    if services is not None:
+        caps += [Capability.ClientPublish, Capability.Services]
+        extra = {"services": services, "supported_encodings": [CONTROL_ENCODING]}
     try:
         return fg.start_server(name=SERVER_NAME, host=host, port=port, context=context,
-                               capabilities=[Capability.Time], server_listener=listener,
-                               playback_time_range=playback_range)
+                               capabilities=caps, server_listener=listener,
+                               playback_time_range=playback_range, **extra)
     except RuntimeError as exc:
-        raise UserError(f"--port {port}: cannot start the Foxglove WebSocket server on {host} ({exc})") from None
+        raise UserError(f"--host {host} --port {port}: cannot start the Foxglove WebSocket server ({exc})") from None
 
 
-def _first_subscriber() -> Any:
+def _first_subscriber(control: Any = None) -> Any:
     """A ServerListener whose ``subscribed`` event is set by the first subscription of any client;
-    ``wait_for(channel_id, timeout)`` waits for a subscription to that channel."""
+    ``wait_for(channel_id, timeout)`` waits for a subscription to that channel. With ``control``
+    (a runlog.control.ControlPanel) the clients' channels and messages go to it."""
     _foxglove()
     from foxglove.websocket import ServerListener
 
@@ -129,6 +139,18 @@ def _first_subscriber() -> Any:
             self.subscribed = threading.Event()
             self._channels: set[int] = set()
             self._cond = threading.Condition()
+
+        def on_client_advertise(self, client: Any, channel: Any) -> None:
+            if control is not None:
+                control.on_client_advertise(client, channel)
+
+        def on_client_unadvertise(self, client: Any, client_channel_id: int) -> None:
+            if control is not None:
+                control.on_client_unadvertise(client, client_channel_id)
+
+        def on_message_data(self, client: Any, client_channel_id: int, data: bytes) -> None:
+            if control is not None:
+                control.on_message_data(client, client_channel_id, data)
 
         def on_subscribe(self, client: Any, channel: Any) -> None:
             with self._cond:
@@ -160,6 +182,10 @@ class Pacer:
         self.clock, self.sleep = clock, sleep
         self._origin: tuple[float, float] | None = None   # (t_s, wall) of the first call
 
+    def restart(self) -> None:
+        """Pace from the next call on, as from the first (after a pause: no catching up)."""
+        self._origin = None
+
     def wait(self, t_s: float) -> None:
         if self.rate == 0:
             return
@@ -183,9 +209,14 @@ class LiveView(McapRecorder):
     """
 
     def __init__(self, port: int = DEFAULT_PORT, *, host: str = DEFAULT_HOST, rate: float = 1.0,
-                 wait_s: float = 0.0, announce: Callable[[str], None] | None = None) -> None:
+                 wait_s: float = 0.0, announce: Callable[[str], None] | None = None,
+                 control: bool = False) -> None:
         super().__init__(Path("live"))
         self.host, self.requested_port = host, int(port)
+        self.control = None
+        if control:                 # the control panel (runlog/control.py): off unless asked for
+            from rain_twin.runlog.control import ControlPanel
+            self.control = ControlPanel(announce)
         self.pacer = Pacer(rate)
         self.wait_s = float(wait_s)
         self.announce = announce
@@ -196,11 +227,13 @@ class LiveView(McapRecorder):
     def open_log(self, meta: dict) -> RunLog:
         fg = _foxglove()
         self.context = fg.Context()
-        self.listener = _first_subscriber()
-        self.server = start_server(self.context, self.host, self.requested_port, self.listener)
+        self.listener = _first_subscriber(self.control)
+        self.server = start_server(self.context, self.host, self.requested_port, self.listener,
+                                   services=self.control.services() if self.control is not None else None)
         self.port = self.server.port
         if self.announce is not None:
-            self.announce(f"live     ws://{self.host}:{self.port} (Foxglove: Open connection -> Foxglove WebSocket)")
+            self.announce(f"live     ws://{self.host}:{self.port} (Foxglove: Open connection -> Foxglove WebSocket)"
+                          + ("; control on" if self.control is not None else ""))
         return RunLog(f"ws://{self.host}:{self.port}", meta,
                       writer=FoxgloveWriter(self.context, on_channel=self._hold_new_channel))
 
@@ -220,10 +253,18 @@ class LiveView(McapRecorder):
 
     def on_poses(self, twin: Any, poses: Any) -> None:
         super().on_poses(twin, poses)
+        if self.control is not None:         # the inputs take effect here, at this pose tick
+            self.control.apply_pending(twin)
+            if self.control.paused:
+                self.server.broadcast_time(twin.now_ns)      # the viewer's clock shows where it holds
+            if self.control.hold(twin):
+                self.pacer.restart()
         self.pacer.wait(twin.now)
         self.server.broadcast_time(twin.now_ns)
 
     def on_close(self, twin: Any, end: dict) -> None:
+        if self.control is not None:
+            self.control.close()
         try:
             super().on_close(twin, end)
         finally:
@@ -296,21 +337,41 @@ def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
 LAYOUT_ROBOT = 1          # the robot whose state, IR and wheels the ready layout plots
 
 
-def foxglove_layout(robot_id: int = LAYOUT_ROBOT) -> Any:
+# The control layout's Teleop panel (docs/foxglove-control-layout.json): forward at the
+# thesis's cruise speed (0.3 m/s, units.CRUISE_SPEED_MPS), turning at the hold rate PSoC_GRP is
+# tuned for (2 rad/s, tmote/motor_stub.py V_HOLD), a Twist every 0.2 s while a button is held
+# (twice the localisation's 10 Hz period: each COAC cycle has a fresh one) and a stop on release.
+TELEOP_TURN_RAD_S = 2.0
+TELEOP_RATE_HZ = 5.0
+STEP_REQUEST_S = 0.1             # the Service Call panel's step: one localisation period
+
+
+def foxglove_layout(robot_id: int = LAYOUT_ROBOT, control: bool = False) -> Any:
     """The ready Foxglove layout (docs/foxglove-layout.json), built with foxglove-sdk's layout
     types: the 3-D scene with the true pose, the overhead image; the COAC state timeline, the
-    five IR bytes, the wheels' reference and measured ticks of ``robot_id``."""
+    five IR bytes, the wheels' reference and measured ticks of ``robot_id``. ``control``
+    (docs/foxglove-control-layout.json, for ``--control``): the 3-D panel's publish tool clicks
+    ``robot_id``'s goal (a point on /rain<id>/goal), a Teleop panel drives it on
+    /rain<id>/cmd_vel, and Service Call panels pause, step, resume and release it."""
     import foxglove.layouts as fl
 
+    from rain_twin.core.units import CRUISE_SPEED_MPS
+    from rain_twin.runlog.control import CMD_VEL_KIND, GOAL_KIND, publish_topic
     from rain_twin.runlog.writer import IMAGE_TOPIC, SCENE_TOPIC, WORLD_FRAME, pose_topic, robot_topic
 
     state, ir, wheels = (robot_topic(robot_id, k) for k in ("coac/state", "ir", "wheels"))
-    scene = fl.ThreeDeePanel(title="arena (/scene)", config=fl.ThreeDeeConfig(
+    publish = None
+    if control:
+        goal = publish_topic(robot_id, GOAL_KIND)
+        publish = fl.ThreeDeePublishSettings(type="point", point_topic=goal, pose_topic=goal)
+    scene = fl.ThreeDeePanel(title="arena (/scene)" + (f": click rain{robot_id}'s goal" if control else ""),
+                             config=fl.ThreeDeeConfig(
         follow_tf=WORLD_FRAME,
         camera_state=fl.ThreeDeeCameraState(distance=2.6, phi=40.0, theta_offset=0.0, perspective=True,
                                             target=(0.0, 0.0, 0.0)),
         topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True),
-                pose_topic(robot_id): fl.BaseRendererPoseTopicSettings(visible=True, type="arrow")}))
+                pose_topic(robot_id): fl.BaseRendererPoseTopicSettings(visible=True, type="arrow")},
+        publish=publish))
     image = fl.ImagePanel(title="overhead webcam", config=fl.ImageConfig(
         image_mode=fl.ImageModeConfig(image_topic=IMAGE_TOPIC)))
     timeline = fl.StateTransitionsPanel(title=f"rain{robot_id} COAC state", config=fl.StateTransitionsConfig(
@@ -322,19 +383,39 @@ def foxglove_layout(robot_id: int = LAYOUT_ROBOT) -> Any:
     wheel_plot = fl.PlotPanel(title=f"rain{robot_id} wheels (ticks per 100 ms)", config=fl.PlotConfig(
         paths=[fl.PlotSeries(value=f"{wheels}.{key}", label=key)
                for key in ("ref_dx", "ticks_dx", "ref_sx", "ticks_sx")]))
+    right = [fl.SplitItem(content=timeline), fl.SplitItem(content=ir_plot), fl.SplitItem(content=wheel_plot)]
+    if control:
+        def button(field: str, value: float) -> Any:
+            return fl.TeleopButton(field=field, value=value)
+        teleop = fl.TeleopPanel(title=f"drive rain{robot_id} (remote mode)", config=fl.TeleopConfig(
+            topic=publish_topic(robot_id, CMD_VEL_KIND), publish_rate=TELEOP_RATE_HZ,
+            up_button=button("linear-x", CRUISE_SPEED_MPS), down_button=button("linear-x", 0.0),
+            left_button=button("angular-z", TELEOP_TURN_RAD_S), right_button=button("angular-z", -TELEOP_TURN_RAD_S),
+            auto_send_stop_on_release=True))
+
+        def service(name: str, payload: dict, text: str) -> Any:
+            import json
+            return fl.SplitItem(content=fl.ServiceCallPanel(title=text, config=fl.ServiceCallConfig(
+                service_name=name, request_payload=json.dumps(payload), button_text=text)))
+        calls = fl.SplitContainer(direction="row", items=[
+            service("pause", {}, "pause"), service("step", {"seconds": STEP_REQUEST_S}, f"step {STEP_REQUEST_S:g} s"),
+            service("resume", {}, "resume"), service("release", {"robot_id": robot_id}, f"release rain{robot_id}"),
+            service("rebind", {"robot_id": robot_id, "coac": "apf_only"}, f"rebind rain{robot_id}")])
+        right = [fl.SplitItem(content=teleop), fl.SplitItem(content=calls), *right]
     return fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=3, content=fl.SplitContainer(direction="column", items=[
             fl.SplitItem(proportion=3, content=scene), fl.SplitItem(proportion=2, content=image)])),
-        fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=[
-            fl.SplitItem(content=timeline), fl.SplitItem(content=ir_plot), fl.SplitItem(content=wheel_plot)])),
+        fl.SplitItem(proportion=2, content=fl.SplitContainer(direction="column", items=right)),
     ]))
 
 
-def layout_json(robot_id: int = LAYOUT_ROBOT) -> str:
-    """:func:`foxglove_layout` as the indented JSON of docs/foxglove-layout.json."""
+def layout_json(robot_id: int = LAYOUT_ROBOT, control: bool = False) -> str:
+    """:func:`foxglove_layout` as the indented JSON of docs/foxglove-layout.json (``control``:
+    docs/foxglove-control-layout.json)."""
     import json
-    return json.dumps(json.loads(foxglove_layout(robot_id).to_json()), indent=2) + "\n"
+    return json.dumps(json.loads(foxglove_layout(robot_id, control).to_json()), indent=2) + "\n"
 
 
-if __name__ == "__main__":        # python -m rain_twin.runlog.live > docs/foxglove-layout.json
-    print(layout_json(), end="")
+if __name__ == "__main__":        # python -m rain_twin.runlog.live [--control] > docs/foxglove[-control]-layout.json
+    import sys
+    print(layout_json(control="--control" in sys.argv[1:]), end="")

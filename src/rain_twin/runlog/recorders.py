@@ -20,7 +20,8 @@ from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
 from rain_twin.engine.task import GOAL_THRESHOLD_M
 from rain_twin.engine.twin import GUARD_ATTRS, TwinObserver, known_state_name
 from rain_twin.runlog.video import VideoWriter
-from rain_twin.runlog.writer import GUARD_NAMES, RADIO_FRAMES_TOPIC, RunLog, localization_payload, robot_topic
+from rain_twin.runlog.writer import (CONTROL_TOPIC, GUARD_NAMES, RADIO_FRAMES_TOPIC, RunLog, localization_payload,
+                                     robot_topic)
 
 Twin = engine.Twin      # annotations below: the engine's class (the logging subclass is at the end)
 
@@ -152,6 +153,9 @@ class McapRecorder(TwinObserver):
 
     def on_event(self, twin: Twin, record: dict) -> None:
         self.log.json("/events", twin.now_ns, record)
+
+    def on_control(self, twin: Twin, record: dict) -> None:
+        self.log.json(CONTROL_TOPIC, twin.now_ns, record)
 
     def on_close(self, twin: Twin, end: dict) -> None:
         if self.log is None:

@@ -59,6 +59,7 @@ SCENE_TOPIC = "/scene"
 FIXES_TOPIC = "/vision/fixes"
 FAULTS_TOPIC = "/faults"
 EVENTS_TOPIC = "/events"
+CONTROL_TOPIC = "/control/events"        # a user's inputs (engine/control.py), each at its simulated time
 RADIO_FRAMES_TOPIC = "/radio/frames"     # analysis/rx.py reads it (and its loss topics) into the drop matrix
 IMAGE_FRAME = "overhead"
 WORLD_FRAME = "world"
@@ -158,6 +159,13 @@ GLOBAL_SCHEMAS: dict[str, tuple[str, dict]] = {
         "kind": _STR, "robot_id": {"type": ["integer", "null"]}, "detail": {},
     }, title="an injected fault")),
     EVENTS_TOPIC: ("rain_twin.Event", _obj({"kind": _STR, "detail": {}}, title="a run event (e.g. a rebind)")),
+    CONTROL_TOPIC: ("rain_twin.ControlEvent", _obj({
+        "kind": {"type": "string", "enum": ["goal", "teleop", "release", "rebind", "pause", "resume", "step"]},
+        "robot_id": {"type": ["integer", "null"]},
+        "values": {"type": "object", "description": "goal: x, y (world m); teleop: linear (m/s), angular "
+                                                    "(rad/s), dxv, sxv (the REMOTE bytes sent); rebind: coac; "
+                                                    "step: seconds"},
+    }, title="a user's input from the live view's control panel, applied at its log time")),
     RADIO_FRAMES_TOPIC: ("rain_twin.RadioFrame", _obj({
         "seq": {**_INT, "description": "the frame's number on the air"},
         "source": _STR, "id": {**_INT, "description": "the datagram's robot id byte"},

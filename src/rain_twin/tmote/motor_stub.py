@@ -24,6 +24,9 @@ Constants and the HOLD drift are in docs/design/firmware.md, the TMote side.
 The operation is a process (:mod:`rain_twin.sim.contiki`):
 ``u = yield from rec1.commandToMotor(command)``; it returns the C's ``u[]`` as
 ``(DX, SX)``.
+
+:class:`RemoteMotorStub` is remote mode's stub (the live view's Teleop, engine/control.py):
+the same REMOTE frame, with speed bytes set by hand instead of the wheel table's.
 """
 
 from __future__ import annotations
@@ -125,6 +128,34 @@ class MotorStub(Component):
         The C ignores the bus's ACKs; so does the twin (a NACK is counted by the bus).
         """
         dxv, sxv = wheel_bytes(command, self.table)
+        frame = MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
+        self.last_acked = yield from self.bus.write(self.addr, frame)
+        self.last_command = int(command)
+        self.last_frame = frame
+        self.commands += 1
+        self.u = (dxv, sxv)
+        return self.u
+
+
+REMOTE_COMPONENT = "motor_remote"   # the CRTK name of the hand-driven Motor stub
+
+
+class RemoteMotorStub(MotorStub):
+    """The Motor stub of remote mode: the same REMOTE frame on the same bus, with the speed
+    bytes a person set (:meth:`set_speed_bytes`) whatever state it is asked for, so the COAC's
+    cycles, which go on, write the hand's bytes instead of the wheel table's. Bound to the
+    main process's ``rec1`` by a CRTK rebinding (Fig. 3.6); binding ``"motor"`` back hands
+    the wheels to the COAC again."""
+
+    def __init__(self, bus, **kwargs) -> None:
+        super().__init__(bus, **kwargs)
+        self.set_speed_bytes(STOP_WHEEL, STOP_WHEEL)
+
+    def set_speed_bytes(self, dxv: int, sxv: int) -> None:
+        self.hand = (int(dxv), int(sxv))
+
+    def commandToMotor(self, command: int) -> Process[tuple[int, int]]:
+        dxv, sxv = self.hand
         frame = MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
         self.last_acked = yield from self.bus.write(self.addr, frame)
         self.last_command = int(command)
