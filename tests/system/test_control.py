@@ -34,6 +34,7 @@ from tests.system.test_live import free_port  # noqa: E402
 GOAL = (0.25, -0.20)             # world m: on the floor, away from gap_passage's own goal
 TWIST = (0.20, 0.5)              # m/s, rad/s
 STEP_S = 0.5
+DRIVE_S = 1.0                    # driven by hand this long before the release
 
 
 class ControlClient:
@@ -120,6 +121,9 @@ class ControlClient:
         await publish(2, {"linear": {"x": TWIST[0], "y": 0, "z": 0}, "angular": {"x": 0, "y": 0, "z": TWIST[1]}})
         await call("rebind", {"robot_id": 1, "coac": "no_such_coac"})
         await call("rebind", {"robot_id": 1, "coac": "apf_only"})
+        await call("step", {"seconds": DRIVE_S})
+        await asyncio.sleep(2.0)
+        await call("release", {"robot_id": 1})
         await call("resume", {})
         await task
 
@@ -141,7 +145,8 @@ def controlled(tmp_path_factory):
     port = free_port()
     client = ControlClient(port)
     rc = main(["scenario", "gap_passage", "--localization", "truth", "--duration", "3", "--seed", "5",
-               "--no-render", "--no-progress", "--out", str(out), "--live", "--control", "--port", str(port),
+               "--no-render", "--no-progress", "--out", str(out), "--live", "--control", "--host", "127.0.0.1",
+               "--port", str(port),
                "--live-rate", "0", "--live-wait", "30"])
     client.join()
     assert rc == 0
@@ -158,16 +163,19 @@ def test_every_input_is_logged_at_the_simulated_time_it_took_effect(controlled):
     mcap, client = controlled
     events = [(t, json.loads(d)) for topic, t, d in messages(mcap) if topic == CONTROL_TOPIC]
     kinds = [e["kind"] for _, e in events]
-    assert kinds == ["pause", "goal", "step", "teleop", "rebind", "resume"]   # the bad rebind is not applied
-    times = {e["kind"]: t for t, e in events}
-    assert times["goal"] == times["pause"] == times["step"]                     # held: no time passed
-    assert times["teleop"] == times["rebind"] == times["resume"] == pytest.approx(
-        times["step"] + STEP_S * 1e9, abs=20_000_000)                           # stepped, then held at a pose tick
+    assert kinds == ["pause", "goal", "step", "teleop", "rebind", "step", "release", "resume"]   # not the bad rebind
+    times = {e["kind"]: t for t, e in events}        # the last of each kind
+    first_step = events[2][0]
+    assert times["goal"] == times["pause"] == first_step                        # held: no time passed
+    assert times["teleop"] == times["rebind"] == times["step"] == pytest.approx(
+        first_step + STEP_S * 1e9, abs=20_000_000)                              # stepped, then held at a pose tick
+    assert times["release"] == times["resume"] == pytest.approx(times["step"] + DRIVE_S * 1e9, abs=20_000_000)
     answers = dict(client.answers[:2])
     assert answers["pause"]["paused"] is True and answers["pause"]["t"] == times["pause"] / 1e9
     bad = [a for n, a in client.answers if n == "rebind"][0]
     assert isinstance(bad, str) and bad.startswith("error:") and "no_such_coac" in bad
     assert client.answers[-1][0] == "resume" and client.answers[-1][1]["paused"] is False
+    assert [n for n, _ in client.answers] == ["pause", "step", "rebind", "rebind", "step", "release", "resume"]
     goal = next(e for _, e in events if e["kind"] == "goal")
     assert goal["robot_id"] == 1 and (goal["values"]["x"], goal["values"]["y"]) == GOAL
 
@@ -190,8 +198,16 @@ def test_the_robot_did_what_was_asked(controlled):
               and json.loads(d)["addr"] == I2CAddress.MOTOR and json.loads(d)["data"] == frame]
     assert writes and writes[0] - t_tel < 20_000_000          # at once (the posted event), then every cycle
     refs = [(json.loads(d)["ref_dx"], json.loads(d)["ref_sx"]) for topic, t, d in msgs
-            if topic == "/rain1/wheels" and t > writes[0]]
+            if topic == "/rain1/wheels" and writes[0] < t <= events["release"][0]]
     assert refs and refs[-1] == (dxv * units.SPEED_BYTE_TICKS, sxv * units.SPEED_BYTE_TICKS)
+    during = [json.loads(d)["data"] for topic, t, d in msgs if topic == "/rain1/i2c"
+              and writes[0] <= t < events["release"][0] and json.loads(d)["addr"] == I2CAddress.MOTOR
+              and json.loads(d)["rw"] == "w"]
+    assert len(during) > 3 and set(during) == {frame}                    # every COAC cycle wrote the hand's bytes
+    # after the release the COAC's cycles write the wheel table's bytes again
+    later = [json.loads(d)["data"] for topic, t, d in msgs if topic == "/rain1/i2c" and t > events["release"][0]
+             and json.loads(d)["addr"] == I2CAddress.MOTOR and json.loads(d)["rw"] == "w"]
+    assert later and frame not in later
 
 
 def test_a_rerun_from_the_logs_events_writes_the_same_messages(controlled, tmp_path):
