@@ -41,8 +41,9 @@ class ControlClient:
     """Subscribes to everything (so --live-wait lets the run go), then: pause, a goal point,
     step, a Twist, rebind, resume; a bad call too. Records the service answers."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, script=None) -> None:
         self.port = port
+        self.script = script or self.default_script      # async (call, publish) -> None
         self.info: dict = {}
         self.answers: list[tuple[str, dict | str]] = []
         self.error: BaseException | None = None
@@ -114,6 +115,11 @@ class ControlClient:
         await ws.send(json.dumps({"op": "advertise", "channels": [
             {"id": 1, "topic": "/rain1/goal", "encoding": "json", "schemaName": "geometry_msgs/PointStamped"},
             {"id": 2, "topic": "/rain1/cmd_vel", "encoding": "json", "schemaName": "geometry_msgs/Twist"}]}))
+        await self.script(call, publish)
+        await task
+
+    @staticmethod
+    async def default_script(call, publish) -> None:
         await call("pause", {})
         await publish(1, {"header": {"frame_id": "world"}, "point": {"x": GOAL[0], "y": GOAL[1], "z": 0.0}})
         await call("step", {"seconds": STEP_S})
@@ -125,7 +131,6 @@ class ControlClient:
         await asyncio.sleep(2.0)
         await call("release", {"robot_id": 1})
         await call("resume", {})
-        await task
 
     def join(self) -> None:
         self.thread.join(60)
@@ -222,3 +227,42 @@ def test_control_needs_live(tmp_path, capsys):
     assert main(["scenario", "gap_passage", "--localization", "truth", "--duration", "1", "--no-render",
                  "--no-progress", "--out", str(tmp_path / "r"), "--control"]) == 2
     assert "--control needs --live" in capsys.readouterr().err
+
+
+def test_ctrl_c_stops_a_paused_run_and_keeps_its_log(tmp_path):
+    """Paused, the run waits on the wall clock inside a pose tick; one Ctrl-C still ends it at
+    its next task boundary, with the log finished and the summary saying interrupted."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    port = free_port()
+    paused = threading.Event()
+
+    async def pause(call, publish) -> None:
+        await call("pause", {})
+        paused.set()
+
+    client = ControlClient(port, script=pause)
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", "import sys; from rain_twin.apps.cli import main; sys.exit(main())",
+         "scenario", "gap_passage", "--localization", "truth", "--duration", "30", "--no-render", "--no-progress",
+         "--out", str(out), "--live", "--control", "--port", str(port), "--live-rate", "0", "--live-wait", "30"],
+        env={**os.environ}, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    try:
+        assert paused.wait(120), "the run never answered pause"
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        rc = proc.wait(60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    client.join()
+    assert rc == 130, proc.stdout.read().decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] is True
+    kinds = [json.loads(d)["kind"] for topic, _, d in messages(out / "run.mcap") if topic == CONTROL_TOPIC]
+    assert kinds == ["pause"]

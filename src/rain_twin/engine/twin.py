@@ -156,6 +156,7 @@ class Twin:
         self._closed = True
         self._tmp: Path | None = None
         self.interrupted = False
+        self._should_stop: Callable[[], bool] | None = None
         if self.log_dir is not None and type(self).recorders is Twin.recorders:
             raise UserError("rain_twin.engine.Twin writes no log: use rain_twin.Twin for log=, "
                             "or pass your own recorders as observers")
@@ -348,8 +349,18 @@ class Twin:
         """Advance until :attr:`done` (duration over or every robot arrived), or ``should_stop``."""
         task = self.task
         stop = (lambda: task.arrived or should_stop()) if should_stop is not None else (lambda: task.arrived)
-        self.scheduler.run_until(task.duration_s, stop)
+        self._should_stop = should_stop
+        try:
+            self.scheduler.run_until(task.duration_s, stop)
+        finally:
+            self._should_stop = None
         return self.observe()
+
+    @property
+    def stop_requested(self) -> bool:
+        """The ``should_stop`` of the :meth:`run` under way says stop (Ctrl-C): an observer that
+        holds the run on the wall clock (the live view, paused) lets it go."""
+        return self._should_stop is not None and bool(self._should_stop())
 
     def robot(self, robot_id: int) -> Robot:
         return self.robots[robot_id]

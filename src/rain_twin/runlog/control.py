@@ -207,10 +207,11 @@ class ControlPanel:
             self.step_until_ns = twin.now_ns + round(rec["values"]["seconds"] * 1e9)
 
     def hold(self, twin: Any) -> bool:
-        """At a pose tick: while paused (and not stepping), wait for inputs and apply them.
-        Returns whether it held (the pacer starts again from here)."""
+        """At a pose tick: while paused (and not stepping), wait for inputs and apply them; a
+        Ctrl-C (``twin.stop_requested``) lets the run go to its next task boundary, where it
+        stops. Returns whether it held (the pacer starts again from here)."""
         held = False
-        while self.paused and not self.closed:
+        while self.paused and not self.closed and not twin.stop_requested:
             if self.step_until_ns is not None:
                 if twin.now_ns + STEP_EPS_NS <= self.step_until_ns:
                     return held
