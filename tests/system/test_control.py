@@ -266,3 +266,14 @@ def test_ctrl_c_stops_a_paused_run_and_keeps_its_log(tmp_path):
     assert summary["interrupted"] is True
     kinds = [json.loads(d)["kind"] for topic, _, d in messages(out / "run.mcap") if topic == CONTROL_TOPIC]
     assert kinds == ["pause"]
+
+
+def test_replay_events_refuses_a_file_that_is_no_run_log_before_making_a_folder(tmp_path, capsys):
+    bad = tmp_path / "notes.mcap"
+    bad.write_text("not an mcap file")
+    out = tmp_path / "r"
+    assert main(["scenario", "gap_passage", "--localization", "truth", "--duration", "1", "--no-render",
+                 "--no-progress", "--out", str(out), "--replay-events", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--replay-events" in err[0] and "not a readable run log" in err[0]
+    assert not out.exists()

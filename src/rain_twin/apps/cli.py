@@ -278,13 +278,13 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
     from rain_twin.apps.run import run_scenario
 
-    out, made = _run_dir(args.out, sc.name, force=args.force)
     if args.control and not args.live:
         raise UserError("--control needs --live (the control panel is the live view's)")
     observers: tuple = ()
-    if args.replay_events is not None:
+    if args.replay_events is not None:       # read before any folder is made: a bad log is refused first
         from rain_twin.runlog.control import EventReplay, read_events
         observers = (EventReplay(read_events(args.replay_events)),)
+    out, made = _run_dir(args.out, sc.name, force=args.force)
     if args.live:
         from rain_twin.runlog.live import LiveView
         observers = (*observers, LiveView(args.port, host=args.host, rate=args.live_rate, wait_s=args.live_wait,
