@@ -11,8 +11,8 @@ re-exported so ``from rain_twin.analysis import read_log, summarize`` keeps work
 
 from rain_twin.analysis.intervals import contact_intervals, state_at, true_runs
 from rain_twin.analysis.metrics import (
-    camera_view_bounds,
     arena_bounds,
+    camera_view_bounds,
     chassis_corners,
     chassis_obstacle_distances,
     convex_quad_distance,
@@ -23,6 +23,25 @@ from rain_twin.analysis.metrics import (
     rect_corners,
     rect_rect_distance,
     time_to_goal,
+)
+from rain_twin.analysis.plots import plots
+from rain_twin.analysis.reader import (
+    CONTACT_PERIOD_S,
+    CONTACT_REPEAT_S,
+    GOAL_THRESHOLD_M,
+    NS,
+    Log,
+    LogSink,
+    PoseTrack,
+    Series,
+    Walk,
+    arena_walls,
+    read_log,
+    readable_records,
+    scenario_ids,
+    scenario_obstacles,
+    scenario_starts,
+    walk_log,
 )
 from rain_twin.analysis.rules import (
     APF_SHARE_MIN,
@@ -50,25 +69,6 @@ from rain_twin.analysis.rules import (
     state_share,
     step_rates,
     stopped_at_end,
-)
-from rain_twin.analysis.plots import plots
-from rain_twin.analysis.reader import (
-    CONTACT_PERIOD_S,
-    CONTACT_REPEAT_S,
-    GOAL_THRESHOLD_M,
-    NS,
-    Log,
-    LogSink,
-    PoseTrack,
-    Series,
-    Walk,
-    arena_walls,
-    read_log,
-    readable_records,
-    scenario_ids,
-    scenario_obstacles,
-    scenario_starts,
-    walk_log,
 )
 from rain_twin.analysis.summary import (
     SummaryFold,

@@ -11,15 +11,15 @@ which calls these on the poses it holds, and the outcome rules are in
 from __future__ import annotations
 
 import math
-from array import array
 import xml.etree.ElementTree as ET
+from array import array
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from rain_twin.analysis.reader import Log, PoseTrack, arena_walls
 from rain_twin.core import names, units
-from rain_twin.analysis.reader import arena_walls, Log, PoseTrack
 from rain_twin.core.protocol import MsgType
 from rain_twin.scenario.schema import POLICY_KEYS, twin_choices
 

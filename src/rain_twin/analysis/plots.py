@@ -11,11 +11,11 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin.core import units
 from rain_twin.analysis.intervals import state_at
 from rain_twin.analysis.metrics import chassis_corners, localization_errors, rect_corners
 from rain_twin.analysis.reader import Log, arena_walls, scenario_goals, scenario_obstacles, scenario_starts
 from rain_twin.analysis.rx import matrix_from_log
+from rain_twin.core import units
 from rain_twin.core.protocol import MsgType
 from rain_twin.runlog.writer import RESERVED_RADIUS_M, STATE_RGBA, reserved_disc_world, state_name
 

@@ -12,9 +12,9 @@ encodes with). :func:`readable_records` is that tolerant walk, for
 from __future__ import annotations
 
 import json
-import xml.etree.ElementTree as ET
 import math
 import sys
+import xml.etree.ElementTree as ET
 from array import array
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,7 +39,6 @@ from rain_twin.runlog.writer import (
     scenario_goals,
     split_robot_topic,
 )
-
 
 
 # --- what a log holds -------------------------------------------------------------------

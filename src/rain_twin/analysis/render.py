@@ -275,9 +275,9 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     (:func:`add_scene_overlays`), so robots pass over them. Returns the paths written.
     """
     from rain_twin import analysis
+    from rain_twin.hardware.camera import OverheadCamera
     from rain_twin.runlog.writer import scenario_goals
     from rain_twin.world.assembly import Obstacle, RobotSpec, compile_world
-    from rain_twin.hardware.camera import OverheadCamera
 
     mcap_path, out = Path(mcap_path), Path(out_dir)
     if fps <= 0 or not math.isfinite(fps):

@@ -27,12 +27,13 @@ import math
 from collections import deque
 from typing import Any
 
+from rain_twin.core import units
 from rain_twin.core.protocol import MsgType
 
 RADIO_FRAMES_TOPIC = "/radio/frames"
 LOSS_KINDS = ("radio_lost", "rx_fifo_drop")          # the per-robot topics of lost frames
 LOSS_REASONS = ("radio", "overflow", "flush", "superseded")
-NS = 1e-9
+S_PER_NS = 1 / units.NS_PER_S
 
 
 class RxMatrix:
@@ -50,7 +51,7 @@ class RxMatrix:
         """A ``/radio/frames`` record."""
         if row.get("t_end_ns") is None or int(row.get("mt", -1)) != MsgType.STATUS:
             return
-        self._frames.append((int(row["t_end_ns"]) * NS, int(row.get("seq", -1)), int(row.get("id", -1))))
+        self._frames.append((int(row["t_end_ns"]) * S_PER_NS, int(row.get("seq", -1)), int(row.get("id", -1))))
 
     def loss(self, receiver: int, kind: str, row: dict) -> None:
         """A ``/rain<receiver>/radio_lost`` or ``/rain<receiver>/rx_fifo_drop`` record."""

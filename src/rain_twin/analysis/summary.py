@@ -41,7 +41,16 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin.core import names
+from rain_twin.analysis.beams import (
+    MERGE_GAP_S,
+    NOT_DRIVEN,
+    SAMPLE_BLOCK,
+    SAMPLE_S,
+    Push,
+    beams_see,
+    sensor_sites,
+    static_rects,
+)
 from rain_twin.analysis.intervals import ContactSpans, contact_record, merge_spans
 from rain_twin.analysis.metrics import (
     CameraViews,
@@ -51,6 +60,17 @@ from rain_twin.analysis.metrics import (
     own_fix,
     policy_summary,
     time_to_goal,
+)
+from rain_twin.analysis.reader import (
+    NS,
+    Log,
+    LogSink,
+    PoseTrack,
+    _f,
+    read_log,
+    scenario_ids,
+    scenario_obstacles,
+    walk_log,
 )
 from rain_twin.analysis.rules import (
     CONTACT_EPISODE_GAP_S,
@@ -65,29 +85,9 @@ from rain_twin.analysis.rules import (
     shares_of_control,
     stopped_at_end,
 )
-from rain_twin.analysis.reader import (
-    NS,
-    Log,
-    LogSink,
-    PoseTrack,
-    _f,
-    read_log,
-    scenario_ids,
-    scenario_obstacles,
-    walk_log,
-)
 from rain_twin.analysis.runaway import RunawayTracker
 from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
-from rain_twin.analysis.beams import (
-    MERGE_GAP_S,
-    NOT_DRIVEN,
-    SAMPLE_BLOCK,
-    SAMPLE_S,
-    Push,
-    beams_see,
-    sensor_sites,
-    static_rects,
-)
+from rain_twin.core import names
 from rain_twin.runlog.writer import (
     FAULTS_TOPIC,
     RESERVED_RADIUS_M,

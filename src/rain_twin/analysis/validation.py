@@ -389,8 +389,8 @@ def crossing_layout(rng: np.random.Generator, robots: int, index: int = 0) -> di
     yaw lie near the centre. Layouts the scenario checks refuse (a start too close to a block or
     another robot, a goal too close to a block) are drawn again.
     """
-    from rain_twin.scenario import schema as scen
     from rain_twin.core.errors import UserError
+    from rain_twin.scenario import schema as scen
     while True:
         radius = float(rng.uniform(*CROSSING_RADIUS_M))
         base = float(rng.uniform(0.0, 2 * math.pi))
@@ -642,8 +642,8 @@ def family_layout(family: str, index: int) -> dict:
     profile decides).
     """
     from rain_twin.core import geometry, names
-    from rain_twin.scenario import schema as scen
     from rain_twin.core.errors import UserError
+    from rain_twin.scenario import schema as scen
 
     if family not in _FAMILY_MAKERS:
         raise ValueError(f"family {family!r}: expected one of {', '.join(FAMILIES)}")

@@ -113,9 +113,9 @@ def cmd_drive(args: argparse.Namespace) -> int:
     import cv2
     import mujoco
 
+    from rain_twin.hardware.camera import OverheadCamera
     from rain_twin.hardware.motor import WheelDrive
     from rain_twin.world.assembly import RobotSpec, compile_world
-    from rain_twin.hardware.camera import OverheadCamera
 
     out, _ = _run_dir(args.out, "drive", force=args.force)
     world = compile_world([RobotSpec(1, -0.6, -0.3, 0.4)])
@@ -158,8 +158,8 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
 def _calibration_targets(args: argparse.Namespace) -> list:
     """(camera mount, YAML path) to calibrate: the arena's overhead camera, or a scenario's
     [[cameras]] (``--camera NAME`` one of them; all of them, to <out>-<name>.yaml, without it)."""
-    from rain_twin.scenario import schema as scenario
     from rain_twin.engine.sensing import camera_mounts
+    from rain_twin.scenario import schema as scenario
 
     if args.scenario is None:
         if args.camera not in (None, "overhead"):

@@ -54,16 +54,16 @@ except ImportError as exc:          # the optional extra is not installed
     raise ImportError(f"rain_twin.apps.envs needs Gymnasium and PettingZoo ({exc}): "
                       f"pip install 'rain-twin[gym]'") from exc
 
-from rain_twin.scenario import schema as scenario_mod
+from rain_twin.core.errors import UserError
+from rain_twin.core.protocol import APF_REPLY_LEN, ApfReply, ApfRequest, State
+from rain_twin.core.units import SPEED_BYTE_TICKS
 from rain_twin.engine.task import STOPPED_SPEED_M_S, STOPPED_YAW_RATE_RAD_S
 from rain_twin.engine.twin import Twin, TwinObserver, load_scenario
-from rain_twin.core.errors import UserError
-from rain_twin.tmote.coac import BUSY_WAIT_S, MOTION_STATES, CoacBase, CoacCycle
-from rain_twin.sim.contiki import Wait
-from rain_twin.tmote.motor_stub import STOP_WHEEL, MotorStub
-from rain_twin.core.protocol import APF_REPLY_LEN, ApfReply, ApfRequest, State
+from rain_twin.scenario import schema as scenario_mod
 from rain_twin.scenario.schema import ARENA_LIMITS_M, Scenario
-from rain_twin.core.units import SPEED_BYTE_TICKS
+from rain_twin.sim.contiki import Wait
+from rain_twin.tmote.coac import BUSY_WAIT_S, MOTION_STATES, CoacBase, CoacCycle
+from rain_twin.tmote.motor_stub import STOP_WHEEL, MotorStub
 
 __all__ = [
     "AGENT_COAC", "GRP_ACTIONS", "MAX_REF_TICKS", "AgentCoac", "AgentMotorStub", "Reward",

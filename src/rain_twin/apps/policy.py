@@ -48,14 +48,14 @@ obstacle when phi enters the cone. docs/design/firmware.md (PSoC_GRP) lists each
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields, replace
-
 from collections.abc import Callable
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 
 from rain_twin.core import units
+from rain_twin.core.protocol import State
 from rain_twin.psoc.psoc_grp import (
     TRANSITIONS,
     GrpGuards,
@@ -67,7 +67,6 @@ from rain_twin.psoc.psoc_grp import (
     vett_orto_ccw,
     vett_orto_cw,
 )
-from rain_twin.core.protocol import State
 
 V_DEFAULT = units.CRUISE_SPEED_MPS      # 0.3 m/s (§6.1)
 R_C_M = units.R_C_CM / 100.0            # 0.15 m (§6.1)

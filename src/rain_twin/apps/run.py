@@ -20,13 +20,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-
 from rain_twin.analysis import read_log, summarize_mcap
 from rain_twin.analysis.render import write_mosaic
 from rain_twin.analysis.validation import LayoutResult, layout_result
 from rain_twin.core.errors import UserError
 from rain_twin.runlog.recorders import MediaRecorder, Twin
 from rain_twin.scenario.schema import Scenario
+
 
 @dataclass
 class RunResult:

@@ -42,11 +42,11 @@ from typing import Any
 
 import numpy as np
 
+from rain_twin.apps.cliargs import integer
+from rain_twin.core.errors import UserError
 from rain_twin.scenario import keys
 from rain_twin.scenario import schema as scenario_mod
 from rain_twin.scenario.keys import Limit
-from rain_twin.apps.cliargs import integer
-from rain_twin.core.errors import UserError
 from rain_twin.scenario.schema import Scenario
 
 BACKENDS = ("local", "ray")

@@ -23,6 +23,15 @@ from __future__ import annotations
 import math
 
 # --- camera and the floor map (§5.2, §6.1) --------------------------------------------
+# --- time -------------------------------------------------------------------------------------
+NS_PER_S = 1_000_000_000       # the scheduler's clock and MCAP's log times are integer nanoseconds
+
+
+def s_to_ns(t_s: float) -> int:
+    """Simulated seconds to the nearest integer nanosecond (a log time)."""
+    return round(t_s * NS_PER_S)
+
+
 RESOLUTION_X = 640
 RESOLUTION_Y = 480
 CAMERA_HEIGHT_M = 2.0         # §6.1: "telecamera posta a 2 m di altezza"

@@ -23,10 +23,16 @@ import numpy as np
 from dm_control import mjcf
 
 from rain_twin.core import names
+from rain_twin.hardware.camera import (
+    OVERHEAD_MOUNT,
+    CameraMount,
+    OverheadCamera,
+    add_camera,
+    pinhole_intrinsics,
+    project_world,
+)
 from rain_twin.vision import calibration as vcal
 from rain_twin.vision.calibration import BOARD_INNER_CORNERS, BOARD_SQUARE_M, Calibration
-from rain_twin.hardware.camera import OVERHEAD_MOUNT, CameraMount, OverheadCamera, add_camera, pinhole_intrinsics, \
-    project_world
 
 BOARD_BODY = "calib_board"
 BOARD_GEOM = "calib_board"

@@ -25,7 +25,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from rain_twin.core import units
-from rain_twin.tmote.crtk import BindEvent, Runtime
+from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
+from rain_twin.hardware.i2c import STANDARD_MODE_BPS, I2CBus, I2CRecord
+from rain_twin.hardware.ir import IrArray
+from rain_twin.hardware.motor import WheelDrive
+from rain_twin.hardware.radio import DEFAULT_JITTER_S, DEFAULT_LATENCY_S, RadioMedium
+from rain_twin.hardware.tmote import CC2420_RXFIFO_BYTES, TMote
+from rain_twin.hardware.uart import Uart
+from rain_twin.psoc.psoc_apf import PWM_PERIOD_S, PsocApf
+from rain_twin.psoc.psoc_grp import PsocGrp
+from rain_twin.psoc.psoc_motor import PsocMotor
+from rain_twin.sim.scheduler import Scheduler
+from rain_twin.sim.timer import SchedulerTimer
 from rain_twin.tmote.coac import (
     BUSY_WAIT_S,
     COAC_RS_PX,
@@ -34,21 +45,10 @@ from rain_twin.tmote.coac import (
     CoacMemory,
     CoacStub,
 )
+from rain_twin.tmote.crtk import BindEvent, Runtime
 from rain_twin.tmote.main_process import COAC_COMPONENT, MOTOR_COMPONENT, WATCHDOG_PERIOD_S, PudpProcess
 from rain_twin.tmote.motor_stub import REMOTE_COMPONENT, MotorStub, RemoteMotorStub
-from rain_twin.psoc.psoc_apf import PWM_PERIOD_S, PsocApf
-from rain_twin.psoc.psoc_grp import PsocGrp
-from rain_twin.psoc.psoc_motor import PsocMotor
-from rain_twin.hardware.i2c import STANDARD_MODE_BPS, I2CBus, I2CRecord
-from rain_twin.hardware.ir import IrArray
-from rain_twin.hardware.motor import WheelDrive
-from rain_twin.hardware.radio import DEFAULT_JITTER_S, DEFAULT_LATENCY_S, RadioMedium
-from rain_twin.core.protocol import I2CAddress, Localization, MsgType, State
 from rain_twin.world.assembly import World
-from rain_twin.hardware.tmote import CC2420_RXFIFO_BYTES, TMote
-from rain_twin.hardware.uart import Uart
-from rain_twin.sim.scheduler import Scheduler
-from rain_twin.sim.timer import SchedulerTimer
 
 # The last few records a robot keeps in memory for tests and quick looks (the MCAP log
 # holds them all): bounded, so a long run's memory does not grow with its length.

@@ -72,7 +72,7 @@ class ContactSensor:
 
     def __init__(self, world: World, scheduler: Scheduler, robot_ids: Iterable[int],
                  tell: Callable[[int, str, float], None]) -> None:
-        import mujoco           # here, not at load (the module docstring)
+        import mujoco  # here, not at load (the module docstring)
         self._contact_force = mujoco.mj_contactForce
         self.world = world
         self.scheduler = scheduler
@@ -214,10 +214,10 @@ class Sensing:
             else:
                 self.localiser = NoisyTruth(LocaliserSetup(ids, rng=loc_rng))
             return
+        from rain_twin.engine.calib_scene import calibrate
         from rain_twin.vision.markers import marker_views
         from rain_twin.vision.robot_db import RobotDB
         from rain_twin.vision.server import VisualServer
-        from rain_twin.engine.calib_scene import calibrate
 
         single = len(self.channels) == 1
         calibs = [calibrate(out_dir / ("calibration.yaml" if single else f"calibration-{ch.name}.yaml"),
@@ -484,7 +484,7 @@ class NoisyTruth:
     """The built-in truth-mode localiser: each true pose plus the recogniser's measured noise."""
 
     def __init__(self, setup: LocaliserSetup) -> None:
-        from rain_twin.vision.recognizer import Fix     # at set-up: the loop never imports (or compiles) a module
+        from rain_twin.vision.recognizer import Fix  # at set-up: the loop never imports (or compiles) a module
         self.rng = setup.rng if setup.rng is not None else np.random.default_rng(0)
         self._fix = Fix
 

@@ -18,8 +18,7 @@ from dataclasses import dataclass
 
 import mujoco
 
-from rain_twin.core import units
-from rain_twin.core import names
+from rain_twin.core import names, units
 
 # DC gearmotor: the class of the Pololu "75:1 Micro Metal Gearmotor LP 6V" (items 2360/2209),
 # figures from Pololu's "Micro Metal Gearmotors" datasheet, Rev 2.0 (May 2018), performance

@@ -33,7 +33,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from rain_twin.core import names
+from rain_twin.core import names, units
 from rain_twin.core.errors import UserError
 from rain_twin.engine.observer import TwinObserver
 from rain_twin.runlog.writer import CONTROL_TOPIC, split_robot_topic
@@ -204,7 +204,7 @@ class ControlPanel:
             self.paused, self.step_until_ns = False, None
         elif kind == "step":
             self.paused = True
-            self.step_until_ns = twin.now_ns + round(rec["values"]["seconds"] * 1e9)
+            self.step_until_ns = twin.now_ns + units.s_to_ns(rec["values"]["seconds"])
 
     def hold(self, twin: Any) -> bool:
         """At a pose tick: while paused (and not stepping), wait for inputs and apply them; a
@@ -270,7 +270,7 @@ class EventReplay(TwinObserver):
             t, rec = self.events[self._next]
             self._next += 1
             if t < now:
-                raise UserError(f"--replay-events: an event at {t / 1e9:.3f} s falls between pose ticks "
+                raise UserError(f"--replay-events: an event at {t / units.NS_PER_S:.3f} s falls between pose ticks "
                                 f"(is the log from another scenario?)")
             twin.control({"kind": rec.get("kind"), "robot_id": rec.get("robot_id"),
                           "values": {k: v for k, v in (rec.get("values") or {}).items()

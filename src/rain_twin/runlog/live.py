@@ -31,6 +31,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from rain_twin.core import units
 from rain_twin.core.errors import UserError
 from rain_twin.runlog.recorders import McapRecorder
 from rain_twin.runlog.writer import RunLog
@@ -319,7 +320,7 @@ def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
         _wait_for_viewer(listener, wait_s)
         try:
             for schema, ch, msg in reader.iter_messages(log_time_order=summary is not None):
-                pacer.wait(msg.log_time / 1e9)
+                pacer.wait(msg.log_time / units.NS_PER_S)
                 channel(schema, ch).log(msg.data, log_time=msg.log_time)
                 server.broadcast_time(msg.log_time)
                 n += 1

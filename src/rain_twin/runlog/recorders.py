@@ -14,14 +14,21 @@ from typing import Any
 import cv2
 import numpy as np
 
+from rain_twin.core import units
 from rain_twin.core.protocol import State
 from rain_twin.engine import twin as engine
 from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
 from rain_twin.engine.task import GOAL_THRESHOLD_M
 from rain_twin.engine.twin import GUARD_ATTRS, TwinObserver, known_state_name
 from rain_twin.runlog.video import VideoWriter
-from rain_twin.runlog.writer import (CONTROL_TOPIC, GUARD_NAMES, RADIO_FRAMES_TOPIC, RunLog, localization_payload,
-                                     robot_topic)
+from rain_twin.runlog.writer import (
+    CONTROL_TOPIC,
+    GUARD_NAMES,
+    RADIO_FRAMES_TOPIC,
+    RunLog,
+    localization_payload,
+    robot_topic,
+)
 
 Twin = engine.Twin      # annotations below: the engine's class (the logging subclass is at the end)
 
@@ -70,8 +77,8 @@ class McapRecorder(TwinObserver):
         p = rec.payload
         self.log.json(RADIO_FRAMES_TOPIC, twin.now_ns, {
             "seq": rec.seq, "source": rec.source, "id": int(p[0]) if p else -1, "mt": int(p[1]) if len(p) > 1 else -1,
-            "t_start_ns": round(rec.t_start * 1e9) if rec.t_start is not None else None,
-            "t_end_ns": round(rec.t_end * 1e9) if rec.t_end is not None else None, "backoffs": rec.backoffs})
+            "t_start_ns": units.s_to_ns(rec.t_start) if rec.t_start is not None else None,
+            "t_end_ns": units.s_to_ns(rec.t_end) if rec.t_end is not None else None, "backoffs": rec.backoffs})
 
     def on_drop(self, twin: Twin, rid: int, payload: bytes, reason: str, seq: int) -> None:
         head = {"from_id": int(payload[0]) if payload else -1, "mt": int(payload[1]) if len(payload) > 1 else -1}
@@ -116,9 +123,9 @@ class McapRecorder(TwinObserver):
             "duty_dx": s.duty[0], "duty_sx": s.duty[1]})
 
     def on_i2c(self, twin: Twin, rid: int, rec: Any) -> None:
-        self.log.json(robot_topic(rid, "i2c"), round(rec.t_start * 1e9), {
+        self.log.json(robot_topic(rid, "i2c"), units.s_to_ns(rec.t_start), {
             "addr": int(rec.addr), "rw": rec.rw, "data": bytes(rec.data).hex(), "acked": bool(rec.acked),
-            "t_end_ns": round(rec.t_end * 1e9)})
+            "t_end_ns": units.s_to_ns(rec.t_end)})
 
     def on_poses(self, twin: Twin, poses) -> None:
         t = twin.now_ns

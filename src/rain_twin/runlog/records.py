@@ -13,8 +13,7 @@ from mcap.records import Chunk, Footer, McapRecord
 from mcap.stream_reader import StreamReader, breakup_chunk
 
 from rain_twin.core.errors import UserError
-
-NS = 1_000_000_000          # nanoseconds per second: MCAP's log times
+from rain_twin.core.units import NS_PER_S as NS  # noqa: F401  (MCAP's log times; re-exported)
 
 
 @dataclass

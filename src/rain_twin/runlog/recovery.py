@@ -24,8 +24,8 @@ import numpy as np
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
-from rain_twin.runlog.records import NS, Walk, readable_records
 from rain_twin.core.errors import UserError
+from rain_twin.runlog.records import NS, Walk, readable_records
 from rain_twin.runlog.writer import (
     CHUNK_SIZE,
     IMAGE_CODEC,

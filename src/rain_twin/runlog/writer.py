@@ -255,7 +255,7 @@ def _file_descriptor_set(message_class: Any) -> bytes:
 
 def _stamp(t_ns: int) -> Timestamp:
     t_ns = int(t_ns)
-    return Timestamp(seconds=t_ns // 1_000_000_000, nanos=t_ns % 1_000_000_000)
+    return Timestamp(seconds=t_ns // units.NS_PER_S, nanos=t_ns % units.NS_PER_S)
 
 
 def _yaw_quat(theta: float) -> Quaternion:
@@ -433,7 +433,7 @@ def _encode_pose(t_ns: int, v: Any) -> bytes:
     if msg is None:
         msg = _POSE_MSG.msg = PoseInFrame(frame_id=WORLD_FRAME)
     t_ns = int(t_ns)
-    msg.timestamp.seconds, msg.timestamp.nanos = t_ns // 1_000_000_000, t_ns % 1_000_000_000
+    msg.timestamp.seconds, msg.timestamp.nanos = t_ns // units.NS_PER_S, t_ns % units.NS_PER_S
     _set_pose(msg.pose, v[0], v[1], 0.0, v[2])
     return msg.SerializeToString()
 

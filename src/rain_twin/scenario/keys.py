@@ -160,7 +160,7 @@ def plugin(default: Any, choices: tuple[str, ...], what: str, doc: str) -> Any:
     expected = f"one of {', '.join(choices)}, or a dotted path 'module:Class' to your own {what}"
 
     def named(value: str) -> str:
-        from rain_twin import plugins     # here: it imports numpy, which a file of built-in names never needs
+        from rain_twin import plugins  # here: it imports numpy, which a file of built-in names never needs
 
         if value not in choices and not plugins.is_dotted(value):
             raise refuse(expected)

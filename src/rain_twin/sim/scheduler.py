@@ -5,8 +5,8 @@ period must be an integer number of physics steps -- a non-integer ratio raises
 :class:`RateError` at construction (dm_control's control/physics timestep check).
 Between due tasks the scheduler advances the physics with one ``step(k)`` call (the world
 gives ``mj_step(model, data, nstep=k)``: world.assembly.mujoco_scheduler), so there is no
-Python per physics step when nothing is due. This module imports nothing of the project
-and nothing of MuJoCo: the sim/ layer is the bottom of the package.
+Python per physics step when nothing is due. This module imports only core.units of the project
+(the nanosecond clock) and nothing of MuJoCo.
 
 Order is deterministic: tasks due on the same step run in (priority, creation order).
 A callback runs *after* the physics has reached its step, and sees ``scheduler.now``.
@@ -15,10 +15,12 @@ A callback runs *after* the physics has reached its step, and sees ``scheduler.n
 from __future__ import annotations
 
 import heapq
-import math
 import itertools
+import math
 from dataclasses import dataclass
 from typing import Callable
+
+from rain_twin.core import units
 
 RATIO_TOLERANCE = 1e-9
 
@@ -80,7 +82,7 @@ class Scheduler:
     @property
     def now_ns(self) -> int:
         """Simulated time in integer nanoseconds (MCAP log time)."""
-        return round(self.step * self.timestep * 1e9)
+        return units.s_to_ns(self.step * self.timestep)
 
     def _push(self, task: Task) -> Task:
         heapq.heappush(self._heap, (task.next_step, task.priority, next(self._seq), task))

@@ -40,9 +40,6 @@ import math
 from dataclasses import dataclass, field
 
 from rain_twin.core import units
-from rain_twin.tmote.crtk import Component, Interface, Runtime
-from rain_twin.tmote.escape import ESCAPES, IR_NOTHING, RIGHT, EdgeFollow, ir_points, sensor_points
-from rain_twin.sim.contiki import Process, Wait
 from rain_twin.core.protocol import (
     APF_REPLY_LEN,
     GRP_MAX_NEIGHBOURS,
@@ -55,6 +52,9 @@ from rain_twin.core.protocol import (
     I2CAddress,
     State,
 )
+from rain_twin.sim.contiki import Process, Wait
+from rain_twin.tmote.crtk import Component, Interface, Runtime
+from rain_twin.tmote.escape import ESCAPES, IR_NOTHING, RIGHT, EdgeFollow, ir_points, sensor_points
 
 # ``DECLARE_INTERFACE(icoac, {...})`` (A.1.1, §4.1.3)
 ICOAC = Interface("icoac", (

@@ -56,8 +56,8 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
-from rain_twin.psoc.psoc_apf import IR_BYTE_MAX, IR_RANGE_CM, SENSOR_FACING_DEG
 from rain_twin.core.protocol import State
+from rain_twin.psoc.psoc_apf import IR_BYTE_MAX, IR_RANGE_CM, SENSOR_FACING_DEG
 
 # --- the robot, as the TMote's firmware believes it is (models/rain2.xml) ---------------------
 # Robot frame: f forward, r toward the firmware frame's +90 deg: S1's side, the physical right.

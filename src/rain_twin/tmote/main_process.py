@@ -44,11 +44,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
-from rain_twin.tmote.crtk import Receptacle, Runtime
-from rain_twin.tmote.coac import ICOAC, MOTION_STATES
-from rain_twin.sim.contiki import Process
-from rain_twin.tmote.motor_stub import IMOTOR
 from rain_twin.core.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
+from rain_twin.sim.contiki import Process
+from rain_twin.tmote.coac import ICOAC, MOTION_STATES
+from rain_twin.tmote.crtk import Receptacle, Runtime
+from rain_twin.tmote.motor_stub import IMOTOR
 
 GOAL_THRESHOLD = 10          # CAC_setGoalInt((data+1), 10, uip_len-1): cm
 NUM_ROBOTS = 8               # CAC_initParam(.., 8)

@@ -32,9 +32,9 @@ the same REMOTE frame, with speed bytes set by hand instead of the wheel table's
 from __future__ import annotations
 
 from rain_twin.core import units
-from rain_twin.tmote.crtk import Component, Interface, Runtime
-from rain_twin.sim.contiki import Process
 from rain_twin.core.protocol import I2CAddress, MotorCommand, MsgType, State
+from rain_twin.sim.contiki import Process
+from rain_twin.tmote.crtk import Component, Interface, Runtime
 
 # ``DECLARE_INTERFACE(imotor, { void (* commandToMotor) (int8 command, float u[]); })``
 IMOTOR = Interface("imotor", ("commandToMotor",))

@@ -17,8 +17,8 @@ import numpy as np
 from dm_control import mjcf
 
 from rain_twin.core import names
-from rain_twin.sim.scheduler import Scheduler
 from rain_twin.hardware.camera import CameraMount, add_camera
+from rain_twin.sim.scheduler import Scheduler
 
 MAX_ROBOT_ID = 16   # the firmware's bit masks stop at 8; the twin also runs 16 for scaling
 OBSTACLE_HEIGHT_M = 0.12
