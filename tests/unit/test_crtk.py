@@ -175,8 +175,11 @@ def test_register_accepts_a_class_as_factory() -> None:
 # ------------------------------------------------------------ rebinding (Fig. 3.6)
 
 
-class Fast(Component):
+class _LabelledMotor(Component):
+    """Components B and C of Fig. 3.6: the same motor, told apart by what they answer."""
+
     provides = (IMOTOR,)
+    label = ""
 
     def construct(self, crtk: Runtime) -> None:
         pass
@@ -185,20 +188,15 @@ class Fast(Component):
         pass
 
     def commandToMotor(self, command: int) -> str:
-        return f"fast {command}"
+        return f"{self.label} {command}"
 
 
-class Careful(Component):
-    provides = (IMOTOR,)
+class Fast(_LabelledMotor):
+    label = "fast"
 
-    def construct(self, crtk: Runtime) -> None:
-        pass
 
-    def destroy(self) -> None:
-        pass
-
-    def commandToMotor(self, command: int) -> str:
-        return f"careful {command}"
+class Careful(_LabelledMotor):
+    label = "careful"
 
 
 class Chooser(Component):
