@@ -2,11 +2,8 @@
 
 __version__ = "0.1.0"
 
-import os as _os
-
-# Offscreen rendering on a headless machine: EGL (Mesa llvmpipe on CPU-only hosts).
-# dm_control reads this at import time, so it is set before anything imports it.
-_os.environ.setdefault("MUJOCO_GL", "egl")
+# No MUJOCO_GL here: the GL backend (EGL unless MUJOCO_GL says otherwise) is set up by the first
+# renderer, so a process that renders nothing loads no libEGL (core/gl.py).
 
 __all__ = ["Twin", "TwinObserver"]
 
@@ -14,7 +11,7 @@ __all__ = ["Twin", "TwinObserver"]
 def __getattr__(name: str):
     """``rain_twin.Twin`` (the engine with the recorders of rain_twin.runlog: ``log=`` writes a run
     folder) and ``rain_twin.TwinObserver``, imported on first use so that ``import rain_twin``
-    stays light (and sets MUJOCO_GL before MuJoCo loads)."""
+    stays light."""
     if name == "Twin":
         from rain_twin.runlog.recorders import Twin
         return Twin

@@ -16,6 +16,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from rain_twin.apps.cliargs import integer, number, run_command, scenario_key
+from rain_twin.core import gl
 from rain_twin.core.errors import EGL_HELP, UserError
 from rain_twin.scenario.schema import LIMITS, LOCALIZATION_MODES, PROFILES, folder_name
 
@@ -445,16 +446,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-GL_BACKENDS = ("egl", "osmesa", "glfw")
-
-
 def _import_mujoco() -> None:
-    """Import MuJoCo up front: a bad MUJOCO_GL or a missing libEGL fails there, not mid-run."""
-    import os
-
-    backend = os.environ.get("MUJOCO_GL", "egl")
-    if backend not in GL_BACKENDS:
-        raise UserError(f"MUJOCO_GL={backend!r}: expected one of {', '.join(GL_BACKENDS)} (egl offscreen)")
+    """Import MuJoCo up front: a bad MUJOCO_GL fails there, not mid-run. The GL backend itself
+    (EGL by default) is set up by the first renderer, so a run that renders nothing loads none
+    (core/gl.py); a missing libEGL fails there, before the run starts."""
+    backend = gl.backend()
+    if backend not in gl.BACKENDS:
+        raise UserError(f"MUJOCO_GL={backend!r}: expected one of {', '.join(gl.BACKENDS)} (egl offscreen)")
     try:
         import mujoco  # noqa: F401
     except (ImportError, RuntimeError, OSError) as exc:

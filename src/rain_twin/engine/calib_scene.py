@@ -20,9 +20,9 @@ from pathlib import Path
 import cv2
 import mujoco
 import numpy as np
-from dm_control import mjcf
 
 from rain_twin.core import names
+from rain_twin.world.assembly import mjcf      # dm_control.mjcf, imported without GL (core/gl.py)
 from rain_twin.vision import calibration as vcal
 from rain_twin.vision.calibration import BOARD_INNER_CORNERS, BOARD_SQUARE_M, Calibration
 from rain_twin.hardware.camera import OVERHEAD_MOUNT, CameraMount, OverheadCamera, add_camera, pinhole_intrinsics, \

@@ -1,20 +1,20 @@
 """Offscreen rendering of the ``overhead`` webcam (and free cameras) through EGL.
 
 Rendering is a consumer of states: it never steps the physics. On a headless machine
-MuJoCo renders with ``MUJOCO_GL=egl`` (Mesa llvmpipe without a GPU); when EGL cannot
-start, :class:`RenderUnavailable` says which Debian packages bring it.
+MuJoCo renders with EGL (Mesa llvmpipe without a GPU) unless ``MUJOCO_GL`` names another
+backend; the backend is set up by the first renderer, not at import (core/gl.py). When EGL
+cannot start, :class:`RenderUnavailable` says which Debian packages bring it.
 """
 
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
-from rain_twin.core import geometry, names, units
+from rain_twin.core import geometry, gl, names, units
 from rain_twin.core.errors import EGL_HELP, UserError
 
 
@@ -62,33 +62,53 @@ class RenderUnavailable(UserError):
     """EGL (or the configured MUJOCO_GL backend) could not create a context."""
 
 
+#: MuJoCo's module for each backend the twin renders with (core.gl.BACKENDS)
+GL_MODULES = {"egl": "mujoco.egl", "osmesa": "mujoco.osmesa", "glfw": "mujoco.glfw"}
+
+
+def setup_gl() -> str:
+    """Bind MuJoCo's renderer to :func:`rain_twin.core.gl.backend` (EGL unless ``MUJOCO_GL`` says
+    otherwise), importing that backend now; the backend's name. The first renderer calls this:
+    MuJoCo chose its backend when it was imported, and without ``MUJOCO_GL`` then it has none
+    that renders offscreen (core/gl.py says why the twin imports it so)."""
+    import importlib
+
+    from mujoco.rendering.classic import gl_context    # what mujoco.Renderer builds its context from
+
+    name = gl.backend()
+    if name not in GL_MODULES:
+        raise RenderUnavailable(f"MUJOCO_GL={name!r}: expected one of {', '.join(gl.BACKENDS)} (egl offscreen)")
+    if _backend_in_use() != name:
+        try:
+            gl_context.GLContext = importlib.import_module(GL_MODULES[name]).GLContext
+        except Exception as exc:      # ImportError, OSError (no libEGL), PyOpenGL's errors
+            raise RenderUnavailable(f"{EGL_HELP}; setting up MUJOCO_GL={name} said: {exc}") from exc
+    return name
+
+
 def make_renderer(model: mujoco.MjModel, height: int = units.RESOLUTION_Y,
                   width: int = units.RESOLUTION_X) -> mujoco.Renderer:
-    """A ``mujoco.Renderer``; a failing GL backend becomes :class:`RenderUnavailable`."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    """A ``mujoco.Renderer`` on :func:`setup_gl`'s backend; a failing GL backend becomes
+    :class:`RenderUnavailable`."""
+    name = setup_gl()
     if model.vis.global_.offwidth < width or model.vis.global_.offheight < height:
         model.vis.global_.offwidth = max(width, model.vis.global_.offwidth)
         model.vis.global_.offheight = max(height, model.vis.global_.offheight)
     try:
         return mujoco.Renderer(model, height=height, width=width)
     except Exception as exc:  # the GL backends raise a variety of types
-        backend = _backend_in_use()
-        if backend and backend != os.environ.get("MUJOCO_GL", "egl"):
-            raise RenderUnavailable(
-                f"MuJoCo was imported with the {backend!r} GL backend (MUJOCO_GL was unset or different when "
-                f"`import mujoco` ran): set MUJOCO_GL=egl in the environment, or import rain_twin before "
-                f"mujoco; the renderer said: {exc}") from exc
-        raise RenderUnavailable(f"{EGL_HELP}; the renderer said: {exc}") from exc
+        raise RenderUnavailable(f"{EGL_HELP}; the renderer (MUJOCO_GL={name}) said: {exc}") from exc
 
 
 def _backend_in_use() -> str | None:
-    """The GL backend MuJoCo's renderer was bound to when ``mujoco`` was imported."""
-    try:
-        from mujoco.rendering.classic import gl_context
-    except ImportError:
-        return None
+    """The GL backend MuJoCo's renderer is bound to (``egl``, ``osmesa``, ``glfw``), or None."""
+    from mujoco.rendering.classic import gl_context
+
     module = getattr(getattr(gl_context, "GLContext", None), "__module__", "") or ""
-    return module.rsplit(".", 1)[-1] or None
+    for name, backend_module in GL_MODULES.items():
+        if module == backend_module:
+            return name
+    return None
 
 
 def pinhole_intrinsics(model: mujoco.MjModel, camera: str = names.OVERHEAD_CAMERA,

@@ -14,11 +14,13 @@ from typing import Callable, Sequence
 
 import mujoco
 import numpy as np
-from dm_control import mjcf
 
-from rain_twin.core import names
+from rain_twin.core import gl, names
 from rain_twin.sim.scheduler import Scheduler
 from rain_twin.hardware.camera import CameraMount, add_camera
+
+with gl.no_gl_at_import():      # dm_control's renderer is never used: no GL backend loaded (core/gl.py)
+    from dm_control import mjcf
 
 MAX_ROBOT_ID = 16   # the firmware's bit masks stop at 8; the twin also runs 16 for scaling
 OBSTACLE_HEIGHT_M = 0.12

@@ -19,11 +19,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from dm_control import mjcf
 
 from rain_twin.core import names
 from rain_twin.world import assembly
-from rain_twin.world.assembly import Obstacle, RobotSpec, World
+from rain_twin.world.assembly import Obstacle, RobotSpec, World, mjcf   # imported without GL (core/gl.py)
 
 
 @dataclass(frozen=True)
