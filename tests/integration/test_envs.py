@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,10 +22,13 @@ from rain_twin.apps.envs import (  # noqa: E402
     GRP_ACTIONS,
     MAX_REF_TICKS,
     AgentCoac,
+    EnvArgumentError,
     RainTwinEnv,
     env_id,
+    env_ids,
     parallel_env,
 )
+from rain_twin.core.errors import UserError  # noqa: E402
 from rain_twin.core.protocol import I2CAddress, MotorCommand, MsgType, State  # noqa: E402
 
 STRAIGHT, HOLD, ROLL2 = (GRP_ACTIONS.index(s) for s in (State.STRAIGHT, State.HOLD, State.ROLL2))
@@ -43,6 +47,84 @@ def test_an_id_per_single_robot_scenario_and_variant():
     assert "rain_twin/GapPassage-v0" in gym.registry and "rain_twin/GapPassageWheels-v0" in gym.registry
     with pytest.raises(Exception, match="one"):
         RainTwinEnv("two_agents_grp_apf")
+
+
+ENVS_GUIDE = Path(__file__).resolve().parents[2] / "docs" / "guide" / "envs.md"
+
+
+def test_the_guide_names_every_registered_id():
+    registered = sorted(k for k in gym.registry if k.startswith("rain_twin/"))
+    assert registered == sorted(env_ids()) and len(registered) >= 8
+    text = ENVS_GUIDE.read_text(encoding="utf-8")
+    assert [i for i in registered if f"`{i}`" not in text] == []
+
+
+def one_line(exc: pytest.ExceptionInfo) -> str:
+    """The refusal is a UserError (and a ValueError) of one line, with no traceback needed."""
+    assert isinstance(exc.value, UserError) and isinstance(exc.value, ValueError)
+    assert "\n" not in str(exc.value)
+    return str(exc.value)
+
+
+def test_a_misspelt_keyword_names_the_close_match():
+    with pytest.raises(EnvArgumentError) as exc:
+        gym.make("rain_twin/GapPassage-v0", localisation="truth")
+    assert one_line(exc) == "RainTwinEnv has no keyword 'localisation': did you mean 'localization'?"
+    with pytest.raises(EnvArgumentError) as exc:
+        gym.make("rain_twin/GapPassage-v0", speed=3)
+    assert "'speed'" in one_line(exc) and "localization" in str(exc.value)        # no match: what it takes
+    with pytest.raises(EnvArgumentError) as exc:
+        parallel_env("roundabout", robot=8)
+    assert one_line(exc).endswith("did you mean 'robots'?")
+
+
+def test_an_unknown_id_gets_gymnasiums_own_sentence():
+    """Gymnasium's refusal already names the id and, for a near miss, the close one."""
+    with pytest.raises(gym.error.NameNotFound, match="`GapPasage` doesn't exist.*Did you mean: `GapPassage`"):
+        gym.make("rain_twin/GapPasage-v0")
+    with pytest.raises(gym.error.VersionNotFound, match="v0"):
+        gym.make("rain_twin/GapPassage-v1")
+
+
+def test_an_action_outside_the_space_is_refused_and_changes_nothing():
+    env = gym.make("rain_twin/GapPassage-v0", localization="truth")
+    env.reset(seed=1)
+    t0 = env.unwrapped.twin.now
+    for bad in (7, -1, 1.5, "x", None, [0, 1]):
+        with pytest.raises(EnvArgumentError) as exc:
+            env.step(bad)
+        assert one_line(exc).startswith(f"action {bad!r} is not in Discrete(5)") and "4 HALT" in str(exc.value)
+    assert env.unwrapped.twin.now == t0            # nothing ran
+    env.step(np.int64(STRAIGHT))
+    env.close()
+    env = gym.make("rain_twin/GapPassageWheels-v0", localization="truth")
+    env.reset(seed=1)
+    for bad in ([MAX_REF_TICKS + 1, 0], [-1, 0], [np.nan, 0], [1, 2, 3]):
+        with pytest.raises(EnvArgumentError) as exc:
+            env.step(bad)
+        assert "is not in Box(0, 2550, (2,))" in one_line(exc)
+    env.step(np.array([800.0, 800.0]))             # float64 is fine: the values are what is checked
+    env.close()
+
+
+def test_parallel_env_takes_the_number_of_robots():
+    env = parallel_env("roundabout", robots=8, localization="truth", max_cycles=2)
+    assert env.possible_agents == [f"rain{k}" for k in range(1, 9)]
+    env.reset(seed=2)
+    with pytest.raises(EnvArgumentError) as exc:
+        env.step({"rain3": 9})
+    assert one_line(exc).startswith("rain3's action 9 is not in Discrete(5)")
+    with pytest.raises(EnvArgumentError, match="no agent 'rain9'"):
+        env.step({"rain9": 0})
+    env.step({a: STRAIGHT for a in env.agents})
+    env.close()
+    for n in (1, 9, 2.5):
+        with pytest.raises(EnvArgumentError) as exc:
+            parallel_env("roundabout", robots=n)
+        assert one_line(exc) == f"robots={n!r}: expected an integer 2..8 (the firmware's one-byte masks hold 8 robots)"
+    with pytest.raises(EnvArgumentError, match="no \\[roundabout\\] table"):
+        parallel_env("two_agents_grp_apf", robots=3)
+    assert parallel_env("roundabout", robots=2).possible_agents == ["rain1", "rain2"]
 
 
 @pytest.mark.parametrize("env_name", ["rain_twin/GapPassage-v0", "rain_twin/CleanRunWheels-v0"])

@@ -14,8 +14,11 @@ point*, where the agent's action is taken; the main process sends the state to t
 stub, which writes the REMOTE frame to PSoC_MOTOR. docs/guide/envs.md has the details.
 
 * Ids: ``rain_twin/<Name>-v0`` and ``rain_twin/<Name>Wheels-v0`` for every built-in
-  single-robot scenario (GapPassage, CleanRun, LostLocalization); :func:`parallel_env` for
-  several robots (roundabout, two_agents_grp_apf, two_agents_three_obstacles).
+  single-robot scenario (GapPassage, CleanRun, LostLocalization, LostLocalizationTwoCameras;
+  :func:`env_ids`); :func:`parallel_env` for several robots (roundabout, with ``robots=N``
+  2..8, two_agents_grp_apf, two_agents_three_obstacles).
+* Wrong input (an action outside the space, an unknown keyword, a bad value) is an
+  :class:`EnvArgumentError` of one line naming it and what is expected.
 * Action ``"grp"``: ``Discrete(5)`` over :data:`GRP_ACTIONS` (STRAIGHT, HOLD, ROLL, ROLL2,
   HALT). GOAL_REACHED is the firmware's goal test, run first as in every COAC, not an
   action. ``"wheels"``: ``Box(0, 2550, (2,))``, DX and SX references in ticks per 100 ms,
@@ -38,6 +41,7 @@ dropped (they would unplug the agent); the twin writes nothing (``log=None``).
 
 from __future__ import annotations
 
+import difflib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -66,8 +70,8 @@ from rain_twin.scenario.schema import ARENA_LIMITS_M, Scenario
 from rain_twin.core.units import SPEED_BYTE_TICKS
 
 __all__ = [
-    "AGENT_COAC", "GRP_ACTIONS", "MAX_REF_TICKS", "AgentCoac", "AgentMotorStub", "Reward",
-    "RainTwinEnv", "RainTwinParallelEnv", "parallel_env", "env_id",
+    "AGENT_COAC", "GRP_ACTIONS", "MAX_REF_TICKS", "AgentCoac", "AgentMotorStub", "EnvArgumentError", "Reward",
+    "RainTwinEnv", "RainTwinParallelEnv", "parallel_env", "env_id", "env_ids",
 ]
 
 AGENT_COAC = "rain_twin.apps.envs:AgentCoac"    # the dotted path the env names in the scenario
@@ -80,6 +84,45 @@ FIRST_DECISION_CAP_S = 3.0                 # reset: the first localisation comes
 OUT_MARGIN_M = 0.10                        # beyond ARENA_LIMITS_M + this the robot has left the arena
 U16_MAX = 0xFFFF
 IR_NOTHING = 255
+
+
+class EnvArgumentError(UserError, ValueError):
+    """An action outside the env's space, or a keyword or value the env does not take: the
+    message names it and says what is expected (a ValueError, so ``gym.make`` passes it on as
+    it is; a TypeError it would rewrap with the spec's kwargs)."""
+
+
+def refuse_keywords(owner: str, unknown: Mapping[str, Any], accepted: tuple[str, ...]) -> None:
+    """:class:`EnvArgumentError` for the first keyword of ``unknown``, with the closest
+    accepted one (``localisation`` -> ``localization``) when there is one."""
+    if not unknown:
+        return
+    name = next(iter(unknown))
+    close = difflib.get_close_matches(name, accepted, n=1)
+    hint = f"did you mean {close[0]!r}?" if close else f"it takes {', '.join(accepted)}."
+    raise EnvArgumentError(f"{owner} has no keyword {name!r}: {hint}")
+
+
+def check_action(kind: str, action: Any, who: str = "") -> Any:
+    """``action`` as the action space of ``kind`` takes it (``"grp"``: an index into
+    :data:`GRP_ACTIONS`; ``"wheels"``: DX, SX references), or :class:`EnvArgumentError`
+    (``who``: the agent, in a parallel env's message)."""
+    whose = f"{who}'s action" if who else "action"
+    try:
+        a = np.asarray(action, dtype=float)
+    except (TypeError, ValueError):
+        a = None
+    if kind == "grp":
+        names = ", ".join(f"{i} {s.name}" for i, s in enumerate(GRP_ACTIONS))
+        if a is None or a.size != 1 or not np.isfinite(a).all() or a.reshape(()) != np.rint(a.reshape(())) \
+                or not 0 <= a.reshape(()) < len(GRP_ACTIONS):
+            raise EnvArgumentError(f"{whose} {action!r} is not in Discrete({len(GRP_ACTIONS)}): expected an "
+                                   f"integer index into GRP_ACTIONS ({names})")
+        return int(a.reshape(()))
+    if a is None or a.size != 2 or not np.isfinite(a).all() or (a < 0).any() or (a > MAX_REF_TICKS).any():
+        raise EnvArgumentError(f"{whose} {action!r} is not in Box(0, {MAX_REF_TICKS}, (2,)): expected two "
+                               f"wheel references, DX then SX, of 0 to {MAX_REF_TICKS} ticks per 100 ms")
+    return a.reshape(2)
 
 
 @dataclass(frozen=True)
@@ -167,7 +210,7 @@ def action_space(action: str) -> spaces.Space:
         return spaces.Discrete(len(GRP_ACTIONS))
     if action == "wheels":
         return spaces.Box(0.0, float(MAX_REF_TICKS), (2,), dtype=np.float32)
-    raise UserError(f"action={action!r}: expected 'grp' or 'wheels'")
+    raise EnvArgumentError(f"action={action!r}: expected 'grp' or 'wheels'")
 
 
 class _Contacts(TwinObserver):
@@ -208,7 +251,7 @@ class _Robots:
         sc = load_scenario(scenario)
         if localization is not None:
             if localization not in ("vision", "truth"):
-                raise UserError(f"localization={localization!r}: expected 'vision' or 'truth'")
+                raise EnvArgumentError(f"localization={localization!r}: expected 'vision' or 'truth'")
             sc = replace(sc, localization=localization)
         self.sc = replace(sc, coac=AGENT_COAC, events=())
         self.action = action
@@ -251,7 +294,7 @@ class _Robots:
     def set_action(self, rid: int, action: Any) -> None:
         coac = self.coacs[rid]
         if self.action == "grp":
-            coac.command = int(GRP_ACTIONS[int(np.asarray(action).reshape(()))])
+            coac.command = int(GRP_ACTIONS[action])
         else:
             dxv, sxv = speed_bytes(action)
             self.stubs[rid].set_speed_bytes(dxv, sxv)
@@ -370,7 +413,7 @@ class _OnRobots:
 
     def _set_render_mode(self, render_mode: str | None) -> None:
         if render_mode not in (None, *self.metadata["render_modes"]):
-            raise UserError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
+            raise EnvArgumentError(f"render_mode={render_mode!r}: expected None or 'rgb_array'")
         self.render_mode = render_mode
 
     @property
@@ -399,9 +442,13 @@ class RainTwinEnv(_OnRobots, gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
+    #: the keywords ``RainTwinEnv`` (and so ``gym.make``) takes
+    KEYWORDS = ("scenario", "action", "localization", "reward", "step_cap_s", "render_mode")
+
     def __init__(self, scenario: "Scenario | str | Path" = "gap_passage", *, action: str = "grp",
                  localization: str | None = None, reward: Reward | None = None,
-                 step_cap_s: float = STEP_CAP_S, render_mode: str | None = None) -> None:
+                 step_cap_s: float = STEP_CAP_S, render_mode: str | None = None, **unknown: Any) -> None:
+        refuse_keywords("RainTwinEnv", unknown, self.KEYWORDS)
         self._robots = _Robots(scenario, action=action, localization=localization, reward=reward,
                                step_cap_s=step_cap_s)
         if len(self._robots.ids) != 1:
@@ -429,7 +476,7 @@ class RainTwinEnv(_OnRobots, gym.Env):
         if self._done:
             raise RuntimeError("step() after the episode ended; call reset()")
         rid = self.robot_id
-        self._robots.set_action(rid, action)
+        self._robots.set_action(rid, check_action(self._robots.action, action))
         res = self._robots.step((rid,))[rid]
         self._done = res["terminated"] or res["truncated"]
         return self._robots.observation(rid), res["reward"], res["terminated"], res["truncated"], res["info"]
@@ -448,10 +495,17 @@ class RainTwinParallelEnv(_OnRobots, ParallelEnv):
 
     metadata = {"name": "rain_twin_parallel_v0", "render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, scenario: "Scenario | str | Path" = "two_agents_grp_apf", *, action: str = "grp",
-                 localization: str | None = None, reward: Reward | None = None,
+    #: the keywords ``RainTwinParallelEnv`` (and :func:`parallel_env`) takes
+    KEYWORDS = ("scenario", "robots", "action", "localization", "reward", "step_cap_s", "max_cycles",
+                "render_mode")
+
+    def __init__(self, scenario: "Scenario | str | Path" = "two_agents_grp_apf", *, robots: int | None = None,
+                 action: str = "grp", localization: str | None = None, reward: Reward | None = None,
                  step_cap_s: float = STEP_CAP_S, max_cycles: int | None = None,
-                 render_mode: str | None = None) -> None:
+                 render_mode: str | None = None, **unknown: Any) -> None:
+        refuse_keywords("RainTwinParallelEnv", unknown, self.KEYWORDS)
+        if robots is not None:
+            scenario = with_robots(load_scenario(scenario), robots)
         self._robots = _Robots(scenario, action=action, localization=localization, reward=reward,
                                step_cap_s=step_cap_s)
         self._set_render_mode(render_mode)
@@ -483,9 +537,14 @@ class RainTwinParallelEnv(_OnRobots, ParallelEnv):
         if self._robots.twin is None:
             raise RuntimeError("step() before reset()")
         live = tuple(self._ids[a] for a in self.agents)
-        for a in self.agents:
-            if a in actions:
-                self._robots.set_action(self._ids[a], actions[a])
+        stray = [a for a in actions if a not in self._ids]
+        if stray:
+            raise EnvArgumentError(f"no agent {stray[0]!r} in this env: its agents are "
+                                   f"{', '.join(self.possible_agents)}")
+        # every action checked before any is taken: a refused step changes nothing
+        checked = {a: check_action(self._robots.action, actions[a], a) for a in self.agents if a in actions}
+        for a, action in checked.items():
+            self._robots.set_action(self._ids[a], action)
         res = self._robots.step(live)
         self._steps += 1
         capped = self.max_cycles is not None and self._steps >= self.max_cycles
@@ -504,6 +563,19 @@ class RainTwinParallelEnv(_OnRobots, ParallelEnv):
         return obs, rewards, terms, truncs, infos
 
 
+def with_robots(sc: Scenario, n: Any) -> Scenario:
+    """A roundabout scenario with ``n`` robots, bounded as a file's ``[roundabout] robots`` is
+    (the scenario schema's declaration, ``rain_twin.scenario.schema.check_key``)."""
+    if sc.roundabout_radius_m is None:
+        raise EnvArgumentError(f"robots={n!r}: scenario {sc.name!r} has no [roundabout] table, so its robots are "
+                               f"its [[robots]]; robots= applies to roundabout scenarios (such as 'roundabout')")
+    try:
+        n = scenario_mod.check_key("roundabout.robots", n)
+    except ValueError as exc:
+        raise EnvArgumentError(f"robots={n!r}: expected {exc}") from None
+    return sc.with_robots(n)
+
+
 def parallel_env(scenario: "Scenario | str | Path" = "two_agents_grp_apf", **kwargs: Any) -> RainTwinParallelEnv:
     """A :class:`RainTwinParallelEnv` (PettingZoo's ``parallel_env()`` convention)."""
     return RainTwinParallelEnv(scenario, **kwargs)
@@ -514,6 +586,13 @@ def env_id(name: str, action: str = "grp") -> str:
     (``action="wheels"``: ``rain_twin/GapPassageWheels-v0``)."""
     camel = "".join(part.capitalize() for part in name.split("_"))
     return f"rain_twin/{camel}{'Wheels' if action == 'wheels' else ''}-v0"
+
+
+def env_ids() -> list[str]:
+    """Every Gymnasium id this module registers: both variants (``grp``, ``wheels``) of every
+    built-in scenario with one robot."""
+    return [env_id(name, action) for name in scenario_mod.builtin_names()
+            if len(scenario_mod.load(name).robots) == 1 for action in ("grp", "wheels")]
 
 
 def _register() -> None:
