@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import rain_twin  # noqa: F401  (rain_twin first; its first renderer sets up EGL, core/gl.py)
 from rain_twin.core import names
 from rain_twin.scenario import schema as scenario
 from rain_twin.analysis import validation as V

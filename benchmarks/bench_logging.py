@@ -32,7 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import rain_twin  # noqa: F401,I001  (rain_twin first; its first renderer sets up EGL, core/gl.py)
 import foxglove
 import numpy as np
 from foxglove.mcap import MCAPCompression, MCAPWriteOptions

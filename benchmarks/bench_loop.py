@@ -31,7 +31,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import rain_twin  # noqa: F401,I001  (rain_twin first; its first renderer sets up EGL, core/gl.py)
 import mujoco
 import numpy as np
 from rain_twin.scenario import schema as scenario

@@ -46,7 +46,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
-import rain_twin  # noqa: F401,I001  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import rain_twin  # noqa: F401,I001  (rain_twin first; its first renderer sets up EGL, core/gl.py)
 import numpy as np
 
 from rain_twin.scenario import schema as scen

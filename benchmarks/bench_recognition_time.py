@@ -28,7 +28,7 @@ import time
 import cv2
 import numpy as np
 
-import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import rain_twin  # noqa: F401  (rain_twin first; its first renderer sets up EGL, core/gl.py)
 from rain_twin import Twin, TwinObserver
 from rain_twin.scenario.schema import load
 

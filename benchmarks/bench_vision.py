@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-import rain_twin  # noqa: F401  (sets MUJOCO_GL=egl before MuJoCo is imported)
+import rain_twin  # noqa: F401  (rain_twin first; its first renderer sets up EGL, core/gl.py)
 from rain_twin.vision import markers as mk
 from rain_twin.vision.recognizer import ArucoRecognizer, SiftRecognizer, wrap_angle
 from rain_twin.world.assembly import RobotSpec, compile_world

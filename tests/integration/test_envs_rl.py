@@ -46,5 +46,5 @@ model.save("ppo.zip")
 print("timesteps", model.num_timesteps)
 """
     proc = run(["-c", script], tmp_path)
-    assert proc.returncode == 0, f"exit {proc.returncode} (139: the segfault): {proc.stderr[-2000:]}"
+    assert proc.returncode == 0, f"exit {proc.returncode} (-11, SIGSEGV: the segfault): {proc.stderr[-2000:]}"
     assert "timesteps 64" in proc.stdout and (tmp_path / "ppo.zip").stat().st_size > 0
