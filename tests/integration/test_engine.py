@@ -38,7 +38,10 @@ def test_twin_steps_observes_and_writes_nothing_without_a_log(tmp_path, monkeypa
     with Twin("gap_passage", localization="truth", seed=2) as twin:
         first = twin.observe()
         assert first.t == 0.0 and first.robots[1].state is None and first.robots[1].datagram is None
-        obs = twin.advance(3.0)
+        assert first.robots[1].ir_bytes is None                 # nothing measured yet, not "255 = nothing"
+        early = twin.advance(0.5).robots[1]                     # the set-up's 255s and dist_exp's 0s are no reading
+        assert early.ir_bytes is None and twin.robots[1].ir_bytes != (255,) * 5
+        obs = twin.advance(2.5)
         assert obs.t == pytest.approx(3.0)
         r = obs.robots[1]
         assert r.state in ("STRAIGHT", "HOLD", "ROLL", "ROLL2") and r.datagram is not None

@@ -236,6 +236,24 @@ def test_zero_ir_byte_is_guarded_as_one():
     assert p.last.repulsion == q.last.repulsion
 
 
+def test_ir_measured_once_every_byte_comes_from_its_own_reading():
+    # Every sensor sees the same thing (a code no initial value equals): a byte holds a reading
+    # exactly when it equals that reading's byte; ir_measured must say so from the first
+    # interrupt after which all five do, and not one interrupt before.
+    code = -200
+    reading = ir_byte(dist_of(code))
+    assert reading not in (0, 255)
+    p = PsocApf(FakeAdc(code=lambda ch, n: code))
+    first_all = None
+    for t in range(1, 16):
+        assert p.ir_measured == (first_all is not None)
+        p.PWM_interrupt()
+        if first_all is None and list(p.outBuffer[:5]) == [reading] * 5:
+            first_all = t
+    assert first_all == apf.IR_BYTES_MEASURED_AFTER
+    assert p.ir_measured
+
+
 def test_power_on_transient_zero_bytes_do_not_crash():
     p = PsocApf(FakeAdc(code=lambda ch, n: -1024))
     p.PWM_interrupt()

@@ -85,11 +85,13 @@ class RobotObservation:
     goal_distance_m: float
     datagram: Localization | None             # the last own localisation datagram its TMote received
     datagram_t: float | None                  # when (s)
-    state: str | None                         # the last command the COAC sent to the motors (State name)
+    state: str | None                         # the last command the COAC sent to the motors (State name);
+                                              # None before the first COAC cycle
     apf_state: str | None
     grp_state: str | None
     guards: dict[str, bool] | None            # PSoC_GRP's guards of the last cycle
-    ir_bytes: tuple[int, ...]                 # PSoC_APF's five distance bytes (255 = nothing)
+    ir_bytes: tuple[int, ...] | None          # PSoC_APF's five distance bytes (255 = nothing); None until
+                                              # its round robin has put a reading in every byte (psoc_apf.ir_measured)
     wheel_ref: tuple[int, int]                # (DX, SX) RifVel, ticks per 100 ms
     wheel_ticks: tuple[int, int]              # (DX, SX) MisuraEncoder of the last interrupt
     contacts: tuple[str, ...]                 # geoms its chassis touches (sampled every CONTACT_PERIOD_S)
@@ -429,7 +431,7 @@ class Twin:
                            if cyc is not None and cyc.apf_reply is not None else None),
                 grp_state=known_state_name(cyc.grp_state) if cyc is not None else None,
                 guards=({a: bool(getattr(g, a)) for a in GUARD_ATTRS} if g is not None else None),
-                ir_bytes=robot.ir_bytes,
+                ir_bytes=robot.ir_bytes if robot.apf.ir_measured else None,
                 wheel_ref=(robot.motor.DX.RifVel, robot.motor.SX.RifVel),
                 wheel_ticks=(robot.motor.DX.MisuraEncoder, robot.motor.SX.MisuraEncoder),
                 contacts=self.sensing.contacts.current.get(rid, ()), rx_fifo_dropped=robot.tmote.counters.lost)

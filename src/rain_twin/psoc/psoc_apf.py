@@ -50,6 +50,11 @@ IR_FIT_D = -0.6997
 # --- Ir_Bytescale (chosen; §4.1.3: obstacles evaluated below 50 cm, 256 levels) -------
 IR_RANGE_CM = 50.0              # 0..50 cm onto 0..255
 IR_BYTE_MAX = 255               # also "nothing within range"
+# The switch writes S_i's byte from S_i's reading of the previous round (PWM_interrupt), and main()
+# zeroes dist_exp: until sensor S5's byte has been written from its first reading -- interrupt
+# 2 * 5 - 1, about 0.6 s at 67 ms -- some bytes hold the set-up's 255 or a 0 (from dist_exp's zero)
+# that no sensor measured. IR_BYTES_MEASURED_AFTER counts those interrupts.
+IR_BYTES_MEASURED_AFTER = 2 * N_SENSORS - 1
 
 # AMUX8 input and sensor VCC pin of each sensor, as the C's switch selects them
 # (documentation only: AdcMux.select(i) stands for both writes).
@@ -194,6 +199,7 @@ class PsocApf:
         self.acquisi = 0
         self.dist_exp = [0.0] * N_SENSORS
         self.mux = 0
+        self.interrupts = 0        # PWM_interrupt calls so far (bookkeeping, not the C's)
         self.ForzaAttrattiva = Force()
         self.ForzaRepulsiva = Force()
         self.rejected = 0          # I2C writes that are not a 10-byte ApfRequest
@@ -219,6 +225,13 @@ class PsocApf:
         self.outBuffer[nxt] = ir_byte(self.dist_exp[nxt])
         self._adc.select(nxt)           # PRT2DR = 0x00; AMUX8_InputSelect(..); VCC on
         self.mux = nxt
+        self.interrupts += 1
+
+    @property
+    def ir_measured(self) -> bool:
+        """Whether every byte S1..S5 of ``outBuffer`` now comes from a reading of its sensor
+        (after the first round robin's one-round-late writes, :data:`IR_BYTES_MEASURED_AFTER`)."""
+        return self.interrupts >= IR_BYTES_MEASURED_AFTER
 
     # --- I2C slave face ----------------------------------------------------------------
     def on_write(self, frame: bytes) -> None:
