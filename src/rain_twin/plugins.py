@@ -147,6 +147,50 @@ def _import(mod: str, base_dir: Path | None, what: str, path: str) -> Any:
         raise UserError(f"{what} = {path!r}: module {mod!r} does not import ({type(exc).__name__}: {exc})") from None
 
 
+# What each icoac operation must be (A.1.1, as tmote/main_process.py calls it): whether it is a
+# process (a generator function, run by ``yield from``; tmote/main_process.py) and the positional
+# parameters it is called with after ``self``.
+ICOAC_OPERATIONS: dict[str, tuple[bool, tuple[str, ...]]] = {
+    "COAC_initParam": (False, ("IdBot", "numRobot")),
+    "COAC_start": (True, ()),
+    "COAC_setGoalInt": (True, ("status", "threshold", "len_")),
+    "COAC_robPositionInt": (False, ("idBot", "status", "len_")),
+    "COAC_robotIdentification": (False, ()),
+    "COAC_robotRecognized": (False, ()),
+}
+
+
+def plugin_file(cls: type) -> str:
+    """Where ``cls`` is defined (its source file, else its module's name), for a message."""
+    try:
+        return inspect.getsourcefile(cls) or inspect.getfile(cls)
+    except (TypeError, OSError):
+        return getattr(cls, "__module__", "?")
+
+
+def _operation_problem(cls: type, name: str) -> str | None:
+    """What is wrong with ``cls.name`` as the icoac operation ``name``, or None."""
+    process, params = ICOAC_OPERATIONS[name]
+    raw = inspect.getattr_static(cls, name)
+    takes_self = inspect.isfunction(raw)       # a plain function in the class: its first parameter is self
+    fn = raw.__func__ if isinstance(raw, (staticmethod, classmethod)) else raw
+    call = f"{name}(self{''.join(', ' + p for p in params)})"
+    if process and not inspect.isgeneratorfunction(fn):
+        return (f"{call} must be a process: a generator function that yields rain_twin.sim.contiki.Wait "
+                f"(or `yield from` the bus) and returns its result; it is a plain function")
+    if not process and inspect.isgeneratorfunction(fn):
+        return f"{call} must be a plain method (the main process calls it without `yield from`); it is a generator"
+    try:
+        sig = inspect.signature(getattr(cls, name))
+    except (TypeError, ValueError):
+        return None                      # a builtin or C callable: nothing to check
+    try:
+        sig.bind(*([None] * (len(params) + takes_self)))
+    except TypeError as exc:
+        return f"expected {call}, got {name}{sig} ({exc})"
+    return None
+
+
 def _missing(cls: type, proto: type) -> list[str]:
     wanted = [n for n in vars(proto) if not n.startswith("_") and callable(getattr(proto, n))]
     return [n for n in wanted if not callable(getattr(cls, n, None))]
@@ -170,7 +214,20 @@ def resolve_coac(path: str, base_dir: Path | str | None = None, *, what: str = "
     if not (isinstance(cls, type) and issubclass(cls, Component)):
         raise UserError(f"{what} = {path!r}: {attr} is not a CRTK component "
                         f"(subclass rain_twin.tmote.coac.CoacBase)")
+    for name in ICOAC_OPERATIONS:
+        problem = _operation_problem(cls, name)
+        if problem:
+            raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr}: {problem}")
     return cls
+
+
+def build_coac(cls: type, bus: Any, memory: Any, kwargs: Mapping[str, Any], path: str) -> Any:
+    """``cls(bus, memory, **kwargs)``, with a construction failure reported as the plug-in's."""
+    try:
+        return cls(bus, memory, **kwargs)
+    except Exception as exc:
+        raise UserError(f"coac {path!r}: {plugin_file(cls)}: class {cls.__name__}: cls(bus, memory, **coac_kwargs) "
+                        f"failed ({type(exc).__name__}: {exc})") from None
 
 
 def resolve_localiser(path: str, base_dir: Path | str | None = None, *,

@@ -91,6 +91,36 @@ def test_cycles_start_once_this_robot_is_recognised_and_run_on_every_status():
     assert fw.process.last_command in (State.STRAIGHT, State.HOLD, State.ROLL2)
 
 
+class _ReturnsAState(CoacStub):
+    """A COAC_start that is not a process: the load-time check (rain_twin.plugins) catches it in a
+    class; here it reaches the main process, as a callable that is no function would."""
+
+    def COAC_start(self):
+        return State.HOLD
+
+
+class _YieldsAFloat(CoacStub):
+    def COAC_start(self):
+        yield 0.001
+        return int(State.HOLD)
+
+
+@pytest.mark.parametrize("cls, expect", [(_ReturnsAState, "COAC_start returned <State.HOLD: "),
+                                         (_YieldsAFloat, "COAC_start yielded 0.001, not a rain_twin.sim.contiki.Wait")])
+def test_a_coac_process_that_is_no_process_is_the_coacs_user_error(cls, expect):
+    from rain_twin.core.errors import UserError
+
+    fw = Firmware(1)
+    fw.runtime.register(cls(fw.bus, CoacMemory()), "mine")
+    fw.runtime.connect("mine", fw.process.rec)
+    fw.process.rec.COAC_initParam(1, 8)          # PROCESS_BEGIN did it for the first COAC
+    fw.feed(status(1, 500, 100, 0, MsgType.FINAL_STATUS))
+    with pytest.raises(UserError) as err:
+        fw.feed(status(1, 100, 300, 0))
+    assert f"COAC class {cls.__qualname__} ({__file__})" in str(err.value) and expect in str(err.value)
+    assert fw.process.counters.cycles == 0 and fw.motor.writes == []
+
+
 def test_own_status_cycles_only_on_this_robots_status_and_stores_the_others():
     """The listed deviation: another robot's status updates the table and costs no time."""
     fw = Firmware(1, cycle_on="own_status")

@@ -39,6 +39,7 @@ from rain_twin.tmote.motor_stub import MotorStub
 from rain_twin.psoc.psoc_apf import PWM_PERIOD_S, PsocApf
 from rain_twin.psoc.psoc_grp import PsocGrp
 from rain_twin.psoc.psoc_motor import PsocMotor
+from rain_twin.plugins import build_coac
 from rain_twin.hardware.i2c import STANDARD_MODE_BPS, I2CBus, I2CRecord
 from rain_twin.hardware.ir import IrArray
 from rain_twin.hardware.motor import WheelDrive
@@ -151,7 +152,7 @@ class Robot:
         }
         self.coac_kwargs = ck        # a COAC named only later (a rebind) is built with these too
         for cname, cls in (extra_coacs or {}).items():     # plug-ins (rain_twin.plugins), same memory
-            self.coacs[cname] = cls(self.bus, self.coac_memory, **ck)
+            self.coacs[cname] = build_coac(cls, self.bus, self.coac_memory, ck, cname)
         for cname, comp in self.coacs.items():
             self.runtime.register(comp, cname)
         self.motor_stub = MotorStub(self.bus, table=wheel_table)

@@ -63,7 +63,7 @@ from rain_twin.engine.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTA
 from rain_twin.engine.sensing import CONTACT_PERIOD_S, FIRST_LOCALISATION_S, CameraChannel, Sensing, camera_mounts
 from rain_twin.engine.task import DEFAULT_COAC, GOAL_SEND_TIMES_S, Task
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
-from rain_twin.plugins import is_dotted, resolve_coac
+from rain_twin.plugins import build_coac, is_dotted, resolve_coac
 from rain_twin.scenario.schema import Scenario
 from rain_twin.sim.timing import LabTiming
 from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world, mujoco_scheduler
@@ -444,7 +444,7 @@ class Twin:
         if comp not in robot.coacs:
             # a plug-in named only now: resolve and register it on the fly
             cls = resolve_coac(coac, scenario_base_dir(self.sc), what="rebind coac")
-            inst = cls(robot.bus, robot.coac_memory, **robot.coac_kwargs)   # as the built-ins got them
+            inst = build_coac(cls, robot.bus, robot.coac_memory, robot.coac_kwargs, coac)   # as the built-ins got them
             robot.coacs[comp] = inst
             robot.runtime.register(inst, comp)
         event = robot.rebind_coac(comp)

@@ -40,13 +40,15 @@ docs/design/firmware.md, the TMote side.
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 from rain_twin.tmote.crtk import Receptacle, Runtime
 from rain_twin.tmote.coac import ICOAC, MOTION_STATES
-from rain_twin.sim.contiki import Process
+from rain_twin.core.errors import UserError
+from rain_twin.sim.contiki import Process, Wait
 from rain_twin.tmote.motor_stub import IMOTOR
 from rain_twin.core.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
 
@@ -157,7 +159,7 @@ class PudpProcess:
         bot = self.rec.COAC_robotIdentification()
         if loc.robot_id == bot and loc.mt == MsgType.FINAL_STATUS:
             c.goals += 1
-            yield from self.rec.COAC_setGoalInt(data[1:], self.goal_threshold, len(data) - 1)
+            yield from self._coac_process("COAC_setGoalInt", data[1:], self.goal_threshold, len(data) - 1)
         elif loc.mt != MsgType.FINAL_STATUS:
             c.statuses += 1
             self.rec.COAC_robPositionInt(loc.robot_id, data, len(data))
@@ -167,7 +169,7 @@ class PudpProcess:
             if self.cycle_on == "own_status" and loc.robot_id != bot:
                 return              # DEVIATION: stored above; no cycle on another robot's status
             if 1 <= bot <= MAX_ROBOTS and recognized & (1 << (bot - 1)):
-                command = yield from self.rec.COAC_start()
+                command = yield from self._coac_process("COAC_start")
                 if self.uart is not None:
                     yield from self.uart.write(CYCLE_PRINT)
                 u = yield from self.rec1.commandToMotor(command)
@@ -178,6 +180,29 @@ class PudpProcess:
                     hook(int(command), u)
         else:
             c.foreign_goals += 1
+
+    def _coac_process(self, op: str, *args: Any) -> Process[Any]:
+        """``yield from`` the bound COAC's process ``op`` (``INVOKE(rec, icoac, op(..))``), checked
+        as the TMote runs it: a result that is no process, or a yield that is not a
+        :class:`~rain_twin.sim.contiki.Wait`, is the COAC's fault, a UserError naming its class
+        and file (a plug-in's, rain_twin.plugins; the built-ins never do either)."""
+        fn = getattr(self.rec, op)
+        proc = fn(*args)
+        if not inspect.isgenerator(proc):
+            raise UserError(f"{_coac_name(fn)}: {op} returned {proc!r}, not a process: it must be a generator "
+                            f"function that yields rain_twin.sim.contiki.Wait (or `yield from` the bus) and "
+                            f"returns its result")
+        while True:
+            try:
+                item = next(proc)        # the TMote resumes with next(): nothing is ever sent in
+            except StopIteration as stop:
+                return stop.value
+            if not isinstance(item, Wait):
+                proc.close()
+                raise UserError(f"{_coac_name(fn)}: {op} yielded {item!r}, not a rain_twin.sim.contiki.Wait "
+                                f"(a process yields Wait(seconds) for the time it takes, and `yield from` "
+                                f"bus transfers)")
+            yield item
 
     def blind(self, now: float) -> bool:
         """The watchdog's test: a timeout is set, the motors were last told to move, and the last
@@ -197,3 +222,13 @@ class PudpProcess:
         self.last_u = u
         for hook in self.on_blind_halt:
             hook(u)
+
+
+def _coac_name(fn: Callable[..., Any]) -> str:
+    """``class Name (file)`` of the component a bound operation belongs to, for a message."""
+    cls = type(getattr(fn, "__self__", fn))
+    try:
+        where = inspect.getsourcefile(cls) or inspect.getfile(cls)
+    except (TypeError, OSError):
+        where = cls.__module__
+    return f"COAC class {cls.__qualname__} ({where})"
