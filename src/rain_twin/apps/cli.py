@@ -105,6 +105,17 @@ def _remove_if_empty(folder: Path) -> None:
         pass
 
 
+def _remove_unstarted(folder: Path, there_before: set[str], made: bool) -> None:
+    """A run that failed before its first simulated step recorded nothing: what it wrote into
+    ``folder`` (the MCAP's header, a calibration, the robot database) goes, every entry that was
+    there before it stays, and a folder the run made goes too once empty."""
+    for p in folder.iterdir():
+        if p.name not in there_before:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+    if made:
+        _remove_if_empty(folder)
+
+
 def cmd_drive(args: argparse.Namespace) -> int:
     """A short closed-loop drive on the physics twin with an overhead frame rendered at the end."""
     import cv2
@@ -273,19 +284,22 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
     _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
-    from rain_twin.apps.run import run_scenario
+    from rain_twin.apps.run import ScenarioRun
 
     out, made = _run_dir(args.out, sc.name, force=args.force)
-    observers = ()
-    if args.live:
-        from rain_twin.runlog.live import LiveView
-        observers = (LiveView(args.port, rate=args.live_rate, wait_s=args.live_wait, announce=print),)
+    there_before = {p.name for p in out.iterdir()}
+    run = None
     try:
-        result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
-                              observers=observers)
+        observers = ()
+        if args.live:
+            from rain_twin.runlog.live import LiveView
+            observers = (LiveView(args.port, rate=args.live_rate, wait_s=args.live_wait, announce=print),)
+        run = ScenarioRun(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
+                          observers=observers)
+        result = run.run()
     except BaseException:
-        if made:
-            _remove_if_empty(out)
+        if run is None or not run.started:
+            _remove_unstarted(out, there_before, made)
         raise
     _print_table(result.summary)
     for kind, path in result.files.items():

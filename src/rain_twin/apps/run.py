@@ -92,6 +92,12 @@ class ScenarioRun:
         self.twin = Twin(sc, log=out_dir, render=self.video, progress=progress, observers=(*keep, *observers))
 
     @property
+    def started(self) -> bool:
+        """Whether the run has made its first simulated step (from then on its log is kept,
+        whatever stops it)."""
+        return self.twin.now_ns > 0
+
+    @property
     def robots(self):
         return self.twin.robots
 
