@@ -116,3 +116,23 @@ def test_too_few_board_views_is_a_user_error():
 def test_truth_used_for_judging_is_the_renderers_camera(result):
     with CalibrationRig() as rig:
         np.testing.assert_allclose(result.truth_K, pinhole_intrinsics(rig.model))
+
+
+def test_calibrate_writes_the_yaml_names_the_guide_gives(tmp_path, capsys):
+    """`--out NAME` writes NAME.yaml, a scenario's cameras NAME-<camera>.yaml; a .yml name is kept
+    (docs/guide/cli.md, rain-twin calibrate)."""
+    from rain_twin.apps import cli
+
+    assert cli.main(["calibrate", "--poses", "12", "--out", str(tmp_path / "cal"),
+                     "--scenario", "lost_localization_two_cameras"]) == 0
+    written = sorted(p.name for p in tmp_path.iterdir())
+    assert written == ["cal-east.yaml", "cal-west.yaml"], written
+    assert all(Calibration.load(tmp_path / n).image_size == (640, 480) for n in written)
+    assert cli.main(["calibrate", "--poses", "12", "--out", str(tmp_path / "one.yml"),
+                     "--scenario", "lost_localization_two_cameras", "--camera", "west"]) == 0
+    assert (tmp_path / "one.yml").read_text().startswith("%YAML")
+    assert cli.yaml_path(tmp_path / "c.xml") == tmp_path / "c.xml.yaml"
+    capsys.readouterr()
+    assert cli.main(["calibrate", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a folder, expected the YAML file" in err[0]

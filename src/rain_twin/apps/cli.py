@@ -153,6 +153,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     YAML."""
     from rain_twin.engine.calib_scene import calibrate
 
+    if args.out.is_dir() or not args.out.name:
+        raise UserError(f"--out {args.out}: is a folder, expected the YAML file to write "
+                        f"(e.g. {args.out / 'calibration.yaml'})")
+    args.out = yaml_path(args.out)
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -161,6 +165,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
         print(f"{mount.name}: {result.summary()}")          # its last words are "wrote <file>"
     return 0
+
+
+YAML_SUFFIXES = (".yaml", ".yml")       # the suffixes cv2.FileStorage reads as YAML (.xml, .json: other formats)
+
+
+def yaml_path(out: Path) -> Path:
+    """``--out`` as the YAML file it names: ``cal`` (or ``cal.v2``, ``cal.xml``) is ``cal.yaml``
+    (``cal.v2.yaml``, ``cal.xml.yaml``): the guide promises YAML, and FileStorage picks the format by suffix."""
+    return out if out.suffix.lower() in YAML_SUFFIXES else out.with_name(out.name + ".yaml")
 
 
 def _calibration_targets(args: argparse.Namespace) -> list:
