@@ -15,7 +15,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.apps.cliargs import integer, number, run_command, scenario_key
+from rain_twin.apps.cliargs import HintingParser, integer, number, run_command, scenario_key
 from rain_twin.core.errors import EGL_HELP, UserError
 from rain_twin.scenario.schema import LIMITS, LOCALIZATION_MODES, PROFILES, folder_name
 
@@ -407,7 +407,7 @@ def _existing_file(text: str) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = HintingParser(
         prog="rain-twin", description="rain-twin: the RAiN2 multi-robot lab (Pisa, 2007) as a MuJoCo twin")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scenario", help="run a scenario end to end (camera -> SIFT -> radio -> firmware -> physics)")

@@ -8,11 +8,52 @@ Ctrl-C exits 130. Nothing here imports a command.
 from __future__ import annotations
 
 import argparse
+import difflib
 import math
 import sys
-from typing import Any, Callable
+from typing import Any, Callable, NoReturn
 
 from rain_twin.core.errors import UserError
+
+
+_PARSER_ATTR = "_rain_twin_parser"     # the namespace's note of the (sub)command parser that parsed it
+# difflib's similarity ratio a known flag must reach to be offered: its own default, 0.6. A letter
+# changed, missing or doubled scores about 0.9 (--localisation -> --localization 0.93, --sed ->
+# --seed 0.91, --durations -> --duration 0.95); a hint is only offered, never acted on
+HINT_CUTOFF = 0.6
+
+
+class HintingParser(argparse.ArgumentParser):
+    """An ArgumentParser whose "unrecognized arguments" error is one line that names the
+    (sub)command's nearest option for each unknown flag (``--localisation`` -> ``--localization``,
+    difflib.get_close_matches over that parser's own option strings); exit code 2 as argparse's.
+    Subcommand parsers made from it are of its class (argparse's default ``parser_class``)."""
+
+    def parse_known_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, extras = super().parse_known_args(args, namespace)
+        if not hasattr(ns, _PARSER_ATTR):          # the deepest subcommand's parser notes itself first
+            setattr(ns, _PARSER_ATTR, self)
+        return ns, extras
+
+    def parse_args(self, args=None, namespace=None):  # type: ignore[override]
+        ns, extras = self.parse_known_args(args, namespace)
+        parser = getattr(ns, _PARSER_ATTR, self)
+        delattr(ns, _PARSER_ATTR)
+        if extras:
+            parser.unrecognized(extras)
+        return ns
+
+    def unrecognized(self, extras: list[str]) -> NoReturn:
+        options = sorted({o for a in self._actions for o in a.option_strings if o.startswith("--")})
+        hints = []
+        for word in extras:
+            flag = word.split("=", 1)[0]
+            if flag.startswith("--"):
+                near = difflib.get_close_matches(flag, options, n=1, cutoff=HINT_CUTOFF)
+                if near:
+                    hints.append(f"{flag}: did you mean {near[0]}?")
+        hint = f" ({'; '.join(hints)})" if hints else f" (`{self.prog} --help` lists its options)"
+        self.exit(2, f"{self.prog}: error: unrecognized arguments: {' '.join(extras)}{hint}\n")
 
 
 def integer(lo: int | None = None, hi: int | None = None, what: str = "an integer") -> Callable[[str], int]:

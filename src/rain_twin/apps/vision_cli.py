@@ -27,7 +27,7 @@ from urllib.parse import urlsplit
 
 import numpy as np
 
-from rain_twin.apps.cliargs import number, run_command
+from rain_twin.apps.cliargs import HintingParser, number, run_command
 from rain_twin.core.errors import UserError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm")
@@ -402,7 +402,7 @@ def add_vision_commands(subparsers: argparse._SubParsersAction) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="rain-twin", description="visual server commands (§5.3)")
+    parser = HintingParser(prog="rain-twin", description="visual server commands (§5.3)")
     add_vision_commands(parser.add_subparsers(dest="command", required=True))
     return parser
 
