@@ -144,7 +144,8 @@ def _import(mod: str, base_dir: Path | None, what: str, path: str) -> Any:
         where = f"{base_dir} or " if base_dir is not None else ""
         raise UserError(f"{what} = {path!r}: no module {exc.name!r} in {where}sys.path") from None
     except Exception as exc:
-        raise UserError(f"{what} = {path!r}: module {mod!r} does not import ({type(exc).__name__}: {exc})") from None
+        raise UserError(f"{what} = {path!r}: module {mod!r} ({_module_file(mod)}) does not import "
+                        f"({type(exc).__name__}: {exc})") from None
 
 
 # What each icoac operation must be (A.1.1, as tmote/main_process.py calls it): whether it is a
@@ -168,9 +169,31 @@ def plugin_file(cls: type) -> str:
         return getattr(cls, "__module__", "?")
 
 
+# The localiser's methods (FrameLocaliser, PoseLocaliser): plain methods, with these parameters after self.
+LOCALISER_OPERATIONS: dict[str, tuple[str, ...]] = {
+    "detect": ("image", "predicted"),
+    "locate": ("t_s", "true_poses"),
+}
+
+
+def _module_file(mod: str) -> str:
+    """Where ``mod`` would be imported from, for a message."""
+    try:
+        spec = importlib.util.find_spec(mod)
+    except Exception:              # a parent package that raised again: name the module only
+        spec = None
+    return (spec.origin if spec is not None and spec.origin else mod)
+
+
 def _operation_problem(cls: type, name: str) -> str | None:
     """What is wrong with ``cls.name`` as the icoac operation ``name``, or None."""
     process, params = ICOAC_OPERATIONS[name]
+    return _method_problem(cls, name, process, params)
+
+
+def _method_problem(cls: type, name: str, process: bool, params: tuple[str, ...]) -> str | None:
+    """What is wrong with ``cls.name`` as a method with ``params`` (after self) that is (or is
+    not) a process, or None."""
     raw = inspect.getattr_static(cls, name)
     takes_self = inspect.isfunction(raw)       # a plain function in the class: its first parameter is self
     fn = raw.__func__ if isinstance(raw, (staticmethod, classmethod)) else raw
@@ -179,7 +202,8 @@ def _operation_problem(cls: type, name: str) -> str | None:
         return (f"{call} must be a process: a generator function that yields rain_twin.sim.contiki.Wait "
                 f"(or `yield from` the bus) and returns its result; it is a plain function")
     if not process and inspect.isgeneratorfunction(fn):
-        return f"{call} must be a plain method (the main process calls it without `yield from`); it is a generator"
+        return (f"{call} must be a plain method that returns its result (it is called, not run as a process); "
+                f"it is a generator")
     try:
         sig = inspect.signature(getattr(cls, name))
     except (TypeError, ValueError):
@@ -205,14 +229,15 @@ def resolve_coac(path: str, base_dir: Path | str | None = None, *, what: str = "
         raise UserError(f"{what} = {path!r}: module {mod!r} has no class {attr!r}")
     missing = _missing(cls, ICoac)
     if missing:
-        raise UserError(f"{what} = {path!r}: {attr} does not implement icoac (missing {', '.join(missing)}; "
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} does not implement icoac "
+                        f"(missing {', '.join(missing)}; "
                         f"subclass rain_twin.tmote.coac.CoacBase)")
     if inspect.isabstract(cls) or getattr(cls, "COAC_start", None) is (
             importlib.import_module("rain_twin.tmote.coac").CoacBase.COAC_start):
-        raise UserError(f"{what} = {path!r}: {attr} does not implement COAC_start")
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} does not implement COAC_start")
     from rain_twin.tmote.crtk import Component
     if not (isinstance(cls, type) and issubclass(cls, Component)):
-        raise UserError(f"{what} = {path!r}: {attr} is not a CRTK component "
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} is not a CRTK component "
                         f"(subclass rain_twin.tmote.coac.CoacBase)")
     for name in ICOAC_OPERATIONS:
         problem = _operation_problem(cls, name)
@@ -240,8 +265,13 @@ def resolve_localiser(path: str, base_dir: Path | str | None = None, *,
     if not inspect.isclass(cls):
         raise UserError(f"{what} = {path!r}: module {mod!r} has no class {attr!r}")
     if not (callable(getattr(cls, "detect", None)) or callable(getattr(cls, "locate", None))):
-        raise UserError(f"{what} = {path!r}: {attr} is not a localiser (it needs detect(image, predicted) "
-                        f"for frames, or locate(t_s, true_poses) for truth mode)")
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} is not a localiser (it needs "
+                        f"detect(image, predicted) for frames, or locate(t_s, true_poses) for truth mode)")
+    for name, params in LOCALISER_OPERATIONS.items():
+        if callable(getattr(cls, name, None)):
+            problem = _method_problem(cls, name, False, params)
+            if problem:
+                raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr}: {problem}")
     return cls
 
 
@@ -250,5 +280,6 @@ def build_localiser(cls: type, setup: LocaliserSetup, path: str) -> Any:
     try:
         return cls(setup)
     except Exception as exc:
-        raise UserError(f"localization.recognizer = {path!r}: {cls.__name__}(setup) failed "
+        raise UserError(f"localization.recognizer = {path!r}: {plugin_file(cls)}: class {cls.__name__}: "
+                        f"cls(setup) failed "
                         f"({type(exc).__name__}: {exc})") from None

@@ -88,14 +88,55 @@ def test_a_coac_that_breaks_the_interface_is_one_line_naming_file_and_class(tmp_
     out = tmp_path / "run"
     code, err = _run(capsys, f, "--out", out)
     assert code == 2 and len(err) == 1, err
-    assert expect in err[0] and f"{coac.split(':')[0]}.py" in err[0], err[0]
-    if coac != "broken:Good":
-        assert f"class {coac.split(':')[1]}" in err[0]
+    module, cls = coac.split(":")
+    assert expect in err[0] and str(tmp_path / f"{module}.py") in err[0], err[0]
+    if module != "broken":
+        assert f"{tmp_path / 'mine.py'}: class {cls}" in err[0]
     assert not out.exists()                 # refused before its first step: no run folder
     # and the rerun is not refused for a leftover run
     f.write_text(f.read_text().replace(coac, "mine:Good"))
     code, err = _run(capsys, f, "--out", out, "--duration", "0.2")
     assert code == 0 and (out / "run.mcap").is_file(), err
+
+
+LOCALISERS = """
+class LocateNoPoses:
+    def __init__(self, setup):
+        pass
+    def locate(self, t_s):
+        return []
+
+
+class LocateGenerator:
+    def __init__(self, setup):
+        pass
+    def locate(self, t_s, true_poses):
+        yield from ()
+
+
+class NoSetup:
+    def __init__(self):
+        pass
+    def locate(self, t_s, true_poses):
+        return []
+"""
+
+
+@pytest.mark.parametrize("cls, expect", [
+    ("LocateNoPoses", "expected locate(self, t_s, true_poses), got locate(self, t_s)"),
+    ("LocateGenerator", "locate(self, t_s, true_poses) must be a plain method that returns its result"),
+    ("NoSetup", "cls(setup) failed (TypeError: "),
+])
+def test_a_localiser_that_breaks_the_interface_is_one_line_naming_file_and_class(tmp_path, capsys, cls, expect):
+    (tmp_path / "locs.py").write_text(LOCALISERS)
+    f = tmp_path / "s.toml"
+    f.write_text(f'name = "s"\nseed = 1\nduration_s = 1.0\n[localization]\nmode = "truth"\n'
+                 f'recognizer = "locs:{cls}"\n{ROBOT}')
+    out = tmp_path / "run"
+    code, err = _run(capsys, f, "--out", out)
+    assert code == 2 and len(err) == 1, err
+    assert expect in err[0] and f"{tmp_path / 'locs.py'}: class {cls}" in err[0], err[0]
+    assert not out.exists()
 
 
 def test_the_built_in_coacs_pass_the_interface_checks():
