@@ -6,7 +6,11 @@ A scenario names a COAC (``[policy] coac``, an ``[[events]]`` rebind) or a local
 scenario file's folder, then on ``sys.path``; ``module`` may also be a ``.py`` file name
 in that folder. The class must implement the interface below; a path that does not
 import, or a class that does not implement it, is a :class:`~rain_twin.core.errors.UserError`
-(one line, exit 2 from the CLI).
+(one line naming the file and the class, exit 2 from the CLI). What the class shows is checked
+at load: which operations are processes (generator functions, :data:`ICOAC_OPERATIONS`) and the
+parameters of each (``inspect.signature``); what only shows when it runs (a process result that
+is no generator, a yield that is no ``Wait``) the TMote's main process checks as it runs it
+(tmote/main_process.py ``PudpProcess._coac_process``).
 
 The interfaces are the ones the real parts have (docs/guide/python.md has complete examples):
 
