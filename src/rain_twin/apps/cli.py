@@ -109,9 +109,12 @@ def _remove_unstarted(folder: Path, there_before: set[str], made: bool) -> None:
     """A run that failed before its first simulated step recorded nothing: what it wrote into
     ``folder`` (the MCAP's header, a calibration, the robot database) goes, every entry that was
     there before it stays, and a folder the run made goes too once empty."""
-    for p in folder.iterdir():
-        if p.name not in there_before:
-            shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+    try:
+        for p in folder.iterdir():
+            if p.name not in there_before:
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+    except OSError:              # the folder gone or unreadable: the run's own error is the one to report
+        return
     if made:
         _remove_if_empty(folder)
 
