@@ -6,7 +6,11 @@ A scenario names a COAC (``[policy] coac``, an ``[[events]]`` rebind) or a local
 scenario file's folder, then on ``sys.path``; ``module`` may also be a ``.py`` file name
 in that folder. The class must implement the interface below; a path that does not
 import, or a class that does not implement it, is a :class:`~rain_twin.core.errors.UserError`
-(one line, exit 2 from the CLI).
+(one line naming the file and the class, exit 2 from the CLI). What the class shows is checked
+at load: which operations are processes (generator functions, :data:`ICOAC_OPERATIONS`) and the
+parameters of each (``inspect.signature``); what only shows when it runs (a process result that
+is no generator, a yield that is no ``Wait``) the TMote's main process checks as it runs it
+(tmote/main_process.py ``PudpProcess._coac_process``).
 
 The interfaces are the ones the real parts have (docs/guide/python.md has complete examples):
 
@@ -144,7 +148,75 @@ def _import(mod: str, base_dir: Path | None, what: str, path: str) -> Any:
         where = f"{base_dir} or " if base_dir is not None else ""
         raise UserError(f"{what} = {path!r}: no module {exc.name!r} in {where}sys.path") from None
     except Exception as exc:
-        raise UserError(f"{what} = {path!r}: module {mod!r} does not import ({type(exc).__name__}: {exc})") from None
+        raise UserError(f"{what} = {path!r}: module {mod!r} ({_module_file(mod)}) does not import "
+                        f"({type(exc).__name__}: {exc})") from None
+
+
+# What each icoac operation must be (A.1.1, as tmote/main_process.py calls it): whether it is a
+# process (a generator function, run by ``yield from``; tmote/main_process.py) and the positional
+# parameters it is called with after ``self``.
+ICOAC_OPERATIONS: dict[str, tuple[bool, tuple[str, ...]]] = {
+    "COAC_initParam": (False, ("IdBot", "numRobot")),
+    "COAC_start": (True, ()),
+    "COAC_setGoalInt": (True, ("status", "threshold", "len_")),
+    "COAC_robPositionInt": (False, ("idBot", "status", "len_")),
+    "COAC_robotIdentification": (False, ()),
+    "COAC_robotRecognized": (False, ()),
+}
+
+
+def plugin_file(cls: type) -> str:
+    """Where ``cls`` is defined (its source file, else its module's name), for a message."""
+    try:
+        return inspect.getsourcefile(cls) or inspect.getfile(cls)
+    except (TypeError, OSError):
+        return getattr(cls, "__module__", "?")
+
+
+# The localiser's methods (FrameLocaliser, PoseLocaliser): plain methods, with these parameters after self.
+LOCALISER_OPERATIONS: dict[str, tuple[str, ...]] = {
+    "detect": ("image", "predicted"),
+    "locate": ("t_s", "true_poses"),
+}
+
+
+def _module_file(mod: str) -> str:
+    """Where ``mod`` would be imported from, for a message."""
+    try:
+        spec = importlib.util.find_spec(mod)
+    except Exception:              # a parent package that raised again: name the module only
+        spec = None
+    return (spec.origin if spec is not None and spec.origin else mod)
+
+
+def _operation_problem(cls: type, name: str) -> str | None:
+    """What is wrong with ``cls.name`` as the icoac operation ``name``, or None."""
+    process, params = ICOAC_OPERATIONS[name]
+    return _method_problem(cls, name, process, params)
+
+
+def _method_problem(cls: type, name: str, process: bool, params: tuple[str, ...]) -> str | None:
+    """What is wrong with ``cls.name`` as a method with ``params`` (after self) that is (or is
+    not) a process, or None."""
+    raw = inspect.getattr_static(cls, name)
+    takes_self = inspect.isfunction(raw)       # a plain function in the class: its first parameter is self
+    fn = raw.__func__ if isinstance(raw, (staticmethod, classmethod)) else raw
+    call = f"{name}(self{''.join(', ' + p for p in params)})"
+    if process and not inspect.isgeneratorfunction(fn):
+        return (f"{call} must be a process: a generator function that yields rain_twin.sim.contiki.Wait "
+                f"(or `yield from` the bus) and returns its result; it is a plain function")
+    if not process and inspect.isgeneratorfunction(fn):
+        return (f"{call} must be a plain method that returns its result (it is called, not run as a process); "
+                f"it is a generator")
+    try:
+        sig = inspect.signature(getattr(cls, name))
+    except (TypeError, ValueError):
+        return None                      # a builtin or C callable: nothing to check
+    try:
+        sig.bind(*([None] * (len(params) + takes_self)))
+    except TypeError as exc:
+        return f"expected {call}, got {name}{sig} ({exc})"
+    return None
 
 
 def _missing(cls: type, proto: type) -> list[str]:
@@ -161,16 +233,30 @@ def resolve_coac(path: str, base_dir: Path | str | None = None, *, what: str = "
         raise UserError(f"{what} = {path!r}: module {mod!r} has no class {attr!r}")
     missing = _missing(cls, ICoac)
     if missing:
-        raise UserError(f"{what} = {path!r}: {attr} does not implement icoac (missing {', '.join(missing)}; "
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} does not implement icoac "
+                        f"(missing {', '.join(missing)}; "
                         f"subclass rain_twin.tmote.coac.CoacBase)")
     if inspect.isabstract(cls) or getattr(cls, "COAC_start", None) is (
             importlib.import_module("rain_twin.tmote.coac").CoacBase.COAC_start):
-        raise UserError(f"{what} = {path!r}: {attr} does not implement COAC_start")
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} does not implement COAC_start")
     from rain_twin.tmote.crtk import Component
     if not (isinstance(cls, type) and issubclass(cls, Component)):
-        raise UserError(f"{what} = {path!r}: {attr} is not a CRTK component "
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} is not a CRTK component "
                         f"(subclass rain_twin.tmote.coac.CoacBase)")
+    for name in ICOAC_OPERATIONS:
+        problem = _operation_problem(cls, name)
+        if problem:
+            raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr}: {problem}")
     return cls
+
+
+def build_coac(cls: type, bus: Any, memory: Any, kwargs: Mapping[str, Any], path: str) -> Any:
+    """``cls(bus, memory, **kwargs)``, with a construction failure reported as the plug-in's."""
+    try:
+        return cls(bus, memory, **kwargs)
+    except Exception as exc:
+        raise UserError(f"coac {path!r}: {plugin_file(cls)}: class {cls.__name__}: cls(bus, memory, **coac_kwargs) "
+                        f"failed ({type(exc).__name__}: {exc})") from None
 
 
 def resolve_localiser(path: str, base_dir: Path | str | None = None, *,
@@ -183,8 +269,13 @@ def resolve_localiser(path: str, base_dir: Path | str | None = None, *,
     if not inspect.isclass(cls):
         raise UserError(f"{what} = {path!r}: module {mod!r} has no class {attr!r}")
     if not (callable(getattr(cls, "detect", None)) or callable(getattr(cls, "locate", None))):
-        raise UserError(f"{what} = {path!r}: {attr} is not a localiser (it needs detect(image, predicted) "
-                        f"for frames, or locate(t_s, true_poses) for truth mode)")
+        raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr} is not a localiser (it needs "
+                        f"detect(image, predicted) for frames, or locate(t_s, true_poses) for truth mode)")
+    for name, params in LOCALISER_OPERATIONS.items():
+        if callable(getattr(cls, name, None)):
+            problem = _method_problem(cls, name, False, params)
+            if problem:
+                raise UserError(f"{what} = {path!r}: {plugin_file(cls)}: class {attr}: {problem}")
     return cls
 
 
@@ -193,5 +284,6 @@ def build_localiser(cls: type, setup: LocaliserSetup, path: str) -> Any:
     try:
         return cls(setup)
     except Exception as exc:
-        raise UserError(f"localization.recognizer = {path!r}: {cls.__name__}(setup) failed "
+        raise UserError(f"localization.recognizer = {path!r}: {plugin_file(cls)}: class {cls.__name__}: "
+                        f"cls(setup) failed "
                         f"({type(exc).__name__}: {exc})") from None

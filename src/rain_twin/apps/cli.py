@@ -15,7 +15,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.apps.cliargs import integer, number, run_command, scenario_key
+from rain_twin.apps.cliargs import HintingParser, integer, number, run_command, scenario_key
 from rain_twin.core import gl
 from rain_twin.core.errors import EGL_HELP, UserError
 from rain_twin.scenario.schema import LIMITS, LOCALIZATION_MODES, PROFILES, folder_name
@@ -109,6 +109,20 @@ def _remove_if_empty(folder: Path) -> None:
         pass
 
 
+def _remove_unstarted(folder: Path, there_before: set[str], made: bool) -> None:
+    """A run that failed before its first simulated step recorded nothing: what it wrote into
+    ``folder`` (the MCAP's header, a calibration, the robot database) goes, every entry that was
+    there before it stays, and a folder the run made goes too once empty."""
+    try:
+        for p in folder.iterdir():
+            if p.name not in there_before:
+                shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
+    except OSError:              # the folder gone or unreadable: the run's own error is the one to report
+        return
+    if made:
+        _remove_if_empty(folder)
+
+
 def cmd_drive(args: argparse.Namespace) -> int:
     """A short closed-loop drive on the physics twin with an overhead frame rendered at the end."""
     import cv2
@@ -146,6 +160,10 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     YAML."""
     from rain_twin.engine.calib_scene import calibrate
 
+    if args.out.is_dir() or not args.out.name:
+        raise UserError(f"--out {args.out}: is a folder, expected the YAML file to write "
+                        f"(e.g. {args.out / 'calibration.yaml'})")
+    args.out = yaml_path(args.out)
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -154,6 +172,15 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
         print(f"{mount.name}: {result.summary()}")          # its last words are "wrote <file>"
     return 0
+
+
+YAML_SUFFIXES = (".yaml", ".yml")       # the suffixes cv2.FileStorage reads as YAML (.xml, .json: other formats)
+
+
+def yaml_path(out: Path) -> Path:
+    """``--out`` as the YAML file it names: ``cal`` (or ``cal.v2``, ``cal.xml``) is ``cal.yaml``
+    (``cal.v2.yaml``, ``cal.xml.yaml``): the guide promises YAML, and FileStorage picks the format by suffix."""
+    return out if out.suffix.lower() in YAML_SUFFIXES else out.with_name(out.name + ".yaml")
 
 
 def _calibration_targets(args: argparse.Namespace) -> list:
@@ -277,7 +304,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
     _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
-    from rain_twin.apps.run import run_scenario
+    from rain_twin.apps.run import ScenarioRun
 
     if args.control and not args.live:
         raise UserError("--control needs --live (the control panel is the live view's)")
@@ -286,16 +313,19 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         from rain_twin.runlog.control import EventReplay, read_events
         observers = (EventReplay(read_events(args.replay_events)),)
     out, made = _run_dir(args.out, sc.name, force=args.force)
-    if args.live:
-        from rain_twin.runlog.live import LiveView
-        observers = (*observers, LiveView(args.port, host=args.host, rate=args.live_rate, wait_s=args.live_wait,
-                                          announce=print, control=args.control))
+    there_before = {p.name for p in out.iterdir()}
+    run = None
     try:
-        result = run_scenario(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
-                              observers=observers)
+        if args.live:
+            from rain_twin.runlog.live import LiveView
+            observers = (*observers, LiveView(args.port, host=args.host, rate=args.live_rate, wait_s=args.live_wait,
+                                              announce=print, control=args.control))
+        run = ScenarioRun(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
+                          observers=observers)
+        result = run.run()
     except BaseException:
-        if made:
-            _remove_if_empty(out)
+        if run is None or not run.started:
+            _remove_unstarted(out, there_before, made)
         raise
     _print_table(result.summary)
     for kind, path in result.files.items():
@@ -390,7 +420,7 @@ def _existing_file(text: str) -> Path:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = HintingParser(
         prog="rain-twin", description="rain-twin: the RAiN2 multi-robot lab (Pisa, 2007) as a MuJoCo twin")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("scenario", help="run a scenario end to end (camera -> SIFT -> radio -> firmware -> physics)")

@@ -48,6 +48,7 @@ from rain_twin.tmote.coac import (
 from rain_twin.tmote.crtk import BindEvent, Runtime
 from rain_twin.tmote.main_process import COAC_COMPONENT, MOTOR_COMPONENT, WATCHDOG_PERIOD_S, PudpProcess
 from rain_twin.tmote.motor_stub import REMOTE_COMPONENT, MotorStub, RemoteMotorStub
+from rain_twin.plugins import build_coac
 from rain_twin.world.assembly import World
 
 # The last few records a robot keeps in memory for tests and quick looks (the MCAP log
@@ -151,7 +152,7 @@ class Robot:
         }
         self.coac_kwargs = ck        # a COAC named only later (a rebind) is built with these too
         for cname, cls in (extra_coacs or {}).items():     # plug-ins (rain_twin.plugins), same memory
-            self.coacs[cname] = cls(self.bus, self.coac_memory, **ck)
+            self.coacs[cname] = build_coac(cls, self.bus, self.coac_memory, ck, cname)
         for cname, comp in self.coacs.items():
             self.runtime.register(comp, cname)
         self.motor_stub = MotorStub(self.bus, table=wheel_table)
