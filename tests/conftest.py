@@ -49,3 +49,39 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         item.add_marker(tier)
         if tier == "studies":
             item.add_marker(STUDIES_ALIAS)
+
+
+# --- vision runs shared by the tests that judge them ------------------------------------------
+VISION_SEED = 1      # the seed test_figures and test_cameras judge Figs. 6.1-6.3 and 2.8 on
+
+
+@pytest.fixture(scope="session")
+def vision_run(tmp_path_factory, worker_id):
+    """``vision_run(name)``: the built-in scenario ``name`` run once in vision mode on VISION_SEED,
+    however many tests (and xdist workers) ask for it: a run is some 10-30 s of rendering and SIFT.
+    Returns the run's RunResult (out_dir, mcap, summary). The workers share one folder under
+    pytest's base temporary directory, and a file lock makes the first one to ask run it (the
+    pattern of pytest-xdist's docs, "Making session-scoped fixtures execute only once")."""
+    import json
+    from dataclasses import replace
+
+    from filelock import FileLock
+
+    from rain_twin.apps.run import RunResult, run_scenario
+    from rain_twin.scenario import schema
+
+    base = tmp_path_factory.getbasetemp()
+    root = (base.parent if worker_id != "master" else base) / "shared-vision-runs"
+    root.mkdir(exist_ok=True)
+
+    def get(name: str) -> RunResult:
+        out = root / name
+        with FileLock(str(root / f"{name}.lock")):
+            if not (out / "summary.json").is_file():
+                run_scenario(replace(schema.load(name), seed=VISION_SEED, localization="vision"), out,
+                             render=False, progress=False)
+        # every caller reads the summary back from the file, the first one too: the same types for all
+        return RunResult(out, out / "run.mcap", json.loads((out / "summary.json").read_text()), False,
+                         {"mcap": out / "run.mcap", "summary": out / "summary.json"})
+
+    return get

@@ -21,16 +21,14 @@ from rain_twin.analysis import read_log
 from rain_twin.apps.run import run_scenario
 
 pytestmark = pytest.mark.render
-SEED = 1
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("figures")
+def runs(vision_run):
+    """The four figure scenarios in vision mode on conftest.VISION_SEED (run once per session)."""
     got = {}
     for name in ("gap_passage", "clean_run", "lost_localization", "two_agents_three_obstacles"):
-        res = run_scenario(replace(scenario.load(name), seed=SEED, localization="vision"), out / name,
-                           render=False, progress=False)
+        res = vision_run(name)
         got[name] = (read_log(res.mcap), res.summary)
     return got
 

@@ -171,15 +171,14 @@ def test_adding_a_camera_changes_no_other_random_stream():
 
 
 @pytest.fixture(scope="module")
-def fig_6_2_runs(tmp_path_factory):
+def fig_6_2_runs(vision_run):
+    """Fig. 6.2 with one camera and with two, vision mode, seed 1 (the one-camera run is the one
+    tests/system/test_figures.py judges: conftest's vision_run runs it once)."""
     from rain_twin.analysis import read_log
-    from rain_twin.apps.run import run_scenario
 
-    out = tmp_path_factory.mktemp("cameras")
     got = {}
     for name in ("lost_localization", TWO):
-        res = run_scenario(replace(scenario.load(name), seed=1, localization="vision"), out / name,
-                           render=False, progress=False)
+        res = vision_run(name)
         got[name] = (res, read_log(res.mcap))
     return got
 
