@@ -48,3 +48,15 @@ print("timesteps", model.num_timesteps)
     proc = run(["-c", script], tmp_path)
     assert proc.returncode == 0, f"exit {proc.returncode} (-11, SIGSEGV: the segfault): {proc.stderr[-2000:]}"
     assert "timesteps 64" in proc.stdout and (tmp_path / "ppo.zip").stat().st_size > 0
+
+
+@pytest.mark.skipif(any(importlib.util.find_spec(m) is None for m in ("stable_baselines3", "supersuit")),
+                    reason="needs the rl extra (stable-baselines3, torch, supersuit)")
+def test_a_shared_ppo_policy_trains_on_the_parallel_env(tmp_path):
+    """examples/ppo_parallel.py: SuperSuit's vector of agents, one PPO policy for every robot."""
+    proc = run([str(EXAMPLES / "ppo_parallel.py"), "--robots", "2", "--steps", "256"], tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    lines = proc.stdout.splitlines()
+    assert lines[0] == "trained 256 agent-steps on 2 robots with one shared policy"
+    assert lines[1].startswith("greedy episode: mean reward per agent-step")
+    assert [ln.split(":")[0].strip() for ln in lines[2:]] == ["rain1", "rain2"]
