@@ -22,11 +22,12 @@ from mcap.reader import make_reader
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 
+from foxglove_ws import connect  # noqa: E402
+
 from rain_twin.apps.cli import main  # noqa: E402
 from rain_twin.core import units  # noqa: E402
 from rain_twin.core.protocol import I2CAddress, Localization, MotorCommand, MsgType  # noqa: E402
 from rain_twin.engine.control import TRACK_M  # noqa: E402
-from rain_twin.runlog.live import SUBPROTOCOL  # noqa: E402
 from rain_twin.runlog.writer import CONTROL_TOPIC  # noqa: E402
 
 from tests.system.test_live import free_port  # noqa: E402
@@ -57,15 +58,7 @@ class ControlClient:
             self.error = exc
 
     async def _run(self) -> None:
-        for _ in range(600):
-            try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=[SUBPROTOCOL],
-                                              max_size=None)
-                break
-            except OSError:
-                await asyncio.sleep(0.05)
-        else:
-            raise TimeoutError(f"no server on port {self.port}")
+        ws = await connect(self.port)
         services: dict[str, int] = {}
         replies: dict[int, asyncio.Future] = {}
         ready = asyncio.Event()

@@ -22,8 +22,10 @@ pytest.importorskip("foxglove")
 
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame  # noqa: E402
 
+from foxglove_ws import connect  # noqa: E402
+
 from rain_twin.apps.cli import main  # noqa: E402
-from rain_twin.runlog.live import SUBPROTOCOL, Pacer  # noqa: E402
+from rain_twin.runlog.live import Pacer  # noqa: E402
 
 
 def free_port() -> int:
@@ -53,15 +55,7 @@ class Client:
             self.error = exc
 
     async def _run(self) -> None:
-        for _ in range(600):                     # the server starts after the world is built
-            try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{self.port}", subprotocols=[SUBPROTOCOL],
-                                              max_size=None)
-                break
-            except OSError:
-                await asyncio.sleep(0.05)
-        else:
-            raise TimeoutError(f"no server on port {self.port}")
+        ws = await connect(self.port)
         topic_of: dict[int, str] = {}
         try:
             async for m in ws:

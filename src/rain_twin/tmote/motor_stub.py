@@ -127,7 +127,7 @@ class MotorStub(Component):
         the twin returns what went on the wire (``u[]`` is unused by pisa.c either way).
         The C ignores the bus's ACKs; so does the twin (a NACK is counted by the bus).
         """
-        dxv, sxv = wheel_bytes(command, self.table)
+        dxv, sxv = self.speed_bytes(command)
         frame = MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
         self.last_acked = yield from self.bus.write(self.addr, frame)
         self.last_command = int(command)
@@ -135,6 +135,10 @@ class MotorStub(Component):
         self.commands += 1
         self.u = (dxv, sxv)
         return self.u
+
+    def speed_bytes(self, command: int) -> tuple[int, int]:
+        """The (DXV, SXV) bytes a command goes out with: A.1.2's wheel table."""
+        return wheel_bytes(command, self.table)
 
 
 REMOTE_COMPONENT = "motor_remote"   # the CRTK name of the hand-driven Motor stub
@@ -154,12 +158,6 @@ class RemoteMotorStub(MotorStub):
     def set_speed_bytes(self, dxv: int, sxv: int) -> None:
         self.hand = (int(dxv), int(sxv))
 
-    def commandToMotor(self, command: int) -> Process[tuple[int, int]]:
-        dxv, sxv = self.hand
-        frame = MotorCommand(MsgType.REMOTE, dxv, sxv).encode()
-        self.last_acked = yield from self.bus.write(self.addr, frame)
-        self.last_command = int(command)
-        self.last_frame = frame
-        self.commands += 1
-        self.u = (dxv, sxv)
-        return self.u
+    def speed_bytes(self, command: int) -> tuple[int, int]:
+        """The hand's bytes, whatever the command (the frame is MotorStub.commandToMotor's)."""
+        return self.hand
