@@ -21,3 +21,24 @@ async def connect(port: int):
         except OSError:
             await asyncio.sleep(CONNECT_RETRY_S)
     raise TimeoutError(f"no server on port {port}")
+
+
+class ThreadedClient:
+    """A client that runs its ``_run()`` coroutine on its own thread; an exception it raises is
+    kept in ``error`` for the test to report. Subclasses set their state, then call start()."""
+
+    error: BaseException | None = None
+
+    def start(self) -> None:
+        import threading
+        self.thread = threading.Thread(target=self._main, daemon=True)
+        self.thread.start()
+
+    def _main(self) -> None:
+        try:
+            asyncio.run(self._run())
+        except BaseException as exc:  # noqa: BLE001 -- reported by the test
+            self.error = exc
+
+    async def _run(self) -> None:
+        raise NotImplementedError

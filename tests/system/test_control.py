@@ -22,7 +22,7 @@ from mcap.reader import make_reader
 websockets = pytest.importorskip("websockets")
 pytest.importorskip("foxglove")
 
-from foxglove_ws import connect  # noqa: E402
+from foxglove_ws import ThreadedClient, connect  # noqa: E402
 
 from rain_twin.apps.cli import main  # noqa: E402
 from rain_twin.core import units  # noqa: E402
@@ -38,7 +38,7 @@ STEP_S = 0.5
 DRIVE_S = 1.0                    # driven by hand this long before the release
 
 
-class ControlClient:
+class ControlClient(ThreadedClient):
     """Subscribes to everything (so --live-wait lets the run go), then: pause, a goal point,
     step, a Twist, rebind, resume; a bad call too. Records the service answers."""
 
@@ -48,14 +48,7 @@ class ControlClient:
         self.info: dict = {}
         self.answers: list[tuple[str, dict | str]] = []
         self.error: BaseException | None = None
-        self.thread = threading.Thread(target=lambda: self._main(), daemon=True)
-        self.thread.start()
-
-    def _main(self) -> None:
-        try:
-            asyncio.run(self._run())
-        except BaseException as exc:  # noqa: BLE001 -- reported by the test
-            self.error = exc
+        self.start()
 
     async def _run(self) -> None:
         ws = await connect(self.port)

@@ -12,7 +12,6 @@ import asyncio
 import json
 import socket
 import struct
-import threading
 
 import pytest
 from mcap.reader import make_reader
@@ -22,7 +21,7 @@ pytest.importorskip("foxglove")
 
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame  # noqa: E402
 
-from foxglove_ws import connect  # noqa: E402
+from foxglove_ws import ThreadedClient, connect  # noqa: E402
 
 from rain_twin.apps.cli import main  # noqa: E402
 from rain_twin.runlog.live import Pacer  # noqa: E402
@@ -34,7 +33,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-class Client:
+class Client(ThreadedClient):
     """Connects (retrying until the server is up), subscribes to every advertised channel, and
     records the advertisements and the messages (subscription's topic, log time, payload)."""
 
@@ -45,14 +44,7 @@ class Client:
         self.info: dict = {}
         self.messages: list[tuple[str, int, bytes]] = []
         self.error: BaseException | None = None
-        self.thread = threading.Thread(target=self._main, daemon=True)
-        self.thread.start()
-
-    def _main(self) -> None:
-        try:
-            asyncio.run(self._run())
-        except BaseException as exc:  # noqa: BLE001 -- reported by the test
-            self.error = exc
+        self.start()
 
     async def _run(self) -> None:
         ws = await connect(self.port)
