@@ -32,7 +32,7 @@ run: $(VENV)/.installed-run
 
 test: $(VENV)/.installed-test
 	$(VENV)/bin/ruff check src tests benchmarks examples
-	MUJOCO_GL=egl $(PY) -m pytest -m "not studies" -n 2 --durations=25
+	MUJOCO_GL=egl $(PY) -m pytest -m "not studies" -n 2 --dist worksteal --durations=25
 
 bench: $(VENV)/.installed-test
 	MUJOCO_GL=egl $(PY) benchmarks/bench_physics.py

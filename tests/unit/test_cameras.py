@@ -177,7 +177,7 @@ def fig_6_2_runs(vision_run):
     from rain_twin.analysis import read_log
 
     got = {}
-    for name in ("lost_localization", TWO):
+    for name in (TWO, "lost_localization"):      # its own run first: the shared one may be done by then
         res = vision_run(name)
         got[name] = (res, read_log(res.mcap))
     return got
