@@ -557,6 +557,15 @@ class CoacBase(Component, abstract=True):
         dy = _u16(m.status_robot, 2) - _u16(m.goal_robot, 2)
         return dx * dx + dy * dy < m.goalThreshold * m.goalThreshold
 
+    def goal_cycle(self, neighbours: int = 0) -> int:
+        """A cycle that found the robot on its goal: GOAL_REACHED recorded (with the neighbour
+        mask the cycle knew), the robot no longer driving, the edge follow told; the command."""
+        self.last = CoacCycle(State.GOAL_REACHED, True, neighbours=neighbours)
+        self.driving = False
+        if self.edge is not None:
+            self.edge.commanded(State.GOAL_REACHED)
+        return State.GOAL_REACHED
+
     def apf_request(self) -> bytes:
         """The 10 bytes for PSoC_APF: ``status_robot`` (SX SY THETA) + ``goal_robot[0:4]`` (GX GY)."""
         return bytes(self.mem.status_robot[:6]) + bytes(self.mem.goal_robot[:4])
@@ -622,11 +631,7 @@ class CoacStub(CoacBase):
         """
         self.cycles += 1
         if self.goal_reached():
-            self.last = CoacCycle(State.GOAL_REACHED, True, neighbours=self.mem.neighbours)
-            self.driving = False
-            if self.edge is not None:
-                self.edge.commanded(State.GOAL_REACHED)
-            return State.GOAL_REACHED
+            return self.goal_cycle(self.mem.neighbours)
         apf_msg = self.apf_request()
         yield from self.bus.write(self.apf_addr, apf_msg)
         neighbours = self.update_neighbours()
@@ -665,11 +670,7 @@ class CoacApfOnly(CoacBase):
     def COAC_start(self) -> Process[int]:
         self.cycles += 1
         if self.goal_reached():
-            self.last = CoacCycle(State.GOAL_REACHED, True)
-            self.driving = False
-            if self.edge is not None:
-                self.edge.commanded(State.GOAL_REACHED)
-            return State.GOAL_REACHED
+            return self.goal_cycle()
         apf_msg = self.apf_request()
         yield from self.bus.write(self.apf_addr, apf_msg)
         yield Wait(self.busy_wait_s)
