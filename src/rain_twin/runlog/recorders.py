@@ -30,8 +30,6 @@ from rain_twin.runlog.writer import (
     robot_topic,
 )
 
-Twin = engine.Twin      # annotations below: the engine's class (the logging subclass is at the end)
-
 PROGRESS_PERIOD_S = 0.5
 MOSAIC_KEEP_PERIOD_S = 0.5      # frames kept (as JPEG) for the mosaic, at first
 MOSAIC_KEEP_MAX = 96            # at most this many: past it every other one goes and the period doubles
@@ -232,7 +230,7 @@ class ProgressBar(TwinObserver):
 
 
 
-class Twin(engine.Twin):  # noqa: F811  (replaces the annotation alias above)
+class Twin(engine.Twin):
     """The engine with this module's recorders: ``log`` a run folder gets ``run.mcap`` (and with
     ``render`` the video and the mosaic's frames); ``progress=True`` shows a bar. This is
     ``rain_twin.Twin``."""
