@@ -122,6 +122,10 @@ def load_scenario(scenario: "Scenario | str | Path") -> Scenario:
     return scenario_mod.load(str(scenario))
 
 
+# What the bare engine says when asked for what only rain_twin.Twin (runlog.recorders.Twin) has
+NO_LOG = "rain_twin.engine.Twin writes no log: use rain_twin.Twin for log=, or pass your own recorders as observers"
+NO_PROGRESS_BAR = "rain_twin.engine.Twin has no progress bar: use rain_twin.Twin for progress=True"
+
 class Twin:
     """The assembled twin of one scenario, advanced on simulated time.
 
@@ -160,10 +164,9 @@ class Twin:
         self.interrupted = False
         self._should_stop: Callable[[], bool] | None = None
         if self.log_dir is not None and type(self).recorders is Twin.recorders:
-            raise UserError("rain_twin.engine.Twin writes no log: use rain_twin.Twin for log=, "
-                            "or pass your own recorders as observers")
+            raise UserError(NO_LOG)
         if progress and type(self).progress_bar is Twin.progress_bar:
-            raise UserError("rain_twin.engine.Twin has no progress bar: use rain_twin.Twin for progress=True")
+            raise UserError(NO_PROGRESS_BAR)
         self.reset()
 
     # --- episodes ---------------------------------------------------------------------------
@@ -205,12 +208,11 @@ class Twin:
         """The observers that log an episode into ``out_dir`` (``render``: the video and mosaic
         frames too). The engine has none of its own: ``rain_twin.Twin`` (runlog.recorders.Twin)
         gives the MCAP and media recorders."""
-        raise UserError("rain_twin.engine.Twin writes no log: use rain_twin.Twin for log=, "
-                        "or pass your own recorders as observers")
+        raise UserError(NO_LOG)
 
     def progress_bar(self) -> TwinObserver:
         """The observer that shows progress (``progress=True``); as :meth:`recorders`."""
-        raise UserError("rain_twin.engine.Twin has no progress bar: use rain_twin.Twin for progress=True")
+        raise UserError(NO_PROGRESS_BAR)
 
     def attach(self, observer: TwinObserver) -> None:
         """Attach an observer to this and every later episode (its ``on_start`` runs now if
