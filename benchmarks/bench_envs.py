@@ -25,7 +25,7 @@ import rain_twin.envs  # noqa: F401  (registers the ids)
 
 ENV_ID = "rain_twin/GapPassage-v0"
 STEPS = 1200                # env steps per row: about 120 simulated s, three 40 s episodes
-N_ENVS = 2                  # the machine's cores (the brief's two-env vector)
+N_ENVS = 2                  # the machine's cores: one env per core
 SEED = 1
 
 

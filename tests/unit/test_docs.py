@@ -12,6 +12,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 DOCS = sorted([ROOT / "README.md", ROOT / "CHANGELOG.md", *(ROOT / "docs").rglob("*.md")])
+#: the code and its comments too (this file names the patterns it looks for, so it is left out)
+CODE = sorted(p for folder in ("src", "tests", "benchmarks", "examples", "models")
+              for p in (ROOT / folder).rglob("*") if p.suffix in (".py", ".toml", ".xml", ".md")
+              and p != Path(__file__).resolve())
 LINK = re.compile(r"(?<!\!)\[[^\]]*\]\(([^)\s]+)\)|!\[[^\]]*\]\(([^)\s]+)\)")
 
 
@@ -56,7 +60,7 @@ OUTSIDE = re.compile(r"shared/|\bSTYLE\.md\b|design card|\bissues? #?\d+|\bissue
 SPEC = re.compile(r"\bSPEC\b")                   # the upper-case name of an outside specification
 
 
-@pytest.mark.parametrize("md", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("md", DOCS + CODE, ids=lambda p: str(p.relative_to(ROOT)))
 def test_nothing_points_outside_the_repository(md):
     """No document sends the reader to a brief, a spec, a style guide or an issue tracker the
     repository does not hold: the reason itself, or an in-repo page, stands in its place."""

@@ -89,7 +89,7 @@ IR_NOTHING = 255
 class EnvArgumentError(UserError, ValueError):
     """An action outside the env's space, or a keyword or value the env does not take: the
     message names it and says what is expected (a ValueError, so ``gym.make`` passes it on as
-    it is; a TypeError it would rewrap with the spec's kwargs)."""
+    it is; a TypeError it would rewrap with its EnvSpec's kwargs)."""
 
 
 def refuse_keywords(owner: str, unknown: Mapping[str, Any], accepted: tuple[str, ...]) -> None:
