@@ -105,12 +105,12 @@ def test_observers_get_only_the_hooks_they_define():
 def test_the_example_coac_runs_and_never_pushes_a_block(tmp_path):
     """examples/left_hand_coac.py, named by dotted path in examples/left_hand.toml."""
     proc = _cli("scenario", str(EXAMPLES / "left_hand.toml"), "--out", str(tmp_path / "run"), "--no-progress",
-                "--no-render", "--duration", "20")
+                "--no-render", "--duration", "20", "--trust-plugins")
     assert proc.returncode == 0, proc.stderr
     import json
     s = json.loads((tmp_path / "run" / "summary.json").read_text())["robots"]["1"]
     assert s["contact_s"] == 0.0 and s["path_length_m"] > 1.0
-    with Twin(EXAMPLES / "left_hand.toml") as twin:
+    with Twin(EXAMPLES / "left_hand.toml", trust_plugins=True) as twin:
         assert type(twin.robots[1].coac).__name__ == "LeftHandCoac"
         twin.advance(2.0)
         assert twin.observe().robots[1].state == "HOLD"       # the block ahead: it turns
@@ -121,13 +121,15 @@ def test_the_example_localisers_run(tmp_path):
     from rain_twin.analysis import read_log, summarize
     from rain_twin.apps.run import ScenarioRun
 
-    run = ScenarioRun(scenario.load(str(EXAMPLES / "coarse_truth.toml")), tmp_path / "c", render=False, progress=False)
+    run = ScenarioRun(scenario.load(str(EXAMPLES / "coarse_truth.toml"), trust_plugins=True), tmp_path / "c",
+                      render=False, progress=False)
     assert type(run.twin.localiser).__name__ == "CoarseTruth"
     s = run.run().summary["robots"]["1"]
     assert s["outcome"] == "arrived"
     fixes = summarize(read_log(tmp_path / "c" / "run.mcap"))["robots"]["1"]["localizations_received"]
     assert 0.6 * 10 * s["first_within_s"] < fixes                # about one in five lost
-    run = ScenarioRun(scenario.load(str(EXAMPLES / "centre_only.toml")), tmp_path / "v", render=False, progress=False)
+    run = ScenarioRun(scenario.load(str(EXAMPLES / "centre_only.toml"), trust_plugins=True), tmp_path / "v",
+                      render=False, progress=False)
     loc = run.twin.localiser
     assert type(loc).__name__ == "CentreOnlySift"
     assert run.run().summary["robots"]["1"]["outcome"] == "arrived"
@@ -140,7 +142,7 @@ def test_plugins_rebind_by_event(tmp_path):
     f = tmp_path / "rebind.toml"
     f.write_text(text)
     (tmp_path / "left_hand_coac.py").write_text((EXAMPLES / "left_hand_coac.py").read_text())
-    with Twin(f) as twin:
+    with Twin(f, trust_plugins=True) as twin:
         assert twin.robots[1].process.rec.bound_to == "coac_apf_only"
         twin.advance(1.5)
         assert twin.robots[1].process.rec.bound_to == "left_hand_coac:LeftHandCoac"
@@ -163,8 +165,8 @@ def test_bad_plugin_paths_get_one_line_and_exit_2(tmp_path, key, value, expect):
     f.write_text(f'name = "s"\nseed = 1\nduration_s = 1.0\n{table}\n{key} = "{value}"\n'
                  '[[robots]]\nid = 1\nstart = [0.0, 0.0, 0.0]\ngoal = [0.3, 0.0]\n')
     with pytest.raises(UserError, match=expect.replace("(", r"\(")):
-        scenario.load(str(f))
-    proc = _cli("scenario", str(f), "--no-progress", "--no-render", "--out", str(tmp_path / "o"))
+        scenario.load(str(f), trust_plugins=True)
+    proc = _cli("scenario", str(f), "--no-progress", "--no-render", "--out", str(tmp_path / "o"), "--trust-plugins")
     assert proc.returncode == 2 and expect in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
 
@@ -177,7 +179,7 @@ def test_a_frame_only_localiser_in_truth_mode_and_vice_versa(tmp_path):
     f.write_text('name = "s"\nseed = 1\nduration_s = 1.0\n[localization]\nmode = "vision"\n'
                  'recognizer = "locs:OnlyLocate"\n[[robots]]\nid = 1\nstart = [0.0, 0.0, 0.0]\ngoal = [0.3, 0.0]\n')
     with pytest.raises(UserError, match="cannot localise from frames"):
-        Twin(f)
+        Twin(f, trust_plugins=True)
 
 
 @pytest.mark.unit

@@ -15,7 +15,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.apps.cliargs import HintingParser, integer, number, run_command, scenario_key
+from rain_twin.apps.cliargs import HintingParser, add_trust_flag, integer, number, run_command, scenario_key
 from rain_twin.core import gl
 from rain_twin.core.errors import EGL_HELP, UserError
 from rain_twin.scenario.schema import LIMITS, LOCALIZATION_MODES, PROFILES, folder_name
@@ -195,7 +195,7 @@ def _calibration_targets(args: argparse.Namespace) -> list:
                             f"(without --scenario only the arena's 'overhead' camera exists)")
         from rain_twin.hardware.camera import OVERHEAD_MOUNT
         return [(OVERHEAD_MOUNT, args.out)]
-    mounts = camera_mounts(scenario.load(str(args.scenario)))
+    mounts = camera_mounts(scenario.load(str(args.scenario), trust_plugins=args.trust_plugins))
     if args.camera is not None:
         chosen = [m for m in mounts if m.name == args.camera]
         if not chosen:
@@ -290,7 +290,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 
     from rain_twin.scenario import schema as scenario
 
-    sc = scenario.load(args.name)
+    sc = scenario.load(args.name, trust_plugins=args.trust_plugins)
     if args.robots is not None:
         sc = sc.with_robots(args.robots)
     changes = {}
@@ -448,6 +448,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--replay-events", type=_existing_file, default=None, metavar="RUN.mcap",
                    help="apply the /control/events of a run's log at their simulated times "
                         "(a rerun of a controlled run)")
+    add_trust_flag(p)
     p.set_defaults(func=cmd_scenario)
     p = sub.add_parser("scenarios", help="list the built-in scenarios, each with the policy profile it runs")
     p.set_defaults(func=cmd_scenarios)
@@ -481,6 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None, help="calibrate this scenario's [[cameras]] (built-in name or .toml)")
     p.add_argument("--camera", default=None,
                    help="only this camera of --scenario (default: every one, to <out>-<name>.yaml)")
+    add_trust_flag(p)
     p.set_defaults(func=cmd_calibrate)
     from rain_twin.apps.vision_cli import add_vision_commands
 

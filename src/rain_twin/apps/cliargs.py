@@ -102,6 +102,16 @@ def scenario_key(path: str) -> Callable[[str], Any]:
     return parse
 
 
+TRUST_PLUGINS_HELP = ("run the plug-in code (its own COAC or localiser, a dotted 'module:Class') that the scenario "
+                      "file names; without it such a file is refused, naming the module file that would run")
+
+
+def add_trust_flag(p: argparse.ArgumentParser) -> None:
+    """``--trust-plugins``: the user's word that a scenario file's plug-ins may run (scenario.load's
+    ``trust_plugins``; the file itself can never give it). Every command that loads a scenario file has it."""
+    p.add_argument("--trust-plugins", action="store_true", help=TRUST_PLUGINS_HELP)
+
+
 def run_command(args: argparse.Namespace, before: Callable[[], None] | None = None) -> int:
     """Call ``args.func(args)``: a UserError is one line on stderr and exit 2, Ctrl-C exit 130."""
     try:

@@ -247,8 +247,8 @@ class _Robots:
     rewards and ends out. Shared by the Gymnasium and the PettingZoo environment."""
 
     def __init__(self, scenario: "Scenario | str | Path", *, action: str, localization: str | None,
-                 reward: Reward | None, step_cap_s: float) -> None:
-        sc = load_scenario(scenario)
+                 reward: Reward | None, step_cap_s: float, trust_plugins: bool = False) -> None:
+        sc = load_scenario(scenario, trust_plugins=trust_plugins)
         if localization is not None:
             if localization not in ("vision", "truth"):
                 raise EnvArgumentError(f"localization={localization!r}: expected 'vision' or 'truth'")
@@ -437,20 +437,22 @@ class RainTwinEnv(_OnRobots, gym.Env):
     ``scenario``: a built-in name, a TOML path or a Scenario with one robot. ``action``:
     ``"grp"`` (Discrete over :data:`GRP_ACTIONS`) or ``"wheels"`` (Box of DX, SX
     references). ``localization``: ``"vision"``/``"truth"`` (default: the scenario's).
-    ``render_mode``: None or ``"rgb_array"`` (the overhead camera).
+    ``render_mode``: None or ``"rgb_array"`` (the overhead camera). ``trust_plugins``: a scenario
+    file that names a plug-in (its own localiser: code) loads only with it (scenario.load).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     #: the keywords ``RainTwinEnv`` (and so ``gym.make``) takes
-    KEYWORDS = ("scenario", "action", "localization", "reward", "step_cap_s", "render_mode")
+    KEYWORDS = ("scenario", "action", "localization", "reward", "step_cap_s", "render_mode", "trust_plugins")
 
     def __init__(self, scenario: "Scenario | str | Path" = "gap_passage", *, action: str = "grp",
                  localization: str | None = None, reward: Reward | None = None,
-                 step_cap_s: float = STEP_CAP_S, render_mode: str | None = None, **unknown: Any) -> None:
+                 step_cap_s: float = STEP_CAP_S, render_mode: str | None = None, trust_plugins: bool = False,
+                 **unknown: Any) -> None:
         refuse_keywords("RainTwinEnv", unknown, self.KEYWORDS)
         self._robots = _Robots(scenario, action=action, localization=localization, reward=reward,
-                               step_cap_s=step_cap_s)
+                               step_cap_s=step_cap_s, trust_plugins=trust_plugins)
         if len(self._robots.ids) != 1:
             raise UserError(f"scenario {self._robots.sc.name!r} has {len(self._robots.ids)} robots: "
                             f"RainTwinEnv takes one (use rain_twin.apps.envs.parallel_env)")
@@ -497,17 +499,17 @@ class RainTwinParallelEnv(_OnRobots, ParallelEnv):
 
     #: the keywords ``RainTwinParallelEnv`` (and :func:`parallel_env`) takes
     KEYWORDS = ("scenario", "robots", "action", "localization", "reward", "step_cap_s", "max_cycles",
-                "render_mode")
+                "render_mode", "trust_plugins")
 
     def __init__(self, scenario: "Scenario | str | Path" = "two_agents_grp_apf", *, robots: int | None = None,
                  action: str = "grp", localization: str | None = None, reward: Reward | None = None,
                  step_cap_s: float = STEP_CAP_S, max_cycles: int | None = None,
-                 render_mode: str | None = None, **unknown: Any) -> None:
+                 render_mode: str | None = None, trust_plugins: bool = False, **unknown: Any) -> None:
         refuse_keywords("RainTwinParallelEnv", unknown, self.KEYWORDS)
         if robots is not None:
-            scenario = with_robots(load_scenario(scenario), robots)
+            scenario = with_robots(load_scenario(scenario, trust_plugins=trust_plugins), robots)
         self._robots = _Robots(scenario, action=action, localization=localization, reward=reward,
-                               step_cap_s=step_cap_s)
+                               step_cap_s=step_cap_s, trust_plugins=trust_plugins)
         self._set_render_mode(render_mode)
         self.max_cycles = max_cycles
         self._ids = {f"rain{rid}": rid for rid in self._robots.ids}

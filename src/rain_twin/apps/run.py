@@ -7,7 +7,8 @@ arrived, and, after the log is closed, derives ``summary.json`` from the log alo
 (``analysis.summarize_mcap``: folded over the file's records as they are read, in memory
 that does not grow with the run's length), so a replay of the file reproduces it. Ctrl-C stops at the next
 task boundary: the MCAP is finished with what was recorded and the summary says
-``interrupted``.
+``interrupted``; so is it when a plug-in raises while the run calls it (a
+:class:`~rain_twin.core.errors.PluginError`), which :meth:`ScenarioRun.run` then raises.
 
 Truth mode renders nothing unless a video is asked for: its mosaic is drawn after the
 run from the logged poses (render.render_log), so truth runs go at the physics' pace.
@@ -23,7 +24,7 @@ from typing import Any
 from rain_twin.analysis import read_log, summarize_mcap
 from rain_twin.analysis.render import write_mosaic
 from rain_twin.analysis.validation import LayoutResult, layout_result
-from rain_twin.core.errors import UserError
+from rain_twin.core.errors import PluginError, UserError
 from rain_twin.runlog.recorders import MediaRecorder, Twin
 from rain_twin.scenario.schema import Scenario
 
@@ -108,13 +109,16 @@ class ScenarioRun:
     def run(self) -> RunResult:
         twin, out_dir = self.twin, self.out_dir
         stop = _StopOnSigint()
+        failed: PluginError | None = None
         try:
             with stop:
                 try:
                     twin.run(should_stop=lambda: stop.requested)
                 except KeyboardInterrupt:     # a second Ctrl-C, or one outside the main thread's handler
                     stop.requested = True
-            twin.interrupted = stop.requested
+                except PluginError as exc:    # a plug-in raised: the run ends there, its log finished as for Ctrl-C
+                    failed = exc
+            twin.interrupted = stop.requested or failed is not None
         finally:
             twin.close()
         mcap = out_dir / "run.mcap"
@@ -131,6 +135,8 @@ class ScenarioRun:
             mosaic_path = _mosaic_from_log(mcap, out_dir)
             if mosaic_path is not None:
                 files["mosaic"] = mosaic_path
+        if failed is not None:
+            raise failed                 # after summary.json and the mosaic: the CLI's one line, exit 2
         return RunResult(out_dir, mcap, summary, stop.requested, files)
 
 

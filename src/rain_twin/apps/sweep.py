@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin.apps.cliargs import integer
+from rain_twin.apps.cliargs import add_trust_flag, integer
 from rain_twin.core.errors import UserError
 from rain_twin.scenario import keys
 from rain_twin.scenario import schema as scenario_mod
@@ -189,7 +189,8 @@ def _base(name: str, localization: str | None = None) -> tuple[dict[str, Any], s
     return scenario_mod.with_overrides(data, {"localization.mode": localization or "truth"}), source
 
 
-def _parse_combo(data: Mapping[str, Any], source: str, combo: Mapping[str, Any], label: str) -> Scenario:
+def _parse_combo(data: Mapping[str, Any], source: str, combo: Mapping[str, Any], label: str, *,
+                 trust_plugins: bool = False) -> Scenario:
     """The scenario with a combination applied: scenario.parse's checks and messages, prefixed
     with the ``--param`` values that caused them."""
     for key in combo:
@@ -198,7 +199,7 @@ def _parse_combo(data: Mapping[str, Any], source: str, combo: Mapping[str, Any],
             raise UserError(f"--param {key}: {source} is not a roundabout scenario (no [roundabout] table)")
     try:
         return scenario_mod.parse(scenario_mod.with_overrides(data, {twin_path(k): v for k, v in combo.items()}),
-                                  source)
+                                  source, trust_plugins=trust_plugins)
     except UserError as exc:
         raise UserError(f"--param {label}: {exc}") from None
 
@@ -212,7 +213,7 @@ def _typed(key: str, sc: Scenario, value: Any) -> Any:
 
 
 def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool, name: str = "gap_passage",
-                 localization: str | None = None) -> dict[str, tuple]:
+                 localization: str | None = None, trust_plugins: bool = False) -> dict[str, tuple]:
     """Each key's values converted to its type and checked; unknown keys and bad values
     raise :class:`UserError` naming them. Twin values are checked one at a time on scenario
     ``name`` through scenario.parse (the bounds of a file are the bounds of a sweep)."""
@@ -230,7 +231,8 @@ def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool, name: 
             conv = tuple(_reference_value(key, v) for v in values)
         else:
             twin_path(key)
-            conv = tuple(_typed(key, _parse_combo(*base, {key: _scalar(v)}, f"{key}={str(v).strip()}"), _scalar(v))
+            conv = tuple(_typed(key, _parse_combo(*base, {key: _scalar(v)}, f"{key}={str(v).strip()}",
+                                                  trust_plugins=trust_plugins), _scalar(v))
                          for v in values)
         if len(set(conv)) != len(conv):
             raise UserError(f"--param {key}: a value is repeated ({', '.join(map(str, conv))})")
@@ -580,15 +582,18 @@ def _label(index: int, width: int, combo: Mapping[str, Any]) -> str:
 
 def plan(name: str, seeds: Sequence[int], params: Mapping[str, Sequence[Any]], *, out_dir: Path,
          localization: str | None = None, reference: bool = False, keep_logs: bool = False,
-         reference_chunk: int = REFERENCE_CHUNK) -> tuple[list[dict[str, Any]], list[Task]]:
-    """The grid and the tasks of a sweep; every user error is raised here, before any run."""
-    base = scenario_mod.load(name)
+         reference_chunk: int = REFERENCE_CHUNK, trust_plugins: bool = False
+         ) -> tuple[list[dict[str, Any]], list[Task]]:
+    """The grid and the tasks of a sweep; every user error is raised here, before any run. A
+    scenario file's plug-ins run only with ``trust_plugins`` (scenario.load)."""
+    base = scenario_mod.load(name, trust_plugins=trust_plugins)
     if not reference and localization is not None and "localization" in params:
         raise UserError("give --localization or --param localization=..., not both")
     if not reference and localization is not None and localization not in scenario_mod.LOCALIZATION_MODES:
         raise UserError(f"--localization {localization}: expected one of "
                         f"{', '.join(scenario_mod.LOCALIZATION_MODES)}")
-    values = parse_values(params, reference=reference, name=name, localization=localization)
+    values = parse_values(params, reference=reference, name=name, localization=localization,
+                          trust_plugins=trust_plugins)
     grid = combinations(values)
     tasks: list[Task] = []
     if reference:
@@ -609,7 +614,8 @@ def plan(name: str, seeds: Sequence[int], params: Mapping[str, Sequence[Any]], *
     data, source = _base(name, localization)
     width = len(str(max(len(grid) - 1, 0)))
     for c, combo in enumerate(grid):
-        sc = _parse_combo(data, source, combo, ", ".join(f"{k}={v}" for k, v in combo.items()))
+        sc = _parse_combo(data, source, combo, ", ".join(f"{k}={v}" for k, v in combo.items()),
+                          trust_plugins=trust_plugins)
         folder = out_dir / "runs" / scenario_mod.folder_name(_label(c, width, combo))
         tasks += [TwinTask(c, s, sc, folder / f"seed-{s}", keep_logs) for s in seeds]
     return grid, tasks
@@ -624,14 +630,15 @@ def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None 
               first_seed: int = 0, workers: int | None = None, backend: str = "local", out: Path | None = None,
               localization: str | None = None, reference: bool = False, keep_logs: bool = False,
               progress: bool = True, reference_chunk: int = REFERENCE_CHUNK, yes: bool = True,
-              announce: bool | None = None) -> SweepResult:
+              announce: bool | None = None, trust_plugins: bool = False) -> SweepResult:
     """Run the sweep, write results.csv, summary.csv and sweep.json under ``out``.
 
     ``params`` maps a key to its values (strings as on the command line, or typed values);
     ``localization`` defaults to truth for the twin. Raises :class:`UserError` for a bad
     argument before any run starts, and, unless ``yes``, for a sweep of more than
     :data:`SWEEP_CONFIRM_RUNS` runs (:data:`REFERENCE_CONFIRM_RUNS` reference worlds). With
-    ``announce`` (default: ``progress``) its size is printed on stderr before anything starts."""
+    ``announce`` (default: ``progress``) its size is printed on stderr before anything starts.
+    ``trust_plugins``: a scenario file that names a plug-in (code) runs only with it (scenario.load)."""
     if backend not in BACKENDS:
         raise UserError(f"--backend {backend}: expected one of {', '.join(BACKENDS)}")
     if backend == "ray":
@@ -654,7 +661,8 @@ def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None 
     out = out if out is not None else default_out(name)
     seed_list = list(range(first_seed, first_seed + seeds))
     grid, tasks = plan(name, seed_list, params or {}, out_dir=out, localization=localization,
-                       reference=reference, keep_logs=keep_logs, reference_chunk=reference_chunk)
+                       reference=reference, keep_logs=keep_logs, reference_chunk=reference_chunk,
+                       trust_plugins=trust_plugins)
     if (out / "results.csv").exists() or (out / "runs").exists():
         raise UserError(f"--out {out}: already holds a sweep (results.csv or runs/); choose a new folder")
     try:
@@ -719,7 +727,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     result = run_sweep(args.name, args.seeds, parse_param_args(args.param), first_seed=args.first_seed,
                        workers=args.workers, backend=args.backend, out=args.out, localization=args.localization,
                        reference=args.reference, keep_logs=args.keep_logs, progress=not args.no_progress,
-                       yes=args.yes, announce=True)
+                       yes=args.yes, announce=True, trust_plugins=args.trust_plugins)
     print(result.table())
     done = len(result.rows)
     failed = sum(r["status"] == "failed" for r in result.rows)
@@ -757,5 +765,6 @@ def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.Argume
     p.add_argument("--yes", action="store_true",
                    help=f"run a sweep of more than {SWEEP_CONFIRM_RUNS} runs ({REFERENCE_CONFIRM_RUNS} reference "
                         f"worlds) without refusing")
+    add_trust_flag(p)
     p.set_defaults(func=cmd_sweep)
     return p

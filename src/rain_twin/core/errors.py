@@ -9,3 +9,25 @@ class UserError(Exception):
 EGL_HELP = ("offscreen rendering needs EGL: install it with "
             "`sudo apt-get install -y libegl1 libegl-mesa0 libgl1-mesa-dri` "
             "(MUJOCO_GL=egl; on a machine with a display MUJOCO_GL=glfw also works)")
+
+
+class PluginError(UserError):
+    """A plug-in (a scenario's own COAC or localiser, rain_twin.plugins) raised while the run called
+    it: the message names its class, its file and the exception. The runner stops there and
+    finishes the log as for Ctrl-C (apps/run.py), then reports it as any UserError."""
+
+
+# An exception's text in a one-line message is cut to this many characters (a plug-in's may be
+# a whole traceback or a megabyte of data): the line stays readable.
+MAX_EXCEPTION_CHARS = 200
+
+
+def exception_text(exc: BaseException) -> str:
+    """``Type: message`` of ``exc`` on one line, cut to :data:`MAX_EXCEPTION_CHARS`."""
+    try:
+        text = " ".join(str(exc).split())
+    except Exception:                     # a __str__ that raises: the type alone
+        text = ""
+    if len(text) > MAX_EXCEPTION_CHARS:
+        text = text[:MAX_EXCEPTION_CHARS] + "..."
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

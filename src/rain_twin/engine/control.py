@@ -70,6 +70,15 @@ def check_control(twin: Any, record: dict) -> dict:
         coac = values.get("coac")
         if not isinstance(coac, str) or not coac:
             raise UserError(f"control rebind: coac {coac!r} is not a COAC name")
+        from rain_twin.scenario.schema import COAC_CHOICES, plugin_keys
+        named = [p for p, (_, kind_) in plugin_keys(twin.sc).items() if kind_ == "COAC"]
+        if coac not in COAC_CHOICES and coac not in named:
+            # a control input (the live view's panel, a log's /control/events) names no new code:
+            # a plug-in runs only if the scenario the user trusted names it
+            shown = repr(coac) if len(repr(coac)) <= 80 else repr(coac)[:60] + "..."
+            mine = f" ({', '.join(named)})" if named else ""
+            raise UserError(f"control rebind: coac {shown} is neither a built-in COAC ({', '.join(COAC_CHOICES)}) "
+                            f"nor a plug-in this scenario names{mine}")
         values = {"coac": coac}
     elif kind == "step":
         s = _number(values, "seconds", kind)

@@ -63,7 +63,7 @@ from rain_twin.engine.robot import COAC_APF_ONLY, COAC_COMPONENT, COAC_GRP_OBSTA
 from rain_twin.engine.sensing import CONTACT_PERIOD_S, FIRST_LOCALISATION_S, CameraChannel, Sensing, camera_mounts
 from rain_twin.engine.task import DEFAULT_COAC, GOAL_SEND_TIMES_S, Task
 from rain_twin.hardware.radio import DEFAULT_LATENCY_S, DEFAULT_SOURCE, RadioMedium
-from rain_twin.plugins import build_coac, is_dotted, resolve_coac
+from rain_twin.plugins import GuardedLocaliser, build_coac, is_dotted, resolve_coac
 from rain_twin.scenario.schema import Scenario
 from rain_twin.sim.timing import LabTiming
 from rain_twin.world.assembly import Obstacle, RobotSpec, World, compile_world, mujoco_scheduler
@@ -115,11 +115,13 @@ def coac_component(name: str) -> str:
     return COAC_NAMES.get(name, name)
 
 
-def load_scenario(scenario: "Scenario | str | Path") -> Scenario:
+def load_scenario(scenario: "Scenario | str | Path", *, trust_plugins: bool = False) -> Scenario:
+    """A Scenario as given, or loaded by name or path (a file's plug-ins only with ``trust_plugins``:
+    scenario.load)."""
     from rain_twin.scenario import schema as scenario_mod
     if isinstance(scenario, Scenario):
         return scenario
-    return scenario_mod.load(str(scenario))
+    return scenario_mod.load(str(scenario), trust_plugins=trust_plugins)
 
 
 # What the bare engine says when asked for what only rain_twin.Twin (runlog.recorders.Twin) has
@@ -135,7 +137,9 @@ class Twin:
     video and mosaic) by :meth:`recorders` (``rain_twin.Twin`` has them; this bare engine
     raises); ``None`` writes nothing.
     ``render`` renders the overhead camera even in truth mode (vision mode always does).
-    ``observers`` are attached before the first episode starts.
+    ``observers`` are attached before the first episode starts. ``trust_plugins``: a scenario
+    file (by path) that names a plug-in, code of its own, is refused unless it is True
+    (scenario.load); a :class:`Scenario` given whole is the caller's already.
 
     Each episode has its own ``task`` (:class:`~rain_twin.engine.task.Task`) and ``sensing``
     (:class:`~rain_twin.engine.sensing.Sensing`); what they hold that the twin always showed
@@ -144,8 +148,9 @@ class Twin:
 
     def __init__(self, scenario: "Scenario | str | Path", *, seed: int | None = None,
                  localization: str | None = None, log: "str | Path | None" = None, render: bool = False,
-                 observers: Iterable[TwinObserver] = (), progress: bool = False) -> None:
-        sc = load_scenario(scenario)
+                 observers: Iterable[TwinObserver] = (), progress: bool = False,
+                 trust_plugins: bool = False) -> None:
+        sc = load_scenario(scenario, trust_plugins=trust_plugins)
         if localization is not None:
             if localization not in ("vision", "truth"):
                 raise UserError(f"localization={localization!r}: expected 'vision' or 'truth'")
@@ -372,8 +377,10 @@ class Twin:
     # --- what sensing holds, as the twin's own attributes ------------------------------------------
     @property
     def localiser(self) -> Any:
-        """The run's localiser: the recogniser (vision mode), or the truth localiser."""
-        return self.sensing.localiser
+        """The run's localiser: the recogniser (vision mode), or the truth localiser (a plug-in's
+        own object, not the guard the run calls it through: plugins.GuardedLocaliser)."""
+        loc = self.sensing.localiser
+        return loc.inner if isinstance(loc, GuardedLocaliser) else loc
 
     @property
     def server(self) -> Any:

@@ -156,14 +156,21 @@ def choice(default: Any, choices: tuple[str, ...], doc: str, *, profiles: Mappin
 
 def plugin(default: Any, choices: tuple[str, ...], what: str, doc: str) -> Any:
     """One of ``choices`` or a dotted path ``module:Class`` to the user's own ``what``
-    (rain_twin.plugins); schema.parse imports it, so a bad one fails at load time."""
+    (rain_twin.plugins): its form is checked here (plugins.path_problem: nothing is looked up);
+    schema.parse finds it once the whole file is valid, and imports it only if the user trusts
+    the file's plug-ins."""
     expected = f"one of {', '.join(choices)}, or a dotted path 'module:Class' to your own {what}"
 
     def named(value: str) -> str:
         from rain_twin import plugins  # here: it imports numpy, which a file of built-in names never needs
 
-        if value not in choices and not plugins.is_dotted(value):
+        if value in choices:
+            return value
+        if not plugins.is_dotted(value):
             raise refuse(expected)
+        problem = plugins.path_problem(value)
+        if problem is not None:
+            raise refuse(f"{expected}, {plugins.PATH_FORM}; got {problem}")
         return value
     return _field(default, Key(doc, "plugin", expected, choices=choices), named)
 

@@ -705,8 +705,10 @@ def arena_limits(arena: str, cameras: tuple = ()) -> tuple[float, float]:
     return ARENA_LIMITS_M[arena]
 
 
-def parse(data: dict[str, Any], source: str) -> Scenario:
-    """Validate parsed TOML data into a :class:`Scenario`."""
+def parse(data: dict[str, Any], source: str, *, trust_plugins: bool = False) -> Scenario:
+    """Validate parsed TOML data into a :class:`Scenario`. A plug-in it names (a dotted path) is
+    imported only with ``trust_plugins`` (the user's word; the file cannot give it), and only
+    once every other key has passed (:func:`check_plugins`); otherwise the file is refused."""
     try:
         file = ScenarioFile.model_validate(data)
     except ValidationError as exc:
@@ -715,23 +717,11 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     def fail(path: str, value: Any, expected: str) -> UserError:
         return keys.fail(source, path, value, expected)
 
-    def resolve(path: str, value: str, choices: tuple[str, ...], kind: str) -> str:
-        """A built-in name, or a plug-in's dotted path imported now (rain_twin.plugins)."""
-        if value in choices:
-            return value
-        from rain_twin import plugins
-        base = Path(source).parent if source.endswith(".toml") else None
-        try:
-            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(value, base, what=path)
-        except UserError as exc:
-            raise UserError(f"{source}: {exc}") from None
-        return value
-
     policy, loc, light, cam, faults = file.policy, file.localization, file.lighting, file.camera, file.faults
-    coac = resolve("policy.coac", policy.coac, COAC_CHOICES, "COAC")
+    coac = policy.coac
     explicit = tuple(k for k in POLICY_KEYS if k in policy.model_fields_set)
     resolved = {k: getattr(policy, k) if k in explicit else POLICY_PROFILES[policy.profile][k] for k in POLICY_KEYS}
-    recognizer = resolve("localization.recognizer", loc.recognizer, RECOGNIZERS, "localiser")
+    recognizer = loc.recognizer
 
     if light.mode == "shadows" and not light.shadows:
         raise fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")
@@ -788,8 +778,7 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         ends = Limit(0.0, file.duration_s)
         if not ends.ok(ev.at_s):
             raise fail(f"events[{i}].at_s", ev.at_s, f"a number {ends.bounds()} (duration_s)")
-        events.append(EventConfig(ev.at_s, ev.kind, robot(f"events[{i}].robot", ev.robot),
-                                  resolve(f"events[{i}].coac", ev.coac, COAC_CHOICES, "COAC")))
+        events.append(EventConfig(ev.at_s, ev.kind, robot(f"events[{i}].robot", ev.robot), ev.coac))
 
     sc = Scenario(
         name=file.name, description=file.description, seed=file.seed, duration_s=file.duration_s, arena=file.arena,
@@ -805,7 +794,43 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
         events=tuple(events), roundabout_radius_m=radius, source=source)
     check_physical(sc, "roundabout" if radius is not None else "robots")
     check_coverage(sc, "roundabout" if radius is not None else "robots")
+    check_plugins(sc, trust_plugins)
     return sc
+
+
+def plugin_keys(sc: Scenario) -> dict[str, tuple[str, str]]:
+    """The plug-ins ``sc`` names: ``{path: (key, kind)}`` (kind "COAC" or "localiser"), each path once,
+    under the first key that names it; built-in names are none."""
+    named: dict[str, tuple[str, str]] = {}
+    for key, value, choices, kind in [("policy.coac", sc.coac, COAC_CHOICES, "COAC"),
+                                      *((f"events[{i}].coac", e.coac, COAC_CHOICES, "COAC")
+                                        for i, e in enumerate(sc.events)),
+                                      ("localization.recognizer", sc.recognizer, RECOGNIZERS, "localiser")]:
+        if value not in choices:
+            named.setdefault(value, (key, kind))
+    return named
+
+
+def check_plugins(sc: Scenario, trust_plugins: bool) -> None:
+    """After every other check: find each plug-in ``sc`` names (nothing imported: plugins.locate),
+    refuse them all unless ``trust_plugins`` (the user's word: --trust-plugins, trust_plugins=True,
+    never the file's), then import each and check its class (rain_twin.plugins)."""
+    named = plugin_keys(sc)
+    if not named:
+        return
+    from rain_twin import plugins
+
+    src = Path(sc.source) if sc.source.endswith(".toml") else None
+    base = src.parent if src is not None else None
+    try:
+        found = {path: plugins.locate(path, base, what=key) for path, (key, _) in named.items()}
+        if not trust_plugins:
+            raise plugins.untrusted(list(found.values()), sc.source)
+        for path, (_, kind) in named.items():
+            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(found[path])
+    except UserError as exc:
+        text = str(exc)
+        raise UserError(text if text.startswith(f"{sc.source}: ") else f"{sc.source}: {text}") from None
 
 
 def _unique(path: str, values: list, expected: str, fail) -> None:
@@ -947,10 +972,11 @@ def load_data(name_or_path: str) -> tuple[dict[str, Any], str]:
         raise UserError(f"{source}: not valid TOML ({exc})") from None
 
 
-def load(name_or_path: str) -> Scenario:
-    """A built-in scenario by name, or a TOML file by path."""
+def load(name_or_path: str, *, trust_plugins: bool = False) -> Scenario:
+    """A built-in scenario by name, or a TOML file by path. A file that names a plug-in (its own
+    COAC or localiser: code) loads only with ``trust_plugins=True`` (:func:`parse`)."""
     data, source = load_data(name_or_path)
-    return parse(data, source)
+    return parse(data, source, trust_plugins=trust_plugins)
 
 
 def with_overrides(data: Mapping[str, Any], overrides: Mapping[str, Any]) -> dict[str, Any]:

@@ -45,7 +45,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
-from rain_twin.core.errors import UserError
+from rain_twin.core.errors import PluginError, exception_text
 from rain_twin.core.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
 from rain_twin.sim.contiki import Process, Wait
 from rain_twin.tmote.coac import ICOAC, MOTION_STATES
@@ -133,7 +133,7 @@ class PudpProcess:
         # PROCESS_BEGIN(): connect, initParam, bind UDP 1010
         crtk.connect(COAC_COMPONENT, self.rec)
         crtk.connect(MOTOR_COMPONENT, self.rec1)
-        self.rec.COAC_initParam(robot_id, num_robots)
+        self._coac_call("COAC_initParam", robot_id, num_robots)
 
     def on_datagram(self, data: bytes) -> Process[None]:
         """One ``tcpip_event`` with new data: the body of the ``while(1)`` loop."""
@@ -148,7 +148,7 @@ class PudpProcess:
             # CAC_robotRecognized overwrites, so nothing was ever cleared. The twin clears
             # the COAC's mask through the interface it has: COAC_initParam resets
             # recognized and neighbours (and the centre table; the goal stays).
-            self.rec.COAC_initParam(self.robot_id, self.num_robots)
+            self._coac_call("COAC_initParam", self.robot_id, self.num_robots)
             c.mask_resets += 1
         try:
             loc = Localization.decode(data)
@@ -156,14 +156,14 @@ class PudpProcess:
             # DEVIATION: the C reads whatever uip_len bytes came; the twin drops it.
             c.malformed += 1
             return
-        bot = self.rec.COAC_robotIdentification()
+        bot = self._coac_call("COAC_robotIdentification")
         if loc.robot_id == bot and loc.mt == MsgType.FINAL_STATUS:
             c.goals += 1
             yield from self._coac_process("COAC_setGoalInt", data[1:], self.goal_threshold, len(data) - 1)
         elif loc.mt != MsgType.FINAL_STATUS:
             c.statuses += 1
-            self.rec.COAC_robPositionInt(loc.robot_id, data, len(data))
-            recognized = self.rec.COAC_robotRecognized()
+            self._coac_call("COAC_robPositionInt", loc.robot_id, data, len(data))
+            recognized = self._coac_call("COAC_robotRecognized")
             if loc.robot_id == bot and self.clock is not None:
                 self.last_own_t = self.clock()
             if self.cycle_on == "own_status" and loc.robot_id != bot:
@@ -184,25 +184,47 @@ class PudpProcess:
     def _coac_process(self, op: str, *args: Any) -> Process[Any]:
         """``yield from`` the bound COAC's process ``op`` (``INVOKE(rec, icoac, op(..))``), checked
         as the TMote runs it: a result that is no process, or a yield that is not a
-        :class:`~rain_twin.sim.contiki.Wait`, is the COAC's fault, a UserError naming its class
-        and file (a plug-in's, rain_twin.plugins; the built-ins never do either)."""
+        :class:`~rain_twin.sim.contiki.Wait`, is the COAC's fault, a PluginError naming its class
+        and file (a plug-in's, rain_twin.plugins; the built-ins never do either), as is what a
+        plug-in's process raises."""
         fn = getattr(self.rec, op)
-        proc = fn(*args)
+        proc = self._coac_call(op, *args)
         if not inspect.isgenerator(proc):
-            raise UserError(f"{_coac_name(fn)}: {op} returned {proc!r}, not a process: it must be a generator "
-                            f"function that yields rain_twin.sim.contiki.Wait (or `yield from` the bus) and "
-                            f"returns its result")
+            raise PluginError(f"robot {self.robot_id}: {_coac_name(fn)}: {op} returned {_shown(proc)}, not a "
+                              f"process: it must be a generator function that yields rain_twin.sim.contiki.Wait "
+                              f"(or `yield from` the bus) and returns its result")
         while True:
             try:
                 item = next(proc)        # the TMote resumes with next(): nothing is ever sent in
             except StopIteration as stop:
                 return stop.value
+            except KeyboardInterrupt:
+                raise
+            except BaseException as exc:
+                if not _is_plugin(fn):
+                    raise
+                raise PluginError(f"robot {self.robot_id}: {_coac_name(fn)}: {op} raised "
+                                  f"{exception_text(exc)}") from exc
             if not isinstance(item, Wait):
                 proc.close()
-                raise UserError(f"{_coac_name(fn)}: {op} yielded {item!r}, not a rain_twin.sim.contiki.Wait "
-                                f"(a process yields Wait(seconds) for the time it takes, and `yield from` "
-                                f"bus transfers)")
+                raise PluginError(f"robot {self.robot_id}: {_coac_name(fn)}: {op} yielded {_shown(item)}, not a "
+                                  f"rain_twin.sim.contiki.Wait (a process yields Wait(seconds) for the time it "
+                                  f"takes, and `yield from` bus transfers)")
             yield item
+
+    def _coac_call(self, op: str, *args: Any) -> Any:
+        """``INVOKE(rec, icoac, op(args))``: what a plug-in COAC raises (any exception but Ctrl-C's)
+        is a :class:`~rain_twin.core.errors.PluginError` naming its class and file (the run stops
+        with its log finished, apps/run.py); a built-in's is a bug, raised as it is."""
+        fn = getattr(self.rec, op)
+        try:
+            return fn(*args)
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:
+            if not _is_plugin(fn):
+                raise
+            raise PluginError(f"robot {self.robot_id}: {_coac_name(fn)}: {op} raised {exception_text(exc)}") from exc
 
     def blind(self, now: float) -> bool:
         """The watchdog's test: a timeout is set, the motors were last told to move, and the last
@@ -222,6 +244,21 @@ class PudpProcess:
         self.last_u = u
         for hook in self.on_blind_halt:
             hook(u)
+
+
+def _is_plugin(fn: Callable[..., Any]) -> bool:
+    """Whether a bound operation belongs to a plug-in: a class defined outside rain_twin."""
+    module = getattr(type(getattr(fn, "__self__", fn)), "__module__", "") or ""
+    return not (module == "rain_twin" or module.startswith("rain_twin."))
+
+
+def _shown(value: Any) -> str:
+    """``value``'s repr for a message, cut to one short line."""
+    try:
+        text = repr(value)
+    except Exception:
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= 80 else text[:60] + "..."
 
 
 def _coac_name(fn: Callable[..., Any]) -> str:
