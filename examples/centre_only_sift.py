@@ -1,6 +1,6 @@
 """A localiser of your own: the thesis's SIFT recogniser, but trusting only the middle of the image.
 
-Run it:  rain-twin scenario examples/centre_only.toml
+Run it:  rain-twin scenario examples/centre_only.toml --trust-plugins
 A frame localiser (docs/guide/python.md) gets every overhead frame after the webcam model and
 the robots' last poses, and returns fixes in the world frame (m, rad). Here: SIFT, then
 fixes farther than USEFUL_RADIUS_M from the arena centre are dropped, as if the lens

@@ -1,6 +1,6 @@
 """A truth-mode localiser of your own: a coarse positioning system instead of the webcam.
 
-Run it:  rain-twin scenario examples/coarse_truth.toml
+Run it:  rain-twin scenario examples/coarse_truth.toml --trust-plugins
 A pose localiser (docs/guide/python.md) gets the true poses at the camera rate and returns the fixes
 to send; its generator is a child of the run's seed tree, so the same seed is the same run.
 """

@@ -1,6 +1,6 @@
 """A COAC of your own: follow the APF, and while the front sensors see something, turn left.
 
-Run it:  rain-twin scenario examples/left_hand.toml
+Run it:  rain-twin scenario examples/left_hand.toml --trust-plugins
 It is an ``icoac`` component (docs/guide/python.md): the TMote's main process calls COAC_start on
 every own localisation; it talks to PSoC_APF over the I2C bus it was given, as the C does.
 """

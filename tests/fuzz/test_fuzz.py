@@ -37,7 +37,7 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from rain_twin.apps import cli
@@ -403,6 +403,39 @@ def test_fuzzed_scenario_files_raise_only_a_one_line_user_error_naming_the_file(
     else:
         assert sc is not None and replace(sc, source="fuzz-source") == parsed
         assert_round_trips(sc, tmp)
+
+
+_PLUGIN_PARTS = st.sampled_from(["evil", "..", ".", "/", "\\", ":", "Good", "py", "x" * 101, "/tmp", "~", " ",
+                                  "\u00e9", "1", "class", ""])
+
+
+@fuzz(150)
+@given(value=st.one_of(st.lists(_PLUGIN_PARTS, max_size=8).map("".join), st.text(max_size=40),
+                       st.sampled_from(scenario.COAC_CHOICES)))
+@example(value="../evil.py:Good")          # beside the folder, as a file name
+@example(value="evil:Good")                # inside it: still untrusted
+@example(value="x" * 300 + ":Good")
+def test_a_fuzzed_plugin_path_in_an_untrusted_file_imports_nothing(value, tmp_path_factory):
+    """Whatever [policy] coac says, a file nobody trusted loads a built-in or is refused on one line
+    naming the file, and no module runs: not one beside the folder, not one inside it."""
+    root = tmp_path_factory.mktemp("plug")
+    inside = root / "inside"
+    inside.mkdir()
+    mark = "import pathlib\npathlib.Path(__file__).with_name('ran.mark').write_text('x')\n"
+    for folder in (root, inside):
+        (folder / "evil.py").write_text(mark)
+    f = inside / "s.toml"
+    f.write_text(to_toml({"name": "s", "seed": 1, "duration_s": 1.0, "policy": {"coac": value},
+                          "robots": [{"id": 1, "start": [0.0, 0.0, 0.0], "goal": [0.3, 0.0]}]}))
+    before = {m for m in sys.modules if m.startswith("rain_twin_plugin_")}
+    try:
+        sc = scenario.load(str(f))
+    except UserError as exc:
+        assert str(exc).startswith(f"{f}: ") and "\n" not in str(exc), exc
+    else:
+        assert sc.coac == value in scenario.COAC_CHOICES
+    assert not list(root.rglob("ran.mark"))
+    assert {m for m in sys.modules if m.startswith("rain_twin_plugin_")} == before
 
 
 @fuzz(120)
