@@ -279,7 +279,13 @@ def test_an_untrusted_plugin_is_refused_saying_what_would_run_and_how_to_allow_i
     assert code == 2 and len(err) == 1, err
     assert (f"{f}: names plug-in code" in err[0] and f"policy.coac = 'marked:Good' would import "
             f"{tmp_path / 'marked.py'} and use its class Good" in err[0] and "--trust-plugins" in err[0]), err[0]
-    for load in (lambda: schema.load(str(f)), lambda: Twin(f, localization="truth")):
+    loads = [lambda: schema.load(str(f)), lambda: Twin(f, localization="truth")]
+    try:
+        from rain_twin.apps.envs import RainTwinEnv, parallel_env
+        loads += [lambda: RainTwinEnv(str(f)), lambda: parallel_env(str(f))]
+    except ImportError:                  # no gymnasium: the envs' extra is not installed
+        pass
+    for load in loads:
         with pytest.raises(UserError, match="names plug-in code"):
             load()
     # every command that loads a scenario file asks the same
