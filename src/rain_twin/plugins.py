@@ -393,8 +393,8 @@ def build_coac(cls: type, bus: Any, memory: Any, kwargs: Mapping[str, Any], path
     except KeyboardInterrupt:
         raise
     except BaseException as exc:        # SystemExit too: a plug-in does not end the process
-        raise PluginError(f"coac {path!r}: {plugin_file(cls)}: class {cls.__name__}: cls(bus, memory, **coac_kwargs) "
-                        f"failed ({exception_text(exc)})") from None
+        raise PluginError(f"coac {path!r}: {plugin_file(cls)}: class {cls.__name__}: "
+                          f"cls(bus, memory, **coac_kwargs) failed ({exception_text(exc)})") from None
 
 
 def resolve_localiser(path: str | PluginSource, base_dir: Path | str | None = None, *,
@@ -423,7 +423,7 @@ def build_localiser(cls: type, setup: LocaliserSetup, path: str) -> Any:
         raise
     except BaseException as exc:        # SystemExit too: a plug-in does not end the process
         raise PluginError(f"localization.recognizer = {path!r}: {plugin_file(cls)}: class {cls.__name__}: "
-                        f"cls(setup) failed ({exception_text(exc)})") from None
+                          f"cls(setup) failed ({exception_text(exc)})") from None
 
 
 class GuardedLocaliser:
@@ -439,20 +439,26 @@ class GuardedLocaliser:
             self.locate = self._locate
 
     def __getattr__(self, name: str) -> Any:
-        return getattr(self.__dict__["inner"], name)
+        inner = self.__dict__.get("inner")
+        if inner is None:
+            raise AttributeError(name)
+        return getattr(inner, name)
 
     def _call(self, op: str, *args: Any) -> list:
-        cls = type(self.inner)
         try:
             out = getattr(self.inner, op)(*args)
-            return list(out)            # an iterable's items are the plug-in's to make too
+            fixes = list(out) if hasattr(out, "__iter__") else None    # an iterable's items are the plug-in's too
         except KeyboardInterrupt:
             raise
         except BaseException as exc:
-            name = f"localiser class {cls.__qualname__} ({plugin_file(cls)})"
-            if "out" in locals() and isinstance(exc, TypeError) and not hasattr(out, "__iter__"):
-                raise PluginError(f"{name}: {op} returned {_shown(out)}, not a list of fixes") from None
-            raise PluginError(f"{name}: {op} raised {exception_text(exc)}") from exc
+            raise PluginError(f"{self._name()}: {op} raised {exception_text(exc)}") from exc
+        if fixes is None:
+            raise PluginError(f"{self._name()}: {op} returned {_shown(out)}, not a list of fixes")
+        return fixes
+
+    def _name(self) -> str:
+        cls = type(self.inner)
+        return f"localiser class {cls.__qualname__} ({plugin_file(cls)})"
 
     def _detect(self, image: np.ndarray, predicted: Mapping[int, Pose] | None = None) -> list:
         return self._call("detect", image, predicted)

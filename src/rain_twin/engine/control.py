@@ -71,7 +71,7 @@ def check_control(twin: Any, record: dict) -> dict:
         if not isinstance(coac, str) or not coac:
             raise UserError(f"control rebind: coac {coac!r} is not a COAC name")
         from rain_twin.scenario.schema import COAC_CHOICES, plugin_keys
-        named = [p for p, (_, kind_) in plugin_keys(twin.sc).items() if kind_ == "COAC"]
+        named = [path for path, of in plugin_keys(twin.sc) if of == "COAC"]
         if coac not in COAC_CHOICES and coac not in named:
             # a control input (the live view's panel, a log's /control/events) names no new code:
             # a plug-in runs only if the scenario the user trusted names it

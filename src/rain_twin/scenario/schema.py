@@ -798,16 +798,16 @@ def parse(data: dict[str, Any], source: str, *, trust_plugins: bool = False) -> 
     return sc
 
 
-def plugin_keys(sc: Scenario) -> dict[str, tuple[str, str]]:
-    """The plug-ins ``sc`` names: ``{path: (key, kind)}`` (kind "COAC" or "localiser"), each path once,
+def plugin_keys(sc: Scenario) -> dict[tuple[str, str], str]:
+    """The plug-ins ``sc`` names: ``{(path, kind): key}`` (kind "COAC" or "localiser"), each once,
     under the first key that names it; built-in names are none."""
-    named: dict[str, tuple[str, str]] = {}
+    named: dict[tuple[str, str], str] = {}
     for key, value, choices, kind in [("policy.coac", sc.coac, COAC_CHOICES, "COAC"),
                                       *((f"events[{i}].coac", e.coac, COAC_CHOICES, "COAC")
                                         for i, e in enumerate(sc.events)),
                                       ("localization.recognizer", sc.recognizer, RECOGNIZERS, "localiser")]:
         if value not in choices:
-            named.setdefault(value, (key, kind))
+            named.setdefault((value, kind), key)
     return named
 
 
@@ -823,11 +823,11 @@ def check_plugins(sc: Scenario, trust_plugins: bool) -> None:
     src = Path(sc.source) if sc.source.endswith(".toml") else None
     base = src.parent if src is not None else None
     try:
-        found = {path: plugins.locate(path, base, what=key) for path, (key, _) in named.items()}
+        found = {(path, kind): plugins.locate(path, base, what=key) for (path, kind), key in named.items()}
         if not trust_plugins:
             raise plugins.untrusted(list(found.values()), sc.source)
-        for path, (_, kind) in named.items():
-            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(found[path])
+        for (_, kind), where in found.items():
+            (plugins.resolve_coac if kind == "COAC" else plugins.resolve_localiser)(where)
     except UserError as exc:
         text = str(exc)
         raise UserError(text if text.startswith(f"{sc.source}: ") else f"{sc.source}: {text}") from None
