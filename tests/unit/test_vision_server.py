@@ -516,7 +516,7 @@ def test_cli_visual_server_prints_and_sends(lab):
     ("missing_video", "--video .*: no such file"),
     ("bad_video", "OpenCV cannot open it as a video|no frame could be read"),
     ("empty_images", "no image files"),
-    ("bad_image", "not an image OpenCV can read"),
+    ("bad_image", "not a PNG, JPEG, BMP, TIFF or PNM .*image"),
     ("missing_cal", "calibration file .* does not exist"),
     ("incomplete_cal", "calibration file .*: key 'camera_matrix' is missing"),
     ("garbage_cal", "--calibration .*: not an OpenCV FileStorage YAML calibration"),

@@ -90,6 +90,7 @@ def parse_udp_target(url: str) -> tuple[str, int]:
 def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[float, np.ndarray]]:
     import cv2
 
+    from rain_twin.vision.images import MAX_MARKER_PIXELS, read_image_file
     from rain_twin.vision.recognizer import MIN_INLIERS, MIN_MARKER_FEATURES, sift_feature_count
 
     if orientations is None:
@@ -102,11 +103,7 @@ def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[flo
         raise UserError(f"--orientations gives {len(angles)} angles for {len(files)} --marker files")
     out = []
     for a, f in zip(angles, files):
-        if not f.is_file():
-            raise UserError(f"--marker {f}: no such file")
-        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise UserError(f"--marker {f}: not an image OpenCV can read")
+        img = read_image_file(f, "--marker", MAX_MARKER_PIXELS, cv2.IMREAD_UNCHANGED)
         n = sift_feature_count(img)
         if n < MIN_MARKER_FEATURES:
             raise UserError(f"--marker {f}: {n} SIFT feature{'s' if n != 1 else ''}; expected at least "
@@ -183,11 +180,20 @@ def cmd_robots_remove(args: argparse.Namespace) -> int:
 def _video_frames(path: Path, fps_arg: float | None) -> tuple[Iterator[np.ndarray], float, np.ndarray]:
     import cv2
 
+    from rain_twin.vision.images import MAX_FRAME_PIXELS
+
+    if path.is_dir():
+        raise UserError(f"--video {path}: is a folder, expected a video file (--images reads a folder of frames)")
     if not path.is_file():
         raise UserError(f"--video {path}: no such file")
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise UserError(f"--video {path}: OpenCV cannot open it as a video")
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
+    if w * h > MAX_FRAME_PIXELS:        # the container's frame size, before a frame is decoded
+        cap.release()
+        raise UserError(f"--video {path}: frames of {w}x{h} px = {w * h / 1e6:.1f} megapixels, more than the "
+                        f"{MAX_FRAME_PIXELS / 1e6:.1f} megapixels allowed")
     ok, first = cap.read()
     if not ok or first is None:
         cap.release()
@@ -214,18 +220,18 @@ def _video_frames(path: Path, fps_arg: float | None) -> tuple[Iterator[np.ndarra
 def _read_image(path: Path, what: str) -> np.ndarray:
     import cv2
 
-    if not path.is_file():
-        raise UserError(f"{what} {path}: no such file")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UserError(f"{what} {path}: not an image OpenCV can read")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    from rain_twin.vision.images import MAX_FRAME_PIXELS, read_image_file
+
+    return cv2.cvtColor(read_image_file(path, what, MAX_FRAME_PIXELS), cv2.COLOR_BGR2RGB)
 
 
 def _folder_frames(folder: Path, fps: float) -> tuple[Iterator[np.ndarray], float, np.ndarray]:
     if not folder.is_dir():
         raise UserError(f"--images {folder}: no such folder")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    try:
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.is_dir())
+    except OSError as exc:
+        raise UserError(f"--images {folder}: cannot list the folder ({exc.strerror or exc})") from None
     if not files:
         raise UserError(f"--images {folder}: no image files ({', '.join(IMAGE_SUFFIXES)})")
     first = _read_image(files[0], "--images")

@@ -20,7 +20,11 @@ firmware's bit masks hold one byte (``CAC_initParam``: ``numRobot < 9``), so onl
 1..8 can be streamed; :class:`rain_twin.vision.server.VisualServer` refuses the others.
 
 Every mistake a user can make (bad id, bad IP, duplicate, unknown robot, a file that is
-not a robot database) raises :class:`rain_twin.core.errors.UserError` naming the path.
+not a robot database, one that lacks its tables or holds rows it could not have written, a
+file another process holds locked or that cannot be written) raises
+:class:`rain_twin.core.errors.UserError` naming the path. A marker PNG is checked by its
+header before it is decoded (:mod:`rain_twin.vision.images`), whether it comes from the
+caller or from the file.
 """
 
 from __future__ import annotations
@@ -28,7 +32,8 @@ from __future__ import annotations
 import ipaddress
 import math
 import sqlite3
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,11 +41,20 @@ import cv2
 import numpy as np
 
 from rain_twin.core.errors import UserError
+from rain_twin.vision.images import MAX_IMAGE_BYTES, MAX_MARKER_PIXELS, check_declared
 
 SCHEMA_VERSION = 1
 APPLICATION_ID = 0x5241494E        # "RAIN" in ASCII: tells a robot DB from any other SQLite file
 MIN_ROBOT_ID = 1
 MAX_DB_ROBOT_ID = 16               # the DB's range; the firmware's masks stop at 8 (protocol.MAX_ROBOTS)
+# Marker images per robot: the thesis stores "several orientations" (§5.3) and the twin 8, 45 deg
+# apart (markers.VIEW_ANGLES_DEG); one per 5 deg is 72. The recogniser computes SIFT on each at start,
+# so the bound keeps a database's start-up time bounded too.
+MAX_MARKERS_PER_ROBOT = 72
+# How long a write waits for another process's lock before it is reported: sqlite3.connect's own
+# default (5 s, Python's sqlite3 docs), stated here because the message names it.
+LOCK_TIMEOUT_S = 5.0
+_TABLES = {"robot": ("id", "ip"), "marker": ("robot_id", "orientation_deg", "png")}
 
 _SCHEMA = """
 CREATE TABLE robot (
@@ -73,16 +87,24 @@ def _encode_png(img: np.ndarray, where: str) -> bytes:
         raise UserError(f"{where}: marker image has dtype {img.dtype}, expected 8-bit (uint8)")
     if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (1, 3, 4))) or img.size == 0:
         raise UserError(f"{where}: marker image has shape {img.shape}, expected HxW, HxWx3 or HxWx4")
+    if img.shape[0] * img.shape[1] > MAX_MARKER_PIXELS:
+        raise UserError(f"{where}: marker image of {img.shape[1]}x{img.shape[0]} px, more than the "
+                        f"{MAX_MARKER_PIXELS / 1e6:.1f} megapixels a marker may have")
     ok, buf = cv2.imencode(".png", img)
     if not ok:  # pragma: no cover - OpenCV always encodes a valid uint8 image
         raise UserError(f"{where}: OpenCV could not encode the marker image as PNG")
     return buf.tobytes()
 
 
-def _decode_png(blob: bytes) -> np.ndarray:
+def _decode_png(blob: object, where: str) -> np.ndarray:
+    if not isinstance(blob, bytes) or not blob.startswith(b"\x89PNG"):
+        raise UserError(f"{where}: the marker image is not a PNG")
+    if len(blob) > MAX_IMAGE_BYTES:
+        raise UserError(f"{where}: the marker PNG has {len(blob)} bytes, more than {MAX_IMAGE_BYTES // 2**20} MiB")
+    check_declared(blob, where, MAX_MARKER_PIXELS)
     img = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise UserError("a marker PNG in the robot database does not decode")
+        raise UserError(f"{where}: the marker PNG does not decode")
     return img
 
 
@@ -97,7 +119,10 @@ class RobotDB:
         self.path = Path(path)
         if self.path.is_dir():
             raise UserError(f"robot database {self.path}: is a directory, expected an SQLite file")
-        exists = self.path.exists() and self.path.stat().st_size > 0
+        try:
+            exists = self.path.exists() and self.path.stat().st_size > 0
+        except OSError as exc:
+            raise UserError(f"robot database {self.path}: cannot reach it ({exc.strerror or exc})") from None
         if not exists and not create:
             if self.path.exists():
                 raise UserError(f"robot database {self.path}: the file is empty (0 bytes), not a robot database "
@@ -106,18 +131,43 @@ class RobotDB:
         if not self.path.parent.is_dir():
             raise UserError(f"robot database {self.path}: folder {self.path.parent} does not exist")
         try:
-            self._conn = sqlite3.connect(self.path)
+            self._conn = sqlite3.connect(self.path, timeout=LOCK_TIMEOUT_S)
         except sqlite3.Error as exc:
-            raise UserError(f"robot database {self.path}: cannot open ({exc})") from None
+            raise self._error(exc, "open it") from None
         try:
             self._conn.execute("PRAGMA foreign_keys = ON")
             self._check_or_init()
+        except sqlite3.OperationalError as exc:      # locked, read-only, unopenable: the file may be fine
+            self._conn.close()
+            raise self._error(exc, "open it") from None
         except sqlite3.DatabaseError as exc:
             self._conn.close()
             raise UserError(f"robot database {self.path}: not an SQLite robot database ({exc})") from None
         except UserError:
             self._conn.close()
             raise
+
+    def _error(self, exc: sqlite3.Error, doing: str) -> UserError:
+        """SQLite's error as one line that says what it means for this file."""
+        text = str(exc)
+        low = text.lower()
+        if "locked" in low or "busy" in low:
+            return UserError(f"robot database {self.path}: locked by another process (waited {LOCK_TIMEOUT_S:g} s "
+                             f"to {doing}; SQLite: {text}); let that process finish, then try again")
+        if "readonly" in low or "read-only" in low:
+            return UserError(f"robot database {self.path}: cannot {doing}: the file or its folder is read-only "
+                             f"(SQLite: {text})")
+        if "unable to open" in low:
+            return UserError(f"robot database {self.path}: cannot {doing} (SQLite: {text}; check the permissions "
+                             f"of the file and of its folder)")
+        return UserError(f"robot database {self.path}: cannot {doing} (SQLite: {text})")
+
+    @contextmanager
+    def _sql(self, doing: str) -> Iterator[None]:
+        try:
+            yield
+        except sqlite3.Error as exc:
+            raise self._error(exc, doing) from None
 
     def _check_or_init(self) -> None:
         app_id = self._conn.execute("PRAGMA application_id").fetchone()[0]
@@ -135,6 +185,16 @@ class RobotDB:
         if version != SCHEMA_VERSION:
             raise UserError(f"robot database {self.path}: schema version {version}, this rain-twin "
                             f"reads version {SCHEMA_VERSION}")
+        layout = "; ".join(f"{t}({', '.join(c)})" for t, c in _TABLES.items())
+        for table, columns in _TABLES.items():
+            have = {row[1] for row in self._conn.execute(f"PRAGMA table_info({table})")}
+            missing = [c for c in columns if c not in have]
+            if not have:
+                raise UserError(f"robot database {self.path}: no table {table!r} (a robot database holds "
+                                f"{layout}): a damaged file")
+            if missing:
+                raise UserError(f"robot database {self.path}: table {table!r} has no column "
+                                f"{', '.join(missing)} (a robot database holds {layout}): a damaged file")
 
     # --- context manager ------------------------------------------------------------
     def close(self) -> None:
@@ -179,16 +239,21 @@ class RobotDB:
                 raise UserError(f"{where}: orientation {orientation} deg given twice")
             seen.add(orientation)
             rows.append((orientation, _encode_png(img, where)))
+            if len(rows) > MAX_MARKERS_PER_ROBOT:
+                raise UserError(f"robot database {self.path}: robot {robot_id}: more than {MAX_MARKERS_PER_ROBOT} "
+                                f"marker images (one per 5 deg; the twin's views are 8)")
         if not rows:
             raise UserError(f"robot database {self.path}: robot {robot_id} needs at least one marker "
                             f"image (the recogniser has nothing to match otherwise)")
         return rows
 
     def _exists(self, robot_id: int) -> bool:
-        return self._conn.execute("SELECT 1 FROM robot WHERE id = ?", (robot_id,)).fetchone() is not None
+        with self._sql("read it"):
+            return self._conn.execute("SELECT 1 FROM robot WHERE id = ?", (robot_id,)).fetchone() is not None
 
     def _check_ip_free(self, ip: str, robot_id: int) -> None:
-        row = self._conn.execute("SELECT id FROM robot WHERE ip = ? AND id != ?", (ip, robot_id)).fetchone()
+        with self._sql("read it"):
+            row = self._conn.execute("SELECT id FROM robot WHERE ip = ? AND id != ?", (ip, robot_id)).fetchone()
         if row is not None:
             raise UserError(f"robot database {self.path}: IP address {ip} already belongs to robot {row[0]}")
 
@@ -202,7 +267,7 @@ class RobotDB:
             raise UserError(f"robot database {self.path}: robot {robot_id} already exists "
                             f"(remove it first, or modify it)")
         self._check_ip_free(ip, robot_id)
-        with self._conn:
+        with self._sql(f"add robot {robot_id}"), self._conn:
             self._conn.execute("INSERT INTO robot (id, ip) VALUES (?, ?)", (robot_id, ip))
             self._conn.executemany("INSERT INTO marker (robot_id, orientation_deg, png) VALUES (?, ?, ?)",
                                    [(robot_id, o, png) for o, png in rows])
@@ -214,7 +279,7 @@ class RobotDB:
         rows = None if markers is None else self._check_markers(robot_id, markers)
         if ip is not None:
             self._check_ip_free(ip, robot_id)
-        with self._conn:
+        with self._sql(f"modify robot {robot_id}"), self._conn:
             if ip is not None:
                 self._conn.execute("UPDATE robot SET ip = ? WHERE id = ?", (ip, robot_id))
             if rows is not None:
@@ -225,7 +290,7 @@ class RobotDB:
     def remove_robot(self, robot_id: int) -> None:
         """Delete a robot and its marker images."""
         robot_id = self._require(robot_id)
-        with self._conn:
+        with self._sql(f"remove robot {robot_id}"), self._conn:
             self._conn.execute("DELETE FROM robot WHERE id = ?", (robot_id,))
 
     def _require(self, robot_id: int) -> int:
@@ -237,18 +302,40 @@ class RobotDB:
 
     # --- queries ----------------------------------------------------------------------
     def robots(self) -> list[RobotRecord]:
-        """All robots, by id."""
-        rows = self._conn.execute(
-            "SELECT r.id, r.ip, count(m.robot_id) FROM robot r LEFT JOIN marker m ON m.robot_id = r.id "
-            "GROUP BY r.id ORDER BY r.id").fetchall()
-        return [RobotRecord(int(i), str(ip), int(n)) for i, ip, n in rows]
+        """All robots, by id; a row this class could not have written is a UserError (a damaged file)."""
+        with self._sql("read it"):
+            rows = self._conn.execute(
+                "SELECT r.id, r.ip, count(m.robot_id) FROM robot r LEFT JOIN marker m ON m.robot_id = r.id "
+                "GROUP BY r.id ORDER BY r.id LIMIT ?", (MAX_DB_ROBOT_ID + 1,)).fetchall()
+        out = []
+        for i, ip, n in rows:
+            if isinstance(i, bool) or not isinstance(i, int) or not MIN_ROBOT_ID <= i <= MAX_DB_ROBOT_ID:
+                raise UserError(f"robot database {self.path}: a robot row has id {str(i)[:40]!r}, expected "
+                                f"{MIN_ROBOT_ID}..{MAX_DB_ROBOT_ID}: a damaged file")
+            if not isinstance(ip, str) or self._check_ip(ip) != ip:
+                raise UserError(f"robot database {self.path}: robot {i} has IP address {str(ip)[:40]!r}, expected "
+                                f"a dotted IPv4 address: a damaged file")
+            out.append(RobotRecord(i, ip, int(n)))
+        return out
 
     def markers(self, robot_id: int) -> list[Marker]:
-        """A robot's marker images, by orientation, decoded from PNG."""
+        """A robot's marker images, by orientation, decoded from PNG (each checked by its header first)."""
         robot_id = self._require(robot_id)
-        rows = self._conn.execute("SELECT orientation_deg, png FROM marker WHERE robot_id = ? "
-                                  "ORDER BY orientation_deg", (robot_id,)).fetchall()
-        return [(float(o), _decode_png(png)) for o, png in rows]
+        with self._sql("read it"):
+            (n,) = self._conn.execute("SELECT count(*) FROM marker WHERE robot_id = ?", (robot_id,)).fetchone()
+            if n > MAX_MARKERS_PER_ROBOT:
+                raise UserError(f"robot database {self.path}: robot {robot_id} has {n} marker images, more than "
+                                f"{MAX_MARKERS_PER_ROBOT}")
+            rows = self._conn.execute("SELECT orientation_deg, png FROM marker WHERE robot_id = ? "
+                                      "ORDER BY orientation_deg", (robot_id,)).fetchall()
+        out: list[Marker] = []
+        for o, png in rows:
+            where = f"robot database {self.path}: robot {robot_id} marker at {str(o)[:40]} deg"
+            if (isinstance(o, bool) or not isinstance(o, (int, float)) or not math.isfinite(o)
+                    or not 0.0 <= o < 360.0):
+                raise UserError(f"{where}: orientation outside [0, 360): a damaged file")
+            out.append((float(o), _decode_png(png, where)))
+        return out
 
     def markers_by_id(self) -> dict[int, list[Marker]]:
         """``{robot_id: markers}`` for every robot: what ``SiftRecognizer`` is built from."""
