@@ -135,3 +135,100 @@ def test_newer_schema_is_refused(tmp_path):
     con.close()
     with pytest.raises(UserError, match="schema version 99"):
         RobotDB(path)
+
+
+def _tampered(tmp_path, *statements: str):
+    """A robot database as RobotDB makes it, then changed behind its back by ``statements``."""
+    path = tmp_path / "r.db"
+    with RobotDB(path) as db:
+        db.add_robot(1, "10.0.0.1", _markers(0))
+    con = sqlite3.connect(path)
+    con.execute("PRAGMA foreign_keys = OFF")
+    for s in statements:
+        con.execute(s)
+    con.commit()
+    con.close()
+    return path
+
+
+def test_the_right_application_id_without_the_tables_is_refused(tmp_path):
+    path = tmp_path / "ids_only.db"
+    con = sqlite3.connect(path)
+    con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
+    con.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+    con.commit()
+    con.close()
+    with pytest.raises(UserError, match=f"robot database {path}: no table 'robot' .*a damaged file"):
+        RobotDB(path, create=False)
+    path = _tampered(tmp_path, "DROP TABLE marker", "CREATE TABLE marker (robot_id, png)")
+    with pytest.raises(UserError, match="table 'marker' has no column orientation_deg"):
+        RobotDB(path, create=False)
+
+
+@pytest.mark.parametrize("statement, match", [
+    ("UPDATE robot SET id = 99", "a robot row has id 99"),
+    ("UPDATE robot SET ip = 'x' || ip", "robot 1 has IP address 'x10.0.0.1'"),
+    ("UPDATE marker SET png = x'00'", "robot 1 marker at 0.0 deg: the marker image is not a PNG"),
+    ("UPDATE marker SET orientation_deg = 'abc' WHERE orientation_deg = 0",
+     "robot 1 marker at abc deg: orientation outside"),
+])
+def test_rows_it_could_not_have_written_are_refused(tmp_path, statement, match):
+    path = _tampered(tmp_path, "PRAGMA ignore_check_constraints = ON", statement)
+    with RobotDB(path, create=False) as db, pytest.raises(UserError, match=match):
+        db.markers_by_id()
+
+
+def test_a_marker_png_bomb_in_the_file_is_refused_before_decoding(tmp_path, monkeypatch):
+    from test_images import png_bomb
+
+    path = _tampered(tmp_path)
+    con = sqlite3.connect(path)
+    con.execute("UPDATE marker SET png = ?", (png_bomb(),))
+    con.commit()
+    con.close()
+    monkeypatch.setattr("cv2.imdecode", lambda *a: pytest.fail("decoded"))
+    with RobotDB(path, create=False) as db, pytest.raises(UserError, match="declares 30000x30000 px"):
+        db.markers(1)
+
+
+def test_too_many_markers_are_refused(tmp_path):
+    from rain_twin.vision.robot_db import MAX_MARKERS_PER_ROBOT
+
+    many = [(k * 0.1, np.zeros((2, 2), np.uint8)) for k in range(MAX_MARKERS_PER_ROBOT + 1)]
+    with RobotDB(tmp_path / "r.db") as db, pytest.raises(UserError, match=f"more than {MAX_MARKERS_PER_ROBOT}"):
+        db.add_robot(1, "10.0.0.1", many)
+
+
+def test_a_read_only_database_is_named_as_such(tmp_path, monkeypatch):
+    path = _tampered(tmp_path)
+    connect = sqlite3.connect
+    # as a file without write permission opens (the tests may run as root, whom chmod does not stop)
+    monkeypatch.setattr(sqlite3, "connect", lambda p, **kw: connect(f"file:{p}?mode=ro", uri=True, **kw))
+    with RobotDB(path) as db:
+        with pytest.raises(UserError, match=f"robot database {path}: cannot add robot 2: the file or its folder "
+                                            "is read-only"):
+            db.add_robot(2, "10.0.0.2", _markers(1))
+        with pytest.raises(UserError, match="cannot remove robot 1: .*read-only"):
+            db.remove_robot(1)
+    (tmp_path / "new.db").write_bytes(b"")
+    with pytest.raises(UserError, match="new.db: cannot open it: the file or its folder is read-only"):
+        RobotDB(tmp_path / "new.db")
+
+
+def test_a_locked_database_says_so_and_which_file(tmp_path, monkeypatch):
+    from rain_twin.vision import robot_db
+
+    path = _tampered(tmp_path)
+    monkeypatch.setattr(robot_db, "LOCK_TIMEOUT_S", 0.05)
+    other = sqlite3.connect(path)
+    other.execute("BEGIN EXCLUSIVE")            # another process in the middle of a write
+    try:
+        with pytest.raises(UserError, match=f"robot database {path}: locked by another process"):
+            RobotDB(path, create=False)
+        other.rollback()
+        with RobotDB(path) as db:
+            other.execute("BEGIN IMMEDIATE")
+            with pytest.raises(UserError, match=f"{path}: locked by another process .*to add robot 2"):
+                db.add_robot(2, "10.0.0.2", _markers(1))
+    finally:
+        other.close()

@@ -310,10 +310,14 @@ class RobotDB:
         out = []
         for i, ip, n in rows:
             if isinstance(i, bool) or not isinstance(i, int) or not MIN_ROBOT_ID <= i <= MAX_DB_ROBOT_ID:
-                raise UserError(f"robot database {self.path}: a robot row has id {str(i)[:40]!r}, expected "
+                raise UserError(f"robot database {self.path}: a robot row has id {repr(i)[:40]}, expected "
                                 f"{MIN_ROBOT_ID}..{MAX_DB_ROBOT_ID}: a damaged file")
-            if not isinstance(ip, str) or self._check_ip(ip) != ip:
-                raise UserError(f"robot database {self.path}: robot {i} has IP address {str(ip)[:40]!r}, expected "
+            try:
+                good = isinstance(ip, str) and str(ipaddress.IPv4Address(ip)) == ip
+            except ValueError:
+                good = False
+            if not good:
+                raise UserError(f"robot database {self.path}: robot {i} has IP address {repr(ip)[:40]}, expected "
                                 f"a dotted IPv4 address: a damaged file")
             out.append(RobotRecord(i, ip, int(n)))
         return out
