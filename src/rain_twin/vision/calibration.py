@@ -20,6 +20,7 @@ plane -- the marker plane at ``names.MARKER_TOP_Z_M`` -- and back. It is stored 
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable, Sequence
@@ -28,6 +29,7 @@ import cv2
 import numpy as np
 
 from rain_twin.core.errors import UserError
+from rain_twin.vision.images import MAX_FRAME_PIXELS
 
 # --- the checkerboard the calibration rig shows (chosen) --------------------------------
 # 9 x 7 inner corners (10 x 8 squares of 4 cm = 40 x 32 cm): at 2 m a square spans
@@ -153,30 +155,103 @@ class Calibration:
 
     @classmethod
     def load(cls, path: Path | str) -> "Calibration":
-        """Read a calibration written by :meth:`save`; a missing/incomplete file is a UserError."""
+        """Read a calibration written by :meth:`save`; a missing, incomplete or out-of-range file is a
+        UserError naming the key (every number finite; see :func:`check_fields` for the ranges)."""
         path = Path(path)
+        if path.is_dir():
+            raise UserError(f"calibration file {path}: is a folder, expected a FileStorage YAML file")
         if not path.is_file():
             raise UserError(f"calibration file {path} does not exist (run `rain-twin calibrate`)")
+        size = path.stat().st_size
+        if size > MAX_CALIBRATION_BYTES:
+            raise UserError(f"calibration file {path}: {size} bytes, more than the {MAX_CALIBRATION_BYTES // 1024} kB "
+                            f"a calibration may have")
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
         try:
-            def need(key: str) -> np.ndarray:
+            def need(key: str, shapes: tuple[int, ...]) -> np.ndarray:
                 node = fs.getNode(key)
                 if node.empty():
                     raise UserError(f"calibration file {path}: key {key!r} is missing")
-                return node.mat()
+                try:
+                    mat = node.mat() if node.isMap() else None
+                except cv2.error:
+                    mat = None
+                if mat is None or mat.size not in shapes:
+                    raise UserError(f"calibration file {path}: key {key!r}: expected an opencv-matrix of "
+                                    f"{' or '.join(str(n) for n in shapes)} numbers")
+                mat = np.asarray(mat, float)
+                if not np.isfinite(mat).all():
+                    raise UserError(f"calibration file {path}: key {key!r}: holds a value that is not a finite "
+                                    f"number ({mat.ravel().tolist()})")
+                return mat
 
             def real(key: str, default: float) -> float:
                 node = fs.getNode(key)
-                return default if node.empty() else float(node.real())
+                if node.empty():
+                    return default
+                if not (node.isReal() or node.isInt()):
+                    raise UserError(f"calibration file {path}: key {key!r}: expected a number")
+                return float(node.real())
 
-            return cls(K=need("camera_matrix"), dist=need("distortion_coefficients"),
-                       rvec=need("rvec"), tvec=need("tvec"),
-                       image_size=(int(real("image_width", 0)), int(real("image_height", 0))),
-                       rms_px=real("rms_reprojection_error_px", float("nan")),
-                       extrinsic_rms_px=real("extrinsic_rms_reprojection_error_px", float("nan")),
-                       n_views=int(real("n_views", 0)))
+            K = need("camera_matrix", (9,))
+            dist = need("distortion_coefficients", DISTORTION_SIZES)
+            rvec, tvec = need("rvec", (3,)), need("tvec", (3,))
+            numbers = {k: real(k, d) for k, d in (("image_width", 0.0), ("image_height", 0.0), ("n_views", 0.0),
+                                                  ("rms_reprojection_error_px", float("nan")),
+                                                  ("extrinsic_rms_reprojection_error_px", float("nan")))}
         finally:
             fs.release()
+        check_fields(path, K.reshape(3, 3), rvec, tvec, numbers)
+        return cls(K=K, dist=dist, rvec=rvec, tvec=tvec,
+                   image_size=(int(numbers["image_width"]), int(numbers["image_height"])),
+                   rms_px=numbers["rms_reprojection_error_px"],
+                   extrinsic_rms_px=numbers["extrinsic_rms_reprojection_error_px"],
+                   n_views=int(numbers["n_views"]))
+
+
+# A calibration file is some 1.5 kB (the twin's, with every key); 256 kB is far above any
+# FileStorage YAML of these keys and keeps a wrong file (a video given as --calibration) unread.
+MAX_CALIBRATION_BYTES = 256 * 1024
+# the lengths OpenCV's distortion models take: k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]
+# (cv::calibrateCamera's documentation)
+DISTORTION_SIZES = (4, 5, 8, 12, 14)
+# A calibrated image's width and height: each a whole number of pixels, their product at most the
+# frames the visual server reads (vision.images.MAX_FRAME_PIXELS); 0 for both (keys absent): unknown.
+MAX_CALIBRATION_PIXELS = MAX_FRAME_PIXELS
+
+
+def check_fields(path: Path, K: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, numbers: dict[str, float]) -> None:
+    """The ranges of a calibration file's fields (all already finite matrices): positive focal lengths and
+    the last row of K (0, 0, 1), a camera above the floor, whole image sizes, non-negative errors."""
+    where = f"calibration file {path}"
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise UserError(f"{where}: key 'camera_matrix': focal lengths fx = {K[0, 0]:g}, fy = {K[1, 1]:g} px, "
+                        f"expected both > 0")
+    if not np.allclose(K[2], (0.0, 0.0, 1.0)) or K[1, 0] != 0:
+        raise UserError(f"{where}: key 'camera_matrix': expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got "
+                        f"{K.tolist()}")
+    height = float((-cv2.Rodrigues(rvec.reshape(3))[0].T @ tvec.reshape(3))[2])
+    if not height > 0:
+        raise UserError(f"{where}: keys 'rvec', 'tvec' put the camera at z = {height:g} m, expected above the "
+                        f"floor (z > 0)")
+    w, h = numbers["image_width"], numbers["image_height"]
+    for key, v in (("image_width", w), ("image_height", h)):
+        if not (math.isfinite(v) and v == int(v) and 0 <= v <= MAX_CALIBRATION_PIXELS):
+            raise UserError(f"{where}: key {key!r} = {v:g}: expected a whole number of pixels")
+    if (w == 0) != (h == 0) or w * h > MAX_CALIBRATION_PIXELS:
+        raise UserError(f"{where}: image size {w:g}x{h:g} px: expected both >= 1, at most "
+                        f"{MAX_CALIBRATION_PIXELS / 1e6:.1f} megapixels")
+    n = numbers["n_views"]
+    if not (math.isfinite(n) and n == int(n) and 0 <= n <= MAX_CALIBRATION_VIEWS):
+        raise UserError(f"{where}: key 'n_views' = {n:g}: expected a whole number 0..{MAX_CALIBRATION_VIEWS}")
+    for key in ("rms_reprojection_error_px", "extrinsic_rms_reprojection_error_px"):
+        v = numbers[key]
+        if not (math.isnan(v) or (math.isfinite(v) and v >= 0)):    # NaN: not measured (the dataclass default)
+            raise UserError(f"{where}: key {key!r} = {v:g}: expected a number >= 0 (or .nan: not measured)")
+
+
+# `rain-twin calibrate --poses` takes 12..200 views; a file may count a few more (the floor views)
+MAX_CALIBRATION_VIEWS = 1000
 
 
 def calibrate_intrinsics(views: Iterable[np.ndarray], image_size: tuple[int, int],
