@@ -652,3 +652,32 @@ def test_cli_visual_server_with_the_sift_recogniser_on_a_video(tmp_path, capsys)
             assert abs(loc.sx - want.sx) <= 2 and abs(loc.sy - want.sy) <= 2, (rid, k, loc, want)
             assert abs(loc.cx - want.cx) <= 2 and abs(loc.cy - want.cy) <= 2, (rid, k, loc, want)
             assert abs((loc.orientation - want.orientation + 180) % 360 - 180) <= 2
+
+
+@pytest.mark.integration
+def test_cli_send_to_an_address_it_cannot_reach_is_one_line(lab, capsys):
+    # a broadcast address without SO_BROADCAST: connect(2) and sendto(2) fail with EACCES
+    code, _, err = _run(["visual-server", "--images", str(lab["frames"]), "--calibration", str(lab["cal"]),
+                         "--db", str(lab["db"]), "--send", "udp://255.255.255.255:1010"], capsys)
+    assert code == 2 and err.count("\n") == 1
+    assert err.startswith("rain-twin: error: --send udp://255.255.255.255:1010: cannot send to "
+                          "255.255.255.255:1010 (Permission denied)"), err
+
+
+@pytest.mark.integration
+def test_cli_sends_that_fail_later_are_counted_and_warned_once(lab, capsys, monkeypatch):
+    import io
+
+    def refused(self, data, address):
+        raise ConnectionRefusedError(111, "Connection refused")     # the ICMP answer to an earlier datagram
+
+    monkeypatch.setattr(socket.socket, "sendto", refused)
+    args = vision_cli.build_parser().parse_args(
+        ["visual-server", "--images", str(lab["frames"]), "--calibration", str(lab["cal"]), "--db", str(lab["db"]),
+         "--send", "udp://127.0.0.1:9", "--fps", "10"])
+    out = io.StringIO()
+    assert vision_cli.run_visual_server(args, PixelScriptRecognizer, out=out) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["rain-twin: warning: --send udp://127.0.0.1:9: a datagram was not sent (Connection refused); "
+                   "going on, the failures are counted"]
+    assert out.getvalue().splitlines()[-1].endswith("; sent to udp://127.0.0.1:9 (4 not sent)")

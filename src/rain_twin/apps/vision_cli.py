@@ -66,6 +66,19 @@ def _goal(text: str) -> tuple[int, float, float, float]:
     return rid, x, y, deg
 
 
+def check_reachable(url: str, target: tuple[str, int]) -> None:
+    """Refuse a ``--send`` target the OS has no route to (or forbids: a broadcast address), before any
+    frame is read: ``connect()`` on a UDP socket checks the route and sends nothing (POSIX connect(2))."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect(target)
+    except OSError as exc:
+        raise UserError(f"--send {url}: cannot send to {target[0]}:{target[1]} "
+                        f"({exc.strerror or exc})") from None
+    finally:
+        probe.close()
+
+
 def parse_udp_target(url: str) -> tuple[str, int]:
     """``udp://HOST:PORT`` -> (host, port); HOST an IPv4 literal or ``localhost``."""
     import ipaddress
@@ -282,6 +295,8 @@ def run_visual_server(args: argparse.Namespace,
     out = out or sys.stdout
     do_print = args.print or args.send is None
     target = parse_udp_target(args.send) if args.send is not None else None
+    if target is not None:
+        check_reachable(args.send, target)
     if args.video is not None:
         frames, fps, first = _video_frames(args.video, args.fps)
     else:
@@ -297,10 +312,19 @@ def run_visual_server(args: argparse.Namespace,
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if target else None
     counts: Counter[tuple[int, str]] = Counter()
+    unsent = [0]
 
     def send(datagram: bytes) -> None:
+        # UDP is unreliable as the lab's radio was: a datagram the OS will not send (the ICMP refusal
+        # of an earlier one, a route gone, ENOBUFS) is lost, counted and warned about once, not fatal
         if sock is not None:
-            sock.sendto(datagram, target)
+            try:
+                sock.sendto(datagram, target)
+            except OSError as exc:
+                unsent[0] += 1
+                if unsent[0] == 1:
+                    print(f"rain-twin: warning: --send {args.send}: a datagram was not sent ({exc.strerror or exc}); "
+                          f"going on, the failures are counted", file=sys.stderr)
 
     def on_emit(em) -> None:
         counts[(em.robot_id, em.localization().mt.name)] += 1
@@ -337,7 +361,8 @@ def run_visual_server(args: argparse.Namespace,
     per_robot = ", ".join(f"robot {r} {mt} x{n}" for (r, mt), n in sorted(counts.items())) or "none"
     print(f"# {server.frames_processed} frames recognised, {server.frames_skipped} skipped "
           f"(recogniser busy); datagrams: {per_robot}"
-          + (f"; sent to udp://{target[0]}:{target[1]}" if target else ""), file=out)
+          + (f"; sent to udp://{target[0]}:{target[1]}" if target else "")
+          + (f" ({unsent[0]} not sent)" if unsent[0] else ""), file=out)
     return 0
 
 
