@@ -166,3 +166,45 @@ def test_render_log_free_camera_and_errors(tiny_log, tmp_path):
         log.json("/events", 0, {"kind": "start", "detail": None})
     with pytest.raises(UserError, match="no /rain<id>/truth/pose"):
         render.render_log(empty, tmp_path / "y")
+
+
+def test_render_refuses_an_unbounded_fps_and_a_file_where_a_folder_goes(tiny_log, tmp_path):
+    with pytest.raises(UserError, match=r"fps=1000000.0: expected frames per second > 0 and <= 50"):
+        render.render_log(tiny_log, tmp_path / "fast", fps=1e6)
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    with pytest.raises(UserError, match=f"{a_file}: is a file, expected the render folder"):
+        render.render_log(tiny_log, a_file, video=False)
+    with pytest.raises(UserError, match="cannot create the render folder"):
+        render.render_log(tiny_log, a_file / "under", video=False)
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "frames").write_text("x")
+    with pytest.raises(UserError, match="frames: is a file, where the render writes a folder"):
+        render.render_log(tiny_log, tmp_path / "r", video=False, frames=True)
+    (tmp_path / "v" / "video.mp4").mkdir(parents=True)
+    with pytest.raises(UserError, match="video.mp4: is a folder, where the render writes a file"):
+        render.render_log(tiny_log, tmp_path / "v")
+
+
+@pytest.mark.parametrize("flags, line", [
+    (["--fps", "1e6"], "rain-twin: error: --fps 1e+06: expected at most 50 frames per second"),
+    (["--out", "{file}"], "rain-twin: error: --out {file}: is a file, expected the folder to render into"),
+    (["--camera", "../../etc"], "rain-twin render: error: argument --camera: expected overhead, free or a "
+                                "camera's name (1..80 letters, digits or _), got '../../etc'"),
+    (["--camera", "c" * 100000], "rain-twin render: error: argument --camera: expected overhead, free or a "
+                                 "camera's name (1..80 letters, digits or _), got '" + "c" * 60 + "...'"),
+])
+def test_render_command_refusals_are_one_line(tiny_log, tmp_path, capsys, flags, line):
+    from rain_twin.apps import cli
+
+    a_file = tmp_path / "a_file"
+    a_file.write_text("x")
+    flags = [f.replace("{file}", str(a_file)) for f in flags]
+    try:
+        code = cli.main(["render", str(tiny_log), *flags])
+    except SystemExit as stop:          # argparse's refusals
+        code = stop.code
+    err = capsys.readouterr().err.strip().splitlines()
+    if err[0].startswith("usage:"):     # argparse's own refusals print the usage before their one line
+        err = err[-1:]
+    assert code == 2 and len(err) == 1 and err[0].startswith(line.replace("{file}", str(a_file))), err

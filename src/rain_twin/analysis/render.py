@@ -185,6 +185,10 @@ def write_mosaic(media: Any, log: Any) -> Path | None:
 PATH_RADIUS_M = 0.005           # the drawn path: a chain of thin capsules on the floor
 GOAL_ARM_M = 0.055              # half-length of each arm of the goal X
 MAX_PATH_SEGMENTS = 400         # per robot and frame: the scene has a fixed geom budget
+# A re-render's frame rate: the true poses it places the robots at are logged at 50 Hz
+# (engine.twin.POSE_PERIOD_S); a faster render only interpolates between the same samples,
+# and an unbounded one (--fps 1e6) would render a million frames per simulated second.
+MAX_RENDER_FPS = 50.0
 
 
 def add_scene_overlays(scene: mujoco.MjvScene, paths: Iterable[np.ndarray],
@@ -280,15 +284,21 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     from rain_twin.world.assembly import Obstacle, RobotSpec, compile_world
 
     mcap_path, out = Path(mcap_path), Path(out_dir)
-    if fps <= 0 or not math.isfinite(fps):
-        raise UserError(f"fps={fps}: expected a positive number of frames per second")
+    if not (0 < fps <= MAX_RENDER_FPS):
+        raise UserError(f"fps={fps}: expected frames per second > 0 and <= {MAX_RENDER_FPS:g} (the rate the "
+                        f"true poses are logged at)")
     if width < 16 or height < 16:
         raise UserError(f"resolution {width}x{height}: expected at least 16x16")
     log = log if log is not None else analysis.read_log(mcap_path)
     tracks = {rid: tr for rid, tr in log.poses.items() if len(tr)}
     if not tracks:
         raise UserError(f"{mcap_path}: no /rain<id>/truth/pose messages to re-render")
-    out.mkdir(parents=True, exist_ok=True)
+    _make_folder(out, "the render folder")
+    for name, is_dir in (("markers", True), ("frames", True), ("video.mp4", False), ("mosaic.png", False)):
+        p = out / name
+        if (p.is_dir() and not is_dir) or (p.exists() and not p.is_dir() and is_dir):
+            raise UserError(f"{p}: is {'a folder' if p.is_dir() else 'a file'}, where the render writes "
+                            f"{'a folder' if is_dir else 'a file'}; remove it or choose another --out")
     scen_robots = {int(r.get("id", r.get("robot_id"))): r for r in log.scenario.get("robots", []) or []
                    if r.get("id", r.get("robot_id")) is not None}
     try:
@@ -323,11 +333,14 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     video_path = out / "video.mp4"
     frames_dir = out / "frames"
     if frames:
-        frames_dir.mkdir(exist_ok=True)
+        _make_folder(frames_dir, "the frames folder")
     cam = OverheadCamera(world.model, named, width, height)
     try:
         if video:
-            writer = VideoWriter(video_path, float(fps), (width, height))
+            try:
+                writer = VideoWriter(video_path, float(fps), (width, height))
+            except OSError as exc:
+                raise UserError(f"{video_path}: cannot write the video ({exc.strerror or exc})") from None
         for k, t in enumerate(times):
             if not (video or frames or k in keep):
                 continue            # a mosaic alone needs only its tiles
@@ -349,7 +362,7 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
             if frames:
                 bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
                 p = frames_dir / f"frame_{k:05d}.png"
-                cv2.imwrite(str(p), bgr)
+                _write_image(p, bgr)
                 result["frames"].append(p)
             if k in keep:
                 tiles.append(img)
@@ -371,6 +384,20 @@ def render_log(mcap_path: Path | str, out_dir: Path | str, camera: str = "overhe
     if mosaic and tiles:
         m = _make_mosaic(tiles, grid, [f"t = {t:.1f} s" for t in tile_t])
         p = out / "mosaic.png"
-        cv2.imwrite(str(p), cv2.cvtColor(m, cv2.COLOR_RGB2BGR))
+        _write_image(p, cv2.cvtColor(m, cv2.COLOR_RGB2BGR))
         result["mosaic"] = p
     return result
+
+
+def _make_folder(path: Path, what: str) -> None:
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{path}: is a file, expected {what} (a folder); choose another --out")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{path}: cannot create {what} ({exc.strerror or exc})") from None
+
+
+def _write_image(path: Path, bgr: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), bgr):
+        raise UserError(f"{path}: OpenCV could not write it (a full disk, or no permission?)")

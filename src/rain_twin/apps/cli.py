@@ -393,8 +393,13 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     """Re-render a run offscreen from its logged true poses: frames, mosaic, mp4."""
     from rain_twin.analysis import read_log
-    from rain_twin.analysis.render import render_log
+    from rain_twin.analysis.render import MAX_RENDER_FPS, render_log
 
+    if args.fps > MAX_RENDER_FPS:       # before the log is read: the bound needs nothing of it
+        raise UserError(f"--fps {args.fps:g}: expected at most {MAX_RENDER_FPS:g} frames per second (the rate the "
+                        f"true poses are logged at; a faster render only repeats them)")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out}: is a file, expected the folder to render into")
     read_log(args.mcap)        # a clear error for a file that is not a readable run log
     out = args.out or args.mcap.parent / f"render-{args.camera}"
     result = render_log(args.mcap, out, camera=args.camera, width=args.width, height=args.height,
@@ -407,6 +412,19 @@ def cmd_render(args: argparse.Namespace) -> int:
     if result.get("frames"):
         print(f"frames   {len(result['frames'])} PNG files in {out / 'frames'}/")
     return 0
+
+
+CAMERA_NAME_CHARS = 80      # a scenario's names are 1..80 characters (scenario.schema); a camera's too
+
+
+def _camera_name(text: str) -> str:
+    """A camera name as a scenario may give one (letters, digits, ``_``): it also names the default
+    folder ``render-<camera>``, so nothing in it may leave the run folder."""
+    if not text or len(text) > CAMERA_NAME_CHARS or not all(c.isascii() and (c.isalnum() or c == "_") for c in text):
+        shown = text if len(text) <= CAMERA_NAME_CHARS else text[:60] + "..."
+        raise argparse.ArgumentTypeError(f"expected overhead, free or a camera's name (1..{CAMERA_NAME_CHARS} "
+                                         f"letters, digits or _), got {shown!r}")
+    return text
 
 
 def _existing_file(text: str) -> Path:
@@ -461,7 +479,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_recover)
     p = sub.add_parser("render", help="re-render a run offscreen from its logged poses")
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")
-    p.add_argument("--camera", default="overhead", help="overhead (default), free, or a named camera")
+    p.add_argument("--camera", type=_camera_name, default="overhead",
+                   help="overhead (default), free, or a named camera")
     p.add_argument("--width", type=_PIXELS, default=640)
     p.add_argument("--height", type=_PIXELS, default=480)
     p.add_argument("--fps", type=_POSITIVE, default=10.0)
