@@ -394,3 +394,14 @@ def test_ctrl_c_stops_the_pool_and_writes_what_finished(tmp_path):
     assert 1 <= len(rows) < 200 and all(r["status"] == "ok" for r in rows)
     meta = json.loads((out / "sweep.json").read_text())
     assert meta["interrupted"] is True and meta["runs_done"] == len(rows)
+
+
+def test_workers_beyond_twice_the_cpus_are_refused_before_anything_runs(tmp_path, monkeypatch, capsys):
+    from rain_twin.apps import cli
+
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    with pytest.raises(UserError, match=r"--workers 5: expected at most 4 \(2 per CPU, 2 CPUs here"):
+        run_sweep("gap_passage", 1, workers=5, out=tmp_path / "x")
+    assert cli.main(["sweep", "gap_passage", "--seeds", "1", "--workers", "1000", "--out", str(tmp_path / "y")]) == 2
+    assert capsys.readouterr().err.startswith("rain-twin: error: --workers 1000: expected at most 4")
+    assert not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

@@ -110,6 +110,16 @@ _PATH_KEYS = {v: k for k, v in TWIN_KEYS.items()}
 # worlds cost about a millisecond each in batches, so their count is 100 times larger.
 SWEEP_CONFIRM_RUNS = 1000
 REFERENCE_CONFIRM_RUNS = 100_000
+# --workers is refused above this many per CPU (os.cpu_count()): each worker is one process running
+# one single-threaded twin (CPU-bound) of some 160 MiB (docs/results/memory.md), so workers beyond
+# the cores only share them and add memory; twice the cores keeps them busy while a worker starts
+# or writes its files. 1000 workers on 2 cores asked for 1000 processes and some 160 GB.
+WORKERS_PER_CPU = 2
+
+
+def max_workers() -> int:
+    """The most --workers a sweep takes on this machine: WORKERS_PER_CPU per CPU."""
+    return WORKERS_PER_CPU * (os.cpu_count() or 1)
 # The worker pool can take seconds to start; the progress bar redraws at least this often.
 PROGRESS_REFRESH_S = 1.0
 
@@ -644,6 +654,10 @@ def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None 
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 1:
         raise UserError(f"--workers {workers}: expected at least 1")
+    if workers > max_workers():
+        raise UserError(f"--workers {workers}: expected at most {max_workers()} ({WORKERS_PER_CPU} per CPU, "
+                        f"{os.cpu_count() or 1} CPUs here: each worker runs one CPU-bound twin, more only share "
+                        f"the cores and add memory)")
     n_combos = math.prod(len(v) for v in (params or {}).values())
     n_runs = n_combos * seeds
     limit = REFERENCE_CONFIRM_RUNS if reference else SWEEP_CONFIRM_RUNS
@@ -744,7 +758,7 @@ def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.Argume
                    help="sweep a scenario field (repeatable; the grid is the product); with --reference: "
                         f"{', '.join(ReferenceKnobs.model_fields)}")
     p.add_argument("--workers", type=_int_at_least(1), default=None,
-                   help="parallel workers (default: the CPU count)")
+                   help=f"parallel workers (default: the CPU count; at most {WORKERS_PER_CPU} per CPU)")
     p.add_argument("--backend", choices=BACKENDS, default="local",
                    help=f"local: a process pool; ray: Ray tasks ({RAY_HINT})")
     p.add_argument("--out", type=Path, default=None, help="sweep folder (default runs/<UTC stamp>-sweep-<name>)")
