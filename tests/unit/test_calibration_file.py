@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import re
 
 import cv2
@@ -71,3 +72,17 @@ def test_a_matrix_given_as_a_number_and_a_huge_file(good):
         Calibration.load(path)
     with pytest.raises(UserError, match="is a folder"):
         Calibration.load(path.parent)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="needs Linux's /proc (no files can be made there)")
+def test_a_calibration_it_cannot_write_is_one_line_before_any_rendering(good, capsys, monkeypatch):
+    from rain_twin.apps import cli
+    from rain_twin.engine import calib_scene
+
+    cal = Calibration.load(good[0])
+    with pytest.raises(UserError, match="calibration file /proc/cal.yaml: cannot open it for writing"):
+        cal.save("/proc/cal.yaml")              # was a cv2.error from FileStorage's first write
+    monkeypatch.setattr(calib_scene, "calibrate", lambda *a, **k: pytest.fail("rendered"))
+    assert cli.main(["calibrate", "--out", "/proc/cal.yaml"]) == 2
+    assert capsys.readouterr().err == ("rain-twin: error: --out /proc/cal.yaml: cannot write it "
+                                       "(No such file or directory)\n")

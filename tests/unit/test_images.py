@@ -92,3 +92,21 @@ def test_file_size_folder_missing_and_empty(tmp_path, monkeypatch):
         read_image_file(tmp_path / "empty.png", "--marker", MAX_MARKER_PIXELS)
     with pytest.raises(UserError, match="declares 0x8 px"):
         check_declared(png_bomb(0, 8), "z.png", MAX_MARKER_PIXELS)
+
+
+def test_an_image_given_as_video_is_checked_before_ffmpeg_opens_it(tmp_path, monkeypatch, capsys):
+    bomb = tmp_path / "frame.png"
+    bomb.write_bytes(png_bomb(15000, 15000))      # FFmpeg would decode it whole (675 MB as BGR) just to open it
+    monkeypatch.setattr(cv2, "VideoCapture", lambda *a: pytest.fail("opened"))
+    code = vision_cli.main(["visual-server", "--video", str(bomb), "--calibration", "c.yaml", "--db", "r.db"])
+    err = capsys.readouterr().err
+    assert code == 2 and "frame.png: the image declares 15000x15000 px = 225.0 megapixels, more than the 8.3" in err
+
+
+@pytest.mark.parametrize("angles", ["nan", "400", "-1", "0,inf"])
+def test_marker_orientations_are_checked_before_any_image_is_read(tmp_path, capsys, angles):
+    files = [a for _ in angles.split(",") for a in ("--marker", str(tmp_path / "m.png"))]
+    code = vision_cli.main(["robots", "add", "--db", str(tmp_path / "r.db"), "--id", "1", "--ip", "10.0.0.1",
+                            *files, "--orientations", angles])
+    err = capsys.readouterr().err
+    assert code == 2 and "deg: expected each angle in [0, 360)" in err, err

@@ -189,6 +189,7 @@ def test_render_refuses_an_unbounded_fps_and_a_file_where_a_folder_goes(tiny_log
 @pytest.mark.parametrize("flags, line", [
     (["--fps", "1e6"], "rain-twin: error: --fps 1e+06: expected at most 50 frames per second"),
     (["--out", "{file}"], "rain-twin: error: --out {file}: is a file, expected the folder to render into"),
+    (["--out", ""], "rain-twin render: error: argument --out: expected a folder, got an empty path"),
     (["--camera", "../../etc"], "rain-twin render: error: argument --camera: expected overhead, free or a "
                                 "camera's name (1..80 letters, digits or _), got '../../etc'"),
     (["--camera", "c" * 100000], "rain-twin render: error: argument --camera: expected overhead, free or a "

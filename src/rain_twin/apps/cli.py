@@ -168,7 +168,17 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {args.out}: cannot create its folder ({exc.strerror})") from None
-    for mount, out in _calibration_targets(args):
+    targets = _calibration_targets(args)
+    for _, out in targets:          # a file it cannot write fails now, not after rendering every pose
+        existed = out.exists()
+        try:
+            with open(out, "ab"):
+                pass
+        except OSError as exc:
+            raise UserError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
+        if not existed:
+            out.unlink(missing_ok=True)
+    for mount, out in targets:
         result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
         print(f"{mount.name}: {result.summary()}")          # its last words are "wrote <file>"
     return 0
@@ -414,6 +424,13 @@ def cmd_render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _folder_arg(text: str) -> Path:
+    """A folder to write into: not empty (Path('') is the current folder, which the user did not name)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty path")
+    return Path(text)
+
+
 CAMERA_NAME_CHARS = 80      # a scenario's names are 1..80 characters (scenario.schema); a camera's too
 
 
@@ -485,7 +502,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--height", type=_PIXELS, default=480)
     p.add_argument("--fps", type=_POSITIVE, default=10.0)
     p.add_argument("--frames", action="store_true", help="also write every frame as PNG")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/render-<camera>)")
+    p.add_argument("--out", type=_folder_arg, default=None, help="output folder (default <run>/render-<camera>)")
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("drive", help="a short open-loop drive with one rendered overhead frame")
     p.add_argument("--duration", type=_DURATION, default=3.0, help="simulated seconds (default 3)")

@@ -111,7 +111,10 @@ def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[flo
     try:
         angles = [float(a) for a in orientations.split(",")]
     except ValueError:
-        raise UserError(f"--orientations {orientations!r}: expected comma-separated degrees") from None
+        raise UserError(f"--orientations {orientations[:80]!r}: expected comma-separated degrees") from None
+    bad = [a for a in angles if not (math.isfinite(a) and 0.0 <= a < 360.0)]
+    if bad:
+        raise UserError(f"--orientations: {bad[0]:g} deg: expected each angle in [0, 360)")
     if len(angles) != len(files):
         raise UserError(f"--orientations gives {len(angles)} angles for {len(files)} --marker files")
     out = []
@@ -193,12 +196,19 @@ def cmd_robots_remove(args: argparse.Namespace) -> int:
 def _video_frames(path: Path, fps_arg: float | None) -> tuple[Iterator[np.ndarray], float, np.ndarray]:
     import cv2
 
-    from rain_twin.vision.images import MAX_FRAME_PIXELS
+    from rain_twin.vision.images import MAX_FRAME_PIXELS, check_declared, declared_size
 
     if path.is_dir():
         raise UserError(f"--video {path}: is a folder, expected a video file (--images reads a folder of frames)")
     if not path.is_file():
         raise UserError(f"--video {path}: no such file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError as exc:
+        raise UserError(f"--video {path}: cannot read it ({exc.strerror or exc})") from None
+    if declared_size(head) is not None:     # an image file: FFmpeg would decode it whole just to open it
+        check_declared(head, f"--video {path}", MAX_FRAME_PIXELS)
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise UserError(f"--video {path}: OpenCV cannot open it as a video")

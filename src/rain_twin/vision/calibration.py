@@ -136,6 +136,8 @@ class Calibration:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+        if not fs.isOpened():       # FileStorage does not raise; its first write would (a cv2.error)
+            raise UserError(f"calibration file {path}: cannot open it for writing")
         try:
             fs.write("image_width", int(self.image_size[0]))
             fs.write("image_height", int(self.image_size[1]))
