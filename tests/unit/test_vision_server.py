@@ -525,6 +525,7 @@ def test_cli_visual_server_prints_and_sends(lab):
     ("bad_db", "not an SQLite robot database"),
     ("bad_send", "expected udp://HOST:PORT"),
     ("size_mismatch", "calibrated for 640x480 px, but the frames are 320x240"),
+    ("later_size_mismatch", "frame_009.png: 320x240 px, but the first frame \\(frame_000.png\\) is 640x480 px"),
 ])
 def test_cli_visual_server_user_errors(lab, capsys, case, match):
     import cv2
@@ -565,6 +566,8 @@ def test_cli_visual_server_user_errors(lab, capsys, case, match):
         (tmp / "small").mkdir()
         cv2.imwrite(str(tmp / "small" / "a.png"), np.zeros((240, 320, 3), np.uint8))
         argv["src"] = ["--images", str(tmp / "small")]
+    elif case == "later_size_mismatch":
+        cv2.imwrite(str(lab["frames"] / "frame_009.png"), np.zeros((240, 320, 3), np.uint8))
     code, out, err = _run(["visual-server", *argv["src"], "--calibration", argv["cal"], "--db", argv["db"],
                            *argv["extra"]], capsys)
     assert code == 2, (out, err)

@@ -262,7 +262,11 @@ def _folder_frames(folder: Path, fps: float) -> tuple[Iterator[np.ndarray], floa
     def gen() -> Iterator[np.ndarray]:
         yield first
         for f in files[1:]:
-            yield _read_image(f, "--images")
+            img = _read_image(f, "--images")
+            if img.shape[:2] != first.shape[:2]:     # the calibration is checked against the first frame
+                raise UserError(f"--images {f}: {img.shape[1]}x{img.shape[0]} px, but the first frame "
+                                f"({files[0].name}) is {first.shape[1]}x{first.shape[0]} px")
+            yield img
 
     return gen(), fps, first
 
