@@ -209,3 +209,12 @@ def test_render_command_refusals_are_one_line(tiny_log, tmp_path, capsys, flags,
     if err[0].startswith("usage:"):     # argparse's own refusals print the usage before their one line
         err = err[-1:]
     assert code == 2 and len(err) == 1 and err[0].startswith(line.replace("{file}", str(a_file))), err
+
+
+def test_a_logged_marker_png_is_checked_before_mujoco_decodes_it(tmp_path):
+    from test_images import png_bomb
+
+    bomb = tmp_path / "plate.png"
+    bomb.write_bytes(png_bomb())
+    with pytest.raises(UserError, match="marker_png .*plate.png: the image declares 30000x30000 px"):
+        render._marker_png({"id": 1, "marker_png": str(bomb)}, "sift", tmp_path / "markers")

@@ -250,9 +250,16 @@ def _free_camera(k: int, n: int) -> mujoco.MjvCamera:
 
 def _marker_png(robot: dict, default_kind: str, folder: Path) -> Path | None:
     """The marker texture the live run used: ``marker_png`` if it exists, else the recogniser's kind."""
+    from rain_twin.vision.images import MAX_MARKER_PIXELS, check_declared
     from rain_twin.vision.markers import write_marker_png
     png = robot.get("marker_png")
     if png and Path(png).is_file():
+        try:
+            with open(png, "rb") as f:          # MuJoCo decodes the texture whole: its size is checked first
+                head = f.read(65536)
+        except OSError as exc:
+            raise UserError(f"marker_png {png}: cannot read it ({exc.strerror or exc})") from None
+        check_declared(head, f"marker_png {png}", MAX_MARKER_PIXELS)
         return Path(png)
     kind = robot.get("marker", default_kind)
     if kind in (None, "none", "default"):
