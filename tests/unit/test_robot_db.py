@@ -191,6 +191,15 @@ def test_a_marker_png_bomb_in_the_file_is_refused_before_decoding(tmp_path, monk
         db.markers(1)
 
 
+def test_a_huge_marker_blob_is_refused_before_it_is_read(tmp_path, monkeypatch):
+    from rain_twin.vision import robot_db
+
+    path = _tampered(tmp_path, "UPDATE marker SET png = zeroblob(4096)")
+    monkeypatch.setattr(robot_db, "MAX_IMAGE_BYTES", 1000)
+    with RobotDB(path, create=False) as db, pytest.raises(UserError, match="a marker PNG of 4096 bytes, more than"):
+        db.markers(1)
+
+
 def test_too_many_markers_are_refused(tmp_path):
     from rain_twin.vision.robot_db import MAX_MARKERS_PER_ROBOT
 

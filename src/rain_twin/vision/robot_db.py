@@ -326,10 +326,14 @@ class RobotDB:
         """A robot's marker images, by orientation, decoded from PNG (each checked by its header first)."""
         robot_id = self._require(robot_id)
         with self._sql("read it"):
-            (n,) = self._conn.execute("SELECT count(*) FROM marker WHERE robot_id = ?", (robot_id,)).fetchone()
+            n, longest = self._conn.execute("SELECT count(*), max(length(png)) FROM marker WHERE robot_id = ?",
+                                            (robot_id,)).fetchone()
             if n > MAX_MARKERS_PER_ROBOT:
                 raise UserError(f"robot database {self.path}: robot {robot_id} has {n} marker images, more than "
                                 f"{MAX_MARKERS_PER_ROBOT}")
+            if isinstance(longest, int) and longest > MAX_IMAGE_BYTES:      # refused before it is read
+                raise UserError(f"robot database {self.path}: robot {robot_id} has a marker PNG of {longest} bytes, "
+                                f"more than {MAX_IMAGE_BYTES // 2**20} MiB")
             rows = self._conn.execute("SELECT orientation_deg, png FROM marker WHERE robot_id = ? "
                                       "ORDER BY orientation_deg", (robot_id,)).fetchall()
         out: list[Marker] = []
