@@ -168,7 +168,17 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
         args.out.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {args.out}: cannot create its folder ({exc.strerror})") from None
-    for mount, out in _calibration_targets(args):
+    targets = _calibration_targets(args)
+    for _, out in targets:          # a file it cannot write fails now, not after rendering every pose
+        existed = out.exists()
+        try:
+            with open(out, "ab"):
+                pass
+        except OSError as exc:
+            raise UserError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
+        if not existed:
+            out.unlink(missing_ok=True)
+    for mount, out in targets:
         result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
         print(f"{mount.name}: {result.summary()}")          # its last words are "wrote <file>"
     return 0
@@ -393,8 +403,13 @@ def cmd_recover(args: argparse.Namespace) -> int:
 def cmd_render(args: argparse.Namespace) -> int:
     """Re-render a run offscreen from its logged true poses: frames, mosaic, mp4."""
     from rain_twin.analysis import read_log
-    from rain_twin.analysis.render import render_log
+    from rain_twin.analysis.render import MAX_RENDER_FPS, render_log
 
+    if args.fps > MAX_RENDER_FPS:       # before the log is read: the bound needs nothing of it
+        raise UserError(f"--fps {args.fps:g}: expected at most {MAX_RENDER_FPS:g} frames per second (the rate the "
+                        f"true poses are logged at; a faster render only repeats them)")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise UserError(f"--out {args.out}: is a file, expected the folder to render into")
     read_log(args.mcap)        # a clear error for a file that is not a readable run log
     out = args.out or args.mcap.parent / f"render-{args.camera}"
     result = render_log(args.mcap, out, camera=args.camera, width=args.width, height=args.height,
@@ -407,6 +422,26 @@ def cmd_render(args: argparse.Namespace) -> int:
     if result.get("frames"):
         print(f"frames   {len(result['frames'])} PNG files in {out / 'frames'}/")
     return 0
+
+
+def _folder_arg(text: str) -> Path:
+    """A folder to write into: not empty (Path('') is the current folder, which the user did not name)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a folder, got an empty path")
+    return Path(text)
+
+
+CAMERA_NAME_CHARS = 80      # a scenario's names are 1..80 characters (scenario.schema); a camera's too
+
+
+def _camera_name(text: str) -> str:
+    """A camera name as a scenario may give one (letters, digits, ``_``): it also names the default
+    folder ``render-<camera>``, so nothing in it may leave the run folder."""
+    if not text or len(text) > CAMERA_NAME_CHARS or not all(c.isascii() and (c.isalnum() or c == "_") for c in text):
+        shown = text if len(text) <= CAMERA_NAME_CHARS else text[:60] + "..."
+        raise argparse.ArgumentTypeError(f"expected overhead, free or a camera's name (1..{CAMERA_NAME_CHARS} "
+                                         f"letters, digits or _), got {shown!r}")
+    return text
 
 
 def _existing_file(text: str) -> Path:
@@ -462,12 +497,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_recover)
     p = sub.add_parser("render", help="re-render a run offscreen from its logged poses")
     p.add_argument("mcap", type=_existing_file, help="a run.mcap")
-    p.add_argument("--camera", default="overhead", help="overhead (default), free, or a named camera")
+    p.add_argument("--camera", type=_camera_name, default="overhead",
+                   help="overhead (default), free, or a named camera")
     p.add_argument("--width", type=_PIXELS, default=640)
     p.add_argument("--height", type=_PIXELS, default=480)
     p.add_argument("--fps", type=_POSITIVE, default=10.0)
     p.add_argument("--frames", action="store_true", help="also write every frame as PNG")
-    p.add_argument("--out", type=Path, default=None, help="output folder (default <run>/render-<camera>)")
+    p.add_argument("--out", type=_folder_arg, default=None, help="output folder (default <run>/render-<camera>)")
     p.set_defaults(func=cmd_render)
     p = sub.add_parser("drive", help="a short open-loop drive with one rendered overhead frame")
     p.add_argument("--duration", type=_DURATION, default=3.0, help="simulated seconds (default 3)")

@@ -66,6 +66,19 @@ def _goal(text: str) -> tuple[int, float, float, float]:
     return rid, x, y, deg
 
 
+def check_reachable(url: str, target: tuple[str, int]) -> None:
+    """Refuse a ``--send`` target the OS has no route to (or forbids: a broadcast address), before any
+    frame is read: ``connect()`` on a UDP socket checks the route and sends nothing (POSIX connect(2))."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect(target)
+    except OSError as exc:
+        raise UserError(f"--send {url}: cannot send to {target[0]}:{target[1]} "
+                        f"({exc.strerror or exc})") from None
+    finally:
+        probe.close()
+
+
 def parse_udp_target(url: str) -> tuple[str, int]:
     """``udp://HOST:PORT`` -> (host, port); HOST an IPv4 literal or ``localhost``."""
     import ipaddress
@@ -90,6 +103,7 @@ def parse_udp_target(url: str) -> tuple[str, int]:
 def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[float, np.ndarray]]:
     import cv2
 
+    from rain_twin.vision.images import MAX_MARKER_PIXELS, read_image_file
     from rain_twin.vision.recognizer import MIN_INLIERS, MIN_MARKER_FEATURES, sift_feature_count
 
     if orientations is None:
@@ -97,16 +111,15 @@ def _read_markers(files: list[Path], orientations: str | None) -> list[tuple[flo
     try:
         angles = [float(a) for a in orientations.split(",")]
     except ValueError:
-        raise UserError(f"--orientations {orientations!r}: expected comma-separated degrees") from None
+        raise UserError(f"--orientations {orientations[:80]!r}: expected comma-separated degrees") from None
+    bad = [a for a in angles if not (math.isfinite(a) and 0.0 <= a < 360.0)]
+    if bad:
+        raise UserError(f"--orientations: {bad[0]:g} deg: expected each angle in [0, 360)")
     if len(angles) != len(files):
         raise UserError(f"--orientations gives {len(angles)} angles for {len(files)} --marker files")
     out = []
     for a, f in zip(angles, files):
-        if not f.is_file():
-            raise UserError(f"--marker {f}: no such file")
-        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-        if img is None:
-            raise UserError(f"--marker {f}: not an image OpenCV can read")
+        img = read_image_file(f, "--marker", MAX_MARKER_PIXELS, cv2.IMREAD_UNCHANGED)
         n = sift_feature_count(img)
         if n < MIN_MARKER_FEATURES:
             raise UserError(f"--marker {f}: {n} SIFT feature{'s' if n != 1 else ''}; expected at least "
@@ -183,11 +196,27 @@ def cmd_robots_remove(args: argparse.Namespace) -> int:
 def _video_frames(path: Path, fps_arg: float | None) -> tuple[Iterator[np.ndarray], float, np.ndarray]:
     import cv2
 
+    from rain_twin.vision.images import MAX_FRAME_PIXELS, check_declared, declared_size
+
+    if path.is_dir():
+        raise UserError(f"--video {path}: is a folder, expected a video file (--images reads a folder of frames)")
     if not path.is_file():
         raise UserError(f"--video {path}: no such file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError as exc:
+        raise UserError(f"--video {path}: cannot read it ({exc.strerror or exc})") from None
+    if declared_size(head) is not None:     # an image file: FFmpeg would decode it whole just to open it
+        check_declared(head, f"--video {path}", MAX_FRAME_PIXELS)
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise UserError(f"--video {path}: OpenCV cannot open it as a video")
+    w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH) or 0), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT) or 0)
+    if w * h > MAX_FRAME_PIXELS:        # the container's frame size, before a frame is decoded
+        cap.release()
+        raise UserError(f"--video {path}: frames of {w}x{h} px = {w * h / 1e6:.1f} megapixels, more than the "
+                        f"{MAX_FRAME_PIXELS / 1e6:.1f} megapixels allowed")
     ok, first = cap.read()
     if not ok or first is None:
         cap.release()
@@ -214,18 +243,18 @@ def _video_frames(path: Path, fps_arg: float | None) -> tuple[Iterator[np.ndarra
 def _read_image(path: Path, what: str) -> np.ndarray:
     import cv2
 
-    if not path.is_file():
-        raise UserError(f"{what} {path}: no such file")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UserError(f"{what} {path}: not an image OpenCV can read")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    from rain_twin.vision.images import MAX_FRAME_PIXELS, read_image_file
+
+    return cv2.cvtColor(read_image_file(path, what, MAX_FRAME_PIXELS), cv2.COLOR_BGR2RGB)
 
 
 def _folder_frames(folder: Path, fps: float) -> tuple[Iterator[np.ndarray], float, np.ndarray]:
     if not folder.is_dir():
         raise UserError(f"--images {folder}: no such folder")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    try:
+        files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and not p.is_dir())
+    except OSError as exc:
+        raise UserError(f"--images {folder}: cannot list the folder ({exc.strerror or exc})") from None
     if not files:
         raise UserError(f"--images {folder}: no image files ({', '.join(IMAGE_SUFFIXES)})")
     first = _read_image(files[0], "--images")
@@ -233,7 +262,11 @@ def _folder_frames(folder: Path, fps: float) -> tuple[Iterator[np.ndarray], floa
     def gen() -> Iterator[np.ndarray]:
         yield first
         for f in files[1:]:
-            yield _read_image(f, "--images")
+            img = _read_image(f, "--images")
+            if img.shape[:2] != first.shape[:2]:     # the calibration is checked against the first frame
+                raise UserError(f"--images {f}: {img.shape[1]}x{img.shape[0]} px, but the first frame "
+                                f"({files[0].name}) is {first.shape[1]}x{first.shape[0]} px")
+            yield img
 
     return gen(), fps, first
 
@@ -276,6 +309,8 @@ def run_visual_server(args: argparse.Namespace,
     out = out or sys.stdout
     do_print = args.print or args.send is None
     target = parse_udp_target(args.send) if args.send is not None else None
+    if target is not None:
+        check_reachable(args.send, target)
     if args.video is not None:
         frames, fps, first = _video_frames(args.video, args.fps)
     else:
@@ -291,10 +326,19 @@ def run_visual_server(args: argparse.Namespace,
 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM) if target else None
     counts: Counter[tuple[int, str]] = Counter()
+    unsent = [0]
 
     def send(datagram: bytes) -> None:
+        # UDP is unreliable as the lab's radio was: a datagram the OS will not send (the ICMP refusal
+        # of an earlier one, a route gone, ENOBUFS) is lost, counted and warned about once, not fatal
         if sock is not None:
-            sock.sendto(datagram, target)
+            try:
+                sock.sendto(datagram, target)
+            except OSError as exc:
+                unsent[0] += 1
+                if unsent[0] == 1:
+                    print(f"rain-twin: warning: --send {args.send}: a datagram was not sent ({exc.strerror or exc}); "
+                          f"going on, the failures are counted", file=sys.stderr)
 
     def on_emit(em) -> None:
         counts[(em.robot_id, em.localization().mt.name)] += 1
@@ -331,7 +375,8 @@ def run_visual_server(args: argparse.Namespace,
     per_robot = ", ".join(f"robot {r} {mt} x{n}" for (r, mt), n in sorted(counts.items())) or "none"
     print(f"# {server.frames_processed} frames recognised, {server.frames_skipped} skipped "
           f"(recogniser busy); datagrams: {per_robot}"
-          + (f"; sent to udp://{target[0]}:{target[1]}" if target else ""), file=out)
+          + (f"; sent to udp://{target[0]}:{target[1]}" if target else "")
+          + (f" ({unsent[0]} not sent)" if unsent[0] else ""), file=out)
     return 0
 
 
