@@ -28,6 +28,7 @@ import json
 import math
 import os
 import re
+import struct
 import subprocess
 import sys
 import threading
@@ -71,7 +72,18 @@ from rain_twin.core.protocol import (
 )
 from rain_twin.runlog.writer import scenario_goals
 
-from fakes import FakeAdc, FakeRegs, FakeTimer, MotorRecorder
+from fakes import (
+    FakeAdc,
+    FakeRegs,
+    FakeTimer,
+    FillingDisk,
+    MotorRecorder,
+    chunk_messages,
+    chunk_record,
+    damage_chunk,
+    footerless,
+    top_records,
+)
 
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
@@ -1099,3 +1111,267 @@ def test_recover_on_mutated_logs_gives_an_indexed_log_or_one_user_error(small_lo
             assert len(after.poses.get(1, ())) == len(before.poses.get(1, ()))   # every readable pose kept
 
     check()
+
+
+# --- damaged chunks, decompression bombs, records without their fields ----------------------------
+def messages_of(raw: bytes) -> list[tuple[str, int, bytes]]:
+    """(topic, log time, bytes) of every message of an intact MCAP, in file order (the mcap reader)."""
+    from mcap.reader import make_reader
+
+    return [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(io.BytesIO(raw)).iter_messages(
+        log_time_order=False)]
+
+
+@pytest.fixture(scope="module")
+def chunked_log(real_log) -> bytes:
+    """real_log's records -- the same metadata and messages, byte for byte -- rewritten by the mcap
+    writer in 4 KiB lz4 chunks (the run's own 64 KiB make two): some twenty chunks to damage one of."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    reader = make_reader(io.BytesIO(real_log))
+    summary = reader.get_summary()
+    out = io.BytesIO()
+    w = Writer(out, chunk_size=4096, compression=CompressionType.LZ4)
+    w.start(library="rain-twin runlog")
+    sids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+    cids = {cid: w.register_channel(c.topic, c.message_encoding, sids.get(c.schema_id, 0), c.metadata)
+            for cid, c in summary.channels.items()}
+    for m in reader.iter_metadata():
+        w.add_metadata(m.name, m.metadata)
+    for _, ch, m in reader.iter_messages(log_time_order=False):
+        w.add_message(cids[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
+    w.finish()
+    return out.getvalue()
+
+
+@pytest.mark.parametrize("footer", [True, False], ids=["footer", "no_footer"])
+@pytest.mark.parametrize("how", ["crc", "garbage", "empty", "cut", "length", "records_length"])
+def test_a_damaged_chunk_costs_only_its_own_messages(chunked_log, how, footer, tmp_path):
+    """One chunk in the middle unreadable (bad CRC, bad lz4 bytes, empty, cut short, a length of
+    2^62): read_log and recover keep every message of the other chunks, and say which chunk was
+    lost, where, how many messages it held, and whether the footer is intact."""
+    from mcap.reader import make_reader
+
+    from rain_twin.runlog.recovery import recover_mcap
+
+    raw = chunked_log if footer else footerless(chunked_log)
+    bad, at, lost = damage_chunk(raw, how)
+    expected = len(messages_of(chunked_log)) - lost
+    path = write(tmp_path, bad, "run.mcap")
+    log = within(20.0, read_log, path)
+    assert sum(log.topic_counts.values()) == expected, log.problem
+    assert log.damaged == 1 and f"chunk at bytes {at}-" in log.problem and f"{lost} messages lost" in log.problem
+    assert ("the footer is intact" in log.problem) == footer and "\n" not in log.problem
+    res = within(20.0, recover_mcap, path)
+    assert res.recovered and res.messages == expected
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_summary().statistics.message_count == expected
+        assert sum(1 for _ in reader.iter_messages()) == expected          # indexed, complete
+    assert (tmp_path / "run.mcap.partial").read_bytes() == bad             # the original, untouched
+    after = read_log(path)
+    assert after.footer and after.damaged == 0 and sum(after.topic_counts.values()) == expected
+
+
+def test_replay_of_a_log_with_a_damaged_chunk_warns_once_and_analyses_the_rest(chunked_log, tmp_path):
+    bad, at, lost = damage_chunk(chunked_log, "crc")
+    path = write(tmp_path, bad, "run.mcap")
+    rc, out, err = within(60.0, run_cli, ["replay", str(path), "--out", str(tmp_path / "replay")])
+    assert rc == 0 and "Traceback" not in err, err
+    warning = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(warning) == 1 and f"chunk at bytes {at}-" in warning[0] and "the footer is intact" in warning[0]
+    assert json.loads((tmp_path / "replay" / "summary.json").read_text())["truncated"] is True
+    log = read_log(path)                 # replay recovered it first: the damaged chunk left out, the rest kept
+    assert log.footer and sum(log.topic_counts.values()) == len(messages_of(chunked_log)) - lost
+
+
+ZEROS = 64 << 20          # one bomb frame: 64 MiB of zeros
+
+
+def bomb_chunks() -> dict[str, bytes]:
+    """Chunk records a few hundred kB long that inflate to GBs: zstd frames of zeros without a
+    content size (8 GiB in 128 frames, ~ 30000:1), declaring their true size or a small one; an
+    lz4 frame (255:1 at most), declaring 8 GiB or 1 MiB."""
+    import lz4.frame
+    import zstandard
+
+    zeros = bytes(ZEROS)
+    zframe = zstandard.ZstdCompressor(level=1, write_content_size=False).compress(zeros)
+    lframe = lz4.frame.compress(zeros)
+    return {"zstd_declared": chunk_record("zstd", zframe * 128, 128 * ZEROS),
+            "zstd_inflating": chunk_record("zstd", zframe * 128, 1 << 20),
+            "lz4_declared": chunk_record("lz4", lframe, 8 << 30),
+            "lz4_inflating": chunk_record("lz4", lframe, 1 << 20)}
+
+
+BOMB_AS_LIMIT = 1536 << 20     # the address space the CLI gets with a bomb: a normal replay fits in 700 MB
+
+
+def test_decompression_bombs_are_bounded_in_memory_and_cost_only_their_chunk(chunked_log, tmp_path):
+    """A bomb chunk in the middle of a log: replay and recover skip it (a warning naming it) and keep
+    the rest; a log of nothing but a bomb: replay, recover and render refuse it in one line, exit 2.
+    All of it in one subprocess whose address space is limited (RLIMIT_AS): a bomb inflated would
+    not fit."""
+    chunks = [(s, e) for op, s, e in top_records(chunked_log) if op == 0x06]
+    s, e = chunks[len(chunks) // 2]
+    first = chunks[0][0]
+    cases = []
+    for name, rec in bomb_chunks().items():
+        assert len(rec) < 600_000
+        mid = write(tmp_path, chunked_log[:s] + rec + chunked_log[e:], f"{name}_mid.mcap")
+        only = write(tmp_path, chunked_log[:first] + rec, f"{name}_only.mcap")
+        # the middle bombs: replay (which recovers the log first) one, recover the others
+        cases += [["replay", str(mid), "--out", str(tmp_path / f"{name}_replay")] if name == "zstd_inflating"
+                  else ["recover", str(mid)], ["replay", str(only)], ["recover", str(only)], ["render", str(only)]]
+    script = ("import contextlib, io, json, resource, sys, time\nfrom rain_twin.apps import cli\nout = []\n"
+              f"for argv in {cases!r}:\n"
+              "    text, t = io.StringIO(), time.perf_counter()\n"
+              "    with contextlib.redirect_stderr(text), contextlib.redirect_stdout(io.StringIO()) as o:\n"
+              "        rc = cli.main(argv)\n"
+              "    out.append((argv, rc, text.getvalue(), o.getvalue(), time.perf_counter() - t,\n"
+              "                resource.getrusage(resource.RUSAGE_SELF).ru_maxrss))\n"
+              "print(json.dumps(out))\n")
+
+    def limit() -> None:
+        import resource
+        resource.setrlimit(resource.RLIMIT_AS, (BOMB_AS_LIMIT, BOMB_AS_LIMIT))
+
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=ENV, timeout=300,
+                          preexec_fn=limit, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    for argv, rc, err, out, seconds, rss_kb in json.loads(proc.stdout):
+        print(f"{argv[0]:8s} {Path(argv[1]).name:24s} exit {rc}  {seconds:5.2f} s  peak RSS so far {rss_kb >> 10} MB")
+        assert "Traceback" not in err, (argv, err)
+        if argv[1].endswith("_mid.mcap"):
+            assert rc == 0, (argv, err)
+            assert f"chunk at bytes {s}-" in err + out and "every other record read" in err + out, (argv, err, out)
+        else:
+            assert rc == 2, (argv, err)
+            assert_clean_error(err, argv[1])
+            assert "declares" in err or "inflates past" in err, err
+    for name in bomb_chunks():
+        log = read_log(tmp_path / f"{name}_mid.mcap")               # recovered: the bomb left out, the rest kept
+        assert log.footer and sum(log.topic_counts.values()) == len(messages_of(chunked_log)) - chunk_messages(
+            chunked_log, s)
+
+
+def test_replay_live_refuses_a_log_whose_chunks_declare_2_62_bytes_of_records(real_log, tmp_path):
+    """Every chunk's records length set to 2^62: nothing to play, one line, exit 2 (it was a MemoryError)."""
+    pytest.importorskip("foxglove")
+    bad = bytearray(real_log)
+    for op, s, _ in top_records(real_log):
+        if op == 0x06:
+            (clen,) = struct.unpack_from("<I", real_log, s + 9 + 28)
+            struct.pack_into("<Q", bad, s + 9 + 32 + clen, 2 ** 62)
+    path = write(tmp_path, bytes(bad), "run.mcap")
+    rc, _out, err = within(30.0, run_cli, ["replay", str(path), "--live", "--port", "0"])
+    assert rc == 2
+    assert_clean_error(err, str(path))
+    assert "records length 4611686018427387904" in err
+
+
+@st.composite
+def dropped_fields(draw) -> tuple[int, float, float]:
+    """A seed, the chance that a JSON message's field is dropped, that a metadata record's is."""
+    return (draw(st.integers(0, 2 ** 32 - 1)), draw(st.sampled_from([0.002, 0.05, 0.5])),
+            draw(st.sampled_from([0.0, 0.1, 0.5])))
+
+
+def drop_fields(raw: bytes, seed: int, p_message: float, p_metadata: float) -> tuple[bytes, bool]:
+    """``raw`` rewritten (the mcap writer) with random fields of its JSON messages dropped, and of its
+    metadata's JSON at every depth; also whether a message lost one."""
+    import random
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    rng = random.Random(seed)
+
+    def drop(o) -> None:
+        if isinstance(o, dict):
+            for k in list(o):
+                if rng.random() < p_metadata:
+                    del o[k]
+                else:
+                    drop(o[k])
+        elif isinstance(o, list):
+            for x in o:
+                drop(x)
+
+    reader = make_reader(io.BytesIO(raw))
+    summary = reader.get_summary()
+    out = io.BytesIO()
+    w = Writer(out)
+    w.start()
+    sids = {sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in summary.schemas.items()}
+    cids = {cid: w.register_channel(c.topic, c.message_encoding, sids.get(c.schema_id, 0))
+            for cid, c in summary.channels.items()}
+    for m in reader.iter_metadata():
+        meta = dict(m.metadata)
+        if "json" in meta:
+            value = json.loads(meta["json"])
+            drop(value)
+            meta["json"] = json.dumps(value)
+        w.add_metadata(m.name, meta)
+    lost = False
+    for _, ch, m in reader.iter_messages(log_time_order=False):
+        data = m.data
+        if ch.message_encoding == "json":
+            row = json.loads(data)
+            for k in list(row):
+                if rng.random() < p_message:
+                    del row[k]
+                    lost = True
+            data = json.dumps(row).encode()
+        w.add_message(cids[ch.id], m.log_time, data, m.publish_time, m.sequence)
+    w.finish()
+    return out.getvalue(), lost
+
+
+def test_json_records_without_their_fields_give_a_log_or_a_user_error(real_log, tmp_path_factory):
+    """A real log whose JSON messages and metadata lose random fields: read_log and summarize give
+    a Log (the records that lack a field the analysis reads skipped, the first one named with its
+    topic and field) or one UserError, never a KeyError or TypeError."""
+    tmp = tmp_path_factory.mktemp("fields")
+
+    @fuzz(12)
+    @given(how=dropped_fields())
+    def check(how):
+        bad, lost = drop_fields(real_log, *how)
+        path = write(tmp, bad, "run.mcap")
+        log = read_or_user_error(path)
+        if log is not None and lost:
+            assert log.truncated
+            if "JSON record" in log.problem:
+                assert re.search(r"the /\S+ record at t = [\d.]+ s lacks \w+", log.problem), log.problem
+
+    check()
+    bad, lost = drop_fields(real_log, 0, 1.0, 0.0)                      # every field of every JSON message
+    log = read_log(write(tmp, bad, "run.mcap"))
+    assert lost and not any(len(s) for s in log.topics.values())
+    assert "JSON records without a field the analysis reads, skipped" in log.problem
+    summarize(log)
+
+
+def test_recover_on_a_full_disk_is_one_line_and_leaves_the_original_untouched(chunked_log, tmp_path, monkeypatch):
+    """The recovered copy is written beside the original: when the disk refuses it (ENOSPC, here a
+    patched open whose file fills up after 10 kB), recover says so in one line, exit 2, and the
+    original keeps every byte; no partial copy is left."""
+    from rain_twin.runlog import recovery
+
+    bad, _, _ = damage_chunk(chunked_log, "crc")
+    path = write(tmp_path, bad, "run.mcap")
+    real_open = open
+
+    def filling_open(file, mode="r", *args, **kw):
+        f = real_open(file, mode, *args, **kw)
+        return FillingDisk(f, 10_000) if "w" in mode else f
+
+    monkeypatch.setattr(recovery, "open", filling_open, raising=False)
+    rc, out, err = run_cli(["recover", str(path)])
+    assert rc == 2, (out, err)
+    assert_clean_error(err, str(path))
+    assert "no space left on the device" in err and "the original is untouched" in err
+    assert path.read_bytes() == bad
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.mcap"]

@@ -105,3 +105,25 @@ def test_recover_on_a_folder_without_a_log_is_one_line(tmp_path, capsys):
     assert main(["recover", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "no run.mcap there" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("how", ["crc", "empty"])
+def test_a_damaged_chunk_in_a_killed_runs_log_costs_only_that_chunk(killed_run, how, tmp_path, capsys):
+    """The killed run's log (no footer, some twenty chunks) with one middle chunk unreadable -- a bad
+    CRC, an empty lz4 chunk: replay reads every message of the other chunks, recover keeps them
+    all, and each names the chunk and its offset."""
+    from fakes import damage_chunk
+
+    source = killed_run / "run.mcap.partial"               # the log as the kill left it, once recovered
+    source = source if source.is_file() else killed_run / "run.mcap"
+    bad, at, lost = damage_chunk(source.read_bytes(), how)
+    expected = len(_messages(source)) - lost
+    path = tmp_path / "run.mcap"
+    path.write_bytes(bad)
+    log = read_log(path)
+    assert sum(log.topic_counts.values()) == expected and f"chunk at bytes {at}-" in log.problem
+    assert main(["recover", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"recovered {expected} messages" in out and f"chunk at bytes {at}-" in out and f"{lost} messages lost" in out
+    with open(path, "rb") as f:
+        assert make_reader(f).get_summary().statistics.message_count == expected

@@ -1,9 +1,10 @@
 """Read a run log back, even a truncated one: :func:`read_log` gives a :class:`Log`.
 
-The reader streams the MCAP record by record (the mcap ``StreamReader``, no seeking),
-so a file without summary or footer -- a run killed outright -- still gives every chunk
-written before the cut; it reports ``truncated=True`` and raises
-:class:`~rain_twin.core.errors.UserError` only when nothing at all is readable. Messages are
+The reader streams the MCAP record by record (runlog/records.py's bounded walk, no index
+needed), so a file without summary or footer -- a run killed outright -- still gives every
+chunk written before the cut, and a damaged chunk costs only its own messages; it reports
+``truncated=True`` and raises :class:`~rain_twin.core.errors.UserError` only when nothing
+readable is left (no scenario and no message, or damaged chunks and no message). Messages are
 decoded by the topic's codec in :mod:`rain_twin.runlog.writer` (the same table the writer
 encodes with). :func:`readable_records` is that tolerant walk, for
 :mod:`rain_twin.runlog.recovery` too.
@@ -28,6 +29,7 @@ from rain_twin.core import names
 from rain_twin.core.errors import UserError
 from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
 from rain_twin.engine.task import GOAL_THRESHOLD_M
+from rain_twin.scenario.keys import MAX_SHOWN_CHARS, SHOWN_CHARS
 from rain_twin.runlog.records import NS, Walk, readable_records  # noqa: F401  (NS, Walk: re-exported)
 from rain_twin.runlog.writer import (
     FIXES_TOPIC,
@@ -280,6 +282,7 @@ class Log:
     image_t: np.ndarray                    # times (s) of the overhead frames
     images: list[bytes] | None             # their JPEG bytes, when read with images=True
     t_end: float                           # last message time (s)
+    damaged: int = 0                       # damaged chunks skipped (the others read; ``problem`` says where)
 
     @property
     def robot_ids(self) -> list[int]:
@@ -338,6 +341,11 @@ class Log:
 
 
 # --- small helpers ----------------------------------------------------------------------------
+def _shown(text: str) -> str:
+    """A name from the log as a message echoes it: cut as scenario keys cut a long value."""
+    return text if len(text) <= MAX_SHOWN_CHARS else text[:SHOWN_CHARS] + "..."
+
+
 def _f(v: Any) -> float | None:
     """A JSON-safe float (NaN/inf -> None)."""
     if v is None:
@@ -472,6 +480,7 @@ class Walked:
     footer: bool
     counts: dict[str, int]         # messages per topic (those that decoded, and the skipped bulk ones)
     n_messages: int
+    damaged: int = 0               # damaged parts (chunks) the walk skipped
 
 
 def walk_log(path: Path | str, sink: LogSink, images: bool = False, bulk: bool = False) -> Walked:
@@ -499,6 +508,8 @@ def walk_log(path: Path | str, sink: LogSink, images: bool = False, bulk: bool =
     json_topics: set[str] = set()
     counts: dict[str, int] = {}
     n_messages = 0
+    lacking = 0                                  # JSON records without a key their schema requires
+    first_lacking: str | None = None             # the first of them, named
 
     for rec in readable_records(path, walk):
         if isinstance(rec, Schema):
@@ -547,6 +558,15 @@ def walk_log(path: Path | str, sink: LogSink, images: bool = False, bulk: bool =
                     continue
                 if not isinstance(row, dict):       # valid JSON, but not a record
                     continue
+                if not codec.required <= row.keys():
+                    # the analysis reads every key the topic's schema requires (runlog/writer.py): a
+                    # record without one is skipped whole, not half-read
+                    lacking += 1
+                    if first_lacking is None:
+                        missing = ", ".join(sorted(codec.required - row.keys()))
+                        first_lacking = (f"the {_shown(ch.topic)} record at t = {rec.log_time / NS:.3f} s "
+                                         f"lacks {missing}")
+                    continue
                 sink.json(ch.topic, rec.log_time, row)
             elif codec is not None and codec.schema_name == "foxglove.PoseInFrame":
                 try:
@@ -562,17 +582,22 @@ def walk_log(path: Path | str, sink: LogSink, images: bool = False, bulk: bool =
         if walk.cut:
             raise UserError(f"{path}: truncated: the file ({walk.size} bytes) ends before its first "
                             f"complete record; nothing to read")
-        why = walk.problem or problem or "no scenario and no messages"
+        why = walk.describe() or problem or "no scenario and no messages"
         raise UserError(f"{path}: not a readable rain-twin run log ({why})")
-    problem = walk.problem or problem
+    if n_messages == 0 and walk.damaged:        # a scenario, and chunks that do not read (a bomb, say)
+        raise UserError(f"{path}: no readable messages ({walk.describe()})")
+    problem = walk.describe() or problem
     if problem is None and not walk.footer:
         problem = f"truncated: no footer after the last record (byte {walk.end})"
     if recovered is not None:
-        problem = problem or f"recovered from a log left without its footer ({recovered.get('problem', '?')})"
+        problem = problem or f"recovered by `rain-twin recover` ({recovered.get('problem', '?')})"
     unreadable = (dropped["scenario"] if scenario is not None else []) + (dropped["run"] if run is not None else [])
     if unreadable:
         problem = problem or f"unreadable metadata ignored: {', '.join(unreadable)}"
-    return Walked(scenario, run, recovered, problem, walk.footer, counts, n_messages)
+    if lacking:
+        problem = problem or (f"{lacking} JSON record{'s' if lacking > 1 else ''} without a field the analysis "
+                              f"reads, skipped (the first: {first_lacking})")
+    return Walked(scenario, run, recovered, problem, walk.footer, counts, n_messages, len(walk.damaged))
 
 
 class _LogBuilder(LogSink):
@@ -605,9 +630,10 @@ class _LogBuilder(LogSink):
 def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
     """Read an MCAP run log, tolerating a missing footer or a cut/corrupt tail.
 
-    Reads sequentially and stops at the first unreadable record; what came before is
-    kept and ``truncated`` is True. Raises UserError (naming the file) only if neither
-    the scenario nor a single message could be read. ``images=True`` keeps the JPEGs;
+    Reads sequentially; a chunk that does not read is skipped (``damaged`` counts them,
+    ``problem`` says where), a cut ends the walk, and what was readable is kept with
+    ``truncated`` True. Raises UserError (naming the file) only if neither the scenario nor
+    a single message could be read, or no message could and some chunk was damaged. ``images=True`` keeps the JPEGs;
     ``bulk=True`` keeps the BULK_KINDS topics' rows too (the I2C transfers).
     """
     path = Path(path)
@@ -632,7 +658,7 @@ def read_log(path: Path | str, images: bool = False, bulk: bool = False) -> Log:
                footer=w.footer, recovered=w.recovered, poses=poses, topics=topics, topic_counts=w.counts,
                image_t=np.array([r[0] for r in image_rows], dtype=float) / NS,
                images=[r[1] for r in image_rows] if images else None,
-               t_end=max(all_t) if all_t else 0.0)
+               t_end=max(all_t) if all_t else 0.0, damaged=w.damaged)
 
 
 def arena_walls(arena: str = "lab") -> list[tuple[float, float, float, float]]:

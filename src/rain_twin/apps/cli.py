@@ -354,7 +354,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from rain_twin.analysis import plots, read_log, summarize, summarize_mcap
 
     log = read_log(args.mcap)
-    if not log.footer and log.recovered is None:       # a killed run: complete its log first
+    if (not log.footer or log.damaged) and log.recovered is None:   # a killed run, a damaged chunk: recover first
         from rain_twin.runlog.recovery import recover_mcap, recover_run
         try:
             rec = recover_run(args.mcap, summarize_mcap) if args.mcap.name == "run.mcap" else recover_mcap(args.mcap)
@@ -370,7 +370,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise UserError(f"--out {out}: cannot create the folder ({exc.strerror})") from None
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+    from rain_twin.runlog.recovery import write_text_replacing
+    write_text_replacing(out / "summary.json", json.dumps(summary, indent=2, default=str))
     if log.truncated:
         print(f"warning: {args.mcap}: {log.problem}; analysed what was readable", file=sys.stderr)
     _print_table(summary)
@@ -395,10 +396,12 @@ def cmd_render(args: argparse.Namespace) -> int:
     from rain_twin.analysis import read_log
     from rain_twin.analysis.render import render_log
 
-    read_log(args.mcap)        # a clear error for a file that is not a readable run log
+    log = read_log(args.mcap)        # a clear error for a file that is not a readable run log
+    if log.truncated:
+        print(f"warning: {args.mcap}: {log.problem}; rendered what was readable", file=sys.stderr)
     out = args.out or args.mcap.parent / f"render-{args.camera}"
     result = render_log(args.mcap, out, camera=args.camera, width=args.width, height=args.height,
-                        fps=args.fps, frames=args.frames)
+                        fps=args.fps, frames=args.frames, log=log)
     print(f"rendered {result['n_frames']} frames of {result['width']}x{result['height']} px at "
           f"{result['fps']:g} fps from camera {result['camera']} into {out}/")
     for kind in ("mosaic", "video"):

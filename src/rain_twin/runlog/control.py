@@ -235,21 +235,30 @@ class ControlPanel:
 
 
 def read_events(path: Path) -> list[tuple[int, dict]]:
-    """The ``/control/events`` of a run.mcap, as (log time ns, record), in log order."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    """The ``/control/events`` of a run.mcap, as (log time ns, record), in log order (runlog/records.py's
+    bounded walk: a damaged chunk elsewhere in the log costs only itself)."""
+    from mcap.records import Channel, Message
 
+    from rain_twin.runlog.records import Walk, readable_records
+
+    path = Path(path)
     try:
-        f = open(path, "rb")  # noqa: SIM115 -- closed below
+        walk = Walk(size=path.stat().st_size)
     except OSError as exc:
         raise UserError(f"--replay-events {path}: cannot open the run log ({exc.strerror})") from None
-    out = []
-    with f:
-        try:
-            for _, _, msg in make_reader(f).iter_messages(topics=[CONTROL_TOPIC], log_time_order=False):
-                out.append((int(msg.log_time), json.loads(msg.data)))
-        except (McapError, ValueError) as exc:
-            raise UserError(f"--replay-events {path}: not a readable run log ({exc})") from None
+    out, ids = [], set()
+    try:
+        for rec in readable_records(path, walk):
+            if isinstance(rec, Channel) and rec.topic == CONTROL_TOPIC:
+                ids.add(rec.id)
+            elif isinstance(rec, Message) and rec.channel_id in ids:
+                out.append((int(rec.log_time), json.loads(rec.data)))
+    except (ValueError, UserError, OSError) as exc:
+        raise UserError(f"--replay-events {path}: not a readable run log ({exc})") from None
+    if walk.records == 0:
+        raise UserError(f"--replay-events {path}: not a readable run log ({walk.describe() or 'no records'})")
+    if any(not isinstance(rec, dict) for _, rec in out):
+        raise UserError(f"--replay-events {path}: a {CONTROL_TOPIC} record is not a JSON object")
     return out
 
 

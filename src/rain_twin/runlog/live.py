@@ -25,6 +25,7 @@ negotiates it itself.
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from collections.abc import Callable
@@ -278,60 +279,80 @@ class LiveView(McapRecorder):
 def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT, rate: float = 1.0,
                 wait_s: float = 0.0, announce: Callable[[str], None] | None = print) -> int:
     """Publish every message of a run.mcap at its log time (paced by ``rate``) on a Foxglove
-    WebSocket server, with the file's own channels and schemas. Returns the messages published."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
+    WebSocket server, with the file's own channels and schemas. Returns the messages published.
+
+    The log is read by runlog/records.py's bounded walk, in file order (the run's writer logs
+    in time order): a damaged chunk is skipped with a warning, a chunk whose lengths exceed
+    the file or the limits is never read, and a file with nothing readable is a UserError."""
+    from mcap.records import Channel, Message, Schema, Statistics
+
+    from rain_twin.runlog.records import Walk, readable_records, summary_records
 
     fg = _foxglove()
     pacer = Pacer(rate)
     context = fg.Context()
     listener = _first_subscriber()
+    path = Path(path)
     try:
-        f = open(path, "rb")  # noqa: SIM115 -- closed in finally
+        walk = Walk(size=path.stat().st_size)
+        summary = summary_records(path)
     except OSError as exc:
         raise UserError(f"{path}: cannot open the run log ({exc.strerror})") from None
+    stats = next((r for r in summary if isinstance(r, Statistics)), None)
+    span = (stats.message_start_time, stats.message_end_time) if stats is not None else None
     server = None
     n = 0
     try:
-        reader = make_reader(f)
-        try:
-            summary = reader.get_summary()
-        except McapError:
-            summary = None
-        stats = summary.statistics if summary is not None else None
-        span = (stats.message_start_time, stats.message_end_time) if stats is not None else None
+        records = readable_records(path, walk)
+        head = []                              # up to the first message, read before a server starts
+        for rec in records:
+            head.append(rec)
+            if isinstance(rec, Message):
+                break
+        else:
+            raise UserError(f"{path}: no readable messages to play ({walk.describe() or 'the log has none'})")
         server = start_server(context, host, port, listener, span)
         if announce is not None:
             announce(f"live     ws://{host}:{server.port} (Foxglove: Open connection -> Foxglove WebSocket)")
-        channels: dict[int, Any] = {}
+        schemas: dict[int, Any] = {}
+        known: dict[int, Any] = {}            # channel id -> its Channel record
+        channels: dict[int, Any] = {}         # ... -> the foxglove channel
 
-        def channel(schema: Any, ch: Any) -> Any:
+        def channel(ch: Any) -> Any:
             out = channels.get(ch.id)
             if out is None:
+                schema = schemas.get(ch.schema_id)
                 sch = fg.Schema(name=schema.name, encoding=schema.encoding, data=bytes(schema.data)) \
                     if schema is not None else None
                 out = fg.Channel(ch.topic, schema=sch, message_encoding=ch.message_encoding, context=context)
                 channels[ch.id] = out
             return out
 
-        if summary is not None:                 # every channel advertised before the first message
-            for ch in summary.channels.values():
-                channel(summary.schemas.get(ch.schema_id), ch)
+        for rec in summary:                   # every channel advertised before the first message
+            if isinstance(rec, Schema):
+                schemas.setdefault(rec.id, rec)
+        for rec in summary:
+            if isinstance(rec, Channel) and rec.id not in known:
+                known[rec.id] = rec
+                channel(rec)
         _wait_for_viewer(listener, wait_s)
-        try:
-            for schema, ch, msg in reader.iter_messages(log_time_order=summary is not None):
-                pacer.wait(msg.log_time / units.NS_PER_S)
-                channel(schema, ch).log(msg.data, log_time=msg.log_time)
-                server.broadcast_time(msg.log_time)
+        for rec in itertools.chain(head, records):
+            if isinstance(rec, Schema):
+                schemas.setdefault(rec.id, rec)
+            elif isinstance(rec, Channel):
+                known.setdefault(rec.id, rec)
+            elif isinstance(rec, Message) and rec.channel_id in known:
+                pacer.wait(rec.log_time / units.NS_PER_S)
+                channel(known[rec.channel_id]).log(rec.data, log_time=rec.log_time)
+                server.broadcast_time(rec.log_time)
                 n += 1
-        except McapError as exc:               # a truncated log: what was readable has gone out
-            if announce is not None:
-                announce(f"warning: {path} is truncated ({exc}); played what was readable")
+        problem = walk.describe()
+        if problem is not None and announce is not None:
+            announce(f"warning: {path}: {problem}; played what was readable")
     finally:
         if server is not None:
             time.sleep(LINGER_S)
             server.stop()
-        f.close()
     return n
 
 

@@ -1,10 +1,17 @@
 """Recover a run that was killed outright (SIGKILL, OOM, power cut): ``rain-twin recover RUN_DIR``.
 
 Such a run leaves a run.mcap without its summary and footer: :func:`~rain_twin.analysis.read_log`
-streams it, but indexed readers (Foxglove's, mcap's ``make_reader``) refuse it.
+streams it, but indexed readers (Foxglove's, mcap's ``make_reader``) refuse it. A log with a
+damaged chunk (a bad CRC, bad compression bytes) stops them too.
 :func:`recover_mcap` copies every readable record -- schemas, channels, metadata, messages,
-byte for byte -- into a complete, indexed MCAP, adds a metadata record ``recovery`` saying
-what was recovered, and keeps the original beside it as ``run.mcap.partial``.
+byte for byte, those after a damaged chunk too (runlog/records.py skips only the chunk) --
+into a complete, indexed MCAP, adds a metadata record ``recovery`` saying what was recovered
+and what was lost where, and keeps the original beside it as ``run.mcap.partial``.
+
+The copy is written beside the original (``run.mcap.recovering``), read back and checked
+(its footer, every message), and only then takes the original's name (``os.replace``); the
+original keeps its bytes under ``run.mcap.partial``. A disk too full for the copy is one
+:class:`UserError` and the original is left as it was.
 :func:`recover_run` also rebuilds video.mp4 from the logged frames (the /overhead/image
 JPEGs) and writes summary.json if the run never did. ``rain-twin replay`` recovers a
 footerless log in the same way before it analyses it.
@@ -12,6 +19,7 @@ footerless log in the same way before it analyses it.
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -57,7 +65,7 @@ class Recovery:
     def report(self) -> list[str]:
         """One line per thing done, for the CLI."""
         if not self.recovered:
-            lines = [f"{self.mcap}: complete (it has its footer); nothing to recover"]
+            lines = [f"{self.mcap}: complete (it has its footer and every part reads); nothing to recover"]
         else:
             lines = [f"{self.mcap}: recovered {self.messages} messages up to t = {self.t_end_s:.1f} s "
                      f"({self.problem}); the original is kept as {self.original}"]
@@ -78,11 +86,48 @@ def _free_name(path: Path) -> Path:
 
 
 def _needs_recovery(path: Path) -> bool:
-    """True when the file does not end in a footer (read sequentially, so a long log costs a pass)."""
+    """True when the file does not end in a footer, or a part of it does not read (read
+    sequentially, so a long log costs a pass)."""
     walk = Walk(size=path.stat().st_size)
     for _ in readable_records(path, walk):
         pass
-    return not walk.footer
+    return not walk.footer or bool(walk.damaged)
+
+
+def _no_space(exc: OSError) -> bool:
+    return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+
+
+def _write_error(path: Path, tmp: Path, exc: OSError) -> UserError:
+    """The one line for a recovered copy that could not be written: the original is untouched."""
+    if _no_space(exc):
+        return UserError(f"{path}: cannot recover it: no space left on the device for the recovered copy "
+                         f"beside it ({tmp}); the original is untouched")
+    return UserError(f"{tmp}: cannot write the recovered log ({exc.strerror or exc}); the original is untouched")
+
+
+def write_text_replacing(path: Path, text: str) -> None:
+    """``path.write_text(text)`` that never leaves a partial file: written beside, flushed to the
+    disk, then renamed over ``path`` (a full disk leaves the old file, or none, never an empty one)."""
+    tmp = path.with_name(path.name + ".writing")
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _check_copy(tmp: Path, messages: int) -> None:
+    """The recovered copy read back: it must end in its footer, read whole, and hold every message."""
+    walk = Walk(size=tmp.stat().st_size)
+    n = sum(isinstance(rec, Message) for rec in readable_records(tmp, walk))
+    if not walk.footer or walk.damaged or n != messages:
+        raise UserError(f"{tmp}: the recovered copy does not read back whole ({n} of {messages} messages"
+                        f"{'; ' + walk.describe() if walk.describe() else ''}); the original is untouched")
 
 
 class _FrameSink:
@@ -145,7 +190,7 @@ def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
     try:
         out = open(tmp, "wb")                   # noqa: SIM115 -- closed in finally
     except OSError as exc:
-        raise UserError(f"{tmp}: cannot write the recovered log ({exc.strerror or exc})") from None
+        raise _write_error(path, tmp, exc) from None
     try:
         writer = Writer(out, chunk_size=CHUNK_SIZE, compression=_best_compression())
         started = False
@@ -190,30 +235,40 @@ def recover_mcap(path: Path | str, video: Path | str | None = None) -> Recovery:
                         frames.add(rec.data)
                     except Exception:        # noqa: BLE001 -- a bad frame does not stop the recovery
                         pass
-        if n == 0 and not scenario_ok:
+        if n == 0 and (not scenario_ok or walk.damaged):
             # no scenario and no message: nothing a replay could read (a run killed before its
             # first record, or not a run log); leave the file as it is
             raise UserError(f"{path}: nothing readable to recover ({walk.size} bytes"
-                            f"{'' if not walk.problem else '; ' + walk.problem})")
+                            f"{'' if not walk.describe() else '; ' + walk.describe()})")
         if not started:
             writer.start(library=LIBRARY)
-        problem = walk.problem or f"truncated: no footer after the last record (byte {walk.end})"
+        problem = walk.describe() or f"truncated: no footer after the last record (byte {walk.end})"
         writer.add_metadata(RECOVERY_METADATA, {"json": dumps({
             "problem": problem, "messages": n, "t_end_s": t_end / NS, "original_bytes": walk.size,
-            "readable_bytes": walk.end}), "problem": problem})
+            "readable_bytes": walk.end, "damaged": [
+                {"start": d.start, "end": d.end, "why": d.why, "messages": d.messages, "t0_ns": d.t0, "t1_ns": d.t1}
+                for d in walk.damaged]}), "problem": problem})
         writer.finish()
-    except BaseException:
+        out.flush()
+        os.fsync(out.fileno())
+        out.close()
+        _check_copy(tmp, n)
+        original = _free_name(path)
+        try:
+            os.link(path, original)             # the original keeps its bytes under .partial ...
+        except OSError:
+            os.replace(path, original)          # (a file system without hard links)
+        os.replace(tmp, path)                   # ... and the checked copy takes its name at once
+    except BaseException as exc:
         out.close()
         tmp.unlink(missing_ok=True)
         if frames is not None:
             frames.close()
             if frames.tmp is not None:
                 frames.tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise _write_error(path, tmp, exc) from None
         raise
-    out.close()
-    original = _free_name(path)
-    os.replace(path, original)
-    os.replace(tmp, path)
     result = Recovery(path, recovered=True, messages=n, t_end_s=t_end / NS, problem=problem, original=original)
     if frames is not None:
         frames.close()
@@ -237,7 +292,7 @@ def recover_run(run: Path | str, summarize: Callable[[Path], dict] | None = None
         result = recover_mcap(mcap, mcap.parent / "video.mp4")
         summary = mcap.parent / "summary.json"
         if result.recovered and not summary.exists() and summarize is not None:
-            summary.write_text(json.dumps(summarize(mcap), indent=2, default=str))
+            write_text_replacing(summary, json.dumps(summarize(mcap), indent=2, default=str))
             result.summary = summary
     except OSError as exc:
         raise UserError(f"{mcap}: cannot recover it ({exc.strerror or exc})") from None
