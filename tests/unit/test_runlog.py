@@ -38,6 +38,8 @@ from rain_twin.runlog.writer import (
 )
 from rain_twin.world.assembly import Obstacle
 
+from fakes import full_disk_after
+
 NS = 1_000_000_000
 SCENARIO = {
     "name": "synthetic", "seed": 7, "arena": "lab", "coac": "grp_apf", "camera_hz": 10.0,
@@ -315,6 +317,31 @@ def test_unwritable_path_is_a_user_error(tmp_path):
     from rain_twin.core.errors import UserError
     with pytest.raises(UserError, match="cannot create the run log"):
         RunLog(tmp_path / "no" / "such" / "dir" / "x.mcap", SCENARIO)
+
+
+def test_a_full_disk_is_one_line_naming_it_and_the_log_keeps_what_was_written(tmp_path, monkeypatch):
+    """The disk fills up mid-chunk: the write that fails (and every later one, the footer's too)
+    raises one UserError naming the file system; the file is cut back to its last whole write,
+    so it reads back as a killed run's log does."""
+    from rain_twin.core.errors import UserError
+
+    full_disk_after(monkeypatch, 30_000)
+    p = tmp_path / "full.mcap"
+    log = RunLog(p, SCENARIO, chunk_size=4096)
+    with pytest.raises(UserError) as exc:
+        try:
+            for k in range(2000):
+                log.pose(k * 10_000_000, 1, 0.001 * k, 0.0, 0.0)
+        finally:
+            with pytest.raises(UserError):
+                log.close()                                      # the footer does not fit either
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith(f"{p}: the disk is full (no space left on the file system mounted at ")
+    kept = int(re.search(r"keeps the (\d+) bytes", msg).group(1))
+    assert os.path.getsize(p) == kept <= 30_000
+    lg = read_log(p)
+    assert lg.truncated and not lg.footer and lg.problem.startswith("truncated: no footer after the last record")
+    assert 100 < len(lg.poses[1]) < 2000
 
 
 def test_threads_may_log_concurrently(tmp_path):

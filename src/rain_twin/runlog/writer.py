@@ -17,8 +17,10 @@ leaves a file whose chunks up to the last 64 KiB are readable without a footer;
 
 from __future__ import annotations
 
+import errno
 import json as _json
 import math
+import os
 import re
 import threading
 from collections.abc import Callable, Iterable, Mapping
@@ -338,18 +340,40 @@ def obstacle_dict(ob: Any, index: int = 0) -> dict:
 
 
 class _FlushingFile:
-    """A file whose every write reaches the OS at once: a killed process keeps its chunks."""
+    """A file whose every write reaches the OS at once: a killed process keeps its chunks.
+
+    Unbuffered, each write whole or looped until it is (POSIX write(2) may write less than
+    asked on a full disk). A write the disk refuses (ENOSPC, EDQUOT, EIO ...) truncates the
+    file back to the end of the last whole write, so the log ends on a record boundary and
+    reads back (footerless, as a killed run's: ``rain-twin recover``); that write and every
+    later one raise the same one-line UserError naming the disk."""
 
     def __init__(self, path: Path) -> None:
-        self._f = open(path, "wb")  # noqa: SIM115 -- closed by RunLog.close
+        self.path = path
+        self._f = open(path, "wb", buffering=0)  # noqa: SIM115 -- closed by RunLog.close
+        self._good = 0                           # bytes on the disk after the last whole write
+        self.failed: UserError | None = None
 
     def write(self, data: bytes) -> int:
-        n = self._f.write(data)
-        self._f.flush()
-        return n
+        if self.failed is not None:
+            raise self.failed
+        view = memoryview(data)
+        try:
+            done = 0
+            while done < len(view):
+                done += self._f.write(view[done:])
+        except OSError as exc:
+            self.failed = _write_failed(self.path, exc, self._good)
+            try:
+                os.ftruncate(self._f.fileno(), self._good)
+            except OSError:
+                pass
+            raise self.failed from None
+        self._good += done
+        return done
 
     def tell(self) -> int:
-        return self._f.tell()
+        return self._good
 
     def close(self) -> None:
         self._f.close()
@@ -357,6 +381,19 @@ class _FlushingFile:
     @property
     def closed(self) -> bool:
         return self._f.closed
+
+
+def _write_failed(path: Path, exc: OSError, good: int) -> UserError:
+    """The one line for a run log the disk stopped taking: which disk, and what the file keeps."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        mount = path.resolve().parent
+        while not os.path.ismount(mount) and mount != mount.parent:
+            mount = mount.parent
+        why = f"the disk is full (no space left on the file system mounted at {mount})"
+    else:
+        why = f"the disk refused a write ({exc.strerror or exc})"
+    return UserError(f"{path}: {why}; the log keeps the {good} bytes written before, readable "
+                     f"(`rain-twin recover` completes it once there is room)")
 
 
 class _NoFile:
