@@ -395,11 +395,20 @@ def _resync(f: BinaryIO, start: int, size: int, chunks: dict[int, ChunkIndex] | 
         f.seek(pos)
         window = f.read(_RESYNC_WINDOW + 8)
         for m in _HEADER_RE.finditer(window):
-            p = pos + m.start()
-            if p >= pos + _RESYNC_WINDOW:
+            k = m.start()
+            if k >= _RESYNC_WINDOW:
                 break
-            if _consistent(f, p, size, inner):
-                return p
+            opcode, length = struct.unpack_from("<BQ", window, k)
+            if (opcode not in _KNOWN_OPCODES or length > size - (pos + k) - 9
+                    or (not inner and opcode in _CHUNK_RECORDS)):
+                continue                      # refused from the window alone, without a seek
+            q = k + 9 + length                # the next record's header, when the window holds it
+            if q + 9 <= len(window) and pos + q < size:
+                op2, len2 = struct.unpack_from("<BQ", window, q)
+                if op2 not in _KNOWN_OPCODES or len2 > size - (pos + q) - 9:
+                    continue
+            if _consistent(f, pos + k, size, inner):
+                return pos + k
         pos += _RESYNC_WINDOW
     return None
 
@@ -431,6 +440,7 @@ def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
             del walk.damaged[damaged:]
             walk.cut = True
             walk.problem = f"truncated: the file ends inside the record at byte {at} ({size} bytes in all)"
+
         while True:
             left = size - pos
             if left == 0:
@@ -514,7 +524,7 @@ def readable_records(path: Path, walk: Walk) -> Iterator[McapRecord]:
             if opcode == Opcode.FOOTER:
                 walk.footer = True
                 f.seek(end)
-                tail = f.read(9)
+                tail = f.read(8)
                 if tail != MAGIC:
                     walk.cut = MAGIC.startswith(tail)
                     walk.problem = (f"truncated: the file ends inside the closing magic at byte {end}" if walk.cut
