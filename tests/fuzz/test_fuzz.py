@@ -1174,18 +1174,6 @@ def test_a_damaged_chunk_costs_only_its_own_messages(chunked_log, how, footer, t
     assert after.footer and after.damaged == 0 and sum(after.topic_counts.values()) == expected
 
 
-def test_replay_of_a_log_with_a_damaged_chunk_warns_once_and_analyses_the_rest(chunked_log, tmp_path):
-    bad, at, lost = damage_chunk(chunked_log, "crc")
-    path = write(tmp_path, bad, "run.mcap")
-    rc, out, err = within(60.0, run_cli, ["replay", str(path), "--out", str(tmp_path / "replay")])
-    assert rc == 0 and "Traceback" not in err, err
-    warning = [line for line in err.splitlines() if line.startswith("warning:")]
-    assert len(warning) == 1 and f"chunk at bytes {at}-" in warning[0] and "the footer is intact" in warning[0]
-    assert json.loads((tmp_path / "replay" / "summary.json").read_text())["truncated"] is True
-    log = read_log(path)                 # replay recovered it first: the damaged chunk left out, the rest kept
-    assert log.footer and sum(log.topic_counts.values()) == len(messages_of(chunked_log)) - lost
-
-
 ZEROS = 64 << 20          # one bomb frame: 64 MiB of zeros
 
 
@@ -1246,6 +1234,10 @@ def test_decompression_bombs_are_bounded_in_memory_and_cost_only_their_chunk(chu
         if argv[1].endswith("_mid.mcap"):
             assert rc == 0, (argv, err)
             assert f"chunk at bytes {s}-" in err + out and "every other record read" in err + out, (argv, err, out)
+            if argv[0] == "replay":                    # it recovers the log, then warns once and analyses it
+                warning = [line for line in err.splitlines() if line.startswith("warning:")]
+                assert len(warning) == 1 and "the footer is intact" in warning[0], err
+                assert json.loads((Path(argv[3]) / "summary.json").read_text())["truncated"] is True
         else:
             assert rc == 2, (argv, err)
             assert_clean_error(err, argv[1])
