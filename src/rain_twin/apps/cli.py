@@ -15,7 +15,7 @@ import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-from rain_twin.apps.cliargs import HintingParser, integer, number, run_command, scenario_key
+from rain_twin.apps.cliargs import HintingParser, integer, new_folder, number, run_command, scenario_key
 from rain_twin.core import gl
 from rain_twin.core.errors import EGL_HELP, UserError
 from rain_twin.scenario.schema import LIMITS, LOCALIZATION_MODES, PROFILES, folder_name
@@ -73,13 +73,10 @@ def _run_dir(out: Path | None, name: str, *, force: bool = False) -> tuple[Path,
     unless ``force``, which removes that run's files first (only :data:`RUN_FILES` and
     :data:`RUN_DIRS`); an ``--out`` that holds anything else is refused: it is not a run's.
     """
-    if out is None:
-        stem = RUNS_DIR / f"{datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')}-{folder_name(name)}"
-        out, k = stem, 1
-        while out.exists():           # two runs in one second get two folders
-            k += 1
-            out = stem.with_name(f"{stem.name}-{k}")
-    elif out.exists():
+    if out is None:                   # two runs in one second get two folders (cliargs.new_folder)
+        stamp = datetime.now(timezone.utc).strftime('%Y%m%dT%H%M%SZ')
+        return new_folder(RUNS_DIR / f"{stamp}-{folder_name(name)}"), True
+    if out.exists():
         if not out.is_dir():
             raise UserError(f"--out {out}: is a file, expected a run folder")
         entries = list(out.iterdir())
@@ -304,7 +301,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
     _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
-    from rain_twin.apps.run import ScenarioRun
+    from rain_twin.apps.run import ScenarioRun, StopSignals, exit_code
 
     if args.control and not args.live:
         raise UserError("--control needs --live (the control panel is the live view's)")
@@ -315,22 +312,25 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     out, made = _run_dir(args.out, sc.name, force=args.force)
     there_before = {p.name for p in out.iterdir()}
     run = None
-    try:
-        if args.live:
-            from rain_twin.runlog.live import LiveView
-            observers = (*observers, LiveView(args.port, host=args.host, rate=args.live_rate, wait_s=args.live_wait,
-                                              announce=print, control=args.control))
-        run = ScenarioRun(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
-                          observers=observers)
-        result = run.run()
-    except BaseException:
-        if run is None or not run.started:
-            _remove_unstarted(out, there_before, made)
-        raise
-    _print_table(result.summary)
-    for kind, path in result.files.items():
-        print(f"{kind:8s} {path}")
-    return 130 if result.interrupted else 0
+    # SIGINT, SIGTERM, SIGHUP: before the first step they end the command (nothing recorded);
+    # from then on they stop the run with its log, summary.json and mosaic finished (apps/run.py)
+    with StopSignals() as signals:
+        try:
+            if args.live:
+                from rain_twin.runlog.live import LiveView
+                observers = (*observers, LiveView(args.port, host=args.host, rate=args.live_rate,
+                                                  wait_s=args.live_wait, announce=print, control=args.control))
+            run = ScenarioRun(sc, out, render=not args.no_render, progress=not args.no_progress, video=args.video,
+                              observers=observers)
+            result = run.run(signals)
+        except BaseException:
+            if run is None or not run.started:
+                _remove_unstarted(out, there_before, made)
+            raise
+        _print_table(result.summary)
+        for kind, path in result.files.items():
+            print(f"{kind:8s} {path}")
+    return exit_code(result.signal) if result.signal is not None else 0
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:

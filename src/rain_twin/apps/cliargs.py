@@ -2,7 +2,7 @@
 
 argparse turns an ``ArgumentTypeError`` into a usage message and exit code 2; a
 :class:`~rain_twin.core.errors.UserError` raised by a command becomes one line and exit 2;
-Ctrl-C exits 130. Nothing here imports a command.
+Ctrl-C exits 130 (a stop signal before a run starts: 128 + its number). Nothing here imports a command.
 """
 
 from __future__ import annotations
@@ -10,7 +10,9 @@ from __future__ import annotations
 import argparse
 import difflib
 import math
+import os
 import sys
+from pathlib import Path
 from typing import Any, Callable, NoReturn
 
 from rain_twin.core.errors import UserError
@@ -102,6 +104,32 @@ def scenario_key(path: str) -> Callable[[str], Any]:
     return parse
 
 
+# A default output folder is runs/<UTC stamp>-<name>, and -2, -3 ... after it when that is taken
+# (two commands started in one second): the first name os.mkdir makes, which fails if the folder
+# exists, so no two commands ever share one, whatever the race (POSIX mkdir(2): EEXIST). This many
+# is more than one second of commands could take.
+FOLDER_TRIES = 1000
+
+
+def new_folder(stem: Path, flag: str = "--out") -> Path:
+    """Make and return a new folder: ``stem``, or the first of ``stem-2``, ``stem-3`` ... not
+    already there (each claimed by one os.mkdir; never one another command made)."""
+    try:
+        stem.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"{stem.parent}: cannot create the folder ({exc.strerror or exc}); give {flag}") from None
+    for k in range(1, FOLDER_TRIES + 1):
+        out = stem if k == 1 else stem.with_name(f"{stem.name}-{k}")
+        try:
+            os.mkdir(out)
+        except FileExistsError:
+            continue
+        except OSError as exc:
+            raise UserError(f"{out}: cannot create the folder ({exc.strerror or exc}); give {flag}") from None
+        return out
+    raise UserError(f"{stem}: {FOLDER_TRIES} folders of that name are taken; give {flag}")
+
+
 def run_command(args: argparse.Namespace, before: Callable[[], None] | None = None) -> int:
     """Call ``args.func(args)``: a UserError is one line on stderr and exit 2, Ctrl-C exit 130."""
     try:
@@ -111,6 +139,10 @@ def run_command(args: argparse.Namespace, before: Callable[[], None] | None = No
     except UserError as exc:
         print(f"rain-twin: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("rain-twin: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:         # before a run started (apps/run.py Stopped: SIGTERM, SIGHUP too)
+        signum = getattr(exc, "signum", None)
+        if signum is None:
+            print("rain-twin: interrupted", file=sys.stderr)
+            return 130
+        print(f"rain-twin: interrupted by {exc}, nothing recorded", file=sys.stderr)
+        return 128 + signum

@@ -35,36 +35,126 @@ class RunResult:
     summary: dict[str, Any]
     interrupted: bool
     files: dict[str, Path] = field(default_factory=dict)
+    signal: int | None = None        # the stop signal's number (SIGINT, SIGTERM, SIGHUP), if one ended it
 
 
-class _StopOnSigint:
-    """While active, Ctrl-C only asks the run to stop at the next task boundary.
+# The signals that end a run the way Ctrl-C does (POSIX: SIGTERM is what `kill`, systemd and
+# container runtimes send; SIGHUP what a closed terminal or a dropped SSH session sends).
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+FINISHING = "rain-twin: finishing the log, please wait\n"
+MESSAGE_MAX = 200                 # characters of an exception's text echoed on its one line
 
-    A KeyboardInterrupt raised in the middle of an MCAP write would leave the writer's
-    chunk half built; a flag polled between tasks keeps the log consistent. A second
-    Ctrl-C raises as usual. Outside the main thread (no signal handlers) it does nothing.
+
+def signal_name(signum: int) -> str:
+    import signal
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+def exit_code(signum: int) -> int:
+    """What a run stopped by ``signum`` exits with: 128 + the signal's number, the shell's own
+    convention for a process a signal ended (130 Ctrl-C, 143 SIGTERM, 129 SIGHUP)."""
+    return 128 + int(signum)
+
+
+class Stopped(KeyboardInterrupt):
+    """A stop signal before the run had started: nothing recorded, the command ends with
+    :func:`exit_code` (a KeyboardInterrupt, so code that cleans up on Ctrl-C does so here too)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal_name(signum))
+        self.signum = int(signum)
+
+
+def _say(text: str) -> None:
+    """One line on stderr from a signal handler: os.write, since a print could re-enter a
+    buffered stream the main thread was writing when the signal came."""
+    import os
+    try:
+        os.write(2, text.encode())
+    except OSError:              # the terminal gone (SIGHUP): the files still get finished
+        pass
+
+
+class StopSignals:
+    """While active, SIGINT, SIGTERM and SIGHUP ask the run to stop at the next task boundary.
+
+    Until :meth:`arm` (the run not started yet) the first one raises :class:`Stopped`: nothing
+    was recorded. Once armed, the first one sets :attr:`signum`, the loop stops at its next task
+    boundary (a KeyboardInterrupt raised in the middle of an MCAP write would leave the writer's
+    chunk half built), and the log, summary.json and the mosaic are finished; every later one
+    says "finishing the log, please wait" (once) and changes nothing, so a second, third Ctrl-C
+    cannot cut the finishing short. Outside the main thread (no signal handlers) it does nothing.
     """
 
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = None
+    def __init__(self, *, armed: bool = False) -> None:
+        self.signum: int | None = None
+        self.armed = armed
+        self._told = False
+        self._previous: dict[int, object] = {}
+
+    @property
+    def requested(self) -> bool:
+        return self.signum is not None
+
+    def arm(self) -> None:
+        self.armed = True
 
     def _handler(self, signum, frame) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
+        if not self.armed:
+            raise Stopped(signum)
+        if self.signum is None:
+            self.signum = signum
+            _say(f"rain-twin: {signal_name(signum)}: stopping the run; its log and summary.json will be finished\n")
+        elif not self._told:
+            self._told = True
+            _say(FINISHING)
 
-    def __enter__(self) -> "_StopOnSigint":
+    def __enter__(self) -> "StopSignals":
         import signal
         import threading
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handler)
+            for name in STOP_SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:
+                    self._previous[sig] = signal.signal(sig, self._handler)
         return self
 
     def __exit__(self, *exc: object) -> None:
         import signal
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        self._previous.clear()
+
+
+class ObserverFailed(UserError):
+    """An observer's hook raised: the run stopped there, its log and summary.json were finished.
+    The message is one line naming the observer, the simulated time and the exception."""
+
+
+def _shorten(text: str, limit: int = MESSAGE_MAX) -> str:
+    text = " ".join(str(text).split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+def _failed_observer(exc: BaseException, observers: list) -> object | None:
+    """The observer whose hook (or scheduled task) raised ``exc``: the outermost frame of its
+    traceback whose ``self`` is one of ``observers``."""
+    ids = {id(o) for o in observers}
+    tb = exc.__traceback__
+    while tb is not None:
+        owner = tb.tb_frame.f_locals.get("self")
+        if owner is not None and id(owner) in ids:
+            return owner
+        tb = tb.tb_next
+    return None
+
+
+def _disk_full(exc: BaseException) -> bool:
+    import errno
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
 
 
 class ScenarioRun:
@@ -105,19 +195,51 @@ class ScenarioRun:
     def world(self):
         return self.twin.world
 
-    def run(self) -> RunResult:
+    def run(self, signals: StopSignals | None = None) -> RunResult:
+        """Run to the end (the duration, every robot arrived, or a stop signal: ``signals``, the
+        caller's :class:`StopSignals` if it installed them before building the run), then
+        finish: the log closed, summary.json from it, the mosaic. An exception inside the run (an
+        observer's hook, a plug-in, a full disk) still gets the log finished and summary.json
+        written from what was recorded before it is raised: an observer's as
+        :class:`ObserverFailed`, a full disk as a UserError naming the folder."""
+        import contextlib
+        import signal
+
         twin, out_dir = self.twin, self.out_dir
-        stop = _StopOnSigint()
-        try:
-            with stop:
-                try:
-                    twin.run(should_stop=lambda: stop.requested)
-                except KeyboardInterrupt:     # a second Ctrl-C, or one outside the main thread's handler
-                    stop.requested = True
-            twin.interrupted = stop.requested
-        finally:
-            twin.close()
-        mcap = out_dir / "run.mcap"
+        stop = signals if signals is not None else StopSignals()
+        with contextlib.nullcontext(stop) if signals is not None else stop:
+            stop.arm()
+            failure: BaseException | None = None
+            try:
+                twin.run(should_stop=lambda: stop.requested)
+            except KeyboardInterrupt:     # one outside the main thread's handler
+                if stop.signum is None:
+                    stop.signum = int(signal.SIGINT)
+            except Exception as exc:
+                failure = exc
+            twin.interrupted = stop.requested or failure is not None
+            try:
+                twin.close()
+            except Exception as exc:      # an observer's on_close; every other one has run
+                failure = failure or exc
+            mcap = out_dir / "run.mcap"
+            if failure is not None:
+                err = self._failed(failure, mcap)
+                if err is failure:
+                    raise failure
+                raise err from failure
+            try:
+                return self._finish(mcap, stop)
+            except OSError as exc:
+                if _disk_full(exc):
+                    raise UserError(f"{out_dir}: the disk is full ({exc.strerror or 'no space left'}); run.mcap "
+                                    "holds the whole run, summary.json or the mosaic could not be written "
+                                    f"(`rain-twin replay {mcap}` recomputes the summary)") from None
+                raise
+
+    def _finish(self, mcap: Path, stop: StopSignals) -> RunResult:
+        """After the log is closed: summary.json from it, and the mosaic."""
+        twin, out_dir = self.twin, self.out_dir
         summary = summarize_mcap(mcap)       # no Log in memory: the file's records folded as they are read
         files = {"mcap": mcap}
         (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
@@ -131,7 +253,41 @@ class ScenarioRun:
             mosaic_path = _mosaic_from_log(mcap, out_dir)
             if mosaic_path is not None:
                 files["mosaic"] = mosaic_path
-        return RunResult(out_dir, mcap, summary, stop.requested, files)
+        return RunResult(out_dir, mcap, summary, stop.requested, files, stop.signum)
+
+    def _failed(self, exc: BaseException, mcap: Path) -> BaseException:
+        """The error to raise for ``exc``, once summary.json has been written from the log as far
+        as it goes (if the disk lets it): a full disk as one line naming the folder, an
+        observer's exception as :class:`ObserverFailed`, anything else as it was."""
+        t = self.twin.now
+        wrote = _summary_from(mcap, self.out_dir / "summary.json")
+        kept = (f"run.mcap and summary.json hold the run up to {t:.2f} s simulated" if wrote
+                else f"run.mcap holds the run up to {t:.2f} s simulated")
+        if _disk_full(exc):
+            return UserError(f"{self.out_dir}: the disk is full ({exc.strerror or 'no space left'}); {kept}"
+                             + ("" if wrote else f" (`rain-twin recover {self.out_dir}` completes the folder)"))
+        if isinstance(exc, UserError):
+            return exc
+        owner = _failed_observer(exc, self.twin.observers)
+        if owner is None:
+            return exc
+        what = f"{type(exc).__name__}: {_shorten(exc)}" if str(exc) else type(exc).__name__
+        return ObserverFailed(f"observer {type(owner).__qualname__} ({type(owner).__module__}) failed at "
+                              f"{t:.2f} s simulated ({what}); {kept}")
+
+
+def _summary_from(mcap: Path, path: Path) -> bool:
+    """summary.json from the log as far as it is readable; False if it could not be written (the
+    disk full, the log unreadable): the run's own error is the one to report."""
+    try:
+        path.write_text(json.dumps(summarize_mcap(mcap), indent=2, default=str))
+    except Exception:  # noqa: BLE001 -- best effort after a failure
+        try:
+            path.unlink(missing_ok=True)     # no half-written file: `recover` writes it later
+        except OSError:
+            pass
+        return False
+    return True
 
 
 def run_scenario(sc: Scenario, out_dir: Path, *, render: bool = True, progress: bool = True,

@@ -491,16 +491,23 @@ class Twin:
 
     def close(self) -> dict:
         """End the episode: every observer's ``on_close`` (the log is finished), the renderer
-        closed. Returns the end record the observers got."""
+        closed. Returns the end record the observers got. Each ``on_close`` runs even if one
+        before it raised; the first exception is raised once all have."""
         if self._closed:
             return {}
         self._closed = True
         end = {"interrupted": self.interrupted, "sim_time_s": self.now, "seed": self.sc.seed,
                "frames_rendered": self.sensing.frames, "mujoco_warnings": self.mujoco_warnings(),
                **self.sensing.webcam_report()}
+        failed: Exception | None = None
         try:
-            for fn in self._hooks["on_close"]:
-                fn(self, end)
+            for fn in self._hooks["on_close"]:      # every one, even after one raised: each finishes its files
+                try:
+                    fn(self, end)
+                except Exception as exc:
+                    failed = failed or exc
+            if failed is not None:
+                raise failed
         finally:
             self.sensing.close()
             if self._tmp is not None:
