@@ -22,6 +22,7 @@ import pytest
 from rain_twin.analysis import read_log, summarize
 
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+STOPPING = "rain-twin: {}: stopping the run; its log and summary.json will be finished"
 STARTED_BYTES = 50_000        # run.mcap past its header and metadata: the loop is under way
 
 
@@ -54,7 +55,7 @@ def test_sigterm_and_sighup_end_a_run_as_ctrl_c_does(tmp_path, sig):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 128 + sig, err
     lines = err.strip().splitlines()
-    assert lines == [f"rain-twin: {sig.name}: stopping the run; its log and summary.json will be finished"], err
+    assert lines == [STOPPING.format(sig.name)], err
     assert "INTERRUPTED" in out
     _finished(tmp_path)
 
@@ -70,6 +71,6 @@ def test_signals_during_the_finishing_do_not_cut_it_short(tmp_path):
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert err.count("finishing the log, please wait") == 1 and "Traceback" not in err, err
-    assert err.strip().splitlines()[0] == "rain-twin: SIGINT: stopping the run; its log and summary.json will be finished"
+    assert err.strip().splitlines()[0] == STOPPING.format("SIGINT")
     _finished(tmp_path)
     assert (tmp_path / "mosaic.png").is_file()

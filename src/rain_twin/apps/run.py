@@ -264,8 +264,8 @@ class ScenarioRun:
         kept = (f"run.mcap and summary.json hold the run up to {t:.2f} s simulated" if wrote
                 else f"run.mcap holds the run up to {t:.2f} s simulated")
         if _disk_full(exc):
-            return UserError(f"{self.out_dir}: the disk is full ({exc.strerror or 'no space left'}); {kept}"
-                             + ("" if wrote else f" (`rain-twin recover {self.out_dir}` completes the folder)"))
+            return UserError(f"{self.out_dir}: the disk is full ({exc.strerror or 'no space left'}); {kept} "
+                             f"(once there is room, `rain-twin recover {self.out_dir}` completes the folder)")
         if isinstance(exc, UserError):
             return exc
         owner = _failed_observer(exc, self.twin.observers)
