@@ -94,3 +94,16 @@ class _Args:
 
     def __init__(self, fn) -> None:
         self.func = lambda args: (fn(), 0)[1]
+
+
+def test_recover_writes_a_missing_summary_of_a_complete_log(tmp_path, capsys):
+    """A run whose log was finished but whose summary.json was not (the process killed between
+    the two): `rain-twin recover` writes it, though the log needs no recovering."""
+    sc = replace(scenario.load("gap_passage"), localization="truth", duration_s=1.0)
+    ScenarioRun(sc, tmp_path, render=False, progress=False).run()
+    first = (tmp_path / "summary.json").read_text()
+    (tmp_path / "summary.json").unlink()
+    assert cli.main(["recover", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "nothing to recover" in out and "summary.json: written from the log" in out
+    assert json.loads((tmp_path / "summary.json").read_text()) == json.loads(first)

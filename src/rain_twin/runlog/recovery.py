@@ -64,7 +64,7 @@ class Recovery:
         if self.video is not None:
             lines.append(f"{self.video}: rebuilt from the log's {self.video_frames} frames")
         if self.summary is not None:
-            lines.append(f"{self.summary}: written from the recovered log")
+            lines.append(f"{self.summary}: written from the {'recovered ' if self.recovered else ''}log")
         return lines
 
 
@@ -236,7 +236,7 @@ def recover_run(run: Path | str, summarize: Callable[[Path], dict] | None = None
     try:
         result = recover_mcap(mcap, mcap.parent / "video.mp4")
         summary = mcap.parent / "summary.json"
-        if result.recovered and not summary.exists() and summarize is not None:
+        if not summary.exists() and summarize is not None:     # a complete log whose run stopped before it
             summary.write_text(json.dumps(summarize(mcap), indent=2, default=str))
             result.summary = summary
     except OSError as exc:
