@@ -209,3 +209,123 @@ def test_the_control_layout_is_the_generated_one_with_the_panels_control_needs()
     (scene,) = found["ThreeDee"]
     assert scene["publish"]["type"] == "point" and scene["publish"]["pointTopic"] == "/rain1/goal"
     assert {c["serviceName"] for c in found["ServiceCall"]} == set(SERVICES)
+
+
+def test_a_live_run_with_faults_logs_them_as_the_file_does(tmp_path):
+    """The task's faults start before the live view does: their records reach it once it is up."""
+    from pathlib import Path
+
+    layout = Path(__file__).resolve().parents[1] / "layouts" / "dead_front_sensor.toml"
+    port = free_port()
+    client = Client(port)
+    out = tmp_path / "run"
+    assert main(["scenario", str(layout), "--localization", "truth", "--duration", "1", "--no-render",
+                 "--no-progress", "--out", str(out), "--live", "--port", str(port), "--live-rate", "0",
+                 "--live-wait", "30"]) == 0
+    client.join()
+    with open(out / "run.mcap", "rb") as f:
+        logged = [(m.log_time, m.data) for _, c, m in make_reader(f).iter_messages() if c.topic == "/faults"]
+    assert logged and [(t, d) for topic, t, d in client.messages if topic == "/faults"] == logged
+
+
+STALL = """
+import asyncio, socket, sys
+import websockets
+from foxglove_ws import CONNECT_RETRY_S, CONNECT_TRIES
+from rain_twin.runlog.live import SUBPROTOCOL
+
+async def main(port):
+    for _ in range(CONNECT_TRIES):
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)     # a window that fills at once
+        try:
+            s.connect(("127.0.0.1", port))
+            break
+        except OSError:
+            s.close()
+            await asyncio.sleep(CONNECT_RETRY_S)
+    s.setblocking(False)
+    ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], sock=s, max_queue=1)
+    while True:
+        m = await ws.recv()
+        if isinstance(m, str) and '"advertise"' in m:
+            import json
+            subs = [{"id": k, "channelId": c["id"]} for k, c in enumerate(json.loads(m)["channels"], 1)]
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            break
+    print("stalled", flush=True)
+    ws.transport.pause_reading()         # subscribed, and never reads again
+    await asyncio.sleep(3600)
+
+asyncio.run(main(int(sys.argv[1])))
+"""
+
+
+def _stalled_client(tmp_path, port: int):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = tmp_path / "stall.py"
+    script.write_text(STALL)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]),
+                                                        os.environ.get("PYTHONPATH", "")])}
+    return subprocess.Popen([sys.executable, str(script), str(port)], stdout=subprocess.PIPE, text=True, env=env)
+
+
+def test_a_client_that_never_reads_cannot_hold_the_servers_stop(tmp_path):
+    """The SDK's stop() waits for every client's close; a client that subscribed and stopped
+    reading, with megabytes queued for it, held it for 48 s. stop_server gives it SERVER_STOP_S,
+    says so on one line, and the slow client is named on one line too."""
+    import time
+
+    import foxglove
+
+    from rain_twin.runlog.live import CLIENT_BACKLOG, SERVER_STOP_S, start_server, stop_server
+
+    said: list[str] = []
+    port = free_port()
+    context = foxglove.Context()
+    server = start_server(context, port=port, announce=said.append)
+    channels = [foxglove.Channel(f"/t{k}", message_encoding="json", context=context) for k in range(5)]
+    proc = _stalled_client(tmp_path, port)
+    try:
+        assert proc.stdout.readline().strip() == "stalled"
+        payload = b'{"a": "' + b"x" * 50_000 + b'"}'
+        for i in range(CLIENT_BACKLOG * 3 // 4):         # 200 MB for it, fewer clock ticks than its control queue
+            for ch in channels:
+                ch.log(payload, log_time=i)
+            server.broadcast_time(i)
+        t0 = time.monotonic()
+        stopped = stop_server(server, said.append)
+        took = time.monotonic() - t0
+    finally:
+        proc.kill()
+        proc.wait()
+    assert took < SERVER_STOP_S + 1.0
+    assert not stopped and f"live: the Foxglove server did not stop within {SERVER_STOP_S:g} s" in " ".join(said)
+    assert any(s.startswith("live: client 127.0.0.1:") and "is not keeping up" in s for s in said), said
+
+
+def test_a_stalled_viewer_does_not_hold_the_run(tmp_path, capsys):
+    """`scenario --live` with a client that subscribes and never reads: the run ends, summary.json
+    is written, exit 0, within a bounded time after its loop."""
+    import time
+
+    port = free_port()
+    proc = _stalled_client(tmp_path, port)
+    out = tmp_path / "run"
+    try:
+        t0 = time.monotonic()
+        rc = main(["scenario", "gap_passage", "--localization", "truth", "--duration", "3", "--no-render",
+                   "--no-progress", "--out", str(out), "--live", "--port", str(port), "--live-rate", "0",
+                   "--live-wait", "30"])
+        took = time.monotonic() - t0
+    finally:
+        proc.kill()
+        proc.wait()
+    assert rc == 0 and (out / "summary.json").is_file()
+    s = json.loads((out / "summary.json").read_text())
+    from rain_twin.runlog.live import LINGER_S, SERVER_STOP_S
+    assert took < s["wall_time_s"] + LINGER_S + SERVER_STOP_S + 5.0    # the loop, the linger, the bound, the summary

@@ -25,6 +25,8 @@ negotiates it itself.
 
 from __future__ import annotations
 
+import logging
+import re
 import threading
 import time
 from collections.abc import Callable
@@ -47,6 +49,20 @@ CONTROL_ENCODING = "json"           # what the Teleop and 3-D panels publish in 
 # queued for a client reaches it.
 SUBSCRIBE_SETTLE_S = 0.25
 LINGER_S = 1.0
+# What a viewer that does not keep up costs the run: nothing. The SDK queues each client's
+# messages in a bounded outbox and drops the oldest when it fills (foxglove.start_server's
+# message_backlog_size; 1024, its default, holds about a second of a six-robot run at real
+# time, so a healthy viewer loses nothing); its control queue (advertisements, the clock we
+# broadcast at every 50 Hz pose tick) has the same bound, and a client whose control queue
+# fills is dropped: a client that stops reading is dropped within 1024 / 50 Hz = 20.5 s of
+# simulated time. Each is said on one line (ClientWatch).
+CLIENT_BACKLOG = 1024
+# The SDK's stop() waits for every client's connection to close, and a client that stopped
+# reading never takes the close (measured: 48 s with one stalled client, and stop() holds the
+# main thread in native code, where no Ctrl-C reaches it). It runs on a thread given this long
+# (a healthy client closes in under 10 ms); past it the run goes on finishing and the server's
+# thread is left to the process's exit.
+SERVER_STOP_S = 3.0
 
 
 def _foxglove():
@@ -106,14 +122,92 @@ class FoxgloveWriter:
         # the channels stay advertised until the server stops: a viewer keeps the last state
 
 
+class ClientWatch(logging.Handler):
+    """The SDK's word on its clients, as one line each through ``announce``: a client whose
+    outbox filled (it does not keep up; the oldest messages are dropped) and, once that has
+    happened, the client's removal (it was dropped). The SDK says these in its log (Rust's,
+    routed to Python's ``logging`` by foxglove.set_log_level) and nowhere else; the rest of
+    what it logs stays quiet, as without this."""
+
+    LOGGER = "foxglove.websocket"
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.announce: Callable[[str], None] | None = None
+        self.slow: set[str] = set()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            msg = record.getMessage()
+            say = self.announce
+            if say is None:
+                return
+            full = re.fullmatch(r"outbox for client (\S+) full", msg)
+            gone = re.fullmatch(r"Unregistered client (\S+)", msg)
+            if full and full.group(1) not in self.slow:
+                self.slow.add(full.group(1))
+                say(f"live: client {full.group(1)} is not keeping up: its queue of {CLIENT_BACKLOG} messages is "
+                    "full, the oldest are dropped (the run goes on)")
+            elif gone and gone.group(1) in self.slow:
+                self.slow.discard(gone.group(1))
+                say(f"live: client {gone.group(1)} dropped: it stopped reading and its queue filled")
+            elif record.levelno >= logging.WARNING:
+                say(f"live: foxglove: {msg}")
+        except Exception:  # noqa: BLE001 -- a log handler never raises into the SDK's thread
+            pass
+
+
+_WATCH: ClientWatch | None = None       # one per process: the SDK's log is set up once
+
+
+def _watch_clients(announce: Callable[[str], None] | None) -> None:
+    """Route the SDK's log to :class:`ClientWatch` (once per process; before a server starts),
+    its lines going to ``announce``. foxglove.set_log_level calls logging.basicConfig when the
+    root logger has no handler; that handler is taken away again, so the application's own
+    logging is as it was."""
+    global _WATCH
+    fg = _foxglove()
+    if _WATCH is None:
+        _WATCH = ClientWatch()
+        logger = logging.getLogger(ClientWatch.LOGGER)
+        logger.addHandler(_WATCH)
+        logger.setLevel(logging.INFO)
+        logger.propagate = False
+        root = logging.getLogger()
+        before = list(root.handlers)
+        try:
+            fg.set_log_level(logging.INFO)
+        except Exception:  # noqa: BLE001 -- without the SDK's log the run only says less
+            pass
+        for h in root.handlers[len(before):] if not before else ():
+            root.removeHandler(h)
+    _WATCH.announce = announce
+
+
+def stop_server(server: Any, announce: Callable[[str], None] | None = None) -> bool:
+    """The SDK server's stop(), given :data:`SERVER_STOP_S`; False (and one line) if it did not
+    finish in that time: a client that is not reading holds it."""
+    done = threading.Thread(target=server.stop, name="foxglove-stop", daemon=True)
+    done.start()
+    done.join(SERVER_STOP_S)
+    if done.is_alive():
+        if announce is not None:
+            announce(f"live: the Foxglove server did not stop within {SERVER_STOP_S:g} s (a client is not "
+                     "reading); going on without it")
+        return False
+    return True
+
+
 def start_server(context: Any, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  listener: Any = None, playback_range: tuple[int, int] | None = None,
-                 services: list[Any] | None = None) -> Any:
+                 services: list[Any] | None = None, announce: Callable[[str], None] | None = None) -> Any:
     """The SDK's WebSocket server on ``context`` (port 0: a free one), with the Time capability so
     Foxglove's clock follows simulated time; with ``services`` (the control panel,
     runlog/control.py) also ClientPublish and Services, clients publishing JSON. A port in use,
-    or a host it cannot bind, is a UserError."""
+    or a host it cannot bind, is a UserError. Each client's outbox holds :data:`CLIENT_BACKLOG`
+    messages; ``announce`` is told of a client that does not keep up (:class:`ClientWatch`)."""
     fg = _foxglove()
+    _watch_clients(announce)
     from foxglove.websocket import Capability
     caps = [Capability.Time]
     extra: dict[str, Any] = {}
@@ -123,7 +217,7 @@ def start_server(context: Any, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
     try:
         return fg.start_server(name=SERVER_NAME, host=host, port=port, context=context,
                                capabilities=caps, server_listener=listener,
-                               playback_time_range=playback_range, **extra)
+                               playback_time_range=playback_range, message_backlog_size=CLIENT_BACKLOG, **extra)
     except RuntimeError as exc:
         raise UserError(f"--host {host} --port {port}: cannot start the Foxglove WebSocket server ({exc})") from None
 
@@ -230,7 +324,8 @@ class LiveView(McapRecorder):
         self.context = fg.Context()
         self.listener = _first_subscriber(self.control)
         self.server = start_server(self.context, self.host, self.requested_port, self.listener,
-                                   services=self.control.services() if self.control is not None else None)
+                                   services=self.control.services() if self.control is not None else None,
+                                   announce=self.announce)
         self.port = self.server.port
         if self.announce is not None:
             self.announce(f"live     ws://{self.host}:{self.port} (Foxglove: Open connection -> Foxglove WebSocket)"
@@ -271,7 +366,7 @@ class LiveView(McapRecorder):
         finally:
             if self.server is not None:
                 time.sleep(LINGER_S)
-                self.server.stop()
+                stop_server(self.server, self.announce)
                 self.server = None
 
 
@@ -300,7 +395,7 @@ def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
             summary = None
         stats = summary.statistics if summary is not None else None
         span = (stats.message_start_time, stats.message_end_time) if stats is not None else None
-        server = start_server(context, host, port, listener, span)
+        server = start_server(context, host, port, listener, span, announce=announce)
         if announce is not None:
             announce(f"live     ws://{host}:{server.port} (Foxglove: Open connection -> Foxglove WebSocket)")
         channels: dict[int, Any] = {}
@@ -330,7 +425,7 @@ def replay_live(path: Path, *, host: str = DEFAULT_HOST, port: int = DEFAULT_POR
     finally:
         if server is not None:
             time.sleep(LINGER_S)
-            server.stop()
+            stop_server(server, announce)
         f.close()
     return n
 

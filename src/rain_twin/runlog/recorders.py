@@ -45,6 +45,9 @@ class McapRecorder(TwinObserver):
         self.wall0 = time.perf_counter()
         self.loop0: float | None = None
         self.setup_s = 0.0
+        # faults told before this recorder's on_start (the task's faults start before the observers
+        # a user attaches, a LiveView among them): written once its log is open
+        self._early_faults: list[tuple[int, dict]] = []
 
     def on_start(self, twin: Twin) -> None:
         self.wall0 = twin.build_started      # set-up counts from the world's assembly
@@ -55,6 +58,9 @@ class McapRecorder(TwinObserver):
         meta["contact_period_s"], meta["contact_repeat_s"] = CONTACT_PERIOD_S, CONTACT_REPEAT_S
         meta["robots"] = [{"id": r.robot_id, "start": list(r.start), "goal": list(r.goal)} for r in sc.robots]
         self.log = self.open_log(meta)
+        for t, record in self._early_faults:
+            self.log.json("/faults", t, record)
+        self._early_faults.clear()
         self.vision = twin.vision
         self.obstacles = sc.obstacles
         self.loop0 = time.perf_counter()
@@ -154,6 +160,9 @@ class McapRecorder(TwinObserver):
             self.log.json("/vision/fixes", twin.now_ns, rec)
 
     def on_fault(self, twin: Twin, record: dict) -> None:
+        if self.log is None:
+            self._early_faults.append((twin.now_ns, record))
+            return
         self.log.json("/faults", twin.now_ns, record)
 
     def on_event(self, twin: Twin, record: dict) -> None:
