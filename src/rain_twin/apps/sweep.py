@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from rain_twin.apps.cliargs import integer
+from rain_twin.apps.cliargs import integer, new_folder
 from rain_twin.core.errors import UserError
 from rain_twin.scenario import keys
 from rain_twin.scenario import schema as scenario_mod
@@ -620,6 +620,12 @@ def default_out(name: str) -> Path:
     return RUNS_DIR / f"{datetime.now(UTC).strftime('%Y%m%dT%H%M%SZ')}-sweep-{stem}"
 
 
+def new_out(name: str, stem: Path | None = None) -> Path:
+    """The sweep's default folder, made: :func:`default_out` (or ``stem``), with -2, -3 ... after it
+    if another command made that one first (cliargs.new_folder: one os.mkdir claims each)."""
+    return new_folder(stem if stem is not None else default_out(name))
+
+
 def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None = None, *,
               first_seed: int = 0, workers: int | None = None, backend: str = "local", out: Path | None = None,
               localization: str | None = None, reference: bool = False, keep_logs: bool = False,
@@ -651,16 +657,26 @@ def run_sweep(name: str, seeds: int, params: Mapping[str, Sequence[Any]] | None 
         raise UserError(f"sweep {base_name(name)}: {n_combos} combination{'s' if n_combos != 1 else ''} x {seeds} "
                         f"seeds = {n_runs} {'reference worlds' if reference else 'runs'}, more than {limit}; "
                         f"give --yes to run them")
+    given = out
     out = out if out is not None else default_out(name)
     seed_list = list(range(first_seed, first_seed + seeds))
-    grid, tasks = plan(name, seed_list, params or {}, out_dir=out, localization=localization,
-                       reference=reference, keep_logs=keep_logs, reference_chunk=reference_chunk)
-    if (out / "results.csv").exists() or (out / "runs").exists():
-        raise UserError(f"--out {out}: already holds a sweep (results.csv or runs/); choose a new folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise UserError(f"--out {out}: cannot create the sweep folder ({exc.strerror or exc})") from None
+
+    def plan_in(folder: Path) -> tuple[list, list]:
+        return plan(name, seed_list, params or {}, out_dir=folder, localization=localization,
+                    reference=reference, keep_logs=keep_logs, reference_chunk=reference_chunk)
+    grid, tasks = plan_in(out)                   # every argument checked before a folder is made
+    if given is None:                            # two sweeps in one second: two folders, never one
+        claimed = new_out(name, out)
+        if claimed != out:
+            out = claimed
+            grid, tasks = plan_in(out)
+    else:
+        if (out / "results.csv").exists() or (out / "runs").exists():
+            raise UserError(f"--out {out}: already holds a sweep (results.csv or runs/); choose a new folder")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise UserError(f"--out {out}: cannot create the sweep folder ({exc.strerror or exc})") from None
 
     rows: list[dict[str, Any]] = []
     if progress if announce is None else announce:
