@@ -79,7 +79,7 @@ def _say(text: str) -> None:
 
 
 class StopSignals:
-    """While active, SIGINT, SIGTERM and SIGHUP ask the run to stop at the next task boundary.
+    """While active, SIGINT, SIGTERM and SIGHUP (``names``) ask the run to stop at the next task boundary.
 
     Until :meth:`arm` (the run not started yet) the first one raises :class:`Stopped`: nothing
     was recorded. Once armed, the first one sets :attr:`signum`, the loop stops at its next task
@@ -89,7 +89,9 @@ class StopSignals:
     cannot cut the finishing short. Outside the main thread (no signal handlers) it does nothing.
     """
 
-    def __init__(self, *, armed: bool = False) -> None:
+    def __init__(self, names: tuple[str, ...] = STOP_SIGNALS, *, armed: bool = False, say: bool = True) -> None:
+        self.names = names
+        self.say = say                  # the lines on stderr (the command's; a Python caller's run is quiet)
         self.signum: int | None = None
         self.armed = armed
         self._told = False
@@ -107,16 +109,18 @@ class StopSignals:
             raise Stopped(signum)
         if self.signum is None:
             self.signum = signum
-            _say(f"rain-twin: {signal_name(signum)}: stopping the run; its log and summary.json will be finished\n")
+            if self.say:
+                _say(f"rain-twin: {signal_name(signum)}: stopping the run; its log and summary.json will be finished\n")
         elif not self._told:
             self._told = True
-            _say(FINISHING)
+            if self.say:
+                _say(FINISHING)
 
     def __enter__(self) -> "StopSignals":
         import signal
         import threading
         if threading.current_thread() is threading.main_thread():
-            for name in STOP_SIGNALS:
+            for name in self.names:
                 sig = getattr(signal, name, None)
                 if sig is not None:
                     self._previous[sig] = signal.signal(sig, self._handler)
@@ -206,7 +210,9 @@ class ScenarioRun:
         import signal
 
         twin, out_dir = self.twin, self.out_dir
-        stop = signals if signals is not None else StopSignals()
+        # without the caller's: Ctrl-C only, as a Python caller (a sweep's worker, whose pool
+        # ends it with SIGTERM) expects
+        stop = signals if signals is not None else StopSignals(("SIGINT",), say=False)
         with contextlib.nullcontext(stop) if signals is not None else stop:
             stop.arm()
             failure: BaseException | None = None
