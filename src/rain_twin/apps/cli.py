@@ -327,9 +327,13 @@ def cmd_scenario(args: argparse.Namespace) -> int:
             if run is None or not run.started:
                 _remove_unstarted(out, there_before, made)
             raise
-        _print_table(result.summary)
-        for kind, path in result.files.items():
-            print(f"{kind:8s} {path}")
+        try:
+            _print_table(result.summary)
+            for kind, path in result.files.items():
+                print(f"{kind:8s} {path}")
+        except OSError:              # SIGHUP: the terminal is gone; the run's files are written
+            if result.signal is None:
+                raise
     return exit_code(result.signal) if result.signal is not None else 0
 
 

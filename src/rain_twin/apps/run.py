@@ -5,9 +5,11 @@
 :class:`ProgressBar` -- advances the twin until its duration is over or every robot has
 arrived, and, after the log is closed, derives ``summary.json`` from the log alone
 (``analysis.summarize_mcap``: folded over the file's records as they are read, in memory
-that does not grow with the run's length), so a replay of the file reproduces it. Ctrl-C stops at the next
-task boundary: the MCAP is finished with what was recorded and the summary says
-``interrupted``.
+that does not grow with the run's length), so a replay of the file reproduces it. Ctrl-C (and,
+from the command, SIGTERM and SIGHUP: :class:`StopSignals`) stops at the next task boundary: the
+MCAP is finished with what was recorded and the summary says ``interrupted``; later signals
+cannot cut that finishing short. An exception inside the run (an observer's, a plug-in's, a
+full disk) also leaves the log finished and summary.json written before it is raised as one line.
 
 Truth mode renders nothing unless a video is asked for: its mosaic is drawn after the
 run from the logged poses (render.render_log), so truth runs go at the physics' pace.
