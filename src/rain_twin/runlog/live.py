@@ -125,7 +125,7 @@ class FoxgloveWriter:
 class ClientWatch(logging.Handler):
     """The SDK's word on its clients, as one line each through ``announce``: a client whose
     outbox filled (it does not keep up; the oldest messages are dropped) and, once that has
-    happened, the client's removal (it was dropped). The SDK says these in its log (Rust's,
+    happened, the client's removal (the SDK dropped it, or the server stopped). The SDK says these in its log (Rust's,
     routed to Python's ``logging`` by foxglove.set_log_level) and nowhere else; the rest of
     what it logs stays quiet, as without this."""
 
@@ -150,7 +150,7 @@ class ClientWatch(logging.Handler):
                     "full, the oldest are dropped (the run goes on)")
             elif gone and gone.group(1) in self.slow:
                 self.slow.discard(gone.group(1))
-                say(f"live: client {gone.group(1)} dropped: it stopped reading and its queue filled")
+                say(f"live: client {gone.group(1)} disconnected (it had not kept up)")
             elif record.levelno >= logging.WARNING:
                 say(f"live: foxglove: {msg}")
         except Exception:  # noqa: BLE001 -- a log handler never raises into the SDK's thread
@@ -179,8 +179,9 @@ def _watch_clients(announce: Callable[[str], None] | None) -> None:
             fg.set_log_level(logging.INFO)
         except Exception:  # noqa: BLE001 -- without the SDK's log the run only says less
             pass
-        for h in root.handlers[len(before):] if not before else ():
-            root.removeHandler(h)
+        if not before:
+            for h in list(root.handlers):
+                root.removeHandler(h)
     _WATCH.announce = announce
 
 
