@@ -40,7 +40,10 @@ def test_a_plugin_observer_that_raises_gets_one_line_and_a_finished_log(tmp_path
 
 def test_the_live_view_raising_is_exit_2_and_one_line(tmp_path, capsys, monkeypatch):
     pytest.importorskip("foxglove")
+    from rain_twin.runlog import live
     from rain_twin.runlog.live import LiveView
+
+    monkeypatch.setattr(live, "LINGER_S", 0.0)            # no viewer to linger for
 
     def on_poses(self, twin, poses):
         if twin.now > 0.5:

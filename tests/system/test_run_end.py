@@ -1,5 +1,6 @@
 """Every way a run ends leaves a finished log and summary.json: SIGTERM and SIGHUP as Ctrl-C
-does, and a second and third signal during the finishing cut nothing short.
+does (tests/system/test_scenarios_run.py has Ctrl-C's), and a second and third signal during
+the finishing cut nothing short.
 
 Each test starts `rain-twin scenario` in a subprocess (truth mode, no rendering: a six-robot
 roundabout that never ends on its own before its 600 s), waits until run.mcap has grown past
@@ -17,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import pytest
 
 from rain_twin.analysis import read_log, summarize
 
@@ -48,29 +48,27 @@ def _finished(out: Path) -> dict:
     return s
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
-def test_sigterm_and_sighup_end_a_run_as_ctrl_c_does(tmp_path, sig):
+def test_sigterm_ends_a_run_as_ctrl_c_does(tmp_path):
     proc = _start(tmp_path, "--no-render")
-    proc.send_signal(sig)
+    proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + sig, err
-    lines = err.strip().splitlines()
-    assert lines == [STOPPING.format(sig.name)], err
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines() == [STOPPING.format("SIGTERM")], err
     assert "INTERRUPTED" in out
     _finished(tmp_path)
 
 
-def test_signals_during_the_finishing_do_not_cut_it_short(tmp_path):
-    """Ctrl-C, then Ctrl-C and SIGTERM 50 ms apart: the finishing goes on (it says so once),
-    the mosaic is drawn as it would have been, the exit code is the first signal's."""
+def test_sighup_then_ctrl_c_twice_and_sigterm_finish_the_run_and_its_mosaic(tmp_path):
+    """SIGHUP (the terminal closed), then Ctrl-C, SIGTERM and Ctrl-C 50 ms apart during the
+    finishing: it goes on (saying so once), the mosaic is drawn as it would have been, and the
+    exit code is the first signal's."""
     proc = _start(tmp_path)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGHUP)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):
         time.sleep(0.05)
         proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 130, err
-    assert err.count("finishing the log, please wait") == 1 and "Traceback" not in err, err
-    assert err.strip().splitlines()[0] == STOPPING.format("SIGINT")
+    assert proc.returncode == 128 + signal.SIGHUP, err
+    assert err.strip().splitlines() == [STOPPING.format("SIGHUP"), "rain-twin: finishing the log, please wait"], err
     _finished(tmp_path)
-    assert (tmp_path / "mosaic.png").is_file()
+    assert (tmp_path / "mosaic.png").is_file() and "mosaic" in out
