@@ -162,6 +162,32 @@ def test_the_pacer_holds_simulated_time_to_the_wall_clock():
     assert wall[0] == pytest.approx(1.5)
 
 
+@pytest.mark.unit
+def test_a_stop_ends_the_wall_clock_waits_at_once():
+    """Ctrl-C during --live-wait (no viewer comes) or at a very low --live-rate: the wait ends
+    within WAIT_SLICE_S of the stop, not at its end."""
+    import threading
+    import time
+
+    from rain_twin.runlog.live import WAIT_SLICE_S, _wait_for_viewer
+
+    class NoViewer:
+        subscribed = threading.Event()
+
+    t0 = time.monotonic()
+    _wait_for_viewer(NoViewer(), 600.0, stopped=lambda: time.monotonic() - t0 > 0.2)
+    assert time.monotonic() - t0 < 0.2 + 2 * WAIT_SLICE_S
+    wall, slept = [0.0], []
+
+    def sleep(s: float) -> None:
+        slept.append(s)
+        wall[0] += s
+    pacer = Pacer(0.001, clock=lambda: wall[0], sleep=sleep, stopped=lambda: len(slept) >= 3)
+    pacer.wait(0.0)
+    pacer.wait(1.0)                     # 1000 s of wall at this rate
+    assert slept == [WAIT_SLICE_S] * 3
+
+
 def test_the_ready_layout_is_the_generated_one_and_names_logged_topics(live_run):
     from pathlib import Path
 

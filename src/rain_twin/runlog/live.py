@@ -49,6 +49,9 @@ CONTROL_ENCODING = "json"           # what the Teleop and 3-D panels publish in 
 # queued for a client reaches it.
 SUBSCRIBE_SETTLE_S = 0.25
 LINGER_S = 1.0
+# The longest a wall-clock wait (--live-wait for a viewer, the pacer at a low --live-rate) goes
+# without looking whether the run was told to stop: a Ctrl-C is taken within this long.
+WAIT_SLICE_S = 0.1
 # What a viewer that does not keep up costs the run: nothing. The SDK queues each client's
 # messages in a bounded outbox and drops the oldest when it fills (foxglove.start_server's
 # message_backlog_size; 1024, its default, holds about a second of a six-robot run at real
@@ -261,9 +264,17 @@ def _first_subscriber(control: Any = None) -> Any:
     return FirstSubscriber()
 
 
-def _wait_for_viewer(listener: Any, wait_s: float) -> None:
-    if wait_s > 0 and listener.subscribed.wait(wait_s):
-        time.sleep(SUBSCRIBE_SETTLE_S)
+def _wait_for_viewer(listener: Any, wait_s: float, stopped: Callable[[], bool] = lambda: False) -> None:
+    """Up to ``wait_s`` for a first subscription, in slices of WAIT_SLICE_S so a stop (Ctrl-C,
+    ``stopped``) ends the wait at once."""
+    deadline = time.monotonic() + wait_s
+    while not stopped():
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        if listener.subscribed.wait(min(left, WAIT_SLICE_S)):
+            time.sleep(SUBSCRIBE_SETTLE_S)
+            return
 
 
 class Pacer:
@@ -271,11 +282,12 @@ class Pacer:
     ``t_s / rate`` since the first call (``rate`` 0: never sleeps)."""
 
     def __init__(self, rate: float, clock: Callable[[], float] = time.perf_counter,
-                 sleep: Callable[[float], None] = time.sleep) -> None:
+                 sleep: Callable[[float], None] = time.sleep, stopped: Callable[[], bool] = lambda: False) -> None:
         if not rate >= 0:
             raise UserError(f"--live-rate {rate}: expected a number >= 0 (0 = as fast as possible)")
         self.rate = float(rate)
         self.clock, self.sleep = clock, sleep
+        self.stopped = stopped          # a stop asked for (Ctrl-C): sleep no longer than WAIT_SLICE_S more
         self._origin: tuple[float, float] | None = None   # (t_s, wall) of the first call
 
     def restart(self) -> None:
@@ -290,8 +302,9 @@ class Pacer:
             return
         due = self._origin[1] + (t_s - self._origin[0]) / self.rate
         ahead = due - self.clock()
-        if ahead > 0:
-            self.sleep(ahead)
+        while ahead > 0 and not self.stopped():
+            self.sleep(min(ahead, WAIT_SLICE_S))
+            ahead = due - self.clock()
 
 
 class LiveView(McapRecorder):
@@ -313,12 +326,21 @@ class LiveView(McapRecorder):
         if control:                 # the control panel (runlog/control.py): off unless asked for
             from rain_twin.runlog.control import ControlPanel
             self.control = ControlPanel(announce)
-        self.pacer = Pacer(rate)
+        self.pacer = Pacer(rate, stopped=self._stopped)
         self.wait_s = float(wait_s)
+        self._twin: Any = None
         self.announce = announce
         self.server: Any = None
         self.port: int | None = None
         self._waited = False
+
+    def on_start(self, twin: Any) -> None:
+        self._twin = twin
+        super().on_start(twin)
+
+    def _stopped(self) -> bool:
+        """The run was told to stop (Ctrl-C): no wall-clock wait holds it any longer."""
+        return self._twin is not None and self._twin.stop_requested
 
     def open_log(self, meta: dict) -> RunLog:
         fg = _foxglove()
@@ -344,7 +366,7 @@ class LiveView(McapRecorder):
             return
         if not self._waited:
             self._waited = True
-            _wait_for_viewer(self.listener, self.wait_s)
+            _wait_for_viewer(self.listener, self.wait_s, self._stopped)
         elif self.listener.subscribed.is_set():
             self.listener.wait_for(channel_id, SUBSCRIBE_SETTLE_S)
 
