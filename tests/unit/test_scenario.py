@@ -266,3 +266,54 @@ def test_one_declaration_bounds_a_file_a_flag_and_a_sweep_value():
         parse_values({"robots": ["9"]}, reference=False, name="roundabout")
     with pytest.raises(UserError, match="--robots 9: expected an integer 2..8"):
         scenario.load("roundabout").with_robots(9)
+
+
+HOSTILE_TOML = {
+    # 60 kB: one dotted key of 30,000 parts (tomllib: 26 s and 3.5 GiB, memory in the square of the parts)
+    "dotted": "a." * 30_000 + "b = 1\n",
+    # 1.8 kB: 900 nested arrays (tomllib recurses once per level: RecursionError)
+    "nested": "x = " + "[" * 900 + "]" * 900 + "\n",
+    # 20,001 keys, well inside 256 kB
+    "keys": "".join(f"k{i} = 1\n" for i in range(scenario.MAX_KEYS + 1)),
+}
+
+
+def test_hostile_toml_is_refused_in_one_line_before_tomllib_in_bounded_memory(tmp_path):
+    """Each hostile file is refused by the scan (one line naming the file and the line) in a process
+    whose address space is capped at 1 GiB: tomllib on the dotted file alone needs 3.5 GiB."""
+    import subprocess
+    import sys
+    paths = []
+    for kind, text in HOSTILE_TOML.items():
+        p = tmp_path / f"{kind}.toml"
+        p.write_text(GOOD + text)
+        paths.append(str(p))
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))\n"
+            "from rain_twin.scenario import schema\nfrom rain_twin.core.errors import UserError\n"
+            "for p in sys.argv[1:]:\n"
+            "    try:\n        schema.load(p)\n    except UserError as e:\n        print(e)\n"
+            "    else:\n        print('accepted', p)\n")
+    out = subprocess.run([sys.executable, "-c", code, *paths], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) == 3, out.stdout
+    dotted, nested, many = lines
+    assert dotted.startswith(f"{paths[0]}: line 9: a dotted key of more than {scenario.MAX_KEY_PARTS} parts")
+    assert nested.startswith(f"{paths[1]}: line 9: arrays or tables nested more than {scenario.MAX_NESTING} deep")
+    assert many.startswith(f"{paths[2]}: line ") and f"more than {scenario.MAX_KEYS} keys" in many
+
+
+def test_the_scan_reads_strings_and_comments_as_tomllib_does(tmp_path):
+    """Dots, brackets and ``=`` inside strings and comments are not keys or nesting; quoted key parts
+    count as parts; every built-in, example and layout passes well inside the bounds."""
+    deep = "[" * (scenario.MAX_NESTING + 1)
+    text = (f'description = "{deep} a.b.c = ' + "x." * 40 + '"\n'
+            f"# {deep} " + "y." * 40 + "\n" + GOOD + "[faults]\n# '''\n")
+    scenario.load(write(tmp_path, text))
+    scenario.prescan('x = """' + '"' + "." * 50 + '\\""" ' + deep + '"""\n', "s")
+    with pytest.raises(UserError, match="dotted key"):
+        scenario.prescan(".".join(['"a"'] * (scenario.MAX_KEY_PARTS + 1)) + " = 1\n", "s")
+    root = Path(__file__).resolve().parents[2]
+    for f in [*root.glob("src/rain_twin/scenario/builtin/*.toml"), *root.glob("examples/*.toml"),
+              *root.glob("tests/layouts/*.toml")]:
+        scenario.prescan(f.read_text(), str(f))

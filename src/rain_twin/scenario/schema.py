@@ -941,10 +941,89 @@ def load_data(name_or_path: str) -> tuple[dict[str, Any], str]:
     else:
         raise UserError(f"unknown scenario '{name_or_path}': expected one of {', '.join(builtin_names())} "
                         f"or a path to a .toml file")
+    prescan(text, source)
     try:
         return tomllib.loads(text), source
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{source}: not valid TOML ({exc})") from None
+
+
+# --- what tomllib is handed: bounded by a scan of the text first ---------------------------
+# tomllib's cost is not linear in every shape of text that fits the file's 256 kB. Measured on the
+# 2-core machine (Python 3.11's tomllib): one dotted key of N parts (``a.a.a...b = 1``) costs time
+# and memory in N squared (tomllib records a flag for every prefix of it: 4,000 parts 0.28 s and
+# 74 MB, 8,000 parts 1.1 s and 259 MB; 30,000 parts, a 60 kB file, 26 s and 3.5 GiB), and an
+# array or inline table nested N deep recurses once per level (900 nested arrays, 1.8 kB, end in a
+# RecursionError). 4,000 distinct keys or tables cost 0.02-0.05 s: a key count alone is cheap, but
+# every key becomes an error pydantic lists when it is unknown. The scan below counts, outside
+# strings and comments, the parts of each dotted key, the depth of brackets and braces, and the
+# keys (every ``=``) and table headers, and refuses a file past any bound before tomllib reads it,
+# in one linear pass (about 30 ms for 256 kB).
+# The built-ins, the examples and the test layouts use at most 2 parts in a key (``[lighting]``
+# ``shadows``: ``[[lighting.shadows]]``), nest 3 deep (``shadows = [{center = [x, y]}]``) and hold
+# at most 36 keys and headers (docs/guide/scenarios.md, "Limits", has the counts); the largest
+# file the schema admits (1000 events, 100 obstacles, 100 shadows, 8 robots and 8 cameras, every
+# key written) holds about 5,000. The bounds are far above those and far below where tomllib's
+# cost shows.
+MAX_KEY_PARTS = 16       # parts of one dotted key or table header: 16 parts cost tomllib nothing
+MAX_NESTING = 32         # arrays and inline tables inside each other: far below Python's recursion limit
+MAX_KEYS = 20_000        # keys and table headers in one file: 4x the largest the schema admits (20,000
+                         # unknown keys are refused in 0.34 s, 53 MB; 9,900 [[faults.ir_dead]] load in 0.25 s)
+_TOKEN = re.compile(r'''
+    (?P<mlb>"""(?:\\[\s\S]|[^\\])*?"{3,5})     # a multi-line basic string (up to two quotes before its end)
+  | (?P<mll>\'\'\'[\s\S]*?'{3,5})              # a multi-line literal string
+  | (?P<str>"(?:\\.|[^"\\\n])*"|'[^'\n]*')     # a basic or literal string on one line
+  | (?P<comment>\#[^\n]*)
+  | (?P<nl>\n)
+  | (?P<open>[\[{])
+  | (?P<close>[\]}])
+  | (?P<dot>\.)
+  | (?P<eq>=)
+  | (?P<space>[ \t\r]+)
+  | (?P<word>[A-Za-z0-9_+:-]+)
+  | (?P<other>.)
+''', re.VERBOSE)
+
+
+def prescan(text: str, source: str) -> None:
+    """Refuse TOML text whose shape would cost tomllib more than its size says (the constants above):
+    a dotted key of more than :data:`MAX_KEY_PARTS` parts, brackets nested deeper than
+    :data:`MAX_NESTING`, more than :data:`MAX_KEYS` keys and table headers. A string or a comment is
+    skipped whole; text the scan misreads is refused by tomllib afterwards, never let through."""
+    line, depth, parts, count, line_start = 1, 0, 1, 0, True
+    for m in _TOKEN.finditer(text):
+        kind = m.lastgroup
+        if kind == "dot":
+            parts += 1
+            if parts > MAX_KEY_PARTS:
+                raise UserError(f"{source}: line {line}: a dotted key of more than {MAX_KEY_PARTS} parts: "
+                                f"expected at most {MAX_KEY_PARTS} (the schema's keys have 2)")
+            continue
+        if kind in ("space", "word", "str"):
+            line_start = line_start and kind == "space"
+            continue
+        parts = 1
+        if kind in ("mlb", "mll"):
+            line += m.group().count("\n")
+        elif kind == "nl":
+            line += 1
+            line_start = True
+            continue
+        elif kind == "open":
+            if line_start and depth == 0:
+                count += 1                   # a table header
+            depth += 1
+            if depth > MAX_NESTING:
+                raise UserError(f"{source}: line {line}: arrays or tables nested more than {MAX_NESTING} deep: "
+                                f"expected at most {MAX_NESTING} (a scenario's are 3)")
+        elif kind == "close":
+            depth = max(0, depth - 1)
+        elif kind == "eq":
+            count += 1
+        if count > MAX_KEYS:
+            raise UserError(f"{source}: line {line}: more than {MAX_KEYS} keys and tables: expected at most "
+                            f"{MAX_KEYS} (the largest scenario the limits admit holds about 5,000)")
+        line_start = False
 
 
 def load(name_or_path: str) -> Scenario:
