@@ -200,6 +200,26 @@ def test_bad_scenario_files_exit_2_naming_the_problem(text, needle, tmp_path):
 
 
 @pytest.mark.integration
+@pytest.mark.parametrize("hz, period", [(30, "33.333"), (7, "142.857")])
+def test_ordinary_camera_rates_run_in_lockstep_with_a_notice(hz, period, tmp_path, capsys):
+    """30 Hz and 7 Hz are not whole 1 ms periods: the lockstep camera takes each frame at the
+    nearest step and says so in one line (they ended in a RateError traceback); a duration that is
+    not a whole step is refused in one line before any folder is made."""
+    path = tmp_path / "cam.toml"
+    path.write_text(f'name = "cam"\nseed = 1\nduration_s = 0.8\n[localization]\nmode = "truth"\n'
+                    f'camera_hz = {hz}\n[timing]\nmodel = "lockstep"\n'
+                    f'[[robots]]\nid = 1\nstart = [-0.3, 0, 0]\ngoal = [0.3, 0]\n')
+    assert main(["scenario", str(path), "--out", str(tmp_path / "run"), "--no-progress", "--no-render"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith(f"rain-twin: notice: {path}: localization.camera_hz = {hz}: a frame every {period} "
+                          f"physics steps of 1 ms") and err.count("\n") == 1
+    with pytest.raises(SystemExit) as ex:
+        main(["scenario", str(path), "--duration", "1.0005", "--out", str(tmp_path / "d")])
+    assert ex.value.code == 2 and not (tmp_path / "d").exists()
+    assert "(the nearest: 1.0 s or 1.001 s), got '1.0005'" in capsys.readouterr().err
+
+
+@pytest.mark.integration
 def test_unknown_scenario_and_bad_arguments_exit_2(capsys):
     assert main(["scenario", "gap_pasage"]) == 2
     assert "unknown scenario 'gap_pasage'" in capsys.readouterr().err

@@ -160,6 +160,15 @@ def test_every_builtin_states_its_profile(name):
      "key 'events[0].robot' = 4"),
     (lambda t: t.replace('duration_s = 5.0', 'duration_s = nan'), "expected a finite number"),
     (lambda t: t + '\n[lighting]\nmode = "shadows"\n', "at least one patch"),
+    # a time the scheduler cannot hit (not a whole 1 ms step) is refused naming the nearest ones
+    (lambda t: t.replace('duration_s = 5.0', 'duration_s = 1.0005'),
+     "key 'duration_s' = 1.0005: expected a whole number of 1 ms physics steps (the nearest: 1.0 s or 1.001 s)"),
+    (lambda t: t.replace('duration_s = 5.0', 'duration_s = 0.0004'), "(the nearest: 0.001 s)"),
+    (lambda t: t + '\n[[events]]\nat_s = 1.00001\nkind = "rebind"\nrobot = 1\ncoac = "apf_only"\n',
+     "key 'events[0].at_s' = 1.00001: expected a whole number of 1 ms physics steps"),
+    (lambda t: t + '\n[[faults.i2c_nack]]\nrobot = 1\nslave = "apf"\nat_s = 0.1234\n',
+     "key 'faults.i2c_nack[0].at_s' = 0.1234: expected a whole number of 1 ms physics steps (the nearest: "
+     "0.123 s or 0.124 s)"),
 ])
 def test_bad_files_name_the_problem(tmp_path, edit, needle):
     path = write(tmp_path, edit(GOOD))

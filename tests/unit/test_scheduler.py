@@ -68,3 +68,18 @@ def test_after_rounds_up_to_a_whole_step(sched):
     sched.after(0.0023, lambda: seen.append(sched.step), name="late")
     sched.run_until(0.01)
     assert seen == [3]
+
+
+def test_a_fractional_period_runs_at_the_nearest_step_when_asked(sched):
+    """``nearest_step``: a 30 Hz task on the 1 ms step runs 30 times a second, each run at the step
+    nearest k / 30 s (33 or 34 steps apart, never drifting); without it the period is an error."""
+    from rain_twin.core import units
+    steps = []
+    sched.every(1 / 30, lambda: steps.append(sched.step), name="cam", phase_s=0.5, nearest_step=True)
+    sched.run_until(1.5)
+    assert steps == [500 + round(k * 1000 / 30) for k in range(31)]
+    assert {b - a for a, b in zip(steps, steps[1:])} == {33, 34}
+    with pytest.raises(RateError):
+        sched.every(1 / 7, lambda: None, name="cam7")
+    # the arenas' timestep is the one the scenario checks its times against
+    assert sched.timestep == units.PHYSICS_TIMESTEP_S

@@ -344,6 +344,20 @@ def test_the_command_line(tmp_path, capsys):
         parser.parse_args(["sweep", "gap_passage", "--seeds", "0"])
 
 
+@pytest.mark.integration
+def test_a_sweep_whose_every_run_failed_exits_2_saying_why(tmp_path, capsys):
+    """Every row failed: nothing was measured, so the command is an error (exit 2, one line naming the
+    first failure and the CSV with every row's), after the table and the files are written."""
+    from rain_twin.apps import cli
+    out = tmp_path / "bad"
+    assert cli.main(["sweep", "roundabout", "--reference", "--seeds", "2", "--param", "robots=6", "--param",
+                     "radius_m=0.3", "--workers", "1", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]      # after the sweep's announcement
+    assert err.startswith("rain-twin: error: all 2 runs of the sweep failed; the first: ")
+    assert "initial reserved discs overlap" in err and str(out / "results.csv") in err
+    assert (out / "results.csv").is_file()
+
+
 # --- Ray -----------------------------------------------------------------------------------
 def _ray_unavailable() -> str | None:
     try:

@@ -303,6 +303,8 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     sc = replace(sc, **changes)
     if args.profile is not None:
         sc = sc.with_policy(profile=args.profile)
+    for line in sc.notices():
+        print(f"rain-twin: notice: {line}", file=sys.stderr)
     _import_mujoco()       # after the scenario's checks (a bad file is refused in milliseconds), before any folder
     from rain_twin.apps.run import ScenarioRun
 

@@ -137,12 +137,12 @@ def parse_param_args(texts: Iterable[str]) -> dict[str, list[str]]:
         key, sep, values = text.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise UserError(f"--param {text!r}: expected key=v1,v2,... (e.g. camera_hz=5,10)")
+            raise UserError(f"--param {keys.shown(text)}: expected key=v1,v2,... (e.g. camera_hz=5,10)")
         if key in out:
-            raise UserError(f"--param {key}: given twice; list all its values once (key=v1,v2)")
+            raise UserError(f"--param {keys.shorten(key)}: given twice; list all its values once (key=v1,v2)")
         vals = [v.strip() for v in values.split(",")]
         if not values.strip() or any(v == "" for v in vals):
-            raise UserError(f"--param {text!r}: empty value; expected key=v1,v2,...")
+            raise UserError(f"--param {keys.shown(text)}: empty value; expected key=v1,v2,...")
         out[key] = vals
     return out
 
@@ -155,7 +155,7 @@ def _reference_value(key: str, raw: Any) -> Any:
             return keys.check_text(ReferenceKnobs, key, text)
         return keys.check_key(ReferenceKnobs, key, raw)
     except ValueError as exc:
-        raise UserError(f"--param {key}={text}: expected {exc}") from None
+        raise UserError(f"--param {keys.shorten(key + '=' + str(text))}: expected {exc}") from None
 
 
 def twin_path(key: str) -> str:
@@ -165,8 +165,9 @@ def twin_path(key: str) -> str:
         return TWIN_KEYS[key]
     if "." in key and all(key.split(".")):
         return key
-    raise UserError(f"--param {key}: unknown scenario key (sweepable: {', '.join(sorted(TWIN_KEYS))}, or their "
-                    f"paths in a scenario file, e.g. faults.localization_dropout)")
+    raise UserError(f"--param {keys.shorten(key)}: unknown scenario key (sweepable: "
+                    f"{', '.join(sorted(TWIN_KEYS))}, or their paths in a scenario file, "
+                    f"e.g. faults.localization_dropout)")
 
 
 def _scalar(raw: Any) -> Any:
@@ -178,8 +179,9 @@ def _scalar(raw: Any) -> Any:
     if text.lower() in ("true", "false"):
         return text.lower() == "true"
     try:
+        scenario_mod.prescan(f"v = {text}", "--param")      # 900 nested brackets: no RecursionError
         value = tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, UserError):
         return text
     return value if isinstance(value, (int, float, str)) else text
 
@@ -195,7 +197,8 @@ def _parse_combo(data: Mapping[str, Any], source: str, combo: Mapping[str, Any],
     for key in combo:
         path = twin_path(key)
         if path.startswith("roundabout.") and "roundabout" not in data:
-            raise UserError(f"--param {key}: {source} is not a roundabout scenario (no [roundabout] table)")
+            raise UserError(f"--param {keys.shorten(key)}: {source} is not a roundabout scenario "
+                            f"(no [roundabout] table)")
     try:
         return scenario_mod.parse(scenario_mod.with_overrides(data, {twin_path(k): v for k, v in combo.items()}),
                                   source)
@@ -223,15 +226,16 @@ def parse_values(params: Mapping[str, Sequence[Any]], *, reference: bool, name: 
         if key == "seed":
             raise UserError("--param seed: the seeds are set by --seeds N and --first-seed S")
         if reference and key not in known:
-            raise UserError(f"--param {key}: unknown reference GRP key (sweepable: {', '.join(sorted(known))})")
+            raise UserError(f"--param {keys.shorten(key)}: unknown reference GRP key "
+                            f"(sweepable: {', '.join(sorted(known))})")
         if not values:
-            raise UserError(f"--param {key}: no values")
+            raise UserError(f"--param {keys.shorten(key)}: no values")
         if reference:
             conv = tuple(_reference_value(key, v) for v in values)
         else:
             twin_path(key)
-            conv = tuple(_typed(key, _parse_combo(*base, {key: _scalar(v)}, f"{key}={str(v).strip()}"), _scalar(v))
-                         for v in values)
+            conv = tuple(_typed(key, _parse_combo(*base, {key: _scalar(v)}, keys.shorten(f"{key}={str(v).strip()}")),
+                                _scalar(v)) for v in values)
         if len(set(conv)) != len(conv):
             raise UserError(f"--param {key}: a value is repeated ({', '.join(map(str, conv))})")
         out[key] = conv
@@ -728,7 +732,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
           f"{', INTERRUPTED' if result.interrupted else ''}")
     for kind, path in result.files.items():
         print(f"{kind:8s} {path}")
-    return 130 if result.interrupted else 0
+    if result.interrupted:
+        return 130
+    if done and failed == done:
+        # nothing was measured: a sweep of failed rows is an error, not a result (exit 2)
+        first = next(str(r["error"]) for r in result.rows if r["status"] == "failed")
+        raise UserError(f"all {done} runs of the sweep failed; the first: {keys.shorten(first.splitlines()[0])} "
+                        f"(every row's error: {result.files.get('results', 'results.csv')})")
+    return 0
 
 
 def add_sweep_command(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:

@@ -34,6 +34,9 @@ def s_to_ns(t_s: float) -> int:
 
 RESOLUTION_X = 640
 RESOLUTION_Y = 480
+# The physics timestep (s) of every arena, models/arena/*.xml's <option timestep>: time is counted in
+# these steps (sim/scheduler.py), so a scenario's times are checked against it before a model is built.
+PHYSICS_TIMESTEP_S = 0.001
 CAMERA_HEIGHT_M = 2.0         # §6.1: "telecamera posta a 2 m di altezza"
 CAMERA_FOVY_DEG = 40.0        # chosen: vertical FOV of a VGA webcam of the Orbit's class
 _HALF_W_M = CAMERA_HEIGHT_M * math.tan(math.radians(CAMERA_FOVY_DEG) / 2) * RESOLUTION_X / RESOLUTION_Y

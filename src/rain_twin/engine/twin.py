@@ -307,7 +307,8 @@ class Twin:
         for t in GOAL_SEND_TIMES_S:
             s.at(t, lambda: self.task.send_goals(self), name="goals")
         if self.timing is None:
-            s.every(1.0 / self.sc.camera_hz, self.sensing.localise, name="localise", phase_s=FIRST_LOCALISATION_S)
+            s.every(1.0 / self.sc.camera_hz, self.sensing.localise, name="localise", phase_s=FIRST_LOCALISATION_S,
+                    nearest_step=True)       # 30 Hz: every frame at the step nearest k / 30 s (Scenario.notices)
         else:
             self.sensing.start_capture()
         s.every(POSE_PERIOD_S, self._poses, name="poses", phase_s=0.0)

@@ -120,11 +120,13 @@ def refuse(expected: str) -> PydanticCustomError:
 
 # --- the builders: one call declares a key -------------------------------------------------
 def number(default: Any, limit: Limit, doc: str, *, profiles: Mapping[str, Any] | None = None,
-           bound: str | None = None) -> Any:
+           bound: str | None = None, check: Callable[[float], str | None] | None = None) -> Any:
     """A finite number in ``limit`` (an integer is taken as the number). ``bound``: the range in
-    words when schema.parse narrows ``limit`` from other keys."""
+    words when schema.parse narrows ``limit`` from other keys, or with the rule ``check`` (what was
+    expected, or None) adds to it."""
     key = Key(doc, "number", f"a number {bound or limit.expected()}", limit, profiles=profiles, bound=bound)
-    return _field(default, key, allow_inf_nan=False, **limit.constraints())
+    checks = () if check is None else (_checked(check),)
+    return _field(default, key, *checks, allow_inf_nan=False, **limit.constraints())
 
 
 def integer(default: Any, limit: Limit | None, doc: str, *, noun: str = "an integer",
@@ -315,7 +317,7 @@ def refusal(exc: ValidationError, model: type[Table], data: Any, source: str) ->
             field = here.model_fields.get(part)
             if field is None:
                 # repr: a quoted TOML key may hold a newline, and the CLI prints one line
-                return UserError(f"{source}: unknown key {_join(path, part)!r} (known here: "
+                return UserError(f"{source}: unknown key {shown(_join(path, part))} (known here: "
                                  f"{', '.join(sorted(here.model_fields))})")
             path, value, key, item = _join(path, part), _at(value, part), key_of(field), False
             here = key.table if key.kind == "table" else None
@@ -342,12 +344,21 @@ def _expected(err: Mapping[str, Any], key: Key) -> str:
     return key.expected
 
 
+def shorten(text: str) -> str:
+    """``text`` as a message shows it: cut to its first SHOWN_CHARS characters and ``...`` when it is
+    longer than MAX_SHOWN_CHARS (every value, key and error a scenario message echoes goes through here)."""
+    return text if len(text) <= MAX_SHOWN_CHARS else text[:SHOWN_CHARS] + "..."
+
+
+def shown(value: Any) -> str:
+    """The repr of ``value``, shortened: a quoted key or string may hold a newline or be 250 kB long,
+    and the CLI prints one line."""
+    return shorten(repr(value))
+
+
 def fail(source: str, path: str, value: Any, expected: str) -> UserError:
     """``SOURCE: key 'PATH' = VALUE: expected EXPECTED``, on one line."""
-    shown = repr(value)
-    if len(shown) > MAX_SHOWN_CHARS:
-        shown = shown[:SHOWN_CHARS] + "..."
-    return UserError(f"{source}: key '{path}' = {shown}: expected {expected}")
+    return UserError(f"{source}: key '{path}' = {shown(value)}: expected {expected}")
 
 
 def _shown(value: Any, key: Key) -> Any:

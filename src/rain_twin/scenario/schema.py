@@ -128,6 +128,34 @@ LIMITS: dict[str, Limit] = {
                                span=True),
 }
 MAX_DURATION_S = LIMITS["duration_s"].hi
+
+# --- times on the physics clock ------------------------------------------------------------
+# The scheduler counts time in physics steps (sim/scheduler.py; models/arena/*.xml's timestep), and a
+# time a file sets (duration_s, events[].at_s, faults.i2c_nack[].at_s) must be a whole number of them
+# (sim.scheduler.steps_for: 1.0005 s ended the run in a RateError after its log was opened). Such a
+# time is refused at parse time, naming the nearest accepted values, rather than rounded: it is the
+# experiment's own figure, written in the file and the log's metadata, and a whole millisecond is
+# as fine as anyone writes one. A rate (localization.camera_hz) is not refused: 30 Hz and 7 Hz are
+# ordinary camera rates, and the lockstep camera takes each frame at the physics step nearest its
+# exact time (engine/twin.py).
+STEP_MS = f"{1000 * units.PHYSICS_TIMESTEP_S:g} ms"
+
+
+def _on_step(t: float) -> str | None:
+    """None if ``t`` (s) is a whole number of physics steps, else what was expected: the nearest ones."""
+    from rain_twin.sim.scheduler import RateError, steps_for
+
+    try:
+        steps_for(t, units.PHYSICS_TIMESTEP_S, "")
+        return None
+    except RateError:
+        n = t / units.PHYSICS_TIMESTEP_S
+        near = [round(k * units.PHYSICS_TIMESTEP_S, 9) for k in (math.floor(n), math.ceil(n)) if k > 0]
+        return (f"a whole number of {STEP_MS} physics steps (the nearest: "
+                f"{' or '.join(f'{v!r} s' for v in near)})")
+
+
+ON_STEP = f"a whole number of {STEP_MS} physics steps"
 HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degrees either way
 SHADOW_CENTRE_LIMIT_M = 5.0         # a shadow patch's centre: within the 6 x 6 m open floor and then some
 HEADING = Limit(-HEADING_LIMIT_DEG, HEADING_LIMIT_DEG, "deg")
@@ -250,7 +278,8 @@ class Localization(Table):
                        "vision (rendered frames and the recogniser) or truth (MuJoCo poses with the "
                        "recogniser's measured noise)")
     camera_hz: float = number(10.0, Limit(0.0, MAX_CAMERA_HZ, "Hz", open_lo=True),
-                              "the rate at which the camera's frames are localised")
+                              "the rate at which the camera's frames are localised (lockstep: each frame at "
+                              "the 1 ms physics step nearest its exact time, said in a notice when that rounds)")
     recognizer: str = plugin("sift", RECOGNIZERS, "localiser",
                              "sift, aruco, or \"module:Class\" (your own localiser, docs/api.md)")
     truth_outside_view: str = choice("unseen", TRUTH_OUTSIDE_VIEW,
@@ -383,7 +412,8 @@ class I2cNack(Table):
     robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
                          bound=ROBOT_REF)
     slave: str = choice(REQUIRED, I2C_SLAVES, "the I2C slave that stops acknowledging")
-    at_s: float = number(0.0, Limit(0.0, MAX_DURATION_S, "s"), "from this simulated time on")
+    at_s: float = number(0.0, Limit(0.0, MAX_DURATION_S, "s"), "from this simulated time on", check=_on_step,
+                         bound=f"{Limit(0.0, MAX_DURATION_S, 's').bounds()}, {ON_STEP}")
 
 
 class Faults(Table):
@@ -446,7 +476,8 @@ class Robot(Table):
 class Event(Table):
     """A timed event: Fig. 3.6's rebinding of a robot's COAC component."""
 
-    at_s: float = number(REQUIRED, Limit(0.0, MAX_DURATION_S, "s"), "when", bound=">= 0.0 and <= duration_s")
+    at_s: float = number(REQUIRED, Limit(0.0, MAX_DURATION_S, "s"), "when", check=_on_step,
+                         bound=f">= 0.0 and <= duration_s, {ON_STEP}")
     kind: str = choice(REQUIRED, EVENT_KINDS, "rebind: the robot's COAC component is replaced")
     robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
                          bound=ROBOT_REF)
@@ -472,7 +503,8 @@ class ScenarioFile(Table):
     description: str = text("", LIMITS["description_chars"], "one line for `rain-twin scenarios`")
     seed: int = integer(REQUIRED, LIMITS["seed"], "every random draw of the run derives from it",
                         noun="a non-negative integer")
-    duration_s: float = number(REQUIRED, LIMITS["duration_s"], "how long a run lasts, in simulated time")
+    duration_s: float = number(REQUIRED, LIMITS["duration_s"], "how long a run lasts, in simulated time",
+                               check=_on_step, bound=f"{LIMITS['duration_s'].bounds()}, {ON_STEP}")
     arena: str = choice("lab", tuple(ARENA_LIMITS_M), "lab (1.80 x 1.30 m, walled) or open_floor (6 x 6 m)")
     policy: Policy = table(Policy, "the COAC component, the profile and the twin's choices on top of it")
     localization: Localization = table(Localization, "how the robots are localised")
@@ -644,6 +676,16 @@ class Scenario:
     def to_dict(self) -> dict[str, Any]:
         """The resolved scenario as plain data (the MCAP ``scenario`` metadata)."""
         return asdict(self)
+
+    def notices(self) -> list[str]:
+        """One line for each value the run rounds to the physics clock (the CLI prints them): a
+        lockstep camera period that is not a whole number of physics steps."""
+        steps = 1.0 / (self.camera_hz * units.PHYSICS_TIMESTEP_S)
+        if self.timing != "lockstep" or abs(steps - round(steps)) <= 1e-9 * steps:
+            return []
+        return [f"{self.source}: localization.camera_hz = {self.camera_hz:g}: a frame every {steps:.3f} physics "
+                f"steps of {STEP_MS}; with timing.model = 'lockstep' each frame is taken at the step nearest its "
+                f"exact time (at most {500 * units.PHYSICS_TIMESTEP_S:g} ms off, {self.camera_hz:g} frames a second)"]
 
     def twin_choices(self) -> dict[str, Any]:
         """The resolved [policy] keys whose values are not the thesis's (empty: the thesis)."""

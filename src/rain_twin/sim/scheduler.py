@@ -43,6 +43,11 @@ class Task:
     next_step: int
     cancelled: bool = False
     runs: int = 0
+    # a period of a fractional number of steps (``every(..., nearest_step=True)``): run k is at the
+    # step nearest first_step + k * ratio, so the rate is exact over time and no run is more than
+    # half a step from its exact time (0: a whole period_steps)
+    ratio: float = 0.0
+    first_step: int = 0
 
     def cancel(self) -> None:
         self.cancelled = True
@@ -89,13 +94,26 @@ class Scheduler:
         return task
 
     def every(self, period_s: float, callback: Callable[[], None], *, name: str,
-              phase_s: float | None = None, priority: int = 0) -> Task:
-        """Run ``callback`` every ``period_s``; first at ``now + phase_s`` (default one period)."""
-        period = steps_for(period_s, self.timestep, f"period of task {name!r}")
+              phase_s: float | None = None, priority: int = 0, nearest_step: bool = False) -> Task:
+        """Run ``callback`` every ``period_s``; first at ``now + phase_s`` (default one period).
+
+        A period that is not a whole number of steps raises :class:`RateError`, unless
+        ``nearest_step``: then each run is at the step nearest its exact time (``1 / 30`` s on a
+        1 ms step: 33 or 34 steps apart, 30 runs a second, none more than half a step off).
+        """
+        try:
+            period = steps_for(period_s, self.timestep, f"period of task {name!r}")
+            ratio = 0.0
+        except RateError:
+            if not (nearest_step and period_s / self.timestep >= 1.0):
+                raise
+            ratio = period_s / self.timestep
+            period = round(ratio)
         if period <= 0:
             raise RateError(f"period of task {name!r} must be positive, got {period_s} s")
         phase = period if phase_s is None else steps_for(phase_s, self.timestep, f"phase of task {name!r}")
-        return self._push(Task(name, callback, period, priority, self.step + phase))
+        return self._push(Task(name, callback, period, priority, self.step + phase, ratio=ratio,
+                               first_step=self.step + phase))
 
     def at(self, t_s: float, callback: Callable[[], None], *, name: str, priority: int = 0) -> Task:
         """Run ``callback`` once at simulated time ``t_s`` (not in the past)."""
@@ -136,7 +154,8 @@ class Scheduler:
                 self.tasks_run += 1
                 task.callback()
                 if task.period_steps and not task.cancelled:
-                    task.next_step = self.step + task.period_steps
+                    task.next_step = (task.first_step + round(task.runs * task.ratio) if task.ratio
+                                      else self.step + task.period_steps)
                     self._push(task)
             if should_stop is not None and should_stop():
                 return
