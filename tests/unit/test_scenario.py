@@ -326,3 +326,34 @@ def test_the_scan_reads_strings_and_comments_as_tomllib_does(tmp_path):
     for f in [*root.glob("src/rain_twin/scenario/builtin/*.toml"), *root.glob("examples/*.toml"),
               *root.glob("tests/layouts/*.toml")]:
         scenario.prescan(f.read_text(), str(f))
+
+
+@pytest.mark.parametrize("ch", ["\x85", "\x9b", "\u2028", "\u2029", "\u202e", "\u200b", "\x1b", "\x7f"])
+def test_names_with_control_characters_by_unicode_category_are_refused(tmp_path, ch):
+    """Cc (C0 and C1 controls: NEL U+0085, CSI U+009B), Cf (bidi overrides, zero-width space), Zl and Zp
+    (U+2028, U+2029) in a name or a description are refused, naming the character."""
+    for key in ("name", "description"):
+        escaped = f"\\u{ord(ch):04x}"          # as a TOML escape: raw, TOML itself refuses some
+        text = GOOD.replace('name = "t"', f'{key} = "a{escaped}b"' + ('\nname = "t"' if key != "name" else ""))
+        with pytest.raises(UserError, match=rf"key '{key}' = .*: expected text on one line, without control "
+                                            rf"characters \(U\+{ord(ch):04X}, Unicode category"):
+            scenario.load(write(tmp_path, text))
+    scenario.load(write(tmp_path, GOOD.replace('name = "t"', 'name = "café δ-run ✓"')))
+
+
+def test_long_keys_and_values_are_echoed_shortened(tmp_path):
+    """A 250 kB quoted key (or value) is shown as its first characters and '...': the line stays short."""
+    long = "k" * 250_000
+    for text in (f'"{long}" = 1\n' + GOOD, GOOD.replace('name = "t"', f'name = "{long}"')):
+        with pytest.raises(UserError) as err:
+            scenario.load(write(tmp_path, text))
+        msg = str(err.value)
+        assert len(msg) < 400 and "kkk..." in msg and "\n" not in msg
+
+
+def test_a_gap_just_short_of_its_bound_is_printed_with_the_digits_that_show_it(tmp_path):
+    """0.996 cm of clearance against 1 cm reads 0.996 cm (it read "is 1.0 cm ... at least 1 cm")."""
+    block = '\n[[obstacles]]\nname = "b"\ncenter = [{x}, 0.0]\nsize = [0.1, 0.1]\n'
+    x = 0.07 + 0.05 + 0.00996           # chassis half-length + half the box + 0.996 cm
+    with pytest.raises(UserError, match=r"is 0\.996 cm from obstacle 'b' .*at least 1 cm clear of it"):
+        scenario.load(write(tmp_path, GOOD.replace("90.0", "0.0") + block.format(x=x)))

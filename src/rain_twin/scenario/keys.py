@@ -19,6 +19,7 @@ schema.py has the reason for pydantic.
 from __future__ import annotations
 
 import math
+import unicodedata
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -37,6 +38,12 @@ MAX_SHOWN_CHARS = 100
 SHOWN_CHARS = 60
 _REFUSED = "scenario_value"    # the pydantic error type of a check written here (ctx: "expected")
 SEED_MAX = 2 ** 63 - 1          # written so in messages
+# The characters a name or a description may not hold, by their Unicode general category
+# (unicodedata.category; Unicode's chapter 4.5): Cc, the C0 and C1 controls (a newline, ESC, U+0085
+# NEL, U+009B CSI, which a terminal acts on); Cf, format characters (U+200B, U+202E, the bidi
+# overrides that reorder what a terminal shows); Zl and Zp, U+2028 and U+2029, the line and
+# paragraph separators (a second line in the one-line listing).
+CONTROL_CATEGORIES = ("Cc", "Cf", "Zl", "Zp")
 
 
 @dataclass(frozen=True)
@@ -179,8 +186,10 @@ def text(default: Any, limit: Limit, doc: str, *, check: Callable[[str], str | N
             raise refuse("a name that is not blank")
         if not limit.ok(len(value)):
             raise refuse(f"a string of {limit.expected()}")
-        if any(ord(ch) < 32 or ord(ch) == 127 for ch in value):
-            raise refuse("text on one line, without control characters")
+        bad = next((ch for ch in value if unicodedata.category(ch) in CONTROL_CATEGORIES), None)
+        if bad is not None:
+            raise refuse(f"text on one line, without control characters (U+{ord(bad):04X}, Unicode category "
+                         f"{unicodedata.category(bad)}: {', '.join(CONTROL_CATEGORIES)} are refused)")
         return value
     checks = (one_line,) if check is None else (one_line, _checked(check))
     return _field(default, Key(doc, "string", f"a string of {limit.expected()}", limit, bound=bound), *checks)
@@ -354,6 +363,16 @@ def shown(value: Any) -> str:
     """The repr of ``value``, shortened: a quoted key or string may hold a newline or be 250 kB long,
     and the CLI prints one line."""
     return shorten(repr(value))
+
+
+def beside(value: float, bound: float) -> str:
+    """``value`` with the fewest decimals (one or more) that still show it on its side of ``bound``: a
+    0.996 cm gap against 1 cm reads 0.996, not 1.0 ("is 1.0 cm ... expected at least 1 cm")."""
+    for n in range(1, 10):
+        text = f"{value:.{n}f}"
+        if float(text) != bound and (float(text) < bound) == (value < bound):
+            return text
+    return repr(value)
 
 
 def fail(source: str, path: str, value: Any, expected: str) -> UserError:

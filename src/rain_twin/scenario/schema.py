@@ -900,7 +900,7 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
                 f"{r.robot_id}'s {what} at {list(getattr(r, what))}")
 
     def gap(d: float) -> str:
-        return "overlaps" if d <= 0 else f"is {100 * d:.1f} cm from"
+        return "overlaps" if d <= 0 else f"is {keys.beside(100 * d, 100 * START_CLEARANCE_M)} cm from"
 
     chassis = [(r.start[0], r.start[1], length, width, math.radians(r.start[2])) for r in sc.robots]
     boxes = [(o.center[0], o.center[1], o.size[0], o.size[1], math.radians(o.yaw_deg)) for o in sc.obstacles]
@@ -935,7 +935,8 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
                 if d < GRP_START_DISC_SEPARATION_M:
                     raise UserError(
                         f"{src}: {key(i, 'start')}: its reserved-disc centre ({units.R_C_CM:g} cm to its left) "
-                        f"is {100 * d:.1f} cm from robot {sc.robots[j].robot_id}'s; with coac = '{sc.coac}' "
+                        f"is {keys.beside(100 * d, 100 * GRP_START_DISC_SEPARATION_M)} cm from robot "
+                        f"{sc.robots[j].robot_id}'s; with coac = '{sc.coac}' "
                         f"expected at least {100 * GRP_START_DISC_SEPARATION_M:g} cm (the GRP's cone is empty "
                         f"when they coincide; docs/design/engine.md)")
     half = width / 2
@@ -943,7 +944,7 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
         for k, box in enumerate(boxes):
             d = geometry.rect_distance((r.goal[0], r.goal[1], 0.0, 0.0, 0.0), box)
             if d < half:
-                where = "is inside" if d <= 0 else f"is {100 * d:.1f} cm from"
+                where = "is inside" if d <= 0 else f"is {keys.beside(100 * d, 100 * half)} cm from"
                 raise UserError(f"{src}: {key(i, 'goal')}: the goal {where} obstacle '{sc.obstacles[k].name}' "
                                 f"(obstacles[{k}]); expected at least half the chassis' width "
                                 f"({100 * half:g} cm) from it, or the chassis cannot reach it")
