@@ -334,7 +334,8 @@ def valid_scenarios(draw) -> dict:
         x, y = CELLS[k]
         return [x + draw(st.floats(-0.01, 0.01)), y + draw(st.floats(-0.01, 0.01))]
 
-    duration = draw(st.floats(0.0, scenario.MAX_DURATION_S, exclude_min=True))
+    # times are whole 1 ms physics steps (schema.ON_STEP); the others are refused naming the nearest
+    duration = draw(st.integers(1, round(scenario.MAX_DURATION_S * 1000))) / 1000
     data = {"name": draw(name_text), "seed": draw(st.integers(0, 2 ** 63 - 1)),
             "duration_s": duration, "arena": arena}
     if draw(st.booleans()):
@@ -379,9 +380,9 @@ def valid_scenarios(draw) -> dict:
     if "i2c_nack" in FIELDS:
         data["faults"]["i2c_nack"] = [{"robot": draw(st.sampled_from(ids)),
                                        "slave": draw(st.sampled_from(["grp", "apf", "motor"])),
-                                       "at_s": draw(st.floats(0.0, scenario.MAX_DURATION_S))}
+                                       "at_s": draw(st.integers(0, round(scenario.MAX_DURATION_S * 1000))) / 1000}
                                       for _ in range(draw(st.integers(0, 2)))]
-    data["events"] = [{"at_s": draw(st.floats(0.0, duration)), "kind": "rebind",
+    data["events"] = [{"at_s": draw(st.integers(0, round(duration * 1000))) / 1000, "kind": "rebind",
                        "robot": draw(st.sampled_from(ids)), "coac": draw(st.sampled_from(scenario.COAC_CHOICES))}
                       for _ in range(draw(st.integers(0, 2)))]
     return data

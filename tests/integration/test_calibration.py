@@ -136,3 +136,47 @@ def test_calibrate_writes_the_yaml_names_the_guide_gives(tmp_path, capsys):
     assert cli.main(["calibrate", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "is a folder, expected the YAML file" in err[0]
+
+
+def test_a_failed_calibration_is_one_line_naming_the_file_and_camera_and_leaves_no_markers(tmp_path, monkeypatch,
+                                                                                           capsys):
+    """A camera whose calibration fails (here made to) ends the run in one line naming the scenario
+    file and the camera; the build leaves no markers/ or calibration behind, and a folder that holds
+    only what a run made (markers/ from an older failed run) is reused with --force."""
+    from rain_twin.apps import cli
+    from rain_twin.apps.run import run_scenario
+    from rain_twin.scenario import schema
+
+    def fails(out_path, **kw):
+        raise UserError("calibration: the checkerboard lying on the floor was not found")
+    monkeypatch.setattr(calib_scene, "calibrate", fails)
+    sc = schema.load("lost_localization_two_cameras")
+    out = tmp_path / "run"
+    with pytest.raises(UserError) as err:
+        run_scenario(sc, out, progress=False)
+    assert str(err.value) == ("scenario 'lost_localization_two_cameras': cameras[0] 'west' could not be calibrated: "
+                              "calibration: the checkerboard lying on the floor was not found")
+    assert sorted(p.name for p in out.iterdir()) == [], "the build left its files"
+    (out / "markers").mkdir()                     # what an older failed run left
+    (out / "markers" / "rain1.png").write_bytes(b"")
+    monkeypatch.undo()
+    assert cli.main(["scenario", "gap_passage", "--localization", "truth", "--duration", "0.5", "--no-render",
+                     "--no-progress", "--out", str(out)]) == 2
+    assert "holds 1 entry and no run" in capsys.readouterr().err
+    assert cli.main(["scenario", "gap_passage", "--localization", "truth", "--duration", "0.5", "--no-render",
+                     "--no-progress", "--out", str(out), "--force"]) == 0
+    assert not (out / "markers").exists() and (out / "run.mcap").is_file()
+
+
+def test_every_camera_the_limits_admit_calibrates_at_its_edges(tmp_path):
+    """Two cameras at the edge of what vision/rig.py admits calibrate: a 0.5 m, 100 deg camera (seed 1
+    found no held pose at its highest height and raised; the rig now tries lower), and one whose
+    floor boards lie beyond the lab's walls (calibrated on the open floor instead)."""
+    from rain_twin.hardware.camera import CameraMount
+    from rain_twin.vision import rig
+    low = CameraMount("low", 0.0, 0.0, 0.5, 100.0, 640, 480)
+    side = CameraMount("side", 1.5, 0.0, 2.0, 40.0, 640, 480)
+    for mount, seed, n in ((low, 1, 20), (side, 0, 8)):
+        assert rig.calibration_problem(mount.height_m, mount.fovy_deg, mount.width, mount.height) is None
+        res = calibrate(tmp_path / f"{mount.name}.yaml", n_poses=n, seed=seed, mount=mount)
+        assert res.focal_error_rel < 0.01 and res.camera_position_error_m < 0.02, (mount, res.summary())

@@ -252,3 +252,29 @@ def test_two_cameras_same_seed_same_run():
         got.append(rec)
     assert len(got[0].fixes) >= 8 and got[0].fixes == got[1].fixes
     np.testing.assert_array_equal(np.array(got[0].poses), np.array(got[1].poses))
+
+
+@pytest.mark.parametrize("camera, lacks", [
+    ({"height_m": 0.5, "fovy_deg": 10.0}, "a view of the 44 x 36 cm calibration checker"),
+    ({"height_m": 2.4, "fovy_deg": 100.0, "resolution": [160, 120]}, "squares on the floor at least 10 px wide"),
+    ({"resolution": [320, 240]}, "(here 8.6 px"),
+])
+def test_a_camera_the_rig_cannot_calibrate_is_refused_naming_the_file_and_the_camera(camera, lacks):
+    """Inside every key's bounds, a camera whose view cannot show the calibration board (vision/rig.py)
+    is refused in one line when the file is read: it ended in a traceback (RuntimeError) or a line
+    naming neither the file nor the camera during the run's calibration."""
+    low = {**WEST, "name": "low", "position": [0.4, 0.3], **camera}
+    with pytest.raises(UserError) as err:
+        scenario.parse({**BASE, "arena": "open_floor", "cameras": [WEST, EAST, low]}, "cams.toml")
+    msg = str(err.value)
+    assert msg.startswith("cams.toml: key 'cameras[2]' (camera 'low': ") and lacks in msg and "\n" not in msg
+
+
+def test_the_rig_admits_the_built_in_cameras_and_its_criterion_matches_its_measurements():
+    """The thesis's camera and the built-ins' pass; the floor squares are what a render measures:
+    13.2 px at 2 m, 40 deg, 480 px (9 x 7 corners 4 cm apart, vision/rig.py)."""
+    from rain_twin.vision import rig
+    assert rig.calibration_problem(2.0, 40.0, 640, 480) is None
+    for cam in scenario.load(TWO).cameras:
+        assert rig.calibration_problem(cam.height_m, cam.fovy_deg, *cam.resolution) is None
+    assert rig.floor_square_px(2.0, 40.0, 480) == pytest.approx(13.2, abs=0.05)

@@ -84,7 +84,10 @@ def _run_dir(out: Path | None, name: str, *, force: bool = False) -> tuple[Path,
             raise UserError(f"--out {out}: is a file, expected a run folder")
         entries = list(out.iterdir())
         if entries:
-            if not any((out / s).exists() for s in RUN_SIGNS):
+            # a run's own entries alone (markers/, a calibration: what a run that failed before its
+            # log left) are a run's too: --force replaces them
+            leftovers = force and len(_run_files(out)) == len(entries)
+            if not leftovers and not any((out / s).exists() for s in RUN_SIGNS):
                 raise UserError(f"--out {out}: holds {len(entries)} {'entry' if len(entries) == 1 else 'entries'} "
                                 f"and no run (no "
                                 f"{' or '.join(RUN_SIGNS)}); choose an empty or a new folder")
@@ -169,7 +172,11 @@ def cmd_calibrate(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UserError(f"--out {args.out}: cannot create its folder ({exc.strerror})") from None
     for mount, out in _calibration_targets(args):
-        result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
+        try:
+            result = calibrate(out, n_poses=args.poses, seed=args.seed, mount=mount)
+        except UserError as exc:
+            raise UserError(f"{args.scenario or 'the arena'}: camera '{mount.name}' could not be calibrated: "
+                            f"{exc}") from None
         print(f"{mount.name}: {result.summary()}")          # its last words are "wrote <file>"
     return 0
 

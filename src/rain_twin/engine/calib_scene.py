@@ -22,6 +22,7 @@ import mujoco
 import numpy as np
 
 from rain_twin.core import names
+from rain_twin.core.errors import UserError
 from rain_twin.hardware.camera import (
     OVERHEAD_MOUNT,
     CameraMount,
@@ -32,53 +33,46 @@ from rain_twin.hardware.camera import (
 )
 from rain_twin.world.assembly import mjcf      # dm_control.mjcf, imported without GL (core/gl.py)
 from rain_twin.vision import calibration as vcal
-from rain_twin.vision.calibration import BOARD_INNER_CORNERS, BOARD_SQUARE_M, Calibration
+from rain_twin.vision import rig
+from rain_twin.vision.calibration import Calibration
+from rain_twin.vision.rig import (  # noqa: F401 - the rig's geometry, as this module has always named it
+    BOARD_BORDER_SQUARES,
+    BOARD_INNER_CORNERS,
+    BOARD_SQUARE_M,
+    BOARD_THICKNESS_M,
+    FLOOR_PLACES,
+    HELD_LOWEST_M,
+    HELD_MIN_VIEW_M,
+    board_size_m,
+)
 
 BOARD_BODY = "calib_board"
 BOARD_GEOM = "calib_board"
 BOARD_TEXTURE = "calib_board"
-BOARD_BORDER_SQUARES = 1          # white margin around the checker, as findChessboardCorners needs
-BOARD_THICKNESS_M = 0.004
 _TEX_PX_PER_SQUARE = 32
 
-# Where the board lies flat on the floor for the extrinsics: three known places (x, y, yaw),
-# spread over the frame so that solvePnP sees a wide, non-degenerate set of floor points.
 # Held views: 20 poses give focal length ~0.1 % and the principal point ~1 px from the
 # truth in 0.7 s of rendering and solving (docs/design/vision.md).
 DEFAULT_N_POSES = 20
-
-FLOOR_PLACES: tuple[tuple[float, float, float], ...] = ((0.0, 0.0, 0.0), (-0.55, 0.32, 0.25), (0.55, -0.32, -0.2))
-
-
-# Half the floor a held board needs in view at its highest (m): the board's half-diagonal
-# tilted (0.48 x 0.40 m -> ~0.3 m) and a margin; the 2 m camera has 0.33 m there.
-HELD_MIN_VIEW_M = 0.32
+# A held height at which no pose of the board fits the view in 200 draws is tried again this
+# many times, each a quarter of the way further down to HELD_LOWEST_M (more floor in view there):
+# a narrow camera's highest held board has only HELD_MIN_VIEW_M of room (0.5 m and 100 deg: no pose
+# at 0.23 m for seed 1). A height where a pose is found is never moved, so those poses do not change.
+HELD_RETRIES = 4
 
 
 def floor_places(mount: CameraMount = OVERHEAD_MOUNT) -> list[tuple[float, float, float]]:
     """:data:`FLOOR_PLACES` (laid out for the 2 m overhead camera) moved under ``mount``, scaled to its
     footprint and turned with it: the same three places in its image (exactly FLOOR_PLACES for the
     overhead camera)."""
-    ref_u, ref_v = OVERHEAD_MOUNT.half_extent_m()
-    hu, hv = mount.half_extent_m()
-    a = math.radians(mount.yaw_deg)
-    c, s = math.cos(a), math.sin(a)
-    out = []
-    for x0, y0, yaw in FLOOR_PLACES:
-        du, dv = x0 * (hu / ref_u), y0 * (hv / ref_v)
-        out.append((mount.x + (c * du - s * dv), mount.y + (s * du + c * dv), yaw + a))
-    return out
+    return rig.floor_places(mount.x, mount.y, mount.height_m, mount.fovy_deg, mount.width, mount.height,
+                            mount.yaw_deg)
 
 
 def _board_dims() -> tuple[int, int]:
     """Squares across and down, including the white border."""
     cols, rows = BOARD_INNER_CORNERS
     return cols + 1 + 2 * BOARD_BORDER_SQUARES, rows + 1 + 2 * BOARD_BORDER_SQUARES
-
-
-def board_size_m() -> tuple[float, float]:
-    nx, ny = _board_dims()
-    return nx * BOARD_SQUARE_M, ny * BOARD_SQUARE_M
 
 
 def checkerboard_png() -> bytes:
@@ -203,28 +197,39 @@ class CalibrationRig:
         # the highest board: 0.45 of the way down from the camera (1.1 m under the 2 m camera),
         # or lower where a narrow or low camera could not hold the whole board in view there
         top = min(0.55 * mt.height_m, mt.height_m - HELD_MIN_VIEW_M / math.tan(math.radians(mt.fovy_deg / 2)))
-        heights = np.linspace(0.15, top, n)
+        heights = np.linspace(HELD_LOWEST_M, top, n)
         tilts = np.radians(np.linspace(15.0, 45.0, n))
         rng.shuffle(tilts)
         for k in range(n):
-            for _ in range(200):
-                tilt_axis_angle = rng.uniform(0, 2 * np.pi)
-                axis = np.array([math.cos(tilt_axis_angle), math.sin(tilt_axis_angle), 0.0])
-                turn = rng.uniform(-0.6, 0.6) + math.radians(mt.yaw_deg)      # as it looks in the image
-                rot = _rot_axis_angle(axis, tilts[k]) @ _rot_axis_angle(np.array([0, 0, 1.0]), turn)
-                # half the height of the view at this distance: the board may go to the edges
-                reach = (mt.height_m - heights[k]) * math.tan(math.radians(mt.fovy_deg / 2))
-                du, dv = rng.uniform(-reach, reach) * mt.width / mt.height, rng.uniform(-reach, reach)
-                a = math.radians(mt.yaw_deg)
-                pos = np.array([mt.x + (math.cos(a) * du - math.sin(a) * dv),
-                                mt.y + (math.sin(a) * du + math.cos(a) * dv), heights[k]])
-                pose = BoardPose(pos, rot)
-                if self.fully_visible(pose):
-                    poses.append(pose)
+            pose = self._held_pose(rng, heights[k], tilts[k])
+            for j in range(1, HELD_RETRIES + 1):
+                if pose is not None or heights[k] <= HELD_LOWEST_M:
                     break
-            else:
-                raise RuntimeError(f"no visible board pose at height {heights[k]:.2f} m")
+                pose = self._held_pose(rng, heights[k] - j / HELD_RETRIES * (heights[k] - HELD_LOWEST_M), tilts[k])
+            if pose is None:
+                raise UserError(f"no pose of the held checkerboard {heights[k]:.2f} m up fits its view "
+                                f"({mt.height_m:g} m up, fovy {mt.fovy_deg:g} deg)")
+            poses.append(pose)
         return poses
+
+    def _held_pose(self, rng: np.random.Generator, z: float, tilt: float) -> BoardPose | None:
+        """A held pose ``z`` up, tilted ``tilt``, that the camera sees whole (200 draws), or None."""
+        mt = self.mount
+        for _ in range(200):
+            tilt_axis_angle = rng.uniform(0, 2 * np.pi)
+            axis = np.array([math.cos(tilt_axis_angle), math.sin(tilt_axis_angle), 0.0])
+            turn = rng.uniform(-0.6, 0.6) + math.radians(mt.yaw_deg)      # as it looks in the image
+            rot = _rot_axis_angle(axis, tilt) @ _rot_axis_angle(np.array([0, 0, 1.0]), turn)
+            # half the height of the view at this distance: the board may go to the edges
+            reach = (mt.height_m - z) * math.tan(math.radians(mt.fovy_deg / 2))
+            du, dv = rng.uniform(-reach, reach) * mt.width / mt.height, rng.uniform(-reach, reach)
+            a = math.radians(mt.yaw_deg)
+            pos = np.array([mt.x + (math.cos(a) * du - math.sin(a) * dv),
+                            mt.y + (math.sin(a) * du + math.cos(a) * dv), z])
+            pose = BoardPose(pos, rot)
+            if self.fully_visible(pose):
+                return pose
+        return None
 
 
 @dataclass(frozen=True)
@@ -257,9 +262,23 @@ def calibrate(out_path: Path | str, n_poses: int = DEFAULT_N_POSES, seed: int = 
 
     Intrinsics from the held views (``cv2.calibrateCamera``), extrinsics from the floor
     views (``cv2.solvePnP``); the result is written with ``cv2.FileStorage`` to ``out_path``.
+
+    The room is ``arena``; a camera the lab cannot calibrate (its floor places beyond the lab's
+    walls, or its squares too small on the lab's darker floor) is calibrated again on the open
+    floor, the same floor plane without walls: every camera vision/rig.calibration_problem admits
+    calibrates there, and one the lab calibrates is calibrated in the lab as before.
     """
     if n_poses < 6:
         raise ValueError(f"n_poses={n_poses}: calibrateCamera needs at least 6 views")
+    try:
+        return _calibrate(out_path, n_poses, seed, arena, mount)
+    except UserError:
+        if arena != "lab":
+            raise
+        return _calibrate(out_path, n_poses, seed, "open_floor", mount)
+
+
+def _calibrate(out_path: Path | str, n_poses: int, seed: int, arena: str, mount: CameraMount) -> CalibrationResult:
     size = (mount.width, mount.height)
     with CalibrationRig(arena, mount) as rig:
         held = [rig.render(p) for p in rig.held_poses(n_poses, seed)]

@@ -220,8 +220,14 @@ class Sensing:
         from rain_twin.vision.server import VisualServer
 
         single = len(self.channels) == 1
-        calibs = [calibrate(out_dir / ("calibration.yaml" if single else f"calibration-{ch.name}.yaml"),
-                            seed=sc.seed, mount=ch.mount).calibration for ch in self.channels]
+        calibs = []
+        for i, ch in enumerate(self.channels):
+            try:
+                calibs.append(calibrate(out_dir / ("calibration.yaml" if single else f"calibration-{ch.name}.yaml"),
+                                        seed=sc.seed, mount=ch.mount).calibration)
+            except UserError as exc:       # one line naming the file and the camera (the rig's says neither)
+                which = f"cameras[{i}] '{ch.name}'" if sc.cameras else f"the arena's '{ch.name}' camera"
+                raise UserError(f"{sc.source}: {which} could not be calibrated: {exc}") from None
         with RobotDB(out_dir / "robots.sqlite") as db:
             for rid in self.robots:
                 db.add_robot(rid, f"172.16.0.{rid}", marker_views(rid))

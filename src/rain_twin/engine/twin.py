@@ -184,7 +184,12 @@ class Twin:
             self._tmp = Path(tempfile.mkdtemp(prefix="rain-twin-"))
             self.out_dir = self._tmp
         self.build_started = time.perf_counter()
-        self._build()
+        before = set(p.name for p in self.out_dir.iterdir()) if self.out_dir.is_dir() else set()
+        try:
+            self._build()
+        except BaseException:
+            self._discard_build(before)
+            raise
         observers: list[TwinObserver] = []
         if self.log_dir is not None:
             observers += self.recorders(self.out_dir, self.render_frames)
@@ -284,6 +289,25 @@ class Twin:
         self._last_datagram: dict[int, tuple[float, bytes]] = {}
         self.task = Task(sc, self.robots, self.loc_rng)
         self.sensing = Sensing(self, mounts, loc_seq, base_dir)
+
+    # what _build writes into the run folder before the first step: the marker textures, the
+    # calibrations and the robot database (engine/sensing.py)
+    BUILD_ENTRIES = ("markers", "calibration.yaml", "robots.sqlite", "robots.sqlite-journal")
+
+    def _discard_build(self, before: set[str]) -> None:
+        """A build that failed (a camera that cannot be calibrated) leaves nothing of its own behind:
+        no ``markers/`` or calibration that would make the folder look like a run's leftovers."""
+        if self._tmp is not None:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+            return
+        try:
+            made = [p for p in self.out_dir.iterdir() if p.name not in before
+                    and (p.name in self.BUILD_ENTRIES or (p.name.startswith("calibration-") and p.suffix == ".yaml"))]
+        except OSError:
+            return
+        for p in made:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() and not p.is_symlink() else p.unlink(missing_ok=True)
 
     def _wire(self, rid: int, robot: Robot) -> None:
         def datagram(payload: bytes) -> None:

@@ -53,6 +53,7 @@ from rain_twin.core import geometry, names, units
 from rain_twin.core.errors import UserError
 from rain_twin.core.protocol import MAX_ROBOTS
 from rain_twin.scenario import keys
+from rain_twin.vision import rig
 from rain_twin.scenario.keys import (
     REQUIRED,
     Limit,
@@ -782,6 +783,12 @@ def parse(data: dict[str, Any], source: str) -> Scenario:
     cameras = tuple(CameraPlacement(c.name, tuple(c.position), c.height_m, c.fovy_deg,  # type: ignore[arg-type]
                                     tuple(c.resolution), c.yaw_deg) for c in file.cameras)
     _unique("cameras[].name", [c.name for c in cameras], "unique camera names", fail)
+    for i, c in enumerate(cameras):
+        problem = rig.calibration_problem(c.height_m, c.fovy_deg, *c.resolution)
+        if problem is not None:        # vision/rig.py: the rig's board must be seen, or the run fails in calibration
+            raise UserError(f"{source}: key 'cameras[{i}]' (camera '{c.name}': height_m = {c.height_m:g}, fovy_deg = "
+                            f"{c.fovy_deg:g}, resolution = {list(c.resolution)}): expected a camera the calibration "
+                            f"rig can calibrate: {problem}")
 
     def inside(path: str, xy: tuple[float, ...]) -> None:
         lx, ly = arena_limits(file.arena, cameras)

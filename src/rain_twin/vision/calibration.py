@@ -28,13 +28,8 @@ import cv2
 import numpy as np
 
 from rain_twin.core.errors import UserError
-
-# --- the checkerboard the calibration rig shows (chosen) --------------------------------
-# 9 x 7 inner corners (10 x 8 squares of 4 cm = 40 x 32 cm): at 2 m a square spans
-# ~13 px, enough for cornerSubPix, and the board still fits the frame when raised to
-# ~1 m below the camera for the tilted views.
-BOARD_INNER_CORNERS = (9, 7)       # (columns, rows), as cv2.findChessboardCorners wants them
-BOARD_SQUARE_M = 0.04
+# the checkerboard the calibration rig shows (vision/rig.py has it and where it is shown)
+from rain_twin.vision.rig import BOARD_INNER_CORNERS, BOARD_SQUARE_M
 
 # findChessboardCorners / cornerSubPix settings
 _FIND_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
