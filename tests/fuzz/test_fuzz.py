@@ -43,6 +43,7 @@ from hypothesis import strategies as st
 from rain_twin.apps import cli
 
 from rain_twin.scenario import schema as scenario
+from rain_twin.scenario.keys import CONTROL_CATEGORIES
 from rain_twin.analysis import Log, read_log, summarize
 from rain_twin.tmote.crtk import Runtime
 from rain_twin.core.errors import UserError
@@ -313,7 +314,10 @@ def assert_round_trips(sc: scenario.Scenario, tmp: Path) -> None:
 
 
 # Text a name may hold: no control characters (scenario.parse refuses them: one-line messages)
-name_text = st.text(st.characters(blacklist_categories=("Cc", "Cs")), min_size=1, max_size=10).filter(str.strip)
+# what a name may hold: no control characters by Unicode category (keys.CONTROL_CATEGORIES), no surrogates
+TEXT_CHARS = st.characters(blacklist_categories=(*CONTROL_CATEGORIES, "Cs"))
+name_text = st.text(TEXT_CHARS, min_size=1, max_size=10).filter(str.strip)
+geom_name_text = name_text.filter(lambda n: scenario._geom_name(n) is None)     # an obstacle's: its geom's
 # Starts, goals and obstacles of valid scenarios sit on cells 0.375 m apart (jittered 1 cm):
 # two chassis (half-diagonal 9.6 cm) never meet, reserved-disc centres (15 cm to each robot's
 # left) stay >= 5.5 cm apart, a 15 cm box on a free cell clears every chassis and goal, and
@@ -339,7 +343,7 @@ def valid_scenarios(draw) -> dict:
     data = {"name": draw(name_text), "seed": draw(st.integers(0, 2 ** 63 - 1)),
             "duration_s": duration, "arena": arena}
     if draw(st.booleans()):
-        data["description"] = draw(st.text(st.characters(blacklist_categories=("Cc", "Cs")), max_size=20))
+        data["description"] = draw(st.text(TEXT_CHARS, max_size=20))
     if draw(st.booleans()):
         data["policy"] = {"coac": draw(st.sampled_from(scenario.COAC_CHOICES)),
                           "profile": draw(st.sampled_from(scenario.PROFILES)),
@@ -349,9 +353,9 @@ def valid_scenarios(draw) -> dict:
                           "coac_cycle_on": draw(st.sampled_from(scenario.COAC_CYCLE_ON))}
     if draw(st.booleans()):
         data["localization"] = {"mode": draw(st.sampled_from(scenario.LOCALIZATION_MODES)),
-                                "camera_hz": draw(st.floats(0.0, scenario.MAX_CAMERA_HZ, exclude_min=True)),
+                                "camera_hz": draw(st.floats(scenario.MIN_CAMERA_HZ, scenario.MAX_CAMERA_HZ)),
                                 "recognizer": draw(st.sampled_from(scenario.RECOGNIZERS))}
-    shadows = [{"center": xy(), "radius": draw(st.floats(0.0, 2.0, exclude_min=True))}
+    shadows = [{"center": xy(), "radius": draw(st.floats(scenario.MIN_SHADOW_RADIUS_M, 2.0))}
                for _ in range(draw(st.integers(0, 2)))]
     data["lighting"] = {"mode": "shadows" if shadows and draw(st.booleans()) else "uniform",
                         "shadows": shadows, "shadow_level": draw(st.floats(0.0, 1.0))}
@@ -370,9 +374,9 @@ def valid_scenarios(draw) -> dict:
         free = [k for k in free if k not in goals]
         data["robots"] = [{"id": i, "start": cell(k) + [draw(st.floats(-360.0, 360.0))], "goal": cell(g)}
                           for i, k, g in zip(ids, starts, goals)]
-        names_ = draw(st.lists(name_text, unique=True, max_size=min(3, len(free))))
+        names_ = draw(st.lists(geom_name_text, unique=True, max_size=min(3, len(free))))
         data["obstacles"] = [{"name": n, "center": cell(k), "yaw_deg": draw(st.floats(-360.0, 360.0)),
-                              "size": [draw(st.floats(0.0, 0.15, exclude_min=True)) for _ in range(2)]}
+                              "size": [draw(st.floats(scenario.MIN_OBSTACLE_SIDE_M, 0.15)) for _ in range(2)]}
                              for n, k in zip(names_, free)]
     if "ir_dead" in FIELDS:
         data["faults"]["ir_dead"] = [{"robot": draw(st.sampled_from(ids)), "sensor": draw(st.integers(1, 5))}
@@ -591,6 +595,8 @@ def test_cli_flags_take_the_scenario_bounds(flag, value, tmp_path_factory):
         ok = limit.ok(v) and (flag == "--seed" or math.isfinite(v))
     except ValueError:
         ok = False
+    if ok and flag == "--duration":
+        ok = scenario._on_step(v) is None          # a whole number of physics steps, or refused naming the nearest
     parser = cli.build_parser()
     if ok:
         args = parser.parse_args(["scenario", "gap_passage", flag, text])
@@ -599,6 +605,33 @@ def test_cli_flags_take_the_scenario_bounds(flag, value, tmp_path_factory):
         with contextlib.redirect_stderr(io.StringIO()) as err, pytest.raises(SystemExit) as exc:
             parser.parse_args(["scenario", "gap_passage", flag, text])
         assert exc.value.code == 2 and f"argument {flag}: expected" in err.getvalue()
+
+
+@fuzz(30)
+@given(data=valid_scenarios(), timing=st.sampled_from(["lab", "lockstep"]), jitter=st.floats(0.0, 4.0),
+       duration_ms=st.integers(500, 1500))
+def test_accepted_scenarios_run_in_truth_mode_without_a_traceback(data, timing, jitter, duration_ms,
+                                                                    tmp_path_factory):
+    """Whatever the validator accepts runs: an accepted scenario (any arena, robots, obstacles, faults,
+    events, camera rate, policy; the lab's or the exact clocks) run for up to 1.5 s of simulated time
+    in truth mode writes a complete log and its summary, or raises a one-line UserError; never
+    anything else (a camera rate that was not a whole number of steps ended in a RateError)."""
+    from rain_twin.apps.run import run_scenario
+
+    duration = duration_ms / 1000
+    data = {**data, "duration_s": duration, "timing": {"model": timing, "jitter_scale": jitter},
+            "localization": {**data.get("localization", {}), "mode": "truth"},
+            "events": [{**e, "at_s": min(e["at_s"], duration)} for e in data["events"]]}
+    sc = scenario.parse(data, "generated")
+    out = tmp_path_factory.mktemp("run")
+    try:
+        result = run_scenario(sc, out, render=False, progress=False)
+    except UserError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert result.summary["sim_time_s"] <= duration + 1e-9
+    log = read_log(out / "run.mcap")         # complete: read to its footer
+    assert log.problem is None, log.problem
 
 
 @fuzz(60)

@@ -119,8 +119,8 @@ def test_param_parsing_good():
     (["camera_hz=5"], True, "--param camera_hz: unknown reference GRP key"),
     (["seed=1,2"], False, "--param seed: the seeds are set by --seeds"),
     (["camera_hz=fast"], False, "--param camera_hz=fast: scenario 'roundabout': key 'localization.camera_hz' = "
-                                "'fast': expected a number > 0.0 and <= 30.0"),
-    (["camera_hz=0"], False, "key 'localization.camera_hz' = 0.0: expected a number > 0.0"),
+                                "'fast': expected a number >= 0.1 and <= 30.0"),
+    (["camera_hz=0"], False, "key 'localization.camera_hz' = 0.0: expected a number >= 0.1"),
     (["camera_hz=nan"], False, "--param camera_hz=nan: scenario 'roundabout': key 'localization.camera_hz' = nan: "
                                "expected a finite number"),
     (["localization_dropout=1.5"], False, "--param localization_dropout=1.5: scenario 'roundabout': key "

@@ -161,6 +161,16 @@ HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degree
 SHADOW_CENTRE_LIMIT_M = 5.0         # a shadow patch's centre: within the 6 x 6 m open floor and then some
 HEADING = Limit(-HEADING_LIMIT_DEG, HEADING_LIMIT_DEG, "deg")
 MAX_OBSTACLE_SIDE_M = 2.0           # an obstacle's side: longer than the lab's 1.80 m floor
+# An obstacle's shortest side: MuJoCo refuses a box whose size rounds to 0 ("size 0 must be positive
+# in geom": 1e-300 m passed the "> 0" bound); 1 mm is thinner than any block a 14 cm chassis meets.
+MIN_OBSTACLE_SIDE_M = 0.001
+# The slowest camera: a frame every 10 s. 5e-324 Hz passed the "> 0" bound and made the frame period
+# infinite (an OverflowError in the scheduler and the lab's timing); slower than 0.1 Hz a robot at
+# cruise speed (0.3 m/s) drives 3 m between fixes, the open floor's half-width (the thesis ran 10 Hz).
+MIN_CAMERA_HZ = 0.1
+# A shadow patch's smallest radius: its occluder is a MuJoCo cylinder (world/lighting.py), refused
+# when its size rounds to 0 as an obstacle's is; 1 cm is smaller than a marker's 12 cm plate.
+MIN_SHADOW_RADIUS_M = 0.01
 
 # --- what is physically possible at the start (docs/design/engine.md) -------------
 # Every chassis (names.CHASSIS_*, 14 x 13 cm) starts at least this far from every obstacle,
@@ -278,7 +288,7 @@ class Localization(Table):
     mode: str = choice("vision", LOCALIZATION_MODES,
                        "vision (rendered frames and the recogniser) or truth (MuJoCo poses with the "
                        "recogniser's measured noise)")
-    camera_hz: float = number(10.0, Limit(0.0, MAX_CAMERA_HZ, "Hz", open_lo=True),
+    camera_hz: float = number(10.0, Limit(MIN_CAMERA_HZ, MAX_CAMERA_HZ, "Hz"),
                               "the rate at which the camera's frames are localised (lockstep: each frame at "
                               "the 1 ms physics step nearest its exact time, said in a notice when that rounds)")
     recognizer: str = plugin("sift", RECOGNIZERS, "localiser",
@@ -309,7 +319,7 @@ class Shadow(Table):
 
     center: list[float] = vector(REQUIRED, 2, "x, y in m", "the disc's centre", check=_in_floor,
                                  bound=f"x, y within +-{SHADOW_CENTRE_LIMIT_M:g} m")
-    radius: float = number(REQUIRED, Limit(0.0, 2.0, "m", open_lo=True), "the disc's radius")
+    radius: float = number(REQUIRED, Limit(MIN_SHADOW_RADIUS_M, 2.0, "m"), "the disc's radius")
 
 
 class Lighting(Table):
@@ -443,18 +453,36 @@ INSIDE = ("inside the arena: |x| <= {0[0]}, |y| <= {0[1]} m in the lab, {1[0]}, 
               ARENA_LIMITS_M["lab"], ARENA_LIMITS_M["open_floor"], OPEN_FLOOR_CAMERAS_LIMITS_M)
 
 
+SIDE_LENGTHS = f"lengths >= {MIN_OBSTACLE_SIDE_M:g} and <= {MAX_OBSTACLE_SIDE_M:g} m"
+
+
 def _side_lengths(size: list[float]) -> str | None:
-    return None if min(size) > 0 and max(size) <= MAX_OBSTACLE_SIDE_M else \
-        f"lengths > 0 and <= {MAX_OBSTACLE_SIDE_M:g} m"
+    return None if min(size) >= MIN_OBSTACLE_SIDE_M and max(size) <= MAX_OBSTACLE_SIDE_M else SIDE_LENGTHS
+
+
+# An obstacle's name is its MuJoCo geom's (world/assembly.py), beside the arena's own geoms: it may
+# not be one of theirs (dm_control refuses a duplicated identifier), hold dm_control.mjcf's scoping
+# '/' (the robots' geoms are "rain1/..."), nor U+FFFE or U+FFFF, which XML 1.0's Char excludes (the
+# model is compiled from XML; lxml refuses them).
+RESERVED_GEOMS = (names.FLOOR_GEOM, *names.WALL_GEOMS)
+OCCLUDER_GEOM = re.compile(r"shadow_occluder_\d+")       # world/lighting.py's shadow patches
+
+
+def _geom_name(name: str) -> str | None:
+    if "/" in name or "\ufffe" in name or "\uffff" in name:
+        return "a name without '/', U+FFFE or U+FFFF (it names a MuJoCo geom)"
+    if name in RESERVED_GEOMS or OCCLUDER_GEOM.fullmatch(name):
+        return f"a name that is not one of the arena's geoms ({', '.join(RESERVED_GEOMS)}, shadow_occluder_N)"
+    return None
 
 
 class Obstacle(Table):
     """A box, 12 cm high."""
 
-    name: str = text(REQUIRED, LIMITS["name_chars"], "names the box", bound="unique")
+    name: str = text(REQUIRED, LIMITS["name_chars"], "names the box (and its MuJoCo geom)", check=_geom_name,
+                     bound=f"unique; no '/', U+FFFE or U+FFFF; not {', '.join(RESERVED_GEOMS)} or shadow_occluder_N")
     center: list[float] = vector(REQUIRED, 2, "x, y in m", "its centre", bound=INSIDE)
-    size: list[float] = vector(REQUIRED, 2, "x, y lengths in m", "its sides", check=_side_lengths,
-                               bound=f"lengths > 0 and <= {MAX_OBSTACLE_SIDE_M:g} m")
+    size: list[float] = vector(REQUIRED, 2, "x, y lengths in m", "its sides", check=_side_lengths, bound=SIDE_LENGTHS)
     yaw_deg: float = number(0.0, HEADING, "turned counter-clockwise")
 
 
