@@ -121,6 +121,8 @@ def test_param_parsing_good():
     (["camera_hz=fast"], False, "--param camera_hz=fast: scenario 'roundabout': key 'localization.camera_hz' = "
                                 "'fast': expected a number >= 0.1 and <= 30.0"),
     (["camera_hz=0"], False, "key 'localization.camera_hz' = 0.0: expected a number >= 0.1"),
+    # 900 nested brackets: scanned before tomllib reads the value (it recursed into a RecursionError)
+    (["camera_hz=" + "[" * 900], False, "[...: scenario 'roundabout': key 'localization.camera_hz' = '[[[["),
     (["camera_hz=nan"], False, "--param camera_hz=nan: scenario 'roundabout': key 'localization.camera_hz' = nan: "
                                "expected a finite number"),
     (["localization_dropout=1.5"], False, "--param localization_dropout=1.5: scenario 'roundabout': key "
