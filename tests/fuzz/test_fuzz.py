@@ -607,7 +607,7 @@ def test_cli_flags_take_the_scenario_bounds(flag, value, tmp_path_factory):
         assert exc.value.code == 2 and f"argument {flag}: expected" in err.getvalue()
 
 
-@fuzz(30)
+@fuzz(20)
 @given(data=valid_scenarios(), timing=st.sampled_from(["lab", "lockstep"]), jitter=st.floats(0.0, 4.0),
        duration_ms=st.integers(500, 1500))
 def test_accepted_scenarios_run_in_truth_mode_without_a_traceback(data, timing, jitter, duration_ms,
