@@ -160,6 +160,28 @@ def test_every_builtin_states_its_profile(name):
      "key 'events[0].robot' = 4"),
     (lambda t: t.replace('duration_s = 5.0', 'duration_s = nan'), "expected a finite number"),
     (lambda t: t + '\n[lighting]\nmode = "shadows"\n', "at least one patch"),
+    # what the truth-mode fuzz run found the engine could not build or run (tests/fuzz: each was a traceback)
+    (lambda t: t + '\n[localization]\ncamera_hz = 5e-324\n',
+     "key 'localization.camera_hz' = 5e-324: expected a number >= 0.1 and <= 30.0 Hz"),
+    (lambda t: t + '\n[[obstacles]]\nname = "b"\ncenter = [0.5, -0.3]\nsize = [1e-300, 0.1]\n',
+     "key 'obstacles[0].size' = [1e-300, 0.1]: expected lengths >= 0.001 and <= 2 m"),
+    (lambda t: t + '\n[[obstacles]]\nname = "a/b"\ncenter = [0.5, -0.3]\nsize = [0.1, 0.1]\n',
+     "key 'obstacles[0].name' = 'a/b': expected a name without '/', U+FFFE or U+FFFF"),
+    (lambda t: t + '\n[[obstacles]]\nname = "wall_north"\ncenter = [0.5, -0.3]\nsize = [0.1, 0.1]\n',
+     "key 'obstacles[0].name' = 'wall_north': expected a name that is not one of the arena's geoms"),
+    (lambda t: t + '\n[[obstacles]]\nname = "x\\uffff"\ncenter = [0.5, -0.3]\nsize = [0.1, 0.1]\n',
+     "expected a name without '/', U+FFFE or U+FFFF"),
+    (lambda t: t + '\n[lighting]\nshadows = [{center = [0, 0], radius = 1e-300}]\n',
+     "key 'lighting.shadows[0].radius' = 1e-300: expected a number >= 0.01 and <= 2.0 m"),
+    # a time the scheduler cannot hit (not a whole 1 ms step) is refused naming the nearest ones
+    (lambda t: t.replace('duration_s = 5.0', 'duration_s = 1.0005'),
+     "key 'duration_s' = 1.0005: expected a whole number of 1 ms physics steps (the nearest: 1.0 s or 1.001 s)"),
+    (lambda t: t.replace('duration_s = 5.0', 'duration_s = 0.0004'), "(the nearest: 0.001 s)"),
+    (lambda t: t + '\n[[events]]\nat_s = 1.00001\nkind = "rebind"\nrobot = 1\ncoac = "apf_only"\n',
+     "key 'events[0].at_s' = 1.00001: expected a whole number of 1 ms physics steps"),
+    (lambda t: t + '\n[[faults.i2c_nack]]\nrobot = 1\nslave = "apf"\nat_s = 0.1234\n',
+     "key 'faults.i2c_nack[0].at_s' = 0.1234: expected a whole number of 1 ms physics steps (the nearest: "
+     "0.123 s or 0.124 s)"),
 ])
 def test_bad_files_name_the_problem(tmp_path, edit, needle):
     path = write(tmp_path, edit(GOOD))
@@ -266,3 +288,85 @@ def test_one_declaration_bounds_a_file_a_flag_and_a_sweep_value():
         parse_values({"robots": ["9"]}, reference=False, name="roundabout")
     with pytest.raises(UserError, match="--robots 9: expected an integer 2..8"):
         scenario.load("roundabout").with_robots(9)
+
+
+HOSTILE_TOML = {
+    # 60 kB: one dotted key of 30,000 parts (tomllib: 26 s and 3.5 GiB, memory in the square of the parts)
+    "dotted": "a." * 30_000 + "b = 1\n",
+    # 1.8 kB: 900 nested arrays (tomllib recurses once per level: RecursionError)
+    "nested": "x = " + "[" * 900 + "]" * 900 + "\n",
+    # 20,001 keys, well inside 256 kB
+    "keys": "".join(f"k{i} = 1\n" for i in range(scenario.MAX_KEYS + 1)),
+}
+
+
+def test_hostile_toml_is_refused_in_one_line_before_tomllib_in_bounded_memory(tmp_path):
+    """Each hostile file is refused by the scan (one line naming the file and the line) in a process
+    whose address space is capped at 1 GiB: tomllib on the dotted file alone needs 3.5 GiB."""
+    import subprocess
+    import sys
+    paths = []
+    for kind, text in HOSTILE_TOML.items():
+        p = tmp_path / f"{kind}.toml"
+        p.write_text(GOOD + text)
+        paths.append(str(p))
+    code = ("import resource, sys; resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))\n"
+            "from rain_twin.scenario import schema\nfrom rain_twin.core.errors import UserError\n"
+            "for p in sys.argv[1:]:\n"
+            "    try:\n        schema.load(p)\n    except UserError as e:\n        print(e)\n"
+            "    else:\n        print('accepted', p)\n")
+    out = subprocess.run([sys.executable, "-c", code, *paths], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert len(lines) == 3, out.stdout
+    dotted, nested, many = lines
+    assert dotted.startswith(f"{paths[0]}: line 9: a dotted key of more than {scenario.MAX_KEY_PARTS} parts")
+    assert nested.startswith(f"{paths[1]}: line 9: arrays or tables nested more than {scenario.MAX_NESTING} deep")
+    assert many.startswith(f"{paths[2]}: line ") and f"more than {scenario.MAX_KEYS} keys" in many
+
+
+def test_the_scan_reads_strings_and_comments_as_tomllib_does(tmp_path):
+    """Dots, brackets and ``=`` inside strings and comments are not keys or nesting; quoted key parts
+    count as parts; every built-in, example and layout passes well inside the bounds."""
+    deep = "[" * (scenario.MAX_NESTING + 1)
+    text = (f'description = "{deep} a.b.c = ' + "x." * 40 + '"\n'
+            f"# {deep} " + "y." * 40 + "\n" + GOOD + "[faults]\n# '''\n")
+    scenario.load(write(tmp_path, text))
+    scenario.prescan('x = """' + '"' + "." * 50 + '\\""" ' + deep + '"""\n', "s")
+    with pytest.raises(UserError, match="dotted key"):
+        scenario.prescan(".".join(['"a"'] * (scenario.MAX_KEY_PARTS + 1)) + " = 1\n", "s")
+    root = Path(__file__).resolve().parents[2]
+    for f in [*root.glob("src/rain_twin/scenario/builtin/*.toml"), *root.glob("examples/*.toml"),
+              *root.glob("tests/layouts/*.toml")]:
+        scenario.prescan(f.read_text(), str(f))
+
+
+@pytest.mark.parametrize("ch", ["\x85", "\x9b", "\u2028", "\u2029", "\u202e", "\u200b", "\x1b", "\x7f"])
+def test_names_with_control_characters_by_unicode_category_are_refused(tmp_path, ch):
+    """Cc (C0 and C1 controls: NEL U+0085, CSI U+009B), Cf (bidi overrides, zero-width space), Zl and Zp
+    (U+2028, U+2029) in a name or a description are refused, naming the character."""
+    for key in ("name", "description"):
+        escaped = f"\\u{ord(ch):04x}"          # as a TOML escape: raw, TOML itself refuses some
+        text = GOOD.replace('name = "t"', f'{key} = "a{escaped}b"' + ('\nname = "t"' if key != "name" else ""))
+        with pytest.raises(UserError, match=rf"key '{key}' = .*: expected text on one line, without control "
+                                            rf"characters \(U\+{ord(ch):04X}, Unicode category"):
+            scenario.load(write(tmp_path, text))
+    scenario.load(write(tmp_path, GOOD.replace('name = "t"', 'name = "café δ-run ✓"')))
+
+
+def test_long_keys_and_values_are_echoed_shortened(tmp_path):
+    """A 250 kB quoted key (or value) is shown as its first characters and '...': the line stays short."""
+    long = "k" * 250_000
+    for text in (f'"{long}" = 1\n' + GOOD, GOOD.replace('name = "t"', f'name = "{long}"')):
+        with pytest.raises(UserError) as err:
+            scenario.load(write(tmp_path, text))
+        msg = str(err.value)
+        assert len(msg) < 400 and "kkk..." in msg and "\n" not in msg
+
+
+def test_a_gap_just_short_of_its_bound_is_printed_with_the_digits_that_show_it(tmp_path):
+    """0.996 cm of clearance against 1 cm reads 0.996 cm (it read "is 1.0 cm ... at least 1 cm")."""
+    block = '\n[[obstacles]]\nname = "b"\ncenter = [{x}, 0.0]\nsize = [0.1, 0.1]\n'
+    x = 0.07 + 0.05 + 0.00996           # chassis half-length + half the box + 0.996 cm
+    with pytest.raises(UserError, match=r"is 0\.996 cm from obstacle 'b' .*at least 1 cm clear of it"):
+        scenario.load(write(tmp_path, GOOD.replace("90.0", "0.0") + block.format(x=x)))

@@ -119,8 +119,10 @@ def test_param_parsing_good():
     (["camera_hz=5"], True, "--param camera_hz: unknown reference GRP key"),
     (["seed=1,2"], False, "--param seed: the seeds are set by --seeds"),
     (["camera_hz=fast"], False, "--param camera_hz=fast: scenario 'roundabout': key 'localization.camera_hz' = "
-                                "'fast': expected a number > 0.0 and <= 30.0"),
-    (["camera_hz=0"], False, "key 'localization.camera_hz' = 0.0: expected a number > 0.0"),
+                                "'fast': expected a number >= 0.1 and <= 30.0"),
+    (["camera_hz=0"], False, "key 'localization.camera_hz' = 0.0: expected a number >= 0.1"),
+    # 900 nested brackets: scanned before tomllib reads the value (it recursed into a RecursionError)
+    (["camera_hz=" + "[" * 900], False, "[...: scenario 'roundabout': key 'localization.camera_hz' = '[[[["),
     (["camera_hz=nan"], False, "--param camera_hz=nan: scenario 'roundabout': key 'localization.camera_hz' = nan: "
                                "expected a finite number"),
     (["localization_dropout=1.5"], False, "--param localization_dropout=1.5: scenario 'roundabout': key "
@@ -342,6 +344,20 @@ def test_the_command_line(tmp_path, capsys):
     assert (tmp_path / "cli" / "summary.csv").is_file()
     with pytest.raises(SystemExit):
         parser.parse_args(["sweep", "gap_passage", "--seeds", "0"])
+
+
+@pytest.mark.integration
+def test_a_sweep_whose_every_run_failed_exits_2_saying_why(tmp_path, capsys):
+    """Every row failed: nothing was measured, so the command is an error (exit 2, one line naming the
+    first failure and the CSV with every row's), after the table and the files are written."""
+    from rain_twin.apps import cli
+    out = tmp_path / "bad"
+    assert cli.main(["sweep", "roundabout", "--reference", "--seeds", "2", "--param", "robots=6", "--param",
+                     "radius_m=0.3", "--workers", "1", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]      # after the sweep's announcement
+    assert err.startswith("rain-twin: error: all 2 runs of the sweep failed; the first: ")
+    assert "initial reserved discs overlap" in err and str(out / "results.csv") in err
+    assert (out / "results.csv").is_file()
 
 
 # --- Ray -----------------------------------------------------------------------------------

@@ -19,6 +19,7 @@ schema.py has the reason for pydantic.
 from __future__ import annotations
 
 import math
+import unicodedata
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import cache
@@ -37,6 +38,12 @@ MAX_SHOWN_CHARS = 100
 SHOWN_CHARS = 60
 _REFUSED = "scenario_value"    # the pydantic error type of a check written here (ctx: "expected")
 SEED_MAX = 2 ** 63 - 1          # written so in messages
+# The characters a name or a description may not hold, by their Unicode general category
+# (unicodedata.category; Unicode's chapter 4.5): Cc, the C0 and C1 controls (a newline, ESC, U+0085
+# NEL, U+009B CSI, which a terminal acts on); Cf, format characters (U+200B, U+202E, the bidi
+# overrides that reorder what a terminal shows); Zl and Zp, U+2028 and U+2029, the line and
+# paragraph separators (a second line in the one-line listing).
+CONTROL_CATEGORIES = ("Cc", "Cf", "Zl", "Zp")
 
 
 @dataclass(frozen=True)
@@ -120,11 +127,13 @@ def refuse(expected: str) -> PydanticCustomError:
 
 # --- the builders: one call declares a key -------------------------------------------------
 def number(default: Any, limit: Limit, doc: str, *, profiles: Mapping[str, Any] | None = None,
-           bound: str | None = None) -> Any:
+           bound: str | None = None, check: Callable[[float], str | None] | None = None) -> Any:
     """A finite number in ``limit`` (an integer is taken as the number). ``bound``: the range in
-    words when schema.parse narrows ``limit`` from other keys."""
+    words when schema.parse narrows ``limit`` from other keys, or with the rule ``check`` (what was
+    expected, or None) adds to it."""
     key = Key(doc, "number", f"a number {bound or limit.expected()}", limit, profiles=profiles, bound=bound)
-    return _field(default, key, allow_inf_nan=False, **limit.constraints())
+    checks = () if check is None else (_checked(check),)
+    return _field(default, key, *checks, allow_inf_nan=False, **limit.constraints())
 
 
 def integer(default: Any, limit: Limit | None, doc: str, *, noun: str = "an integer",
@@ -184,8 +193,10 @@ def text(default: Any, limit: Limit, doc: str, *, check: Callable[[str], str | N
             raise refuse("a name that is not blank")
         if not limit.ok(len(value)):
             raise refuse(f"a string of {limit.expected()}")
-        if any(ord(ch) < 32 or ord(ch) == 127 for ch in value):
-            raise refuse("text on one line, without control characters")
+        bad = next((ch for ch in value if unicodedata.category(ch) in CONTROL_CATEGORIES), None)
+        if bad is not None:
+            raise refuse(f"text on one line, without control characters (U+{ord(bad):04X}, Unicode category "
+                         f"{unicodedata.category(bad)}: {', '.join(CONTROL_CATEGORIES)} are refused)")
         return value
     checks = (one_line,) if check is None else (one_line, _checked(check))
     return _field(default, Key(doc, "string", f"a string of {limit.expected()}", limit, bound=bound), *checks)
@@ -322,7 +333,7 @@ def refusal(exc: ValidationError, model: type[Table], data: Any, source: str) ->
             field = here.model_fields.get(part)
             if field is None:
                 # repr: a quoted TOML key may hold a newline, and the CLI prints one line
-                return UserError(f"{source}: unknown key {_join(path, part)!r} (known here: "
+                return UserError(f"{source}: unknown key {shown(_join(path, part))} (known here: "
                                  f"{', '.join(sorted(here.model_fields))})")
             path, value, key, item = _join(path, part), _at(value, part), key_of(field), False
             here = key.table if key.kind == "table" else None
@@ -349,12 +360,31 @@ def _expected(err: Mapping[str, Any], key: Key) -> str:
     return key.expected
 
 
+def shorten(text: str) -> str:
+    """``text`` as a message shows it: cut to its first SHOWN_CHARS characters and ``...`` when it is
+    longer than MAX_SHOWN_CHARS (every value, key and error a scenario message echoes goes through here)."""
+    return text if len(text) <= MAX_SHOWN_CHARS else text[:SHOWN_CHARS] + "..."
+
+
+def shown(value: Any) -> str:
+    """The repr of ``value``, shortened: a quoted key or string may hold a newline or be 250 kB long,
+    and the CLI prints one line."""
+    return shorten(repr(value))
+
+
+def beside(value: float, bound: float) -> str:
+    """``value`` with the fewest decimals (one or more) that still show it on its side of ``bound``: a
+    0.996 cm gap against 1 cm reads 0.996, not 1.0 ("is 1.0 cm ... expected at least 1 cm")."""
+    for n in range(1, 10):
+        text = f"{value:.{n}f}"
+        if float(text) != bound and (float(text) < bound) == (value < bound):
+            return text
+    return repr(value)
+
+
 def fail(source: str, path: str, value: Any, expected: str) -> UserError:
     """``SOURCE: key 'PATH' = VALUE: expected EXPECTED``, on one line."""
-    shown = repr(value)
-    if len(shown) > MAX_SHOWN_CHARS:
-        shown = shown[:SHOWN_CHARS] + "..."
-    return UserError(f"{source}: key '{path}' = {shown}: expected {expected}")
+    return UserError(f"{source}: key '{path}' = {shown(value)}: expected {expected}")
 
 
 def _shown(value: Any, key: Key) -> Any:

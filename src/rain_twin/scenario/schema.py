@@ -53,6 +53,7 @@ from rain_twin.core import geometry, names, units
 from rain_twin.core.errors import UserError
 from rain_twin.core.protocol import MAX_ROBOTS
 from rain_twin.scenario import keys
+from rain_twin.vision import rig
 from rain_twin.scenario.keys import (
     REQUIRED,
     Limit,
@@ -128,10 +129,48 @@ LIMITS: dict[str, Limit] = {
                                span=True),
 }
 MAX_DURATION_S = LIMITS["duration_s"].hi
+
+# --- times on the physics clock ------------------------------------------------------------
+# The scheduler counts time in physics steps (sim/scheduler.py; models/arena/*.xml's timestep), and a
+# time a file sets (duration_s, events[].at_s, faults.i2c_nack[].at_s) must be a whole number of them
+# (sim.scheduler.steps_for: 1.0005 s ended the run in a RateError after its log was opened). Such a
+# time is refused at parse time, naming the nearest accepted values, rather than rounded: it is the
+# experiment's own figure, written in the file and the log's metadata, and a whole millisecond is
+# as fine as anyone writes one. A rate (localization.camera_hz) is not refused: 30 Hz and 7 Hz are
+# ordinary camera rates, and the lockstep camera takes each frame at the physics step nearest its
+# exact time (engine/twin.py).
+STEP_MS = f"{1000 * units.PHYSICS_TIMESTEP_S:g} ms"
+
+
+def _on_step(t: float) -> str | None:
+    """None if ``t`` (s) is a whole number of physics steps, else what was expected: the nearest ones."""
+    from rain_twin.sim.scheduler import RateError, steps_for
+
+    try:
+        steps_for(t, units.PHYSICS_TIMESTEP_S, "")
+        return None
+    except RateError:
+        n = t / units.PHYSICS_TIMESTEP_S
+        near = [round(k * units.PHYSICS_TIMESTEP_S, 9) for k in (math.floor(n), math.ceil(n)) if k > 0]
+        return (f"a whole number of {STEP_MS} physics steps (the nearest: "
+                f"{' or '.join(f'{v!r} s' for v in near)})")
+
+
+ON_STEP = f"a whole number of {STEP_MS} physics steps"
 HEADING_LIMIT_DEG = 360.0           # a start heading or an obstacle yaw, degrees either way
 SHADOW_CENTRE_LIMIT_M = 5.0         # a shadow patch's centre: within the 6 x 6 m open floor and then some
 HEADING = Limit(-HEADING_LIMIT_DEG, HEADING_LIMIT_DEG, "deg")
 MAX_OBSTACLE_SIDE_M = 2.0           # an obstacle's side: longer than the lab's 1.80 m floor
+# An obstacle's shortest side: MuJoCo refuses a box whose size rounds to 0 ("size 0 must be positive
+# in geom": 1e-300 m passed the "> 0" bound); 1 mm is thinner than any block a 14 cm chassis meets.
+MIN_OBSTACLE_SIDE_M = 0.001
+# The slowest camera: a frame every 10 s. 5e-324 Hz passed the "> 0" bound and made the frame period
+# infinite (an OverflowError in the scheduler and the lab's timing); slower than 0.1 Hz a robot at
+# cruise speed (0.3 m/s) drives 3 m between fixes, the open floor's half-width (the thesis ran 10 Hz).
+MIN_CAMERA_HZ = 0.1
+# A shadow patch's smallest radius: its occluder is a MuJoCo cylinder (world/lighting.py), refused
+# when its size rounds to 0 as an obstacle's is; 1 cm is smaller than a marker's 12 cm plate.
+MIN_SHADOW_RADIUS_M = 0.01
 
 # --- what is physically possible at the start (docs/design/engine.md) -------------
 # Every chassis (names.CHASSIS_*, 14 x 13 cm) starts at least this far from every obstacle,
@@ -249,8 +288,9 @@ class Localization(Table):
     mode: str = choice("vision", LOCALIZATION_MODES,
                        "vision (rendered frames and the recogniser) or truth (MuJoCo poses with the "
                        "recogniser's measured noise)")
-    camera_hz: float = number(10.0, Limit(0.0, MAX_CAMERA_HZ, "Hz", open_lo=True),
-                              "the rate at which the camera's frames are localised")
+    camera_hz: float = number(10.0, Limit(MIN_CAMERA_HZ, MAX_CAMERA_HZ, "Hz"),
+                              "the rate at which the camera's frames are localised (lockstep: each frame at "
+                              "the 1 ms physics step nearest its exact time, said in a notice when that rounds)")
     recognizer: str = plugin("sift", RECOGNIZERS, "localiser",
                              "sift, aruco, or \"module:Class\" (your own localiser, docs/api.md)")
     truth_outside_view: str = choice("unseen", TRUTH_OUTSIDE_VIEW,
@@ -279,7 +319,7 @@ class Shadow(Table):
 
     center: list[float] = vector(REQUIRED, 2, "x, y in m", "the disc's centre", check=_in_floor,
                                  bound=f"x, y within +-{SHADOW_CENTRE_LIMIT_M:g} m")
-    radius: float = number(REQUIRED, Limit(0.0, 2.0, "m", open_lo=True), "the disc's radius")
+    radius: float = number(REQUIRED, Limit(MIN_SHADOW_RADIUS_M, 2.0, "m"), "the disc's radius")
 
 
 class Lighting(Table):
@@ -383,7 +423,8 @@ class I2cNack(Table):
     robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
                          bound=ROBOT_REF)
     slave: str = choice(REQUIRED, I2C_SLAVES, "the I2C slave that stops acknowledging")
-    at_s: float = number(0.0, Limit(0.0, MAX_DURATION_S, "s"), "from this simulated time on")
+    at_s: float = number(0.0, Limit(0.0, MAX_DURATION_S, "s"), "from this simulated time on", check=_on_step,
+                         bound=f"{Limit(0.0, MAX_DURATION_S, 's').bounds()}, {ON_STEP}")
 
 
 class Faults(Table):
@@ -412,18 +453,36 @@ INSIDE = ("inside the arena: |x| <= {0[0]}, |y| <= {0[1]} m in the lab, {1[0]}, 
               ARENA_LIMITS_M["lab"], ARENA_LIMITS_M["open_floor"], OPEN_FLOOR_CAMERAS_LIMITS_M)
 
 
+SIDE_LENGTHS = f"lengths >= {MIN_OBSTACLE_SIDE_M:g} and <= {MAX_OBSTACLE_SIDE_M:g} m"
+
+
 def _side_lengths(size: list[float]) -> str | None:
-    return None if min(size) > 0 and max(size) <= MAX_OBSTACLE_SIDE_M else \
-        f"lengths > 0 and <= {MAX_OBSTACLE_SIDE_M:g} m"
+    return None if min(size) >= MIN_OBSTACLE_SIDE_M and max(size) <= MAX_OBSTACLE_SIDE_M else SIDE_LENGTHS
+
+
+# An obstacle's name is its MuJoCo geom's (world/assembly.py), beside the arena's own geoms: it may
+# not be one of theirs (dm_control refuses a duplicated identifier), hold dm_control.mjcf's scoping
+# '/' (the robots' geoms are "rain1/..."), nor U+FFFE or U+FFFF, which XML 1.0's Char excludes (the
+# model is compiled from XML; lxml refuses them).
+RESERVED_GEOMS = (names.FLOOR_GEOM, *names.WALL_GEOMS)
+OCCLUDER_GEOM = re.compile(r"shadow_occluder_\d+")       # world/lighting.py's shadow patches
+
+
+def _geom_name(name: str) -> str | None:
+    if "/" in name or "\ufffe" in name or "\uffff" in name:
+        return "a name without '/', U+FFFE or U+FFFF (it names a MuJoCo geom)"
+    if name in RESERVED_GEOMS or OCCLUDER_GEOM.fullmatch(name):
+        return f"a name that is not one of the arena's geoms ({', '.join(RESERVED_GEOMS)}, shadow_occluder_N)"
+    return None
 
 
 class Obstacle(Table):
     """A box, 12 cm high."""
 
-    name: str = text(REQUIRED, LIMITS["name_chars"], "names the box", bound="unique")
+    name: str = text(REQUIRED, LIMITS["name_chars"], "names the box (and its MuJoCo geom)", check=_geom_name,
+                     bound=f"unique; no '/', U+FFFE or U+FFFF; not {', '.join(RESERVED_GEOMS)} or shadow_occluder_N")
     center: list[float] = vector(REQUIRED, 2, "x, y in m", "its centre", bound=INSIDE)
-    size: list[float] = vector(REQUIRED, 2, "x, y lengths in m", "its sides", check=_side_lengths,
-                               bound=f"lengths > 0 and <= {MAX_OBSTACLE_SIDE_M:g} m")
+    size: list[float] = vector(REQUIRED, 2, "x, y lengths in m", "its sides", check=_side_lengths, bound=SIDE_LENGTHS)
     yaw_deg: float = number(0.0, HEADING, "turned counter-clockwise")
 
 
@@ -446,7 +505,8 @@ class Robot(Table):
 class Event(Table):
     """A timed event: Fig. 3.6's rebinding of a robot's COAC component."""
 
-    at_s: float = number(REQUIRED, Limit(0.0, MAX_DURATION_S, "s"), "when", bound=">= 0.0 and <= duration_s")
+    at_s: float = number(REQUIRED, Limit(0.0, MAX_DURATION_S, "s"), "when", check=_on_step,
+                         bound=f">= 0.0 and <= duration_s, {ON_STEP}")
     kind: str = choice(REQUIRED, EVENT_KINDS, "rebind: the robot's COAC component is replaced")
     robot: int = integer(REQUIRED, None, "the robot (an id of this scenario)", expected=ROBOT_REF_TYPE,
                          bound=ROBOT_REF)
@@ -472,7 +532,8 @@ class ScenarioFile(Table):
     description: str = text("", LIMITS["description_chars"], "one line for `rain-twin scenarios`")
     seed: int = integer(REQUIRED, LIMITS["seed"], "every random draw of the run derives from it",
                         noun="a non-negative integer")
-    duration_s: float = number(REQUIRED, LIMITS["duration_s"], "how long a run lasts, in simulated time")
+    duration_s: float = number(REQUIRED, LIMITS["duration_s"], "how long a run lasts, in simulated time",
+                               check=_on_step, bound=f"{LIMITS['duration_s'].bounds()}, {ON_STEP}")
     arena: str = choice("lab", tuple(ARENA_LIMITS_M), "lab (1.80 x 1.30 m, walled) or open_floor (6 x 6 m)")
     policy: Policy = table(Policy, "the COAC component, the profile and the twin's choices on top of it")
     localization: Localization = table(Localization, "how the robots are localised")
@@ -645,6 +706,16 @@ class Scenario:
         """The resolved scenario as plain data (the MCAP ``scenario`` metadata)."""
         return asdict(self)
 
+    def notices(self) -> list[str]:
+        """One line for each value the run rounds to the physics clock (the CLI prints them): a
+        lockstep camera period that is not a whole number of physics steps."""
+        steps = 1.0 / (self.camera_hz * units.PHYSICS_TIMESTEP_S)
+        if self.timing != "lockstep" or abs(steps - round(steps)) <= 1e-9 * steps:
+            return []
+        return [f"{self.source}: localization.camera_hz = {self.camera_hz:g}: a frame every {steps:.3f} physics "
+                f"steps of {STEP_MS}; with timing.model = 'lockstep' each frame is taken at the step nearest its "
+                f"exact time (at most {500 * units.PHYSICS_TIMESTEP_S:g} ms off, {self.camera_hz:g} frames a second)"]
+
     def twin_choices(self) -> dict[str, Any]:
         """The resolved [policy] keys whose values are not the thesis's (empty: the thesis)."""
         return twin_choices({k: getattr(self, k) for k in POLICY_KEYS})
@@ -730,6 +801,12 @@ def parse(data: dict[str, Any], source: str, *, trust_plugins: bool = False) -> 
     cameras = tuple(CameraPlacement(c.name, tuple(c.position), c.height_m, c.fovy_deg,  # type: ignore[arg-type]
                                     tuple(c.resolution), c.yaw_deg) for c in file.cameras)
     _unique("cameras[].name", [c.name for c in cameras], "unique camera names", fail)
+    for i, c in enumerate(cameras):
+        problem = rig.calibration_problem(c.height_m, c.fovy_deg, *c.resolution)
+        if problem is not None:        # vision/rig.py: the rig's board must be seen, or the run fails in calibration
+            raise UserError(f"{source}: key 'cameras[{i}]' (camera '{c.name}': height_m = {c.height_m:g}, fovy_deg = "
+                            f"{c.fovy_deg:g}, resolution = {list(c.resolution)}): expected a camera the calibration "
+                            f"rig can calibrate: {problem}")
 
     def inside(path: str, xy: tuple[float, ...]) -> None:
         lx, ly = arena_limits(file.arena, cameras)
@@ -883,7 +960,7 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
                 f"{r.robot_id}'s {what} at {list(getattr(r, what))}")
 
     def gap(d: float) -> str:
-        return "overlaps" if d <= 0 else f"is {100 * d:.1f} cm from"
+        return "overlaps" if d <= 0 else f"is {keys.beside(100 * d, 100 * START_CLEARANCE_M)} cm from"
 
     chassis = [(r.start[0], r.start[1], length, width, math.radians(r.start[2])) for r in sc.robots]
     boxes = [(o.center[0], o.center[1], o.size[0], o.size[1], math.radians(o.yaw_deg)) for o in sc.obstacles]
@@ -918,7 +995,8 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
                 if d < GRP_START_DISC_SEPARATION_M:
                     raise UserError(
                         f"{src}: {key(i, 'start')}: its reserved-disc centre ({units.R_C_CM:g} cm to its left) "
-                        f"is {100 * d:.1f} cm from robot {sc.robots[j].robot_id}'s; with coac = '{sc.coac}' "
+                        f"is {keys.beside(100 * d, 100 * GRP_START_DISC_SEPARATION_M)} cm from robot "
+                        f"{sc.robots[j].robot_id}'s; with coac = '{sc.coac}' "
                         f"expected at least {100 * GRP_START_DISC_SEPARATION_M:g} cm (the GRP's cone is empty "
                         f"when they coincide; docs/design/engine.md)")
     half = width / 2
@@ -926,7 +1004,7 @@ def check_physical(sc: Scenario, robots_key: str = "robots") -> None:
         for k, box in enumerate(boxes):
             d = geometry.rect_distance((r.goal[0], r.goal[1], 0.0, 0.0, 0.0), box)
             if d < half:
-                where = "is inside" if d <= 0 else f"is {100 * d:.1f} cm from"
+                where = "is inside" if d <= 0 else f"is {keys.beside(100 * d, 100 * half)} cm from"
                 raise UserError(f"{src}: {key(i, 'goal')}: the goal {where} obstacle '{sc.obstacles[k].name}' "
                                 f"(obstacles[{k}]); expected at least half the chassis' width "
                                 f"({100 * half:g} cm) from it, or the chassis cannot reach it")
@@ -966,10 +1044,89 @@ def load_data(name_or_path: str) -> tuple[dict[str, Any], str]:
     else:
         raise UserError(f"unknown scenario '{name_or_path}': expected one of {', '.join(builtin_names())} "
                         f"or a path to a .toml file")
+    prescan(text, source)
     try:
         return tomllib.loads(text), source
     except tomllib.TOMLDecodeError as exc:
         raise UserError(f"{source}: not valid TOML ({exc})") from None
+
+
+# --- what tomllib is handed: bounded by a scan of the text first ---------------------------
+# tomllib's cost is not linear in every shape of text that fits the file's 256 kB. Measured on the
+# 2-core machine (Python 3.11's tomllib): one dotted key of N parts (``a.a.a...b = 1``) costs time
+# and memory in N squared (tomllib records a flag for every prefix of it: 4,000 parts 0.28 s and
+# 74 MB, 8,000 parts 1.1 s and 259 MB; 30,000 parts, a 60 kB file, 26 s and 3.5 GiB), and an
+# array or inline table nested N deep recurses once per level (900 nested arrays, 1.8 kB, end in a
+# RecursionError). 4,000 distinct keys or tables cost 0.02-0.05 s: a key count alone is cheap, but
+# every key becomes an error pydantic lists when it is unknown. The scan below counts, outside
+# strings and comments, the parts of each dotted key, the depth of brackets and braces, and the
+# keys (every ``=``) and table headers, and refuses a file past any bound before tomllib reads it,
+# in one linear pass (about 30 ms for 256 kB).
+# The built-ins, the examples and the test layouts use at most 2 parts in a key (``[lighting]``
+# ``shadows``: ``[[lighting.shadows]]``), nest 3 deep (``shadows = [{center = [x, y]}]``) and hold
+# at most 36 keys and headers (docs/guide/scenarios.md, "Limits", has the counts); the largest
+# file the schema admits (1000 events, 100 obstacles, 100 shadows, 8 robots and 8 cameras, every
+# key written) holds about 5,000. The bounds are far above those and far below where tomllib's
+# cost shows.
+MAX_KEY_PARTS = 16       # parts of one dotted key or table header: 16 parts cost tomllib nothing
+MAX_NESTING = 32         # arrays and inline tables inside each other: far below Python's recursion limit
+MAX_KEYS = 20_000        # keys and table headers in one file: 4x the largest the schema admits (20,000
+                         # unknown keys are refused in 0.34 s, 53 MB; 9,900 [[faults.ir_dead]] load in 0.25 s)
+_TOKEN = re.compile(r'''
+    (?P<mlb>"""(?:\\[\s\S]|[^\\])*?"{3,5})     # a multi-line basic string (up to two quotes before its end)
+  | (?P<mll>\'\'\'[\s\S]*?'{3,5})              # a multi-line literal string
+  | (?P<str>"(?:\\.|[^"\\\n])*"|'[^'\n]*')     # a basic or literal string on one line
+  | (?P<comment>\#[^\n]*)
+  | (?P<nl>\n)
+  | (?P<open>[\[{])
+  | (?P<close>[\]}])
+  | (?P<dot>\.)
+  | (?P<eq>=)
+  | (?P<space>[ \t\r]+)
+  | (?P<word>[A-Za-z0-9_+:-]+)
+  | (?P<other>.)
+''', re.VERBOSE)
+
+
+def prescan(text: str, source: str) -> None:
+    """Refuse TOML text whose shape would cost tomllib more than its size says (the constants above):
+    a dotted key of more than :data:`MAX_KEY_PARTS` parts, brackets nested deeper than
+    :data:`MAX_NESTING`, more than :data:`MAX_KEYS` keys and table headers. A string or a comment is
+    skipped whole; text the scan misreads is refused by tomllib afterwards, never let through."""
+    line, depth, parts, count, line_start = 1, 0, 1, 0, True
+    for m in _TOKEN.finditer(text):
+        kind = m.lastgroup
+        if kind == "dot":
+            parts += 1
+            if parts > MAX_KEY_PARTS:
+                raise UserError(f"{source}: line {line}: a dotted key of more than {MAX_KEY_PARTS} parts: "
+                                f"expected at most {MAX_KEY_PARTS} (the schema's keys have 2)")
+            continue
+        if kind in ("space", "word", "str"):
+            line_start = line_start and kind == "space"
+            continue
+        parts = 1
+        if kind in ("mlb", "mll"):
+            line += m.group().count("\n")
+        elif kind == "nl":
+            line += 1
+            line_start = True
+            continue
+        elif kind == "open":
+            if line_start and depth == 0:
+                count += 1                   # a table header
+            depth += 1
+            if depth > MAX_NESTING:
+                raise UserError(f"{source}: line {line}: arrays or tables nested more than {MAX_NESTING} deep: "
+                                f"expected at most {MAX_NESTING} (a scenario's are 3)")
+        elif kind == "close":
+            depth = max(0, depth - 1)
+        elif kind == "eq":
+            count += 1
+        if count > MAX_KEYS:
+            raise UserError(f"{source}: line {line}: more than {MAX_KEYS} keys and tables: expected at most "
+                            f"{MAX_KEYS} (the largest scenario the limits admit holds about 5,000)")
+        line_start = False
 
 
 def load(name_or_path: str, *, trust_plugins: bool = False) -> Scenario:
