@@ -34,7 +34,7 @@ frames.
 from __future__ import annotations
 
 import math
-import threading
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -156,48 +156,64 @@ class Exposure:
 
 
 class NoiseAhead:
-    """The webcam's standard-normal draws, one frame ahead in a worker thread.
+    """The webcam's standard-normal draws, one frame ahead on the camera's own thread.
 
-    :meth:`take` returns the next ``n`` values of ``rng``'s float32 standard-normal stream,
-    exactly as ``rng.standard_normal(shape, dtype=np.float32)`` would (the stream does not
-    depend on how its draws are split into calls), then starts drawing as many again in a
-    thread: numpy fills the array without the GIL, so the next frame's 0.9 M draws (~8 ms)
-    overlap the physics and firmware between frames. Only this object touches ``rng``, and
-    only after the pending draw has finished, so the values are those of drawing in line.
+    OpenCV's ``cv2.randn`` fills a float32 array about 8x faster than numpy's float32 normals
+    (a multiply-with-carry generator and Marsaglia's ziggurat), but draws from the calling
+    thread's default generator (``cv::theRNG()``, thread-local; the Python binding has no RNG
+    object). So each camera keeps one worker thread, seeded once with a 31-bit seed drawn from
+    ``rng``, and only that thread draws from its generator: the camera's stream is its own,
+    whatever other cameras and threads do, and the same seed gives the same stream.
+
+    :meth:`take` returns the next ``n`` values of that stream, exactly as ``cv2.setRNGSeed(seed)``
+    and then ``cv2.randn`` in line would (the stream does not depend on how its draws are split
+    into calls), then has the worker draw as many again while the physics and firmware between
+    frames run (``randn`` releases the GIL).
     """
 
     def __init__(self, rng: np.random.Generator) -> None:
-        self.rng = rng
+        self.seed = int(rng.integers(0, 2 ** 31))     # setRNGSeed takes a C int
         self._carry = np.empty(0, np.float32)          # drawn, not yet handed out
-        self._thread: threading.Thread | None = None
-        self._ahead: list[np.ndarray] = []
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="webcam-noise")
+        self._worker.submit(cv2.setRNGSeed, self.seed)
+        self._ahead: Future | None = None
 
-    def _drawn(self) -> np.ndarray:
-        if self._thread is not None:
-            self._thread.join()
-            self._thread = None
-            self._carry = (self._ahead.pop() if not len(self._carry)
-                           else np.concatenate([self._carry, self._ahead.pop()]))
-        return self._carry
+    @staticmethod
+    def _draw(n: int) -> np.ndarray:
+        out = np.empty(n, np.float32)
+        cv2.randn(out, 0.0, 1.0)
+        return out
 
     def take(self, shape: tuple[int, ...]) -> np.ndarray:
         n = math.prod(shape)
-        have = self._drawn()
+        have = self._carry
+        if self._ahead is not None:
+            more = self._ahead.result()
+            have = more if not len(have) else np.concatenate([have, more])
         if len(have) < n:
-            more = self.rng.standard_normal(n - len(have), dtype=np.float32)
+            more = self._worker.submit(self._draw, n - len(have)).result()
             have = more if not len(have) else np.concatenate([have, more])
         out, self._carry = have[:n], have[n:]
-        self._thread = threading.Thread(target=lambda: self._ahead.append(
-            self.rng.standard_normal(n, dtype=np.float32)), name="webcam-noise", daemon=True)
-        self._thread.start()
+        self._ahead = self._worker.submit(self._draw, n)
         return out.reshape(shape)
+
+
+def _plane(a: np.ndarray) -> np.ndarray:
+    """``a`` as one 2-D single-channel plane (a view where ``a`` is contiguous): OpenCV reads an
+    HxWx3 array as three channels and a Python scalar as a Scalar for the first channel only."""
+    return a.reshape(a.shape[0], -1) if a.ndim > 1 else a.reshape(-1, 1)
 
 
 class Webcam:
     """The webcam's image chain (see the module docstring); one instance per camera, it keeps the
-    rate controller's JPEG quality from frame to frame as the camera's encoder does."""
+    rate controller's JPEG quality from frame to frame as the camera's encoder does.
+
+    Every full-frame step is one OpenCV call over the frame's values (or one numpy ufunc in
+    place), on one float32 plane the chain owns."""
 
     def __init__(self, spec: WebcamSpec, rng: np.random.Generator) -> None:
+        if not 1 <= spec.adc_bits <= 16:
+            raise ValueError(f"adc_bits {spec.adc_bits}: the chain's codes are 16-bit, expected 1..16")
         self.spec = spec
         self.rng = rng
         self.noise = NoiseAhead(rng)
@@ -206,48 +222,55 @@ class Webcam:
         levels = 2 ** spec.adc_bits
         codes = np.arange(levels) / (levels - 1)
         self._gamma_lut = np.round(255.0 * codes ** spec.gamma).astype(np.uint8)
+        # The gamma table over every 16-bit value: a code past the ADC's top reads the top entry,
+        # so the table is also the ADC's ceiling (cv2.LUT takes 16-bit input since OpenCV 5)
+        self._code_lut = self._gamma_lut[np.minimum(np.arange(2 ** 16), levels - 1)]
 
     # --- 1. auto-exposure ---------------------------------------------------------------------------
     def auto_exposure(self, radiance: np.ndarray) -> tuple[float, float]:
         """(exposure s, gain) that put the frame's mean gamma-encoded output at ``ae_target``.
 
-        Solved on a 1/8-scale copy without noise: the mean output grows monotonically with
-        the product exposure x gain, so bisection on its logarithm finds it. The exposure takes
-        it first; only past the longest exposure does the gain rise.
+        Solved on a 1/8-scale copy without noise. The mean output of exposure x gain ``eg`` is
+        ``mean(min(lum * k * eg, 1) ** gamma)`` (``k`` = white rate / full well): with the ``j``
+        brightest pixels saturated it is ``(j + (k eg)**gamma * S_j) / n``, ``S_j`` the sum of
+        ``lum**gamma`` over the others. So sorted luminances and their suffix sums give it at every
+        saturation point, a binary search finds the segment that holds the target, and that
+        segment's closed form gives ``eg`` (the root the bisection of earlier versions converged
+        to). The exposure takes it first; only past the longest exposure does the gain rise.
         """
         s = self.spec
         small = cv2.resize(radiance, (radiance.shape[1] // 8, radiance.shape[0] // 8), interpolation=cv2.INTER_AREA)
         lum = small @ np.array([0.299, 0.587, 0.114], np.float32) if small.ndim == 3 else small
-
-        def mean_out(eg: float) -> float:
-            return float(np.mean(np.minimum(lum * s.white_rate_e_per_s * eg / s.full_well_e, 1.0) ** s.gamma))
-
+        lum = np.sort(lum.ravel().astype(np.float64))[::-1]
+        target = s.ae_target * lum.size                     # n x the target mean
+        lum = lum[lum > 0.0]                                 # black pixels add 0 at any exposure
         lo, hi = s.t_min * 1.0, s.t_max * s.max_gain
-        if mean_out(hi) <= s.ae_target:
-            eg = hi
-        elif mean_out(lo) >= s.ae_target:
-            eg = lo
-        else:
-            a, b = math.log(lo), math.log(hi)
-            for _ in range(30):
-                m = 0.5 * (a + b)
-                a, b = (m, b) if mean_out(math.exp(m)) < s.ae_target else (a, m)
-            eg = math.exp(0.5 * (a + b))
+        eg = hi                                              # black, or too dark to reach the target
+        if lum.size:
+            g = s.gamma
+            rest = np.append(np.cumsum((lum ** g)[::-1])[::-1], 0.0)   # rest[j] = S_j
+            at_break = np.arange(lum.size) + lum ** -g * rest[:-1]     # n x mean at k eg = 1 / lum[j]
+            j = int(np.searchsorted(at_break, target))       # saturated pixels at the root
+            if rest[j] > 0.0:
+                eg = ((target - j) / rest[j]) ** (1.0 / g) * s.full_well_e / s.white_rate_e_per_s
+        eg = min(max(eg, lo), hi)
         t = min(max(eg, s.t_min), s.t_max)
-        return t, max(1.0, eg / t)
+        return float(t), float(max(1.0, eg / t))
 
     # --- 2. motion blur --------------------------------------------------------------------------------
     @staticmethod
-    def blur(radiance: np.ndarray, paths: Sequence[BlurPath]) -> np.ndarray:
+    def blur(radiance: np.ndarray, paths: Sequence[BlurPath], *, in_place: bool = False) -> np.ndarray:
         """Average each path's patch over its rigid positions during the exposure (a box in time).
 
         At the fraction ``f`` of the exposure (0: it opens, 1: now) the patch stands turned back by
         ``(1 - f) * turn_rad`` about its centre, and its centre back by ``(1 - f) * (u - u0, v - v0)``.
         The whole patch moves, floor included: the floor under a marker is uniform, so this
         only smears a shadow edge that happens to lie within the patch by the same few pixels.
+        Every patch is read from ``radiance`` as it came (overlapping patches do not see each
+        other's blur); ``in_place``: the blurred patches are written into ``radiance`` itself.
         """
-        out = radiance
         h, w = radiance.shape[:2]
+        blurred = []
         for p in paths:
             du, dv = p.u - p.u0, p.v - p.v0
             length = math.hypot(du, dv)
@@ -262,8 +285,6 @@ class Webcam:
             y0, y1 = max(0, int(p.v) - r), min(h, int(p.v) + r + 1)
             if x1 - x0 < 3 or y1 - y0 < 3:
                 continue
-            if out is radiance:
-                out = radiance.copy()
             patch = radiance[by0:by1, bx0:bx1]
             n = max(2, int(math.ceil(length + arc)) + 1)   # sub-positions no more than 1 px apart
             acc = np.zeros_like(patch)
@@ -273,8 +294,60 @@ class Webcam:
                 acc += cv2.warpAffine(patch, m.astype(np.float32), (bx1 - bx0, by1 - by0),
                                       flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             acc /= n
-            out[y0:y1, x0:x1] = acc[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]
+            blurred.append((slice(y0, y1), slice(x0, x1), acc[y0 - by0:y1 - by0, x0 - bx0:x1 - bx0]))
+        if not blurred:
+            return radiance
+        out = radiance if in_place else radiance.copy()
+        for rows, cols, acc in blurred:
+            out[rows, cols] = acc
         return out
+
+    # --- 3. shot and read noise ---------------------------------------------------------------------
+    def expose(self, radiance: np.ndarray, t: float) -> np.ndarray:
+        """Electrons of an exposure ``t`` s, with shot and read noise: ``radiance`` x white rate x
+        ``t`` plus ``sqrt(signal + read**2)`` x a standard normal. Overwrites ``radiance``
+        (float32, C-contiguous) and returns it; the full well's clip is the ADC's (see digitise)."""
+        s = self.spec
+        electrons = _plane(radiance)
+        cv2.multiply(electrons, s.white_rate_e_per_s * t, dst=electrons)
+        sigma = cv2.add(electrons, s.read_noise_e ** 2)
+        cv2.sqrt(sigma, dst=sigma)
+        cv2.accumulateProduct(self.noise.take(electrons.shape), sigma, electrons)   # += noise x sigma
+        return radiance
+
+    # --- 4. gain, ADC, gamma ------------------------------------------------------------------------
+    def digitise(self, electrons: np.ndarray, gain: float, *, in_place: bool = False) -> np.ndarray:
+        """Electrons -> 8-bit output: clip at the full well, gain, the 10-bit ADC, the gamma table.
+        ``in_place``: ``electrons`` (float32) may be overwritten.
+
+        One conversion to 16-bit codes (the gain and the ADC's scale in one multiply, rounded half
+        to even as ``np.rint`` and saturated at 0, as the ADC's floor), then one table read: the
+        table's entries past the ADC's top code are its top output. At a gain >= 1 the full
+        well clips nothing the ADC's ceiling does not: ``min(e, fw) * gain * top / fw`` and
+        ``e * gain * top / fw`` both reach the top code once ``e >= fw``."""
+        s = self.spec
+        levels = 2 ** s.adc_bits - 1
+        e = np.asarray(electrons)
+        if gain < 1.0:
+            e = np.minimum(e, e.dtype.type(s.full_well_e), out=e if in_place else None)
+        codes = cv2.multiply(_plane(e), gain * levels / s.full_well_e, dtype=cv2.CV_16U)
+        return cv2.LUT(codes, self._code_lut).reshape(e.shape)
+
+    # --- 5. the USB link's compression -------------------------------------------------------------------
+    def _compress(self, rgb: np.ndarray) -> tuple[np.ndarray, int, int]:
+        """JPEG at the highest quality (in steps of 5) that the frame budget allows, as a rate
+        controller would: step down until it fits, step up next frame if it fits with room.
+        (At the pwc budget the lab's frames fit at the top quality: one encode a frame.)"""
+        budget = self.spec.budget_bytes
+        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)           # the encoder reads BGR
+        q = self.quality
+        while True:
+            ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, q])
+            if len(jpg) <= budget or q <= JPEG_QUALITY_STEP:
+                break
+            q -= JPEG_QUALITY_STEP
+        self.quality = min(95, q + JPEG_QUALITY_STEP) if len(jpg) < 0.8 * budget else q
+        return cv2.imdecode(jpg, cv2.IMREAD_COLOR_RGB), q, int(len(jpg))
 
     # --- the chain --------------------------------------------------------------------------------------
     def capture(self, frame: np.ndarray,
@@ -286,50 +359,13 @@ class Webcam:
         """
         s = self.spec
         radiance = np.multiply(frame, np.float32(1.0 / 255.0), dtype=np.float32)
-        t, gain = self.auto_exposure(radiance)
+        t, gain = self.auto_exposure(radiance)                       # 1
         if s.motion_blur and paths_for is not None:
-            radiance = self.blur(radiance, paths_for(t))
-        # in place from here: each step is the expression it replaces, element for element
-        electrons = np.multiply(radiance, np.float32(s.white_rate_e_per_s * t), out=radiance)
-        sigma = np.add(electrons, np.float32(s.read_noise_e ** 2))
-        np.sqrt(sigma, out=sigma)
-        noise = self.noise.take(electrons.shape)
-        electrons += np.multiply(sigma, noise, out=noise)
-        out = self.digitise(electrons, gain, in_place=True)
+            radiance = self.blur(radiance, paths_for(t), in_place=True)   # 2
+        electrons = self.expose(radiance, t)                         # 3
+        out = self.digitise(electrons, gain, in_place=True)          # 4
         quality = size = None
         if s.budget_bytes:
-            out, quality, size = self._compress(out)
+            out, quality, size = self._compress(out)                 # 5
         self.last = Exposure(t, gain, quality, size)
         return out
-
-    def digitise(self, electrons: np.ndarray, gain: float, *, in_place: bool = False) -> np.ndarray:
-        """Electrons -> 8-bit output: clip at the full well, gain, the 10-bit ADC, the gamma table.
-        ``in_place``: ``electrons`` (float32) may be overwritten."""
-        s = self.spec
-        # float32 bounds and clip for the ADC's ceiling (e >= 0 here, so clip(e, 0, levels) is
-        # minimum(e, levels)): numpy's minimum and a Python-float bound cost 3x more on 0.9 M values
-        e = np.clip(electrons, np.float32(0.0), np.float32(s.full_well_e), out=electrons if in_place else None)
-        levels = 2 ** s.adc_bits - 1
-        np.multiply(e, np.float32(gain * levels / s.full_well_e), out=e)
-        np.rint(e, out=e)
-        np.clip(e, np.float32(0.0), np.float32(levels), out=e)
-        # codes are whole numbers in 0..levels: uint16 holds them exactly, and mode="clip" skips
-        # the bounds check that cannot fail
-        codes = e.astype(np.uint16 if levels < 2 ** 16 else np.intp)
-        return np.take(self._gamma_lut, codes, mode="clip")
-
-    def _compress(self, rgb: np.ndarray) -> tuple[np.ndarray, int, int]:
-        """JPEG at the highest quality (in steps of 5) that the frame budget allows, as a rate
-        controller would: step down until it fits, step up next frame if it fits with room."""
-        budget = self.spec.budget_bytes
-        bgr = cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)
-        q = self.quality
-        while True:
-            ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, q])
-            if len(jpg) <= budget or q <= JPEG_QUALITY_STEP:
-                break
-            q -= JPEG_QUALITY_STEP
-        self.quality = min(95, q + JPEG_QUALITY_STEP) if len(jpg) < 0.8 * budget else q
-        dec = cv2.imdecode(jpg, cv2.IMREAD_COLOR)
-        return cv2.cvtColor(dec, cv2.COLOR_BGR2RGB), q, int(len(jpg))
-
