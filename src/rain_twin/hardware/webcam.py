@@ -27,8 +27,10 @@ lab's full light. :meth:`Webcam.capture` then does, in this order, what the came
    JPEG whose quality a rate controller keeps under that budget.
 
 ``vision/`` never imports this: it only receives the images. Noise comes from the ``rng``
-the runner hands in (a child of the run's seeded tree), so the same seed gives the same
-frames.
+the runner hands in (a child of the run's seeded tree, which seeds the camera's own OpenCV
+generator: :class:`NoiseAhead`), so the same seed gives the same frames. Each step is a named
+method (``auto_exposure``, ``blur``, ``expose``, ``digitise``, ``_compress``), and each of its
+full-frame passes one OpenCV call or one numpy ufunc in place.
 """
 
 from __future__ import annotations
