@@ -225,7 +225,7 @@ class Webcam:
         codes = np.arange(levels) / (levels - 1)
         self._gamma_lut = np.round(255.0 * codes ** spec.gamma).astype(np.uint8)
         # The gamma table over every 16-bit value: a code past the ADC's top reads the top entry,
-        # so the table is also the ADC's ceiling (cv2.LUT takes 16-bit input since OpenCV 5)
+        # so the table is also the ADC's ceiling (cv2.LUT takes 16-bit input since opencv/opencv#27918, in OpenCV 5.1)
         self._code_lut = self._gamma_lut[np.minimum(np.arange(2 ** 16), levels - 1)]
 
     # --- 1. auto-exposure ---------------------------------------------------------------------------
