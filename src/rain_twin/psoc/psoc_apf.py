@@ -234,7 +234,7 @@ class PsocApf:
         return self.interrupts >= IR_BYTES_MEASURED_AFTER
 
     # --- I2C slave face ----------------------------------------------------------------
-    def on_write(self, frame: bytes) -> None:
+    def on_write(self, frame: object) -> None:     # anything a bus may deliver: non-bytes are counted
         """I2CHW_WR_COMPLETE: a localisation (ApfRequest, 10 bytes) -> run the APF.
 
         A write that does not decode is counted in ``rejected`` and ignored (the C would
@@ -244,7 +244,7 @@ class PsocApf:
             self.rejected += 1
             return
         try:
-            ApfRequest.decode(frame)
+            ApfRequest.decode(frame)    # type: ignore[arg-type]  # it reads any buffer
         except ProtocolError:
             self.rejected += 1
             return

@@ -97,8 +97,10 @@ class WheelLoop:
     RifVel: int = 0
     MisuraEncoder: int = ENCODER_RESET_VALUE
     MisuraEncoderOld: int = ENCODER_RESET_VALUE
-    Errore: float = 0.0
-    ErroreOld: float = 0.0
+    # RifVel - MisuraEncoder, an int once Integra has run, 0.0 after a reset: ``int | float`` keeps
+    # whichever it holds under mypyc too (a bare ``float`` there is a C double that refuses an int)
+    Errore: int | float = 0.0
+    ErroreOld: int | float = 0.0
     ProporzionaleErrore: float = 0.0
     IntegraleErrore: float = 0.0
     DerivataErrore: float = 0.0
@@ -246,7 +248,7 @@ class PsocMotor:
             self._regs.write_pulse_width(side, w.tmp)
 
     # --- I2C slave face ------------------------------------------------------------------
-    def on_write(self, frame: bytes) -> None:
+    def on_write(self, frame: object) -> None:     # anything a bus may deliver: non-bytes are counted
         """I2CHW_WR_COMPLETE: ``switch (abBuffer[1])``. Never raises.
 
         As the C, the start and stop bytes are not checked and the bytes land in the
