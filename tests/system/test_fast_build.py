@@ -23,7 +23,7 @@ STAMP = FAST / ".copied"            # the Makefile's last step of `make fast`
 SCENARIOS = ("gap_passage", "lost_localization", "roundabout", "two_agents_grp_apf",
              "two_agents_three_obstacles", "clean_run")
 # Three simulated seconds each: every firmware loop (PID, IR, COAC, I2C, radio) has run many
-# times, and the twelve runs take about 15 s on 2 cores (both builds at once)
+# times, and the twelve runs took 6-13 s on the 2-core machine (both builds at once, other work running)
 SECONDS = 3.0
 
 _RUN = """
