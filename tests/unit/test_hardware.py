@@ -162,6 +162,30 @@ def test_the_psoc_read_67ms_after_power_on_always_sees_a_completed_measurement()
     assert 86 <= apf.outBuffer[S3] <= 100                          # 20 cm: byte 93 +- noise
 
 
+def test_measurements_nobody_reads_are_not_cast_and_the_reads_are_the_same():
+    # the APF's round robin over 2 s with noise, the IR told its reader or not: every ADC read
+    # and the noise stream after it are the same; the told one skips the uncast measurements'
+    # events (a unit slower than 31 ms measures twice a window, and its second output comes
+    # after the 67 ms read)
+    def run(tell: bool):
+        world, sched, sensor = facing_wall(0.20, seed=5)
+        apf = PsocApf(sensor)
+        reads = []
+        real_read = sensor.read
+        sensor.read = lambda: reads.append(real_read()) or reads[-1]
+        task = sched.every(PWM_PERIOD_S, apf.PWM_interrupt, name="apf")
+        if tell:
+            sensor.reader = task
+        sched.run_until(2.0)
+        return reads, sched.tasks_run, sensor.unread, float(sensor.rng.random())
+
+    plain, told = run(False), run(True)
+    assert told[0] == plain[0] and len(plain[0]) == 29
+    assert told[3] == plain[3]                       # the noise drawn in the same order
+    assert plain[2] == 0 and told[2] > 0
+    assert told[1] == plain[1] - told[2]             # one event fewer per uncast measurement
+
+
 def _beam_world(edge_m: float, dist_m: float = 0.20):
     """Open floor, robot at the origin facing +x; a block whose near face is ``dist_m`` ahead
     of S3 and whose edge is ``edge_m`` to the left (+y) of S3's axis."""

@@ -170,3 +170,36 @@ def test_udp_mirror_reaches_a_real_socket_on_loopback():
         listener.close()
     assert got == payloads
     assert medium.mirror_errors == 0
+
+
+def test_a_frame_costs_one_wake_up_and_one_event_per_delivery_step():
+    # one broadcast, eight receivers: the CCA's and the frame end's wake-ups, and the deliveries
+    # in one event per physics step they fall on, each step's in attach order
+    sched = _scheduler()
+    medium = RadioMedium(sched, seed=3)
+    got = []
+    for k in range(8):
+        medium.attach(f"rain{k + 1}", lambda p, k=k: got.append((sched.step, k)), jitter_s=0.002)
+    sched.at(0.01, lambda: medium.broadcast(DATAGRAM), name="tx")
+    sched.run_until(0.1)
+    steps = [s for s, _ in got]
+    assert len(got) == 8 and steps == sorted(steps)
+    assert all(a < b for (sa, a), (sb, b) in zip(got, got[1:]) if sa == sb)
+    assert len(set(steps)) > 1                                    # the jitter spreads them
+    assert sched.tasks_run == 1 + 2 + len(set(steps))              # tx, CCA and frame end, the delivery steps
+    assert medium.idle and medium.sources()[R.DEFAULT_SOURCE] == (1, 0, 0)
+
+
+def test_frames_queued_on_one_step_reach_the_receiver_one_after_the_other():
+    # two broadcasts on the same step: the second waits for the first's end
+    sched = _scheduler()
+    medium = RadioMedium(sched, seed=4)
+    got = []
+    medium.attach("rain1", lambda p: got.append((sched.now, p)))
+    sched.at(0.01, lambda: (medium.broadcast(DATAGRAM), medium.broadcast(DATAGRAM[::-1])), name="tx")
+    sched.run_until(0.1)
+    assert [p for _, p in got] == [DATAGRAM, DATAGRAM[::-1]]
+    assert got[1][0] >= got[0][0] + airtime(len(DATAGRAM)) - 0.001
+    frames = list(medium.log)
+    assert frames[1].t_start >= frames[0].t_end
+    assert medium.idle

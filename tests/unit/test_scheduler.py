@@ -6,7 +6,7 @@ import mujoco
 import pytest
 
 from rain_twin.world.assembly import RobotSpec, compile_world
-from rain_twin.sim.scheduler import RateError
+from rain_twin.sim.scheduler import RateError, Scheduler
 from rain_twin.world.assembly import mujoco_scheduler
 
 
@@ -68,3 +68,23 @@ def test_after_rounds_up_to_a_whole_step(sched):
     sched.after(0.0023, lambda: seen.append(sched.step), name="late")
     sched.run_until(0.01)
     assert seen == [3]
+
+
+def test_step_after_at_step_and_next_run_step():
+    sched = Scheduler(0.001, lambda n: None)
+    sched.run_until(0.005)
+    assert sched.step_after(0.0025) == 8 and sched.step_after(0.003) == 8 and sched.step_after(0.0) == 5
+    assert sched.after(0.0025, lambda: None, name="x").next_step == sched.step_after(0.0025)
+    ran = []
+    sched.at_step(7, lambda: ran.append(sched.step), name="at")
+    with pytest.raises(RateError, match="in the past"):
+        sched.at_step(4, lambda: None, name="late")
+    seen = []
+    periodic = sched.every(0.004, lambda: seen.append(sched.next_run_step(periodic)), name="p")
+    once = sched.after(0.001, lambda: None, name="once")
+    assert sched.next_run_step(periodic) == 9 and sched.next_run_step(once) == 6
+    sched.run_until(0.014)
+    assert ran == [7] and seen == [13, 17]              # while it runs: its run after this one
+    assert sched.next_run_step(once) is None             # a one-shot that ran
+    periodic.cancel()
+    assert sched.next_run_step(periodic) is None

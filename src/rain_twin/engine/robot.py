@@ -138,6 +138,7 @@ class Robot:
         self.bus.attach(I2CAddress.APF, self.apf)
         self.bus.attach(I2CAddress.MOTOR, self.motor)
         self.apf_task = scheduler.every(PWM_PERIOD_S, self.apf.PWM_interrupt, name=f"{self.name}/apf_pwm")
+        self.ir.reader = self.apf_task      # the only ADC read: measurements after its next run go uncast
 
         # --- CRTK: the COAC variants share one memory, so a rebind keeps goal and tables
         self.coac_memory = CoacMemory()

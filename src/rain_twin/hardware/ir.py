@@ -79,6 +79,7 @@ V_PEAK = GP2D12_A_VCM / (D_PEAK_CM + GP2D12_D0_CM) + GP2D12_V0_V                
 # rms on each measurement's held output (chosen; the scenario key faults.ir_noise_v overrides).
 IR_NOISE_V = 0.200 / 6.0
 DEAD_SENSOR_V = 0.0                       # a dead sensor drives no output
+_READ_EPS_S = 1e-12                       # an output due at the read's own time is read
 
 # --- measurement cycle (datasheet Fig. 3 timing chart) ----------------------------------------
 MEASUREMENT_PERIOD_S = 0.0383             # 38.3 ms ...
@@ -180,6 +181,11 @@ class IrArray:
         self.measurements = 0                      # completed measurements of the powered sensor
         self._held: list[tuple[float, float]] = []  # (time the output takes it, volts)
         self._task: Task | None = None
+        self._names = tuple(f"rain{robot_id}/ir_s{i + 1}" for i in range(len(names.IR_SENSORS)))
+        # the task that reads the ADC and then selects the next sensor (the APF's PWM interrupt);
+        # when set, measurements whose output comes after its next run are not cast (_schedule)
+        self.reader: Task | None = None
+        self.unread = 0                            # of the measurements, those nobody could read
 
     # --- the optics -----------------------------------------------------------------------------
     def ray_ranges_m(self, index: int) -> np.ndarray:
@@ -220,18 +226,38 @@ class IrArray:
         self._schedule(channel, end_s)
 
     def _schedule(self, channel: int, start_s: float) -> None:
-        """Queue the measurement that runs from ``start_s`` for one period."""
+        """Queue the measurement that runs from ``start_s`` for one period.
+
+        A measurement whose output comes only after the reader's next read (:attr:`reader`, the
+        APF's PWM interrupt, which reads and then powers the next sensor) is one nobody reads: its
+        noise is drawn now, in its turn, and it is counted, but it gets no event and casts no rays;
+        the one after it is queued instead. The sensor still measures in the real part, and the
+        firmware could not tell: the read before the output sees the measurement before, as
+        :meth:`output_voltage` would, and the select at that read starts a new cycle.
+        """
+        sched = self.scheduler
         period = self.period_s[channel]
         mid = start_s + period / 2
-        self._task = self.scheduler.after(max(0.0, mid - self.scheduler.now),
-                                          lambda: self._measure(channel, start_s + period),
-                                          name=f"rain{self.robot_id}/ir_s{channel + 1}")
+        mid_step = sched.step_after(max(0.0, mid - sched.now))
+        read_step = sched.next_run_step(self.reader) if self.reader is not None else None
+        while (read_step is not None and mid_step < read_step
+               and start_s + period + OUTPUT_DELAY_S > read_step * sched.timestep + _READ_EPS_S):
+            if self.noise_v > 0:
+                self.rng.standard_normal()
+            self.measurements += 1
+            self.unread += 1
+            start_s += period
+            mid = start_s + period / 2
+            mid_step = sched.step_after(max(0.0, mid - sched.now))
+        end_s = start_s + period
+        self._task = sched.after(max(0.0, mid - sched.now), lambda: self._measure(channel, end_s),
+                                 name=self._names[channel])
 
     def output_voltage(self, index: int) -> float:
         """What sensor ``index`` drives on its output pin now (0 V unless it is powered)."""
         if index in self.dead or index != self.selected:
             return DEAD_SENSOR_V
-        now = self.scheduler.now + 1e-12
+        now = self.scheduler.now + _READ_EPS_S
         ready = [v for t, v in self._held if t <= now]
         return ready[-1] if ready else V_NO_RETURN     # before the first output: "unstable"
 

@@ -32,7 +32,10 @@ IP packet has crossed the line (:func:`slip_time`), one packet after the other.
 
 Backoffs and CCAs run on exact (sub-millisecond) times in the medium's own event list,
 processed lazily up to the scheduler's time; only deliveries and wake-ups are rounded
-to physics steps. Optionally every transmitted datagram is also sent as a real UDP
+to physics steps. The receivers of one frame whose deliveries fall on the same physics
+step get them in one scheduler event, in attach order, as their separate events would
+have run them: those were pushed one after the other, so nothing ran between them.
+Optionally every transmitted datagram is also sent as a real UDP
 packet (``udp_mirror=(host, port)``) so an outside program can listen to the air.
 """
 
@@ -76,6 +79,14 @@ DEFAULT_LATENCY_S = 0.5e-3           # chosen: CC2420 FIFOP -> SPI read of ~50 b
 DEFAULT_JITTER_S = 0.5e-3            # chosen: uniform 0..0.5 ms on top (interrupt latency)
 DEFAULT_SOURCE = "visual_server"
 _TIME_EPS_S = 1e-9                   # events this close to the scheduler time are due
+
+
+def _in_turn(calls: list[Callable[[], None]]) -> Callable[[], None]:
+    """One scheduler event that makes ``calls`` one after the other."""
+    def run() -> None:
+        for call in calls:
+            call()
+    return run
 
 
 def airtime(payload_len: int) -> float:
@@ -308,11 +319,15 @@ class RadioMedium:
                              t_start, t_end, frame.backoffs)
         self._publish(record)
         self._mirror(frame.payload)
+        batches: dict[int, list[Callable[[], None]]] = {}
         for rx in list(self.receivers.values()):
-            self._schedule_delivery(rx, frame, t_end)
+            self._schedule_delivery(rx, frame, t_end, batches)
+        for step, calls in batches.items():
+            self.scheduler.at_step(step, calls[0] if len(calls) == 1 else _in_turn(calls), name="radio-deliver")
         self._push(t_end, lambda: self._next_frame(src, t_end))
 
-    def _schedule_delivery(self, rx: Receiver, frame: _Frame, t_end: float) -> None:
+    def _schedule_delivery(self, rx: Receiver, frame: _Frame, t_end: float,
+                           batches: dict[int, list[Callable[[], None]]]) -> None:
         # Two draws per frame per receiver, always, so a receiver's stream does not depend
         # on what happened to earlier frames.
         u_loss = float(rx.rng.random())
@@ -321,12 +336,12 @@ class RadioMedium:
         t_deliver = t_end + rx.latency_s + u_jit * rx.jitter_s
         payload = frame.payload
         seq = frame.seq
+        step = self.scheduler.step_after(max(0.0, t_deliver - self.scheduler.now))
         if u_loss < rx.loss:
             rx.stats.lost += 1
             if rx.on_lost is not None and frame.port == rx.port:
                 on_lost = rx.on_lost
-                self.scheduler.after(max(0.0, t_deliver - self.scheduler.now), lambda: on_lost(payload, seq),
-                                     name=f"radio-lost->{rx.name}")
+                batches.setdefault(step, []).append(lambda: on_lost(payload, seq))
             return
         if frame.port != rx.port:
             rx.stats.other_port += 1
@@ -339,8 +354,7 @@ class RadioMedium:
             else:
                 rx.on_receive(payload)
 
-        self.scheduler.after(max(0.0, t_deliver - self.scheduler.now), deliver,
-                             name=f"radio->{rx.name}")
+        batches.setdefault(step, []).append(deliver)
 
     def _publish(self, record: FrameRecord) -> None:
         self.log.append(record)

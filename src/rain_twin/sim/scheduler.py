@@ -73,6 +73,7 @@ class Scheduler:
         self._heap: list[tuple[int, int, int, Task]] = []
         self._seq = itertools.count()
         self.tasks_run = 0       # callbacks run so far (benchmarks/bench_loop.py: the cost per event)
+        self._current: Task | None = None      # the task whose callback runs now
 
     @property
     def now(self) -> float:
@@ -104,11 +105,31 @@ class Scheduler:
             raise RateError(f"event {name!r} at {t_s} s is in the past (now {self.now} s)")
         return self._push(Task(name, callback, 0, priority, step))
 
+    def at_step(self, step: int, callback: Callable[[], None], *, name: str, priority: int = 0) -> Task:
+        """Run ``callback`` once on physics step ``step`` (not in the past)."""
+        if step < self.step:
+            raise RateError(f"event {name!r} at step {step} is in the past (now step {self.step})")
+        return self._push(Task(name, callback, 0, priority, int(step)))
+
     def after(self, delay_s: float, callback: Callable[[], None], *, name: str,
               priority: int = 0) -> Task:
         """Run ``callback`` once, ``delay_s`` from now, rounded up to a whole physics step."""
-        steps = max(0, math.ceil(delay_s / self.timestep - RATIO_TOLERANCE))
-        return self._push(Task(name, callback, 0, priority, self.step + steps))
+        return self._push(Task(name, callback, 0, priority, self.step_after(delay_s)))
+
+    def step_after(self, delay_s: float) -> int:
+        """The step :meth:`after` puts an event ``delay_s`` from now on."""
+        return self.step + max(0, math.ceil(delay_s / self.timestep - RATIO_TOLERANCE))
+
+    def next_run_step(self, task: Task) -> int | None:
+        """The step ``task`` runs on next (for a periodic task whose callback runs now, the step
+        after this one), or None if it never runs again (cancelled, or a one-shot that ran)."""
+        if task.cancelled:
+            return None
+        if task is self._current:
+            return task.next_step + task.period_steps if task.period_steps else None
+        if not task.period_steps and task.runs:
+            return None
+        return task.next_step
 
     def run_until(self, t_s: float, should_stop: Callable[[], bool] | None = None) -> None:
         """Advance to simulated time ``t_s``, running due tasks in order.
@@ -134,7 +155,9 @@ class Scheduler:
                     continue
                 task.runs += 1
                 self.tasks_run += 1
+                self._current = task
                 task.callback()
+                self._current = None
                 if task.period_steps and not task.cancelled:
                     task.next_step = self.step + task.period_steps
                     self._push(task)
