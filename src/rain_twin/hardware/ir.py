@@ -22,7 +22,9 @@ One sensor, as the datasheet describes it:
   drawn once), and holds each result on its output from ``OUTPUT_DELAY_S`` after the
   measurement ends until the next one; before the first result the output is unstable
   (the twin gives the no-return level). A PSoC read 67 ms after power-on therefore sees
-  the first or second completed measurement, never a live range.
+  the first or second completed measurement, never a live range. A measurement whose
+  output would come only after the next read (and its select) is counted and its noise
+  drawn, but not cast: no event, no rays (:meth:`IrArray._schedule`).
 * **Noise**: each measurement's held output carries seeded Gaussian noise of
   ``IR_NOISE_V`` rms, the same at every distance.
 

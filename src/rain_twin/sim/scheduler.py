@@ -138,6 +138,12 @@ class Scheduler:
         run ends early (at a task boundary) -- used for Ctrl-C and goal-reached stops.
         """
         end = steps_for(t_s, self.timestep, "run_until time") if t_s >= 0 else 0
+        try:
+            self._run(end, should_stop)
+        finally:
+            self._current = None        # a callback that raised is not running any more
+
+    def _run(self, end: int, should_stop: Callable[[], bool] | None) -> None:
         heap, pop = self._heap, heapq.heappop
         while True:
             while heap and heap[0][3].cancelled:
