@@ -78,6 +78,7 @@ class Scheduler:
         self._heap: list[tuple[int, int, int, Task]] = []
         self._seq = itertools.count()
         self.tasks_run = 0       # callbacks run so far (benchmarks/bench_loop.py: the cost per event)
+        self._current: Task | None = None      # the task whose callback runs now
 
     @property
     def now(self) -> float:
@@ -122,11 +123,34 @@ class Scheduler:
             raise RateError(f"event {name!r} at {t_s} s is in the past (now {self.now} s)")
         return self._push(Task(name, callback, 0, priority, step))
 
+    def at_step(self, step: int, callback: Callable[[], None], *, name: str, priority: int = 0) -> Task:
+        """Run ``callback`` once on physics step ``step`` (not in the past)."""
+        if step < self.step:
+            raise RateError(f"event {name!r} at step {step} is in the past (now step {self.step})")
+        return self._push(Task(name, callback, 0, priority, int(step)))
+
     def after(self, delay_s: float, callback: Callable[[], None], *, name: str,
               priority: int = 0) -> Task:
         """Run ``callback`` once, ``delay_s`` from now, rounded up to a whole physics step."""
-        steps = max(0, math.ceil(delay_s / self.timestep - RATIO_TOLERANCE))
-        return self._push(Task(name, callback, 0, priority, self.step + steps))
+        return self._push(Task(name, callback, 0, priority, self.step_after(delay_s)))
+
+    def step_after(self, delay_s: float) -> int:
+        """The step :meth:`after` puts an event ``delay_s`` from now on."""
+        return self.step + max(0, math.ceil(delay_s / self.timestep - RATIO_TOLERANCE))
+
+    def next_run_step(self, task: Task) -> int | None:
+        """The step ``task`` runs on next (for a periodic task whose callback runs now, the step
+        after this one), or None if it never runs again (cancelled, or a one-shot that ran)."""
+        if task.cancelled:
+            return None
+        if task is self._current:
+            if not task.period_steps:
+                return None
+            return (task.first_step + round(task.runs * task.ratio) if task.ratio    # as _run reschedules it
+                    else task.next_step + task.period_steps)
+        if not task.period_steps and task.runs:
+            return None
+        return task.next_step
 
     def run_until(self, t_s: float, should_stop: Callable[[], bool] | None = None) -> None:
         """Advance to simulated time ``t_s``, running due tasks in order.
@@ -135,6 +159,12 @@ class Scheduler:
         run ends early (at a task boundary) -- used for Ctrl-C and goal-reached stops.
         """
         end = steps_for(t_s, self.timestep, "run_until time") if t_s >= 0 else 0
+        try:
+            self._run(end, should_stop)
+        finally:
+            self._current = None        # a callback that raised is not running any more
+
+    def _run(self, end: int, should_stop: Callable[[], bool] | None) -> None:
         heap, pop = self._heap, heapq.heappop
         while True:
             while heap and heap[0][3].cancelled:
@@ -152,7 +182,9 @@ class Scheduler:
                     continue
                 task.runs += 1
                 self.tasks_run += 1
+                self._current = task
                 task.callback()
+                self._current = None
                 if task.period_steps and not task.cancelled:
                     task.next_step = (task.first_step + round(task.runs * task.ratio) if task.ratio
                                       else self.step + task.period_steps)
