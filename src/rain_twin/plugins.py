@@ -43,6 +43,7 @@ import importlib.machinery
 import importlib.util
 import inspect
 import keyword
+import math
 import sys
 from collections.abc import Generator, Mapping, Sequence
 from dataclasses import dataclass
@@ -426,6 +427,19 @@ def build_localiser(cls: type, setup: LocaliserSetup, path: str) -> Any:
                           f"cls(setup) failed ({exception_text(exc)})") from None
 
 
+def _fix_problem(fix: Any) -> str | None:
+    """What makes ``fix`` no :class:`FixLike` the run can send, or None: an integer ``robot_id``
+    and finite ``x_m``, ``y_m``, ``theta_rad`` (a NaN or an infinity has no floor pixel)."""
+    rid = getattr(fix, "robot_id", None)
+    if isinstance(rid, bool) or not isinstance(rid, (int, np.integer)):
+        return f"whose robot_id is {_shown(rid)}, not an integer"
+    for name in ("x_m", "y_m", "theta_rad"):
+        v = getattr(fix, name, None)
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+            return f"whose {name} is {_shown(v)}, not a finite number"
+    return None
+
+
 class GuardedLocaliser:
     """A plug-in localiser as the run calls it: what its ``detect`` or ``locate`` raises (any
     exception but Ctrl-C's) is a :class:`~rain_twin.core.errors.PluginError` naming its class and
@@ -454,6 +468,10 @@ class GuardedLocaliser:
             raise PluginError(f"{self._name()}: {op} raised {exception_text(exc)}") from exc
         if fixes is None:
             raise PluginError(f"{self._name()}: {op} returned {_shown(out)}, not a list of fixes")
+        for k, fix in enumerate(fixes):
+            problem = _fix_problem(fix)
+            if problem is not None:
+                raise PluginError(f"{self._name()}: {op} returned a fix [{k}] {problem}")
         return fixes
 
     def _name(self) -> str:

@@ -366,6 +366,20 @@ class LocateLater:
             raise ValueError("no poses")
         from types import SimpleNamespace
         return [SimpleNamespace(robot_id=rid, x_m=x, y_m=y, theta_rad=th) for rid, (x, y, th) in true_poses.items()]
+
+
+class LocatesNaN(LocateLater):
+    def locate(self, t_s, true_poses):
+        self.n += 1
+        from types import SimpleNamespace
+        return [SimpleNamespace(robot_id=rid, x_m=x if self.n < 6 else float("nan"), y_m=y, theta_rad=th)
+                for rid, (x, y, th) in true_poses.items()]
+
+
+class LocatesNoId(LocateLater):
+    def locate(self, t_s, true_poses):
+        from types import SimpleNamespace
+        return [SimpleNamespace(x_m=0.0, y_m=0.0, theta_rad=0.0)]
 '''
 
 
@@ -376,6 +390,10 @@ class LocateLater:
                                             "SystemExit: 3"),
     ('[localization]\nrecognizer = "later:LocateLater"', "localiser class LocateLater ({file}): locate raised "
                                                          "ValueError: no poses"),
+    ('[localization]\nrecognizer = "later:LocatesNaN"', "localiser class LocatesNaN ({file}): locate returned a fix "
+                                                        "[0] whose x_m is nan, not a finite number"),
+    ('[localization]\nrecognizer = "later:LocatesNoId"', "localiser class LocatesNoId ({file}): locate returned a "
+                                                         "fix [0] whose robot_id is None, not an integer"),
 ])
 def test_a_plugin_that_raises_during_the_run_ends_it_with_its_log_finished(tmp_path, capsys, line, says):
     from rain_twin.analysis import read_log

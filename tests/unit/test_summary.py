@@ -180,7 +180,10 @@ def test_push_grid_is_numpys_arange():
 
 
 # --- the whole summary --------------------------------------------------------------------------
-@pytest.mark.parametrize("flush", [7, 97, 8192])
+# a fold step every 23 records (every few 20 ms ticks of the busy log), 97 and the default 8192. Each
+# step walks the state the fold keeps, so a step every 7 records took 9 s of the suite for the same
+# checks; 23 still cuts every kind of episode (contacts, pushes, goal visits) across many steps.
+@pytest.mark.parametrize("flush", [23, 97, 8192])
 def test_the_bounded_fold_of_the_file_is_the_fold_of_the_log(busy, flush, monkeypatch, no_fallback):
     monkeypatch.setattr(fold, "FLUSH", flush)
     kept = []

@@ -237,7 +237,7 @@ class Policy(Table):
 
     coac: str = plugin("grp_apf", COAC_CHOICES, "COAC",
                        "the COAC component: grp_apf (the thesis), apf_only, grp_obstacle (the §2.2 variant), "
-                       "or \"module:Class\" (your own, docs/api.md)")
+                       "or \"module:Class\" (your own, docs/guide/python.md)")
     profile: str = choice("thesis", PROFILES, "thesis (the firmware as the appendix prints it) or twin (the twin's "
                                               "recommended deviations); sets every key below the file does not give")
     touch_margin_cm: float = number(THESIS_TOUCH_MARGIN_CM, Limit(0.0, MAX_TOUCH_MARGIN_CM, "cm"),
@@ -292,7 +292,7 @@ class Localization(Table):
                               "the rate at which the camera's frames are localised (lockstep: each frame at "
                               "the 1 ms physics step nearest its exact time, said in a notice when that rounds)")
     recognizer: str = plugin("sift", RECOGNIZERS, "localiser",
-                             "sift, aruco, or \"module:Class\" (your own localiser, docs/api.md)")
+                             "sift, aruco, or \"module:Class\" (your own localiser, docs/guide/python.md)")
     truth_outside_view: str = choice("unseen", TRUTH_OUTSIDE_VIEW,
                                      "truth mode, a robot out of every camera's view: unseen (no fix, as the "
                                      "visual server) or sent (truth mode before: a datagram anyway, its pixels "
