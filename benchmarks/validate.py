@@ -62,19 +62,21 @@ WHY_IT_FAILS = {
         "COAC's reach for virtual agents are then 45 cm, and all four start and final discs are 0.28-0.35 m "
         "from a block, so near its goal a robot always has bar points as virtual agents and arrives only if "
         "its roll past the goal crosses the 10 cm goal test. Measured on seeds 1-5 under the lab's timing "
-        "(vision): on seeds 2 and 4 robot 1 passes its goal, rolls under the bar and out of the camera's view. "
-        "On seed 2 it comes back within the twin profile's 5 s watchdog (fix_timeout_s) and rolls into robot 2 "
-        "parked on its goal (16 s of contact: robot 1 `pinned`, robot 2 `grinding`); on seed 4 it stays out "
-        "of view and the watchdog halts it there (`lost`, 0.61 m from its goal, no contact). With a 2 s "
-        "watchdog seed 2 too ended `lost` without contact, but in truth mode (seeds 1-10) the 2 s halted "
-        "robots that came back on 3 seeds (docs/design/timing.md)",
+        "(vision, the webcam chain of hardware/webcam.py as of 2026-12-25): on seed 4 robot 1 passes its goal, "
+        "rolls under the bar and out of the camera's view, and the twin profile's 5 s watchdog "
+        "(fix_timeout_s) halts it there (`lost`, no contact); on seed 3 robot 1 arrives (23.8 s), robot 2 "
+        "misses its own goal by its roll, goes round the arena and at 45 s rolls into robot 1 parked on its "
+        "goal (9 s of contact), and both end out of the camera's view (`lost`). The webcam chain's earlier "
+        "noise stream gave the same two mechanisms on seeds 2 and 4. A 2 s watchdog ended the collision "
+        "case `lost` without contact there, but in truth mode (seeds 1-10) the 2 s halted robots that came "
+        "back on 3 seeds (docs/design/timing.md)",
     "2.8: agent 1 reaches its goal without contact":
-        "seed 2: robot 1, back from under the bar, rolls into robot 2 parked on its goal (above); under the "
-        "exact timing also seed 3: robot 2 goes straight toward the gap with no beam on block_east, its first "
-        "IR reading of it comes when its disc centre is 0.27 m from it, and HOLD's sweep grinds it round "
-        "block_east (`deadlock`, 23 s of contact)",
+        "seed 3: robot 2, having missed its goal by its roll, rolls into robot 1 parked on its goal (above); "
+        "under the exact timing a run may also end so: robot 2 goes straight toward the gap with no beam on "
+        "block_east, its first IR reading of it comes when its disc centre is 0.27 m from it, and HOLD's "
+        "sweep grinds it round block_east (`deadlock`, 23 s of contact)",
     "2.8: the reserved discs never overlap":
-        "seed 2: the collision above (the two disc centres 1.4 cm apart)",
+        "seed 3: the collision above",
 }
 
 
