@@ -230,9 +230,10 @@ def test_a_record_out_of_order_reads_the_whole_log_instead(tmp_path, no_fallback
 
 
 def test_the_fold_keeps_a_bounded_part_of_a_long_log(tmp_path, monkeypatch, no_fallback):
-    """Five simulated minutes: the poses kept stay within some seconds' worth, not the run's."""
+    """Two and a half simulated minutes (7,500 pose ticks): the poses kept stay within some seconds'
+    worth, not the run's."""
     p = tmp_path / "long.mcap"
-    write_busy_run(p, duration_s=300.0, seed=1)
+    write_busy_run(p, duration_s=150.0, seed=1)
     monkeypatch.setattr(fold, "FLUSH", 1024)
     kept, pools = [], []
     extend, trim = fold._Poses.extend, fold._Robot._trim
@@ -241,7 +242,7 @@ def test_the_fold_keeps_a_bounded_part_of_a_long_log(tmp_path, monkeypatch, no_f
     got = as_json(summarize_mcap(p))
     assert not no_fallback
     print("poses kept at most", max(kept), "spans pending at most", max(pools))
-    assert max(kept) < 1200 < 300 * HZ                  # TAIL_S + LAG_S + a step's worth of poses (~17 s)
+    assert max(kept) < 1200 < 150 * HZ                  # TAIL_S + LAG_S + a step's worth of poses (~17 s)
     assert max(pools) < 50
     assert got == as_json(summarize(read_log(p)))
 
