@@ -199,6 +199,20 @@ def test_bad_scenario_files_exit_2_naming_the_problem(text, needle, tmp_path):
     assert needle in proc.stderr and str(path) in proc.stderr and "Traceback" not in proc.stderr
 
 
+def test_events_a_shorter_duration_leaves_after_the_end_are_named_in_a_notice(tmp_path, capsys):
+    """--duration below an event's at_s: the run goes on without it and says so in one line."""
+    path = tmp_path / "ev.toml"
+    path.write_text('name = "ev"\nseed = 1\nduration_s = 5.0\n[localization]\nmode = "truth"\n'
+                    '[[robots]]\nid = 1\nstart = [-0.3, 0, 0]\ngoal = [0.3, 0]\n'
+                    '[[events]]\nat_s = 0.2\nkind = "rebind"\nrobot = 1\ncoac = "apf_only"\n'
+                    '[[events]]\nat_s = 4.0\nkind = "rebind"\nrobot = 1\ncoac = "grp_apf"\n')
+    assert main(["scenario", str(path), "--duration", "0.5", "--out", str(tmp_path / "run"), "--no-progress",
+                 "--no-render"]) == 0
+    err = capsys.readouterr().err
+    assert err == (f"rain-twin: notice: {path}: 1 of its 2 [[events]] (the first at 4 s) fall after the run's end "
+                   f"at 0.5 s and will not happen\n"), err
+
+
 @pytest.mark.integration
 @pytest.mark.parametrize("hz, period", [(30, "33.333"), (7, "142.857")])
 def test_ordinary_camera_rates_run_in_lockstep_with_a_notice(hz, period, tmp_path, capsys):

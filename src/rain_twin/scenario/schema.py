@@ -707,14 +707,21 @@ class Scenario:
         return asdict(self)
 
     def notices(self) -> list[str]:
-        """One line for each value the run rounds to the physics clock (the CLI prints them): a
-        lockstep camera period that is not a whole number of physics steps."""
+        """One line for each thing the run does otherwise than the file reads (the CLI prints them):
+        a lockstep camera period that is not a whole number of physics steps, taken at the nearest
+        step; timed events that a shorter duration (``--duration``) leaves after the run's end."""
+        out = []
         steps = 1.0 / (self.camera_hz * units.PHYSICS_TIMESTEP_S)
-        if self.timing != "lockstep" or abs(steps - round(steps)) <= 1e-9 * steps:
-            return []
-        return [f"{self.source}: localization.camera_hz = {self.camera_hz:g}: a frame every {steps:.3f} physics "
-                f"steps of {STEP_MS}; with timing.model = 'lockstep' each frame is taken at the step nearest its "
-                f"exact time (at most {500 * units.PHYSICS_TIMESTEP_S:g} ms off, {self.camera_hz:g} frames a second)"]
+        if self.timing == "lockstep" and abs(steps - round(steps)) > 1e-9 * steps:
+            out.append(f"{self.source}: localization.camera_hz = {self.camera_hz:g}: a frame every {steps:.3f} "
+                       f"physics steps of {STEP_MS}; with timing.model = 'lockstep' each frame is taken at the step "
+                       f"nearest its exact time (at most {500 * units.PHYSICS_TIMESTEP_S:g} ms off, "
+                       f"{self.camera_hz:g} frames a second)")
+        late = [e for e in self.events if e.at_s > self.duration_s]
+        if late:
+            out.append(f"{self.source}: {len(late)} of its {len(self.events)} [[events]] (the first at "
+                       f"{late[0].at_s:g} s) fall after the run's end at {self.duration_s:g} s and will not happen")
+        return out
 
     def twin_choices(self) -> dict[str, Any]:
         """The resolved [policy] keys whose values are not the thesis's (empty: the thesis)."""
