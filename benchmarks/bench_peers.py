@@ -11,6 +11,10 @@ antipodal point, for S simulated seconds, nothing drawn.
   log -- its real-time factor from the running loop (set-up apart). The firmware's one-byte
   robot masks hold 8 robots, so 16 has no twin row.
 Both are measured in this run, one after the other on one core; the ratio is twin / IR-SIM.
+
+A second table puts one robot among obstacles: gap_passage's blocks (the twin's truth mode, the
+built-in scenario to the same simulated time; it ends 1 s after its goal, at about 15 s) beside
+IR-SIM with the same rectangles, the same start and goal and the robot of the ring.
 """
 
 from __future__ import annotations
@@ -60,6 +64,45 @@ def irsim_rtf(n: int, seconds: float, tmp: Path) -> float:
     return seconds / wall
 
 
+def _irsim_robot(x: float, y: float, th: float, gx: float, gy: float) -> str:
+    return (f"  - kinematics: {{name: 'diff'}}\n    shape: {{name: 'rectangle', length: 0.14, width: 0.13}}\n"
+            f"    state: [{x:.4f}, {y:.4f}, {th:.4f}]\n    goal: [{gx:.4f}, {gy:.4f}, 0]\n"
+            f"    behavior: {{name: 'dash'}}\n    vel_min: [-0.3, -2.0]\n    vel_max: [0.3, 2.0]\n"
+            f"    sensors:\n      - {{name: 'lidar2d', range_min: 0.0, range_max: 0.8, "
+            f"angle_range: 3.1416, number: 5}}\n")
+
+
+def irsim_obstacles_rtf(seconds: float, tmp: Path) -> float:
+    """IR-SIM on gap_passage's floor: its blocks as static rectangles, its robot's start and goal."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import irsim
+
+    sc = scenario.load("gap_passage")
+    r = sc.robots[0]
+    x, y, th_deg = r.start
+    obstacles = "".join(f"  - shape: {{name: 'rectangle', length: {o.size[0]:.4f}, width: {o.size[1]:.4f}}}\n"
+                        f"    state: [{o.center[0]:.4f}, {o.center[1]:.4f}, {math.radians(o.yaw_deg):.4f}]\n"
+                        for o in sc.obstacles)
+    yaml = tmp / "gap.yaml"
+    yaml.write_text("world:\n  height: 1.5\n  width: 2.0\n  step_time: 0.01\n  sample_time: 0.01\n"
+                    "  offset: [-1.0, -0.75]\n  collision_mode: 'unobstructed'\n  control_mode: 'auto'\n"
+                    "robot:\n" + _irsim_robot(x, y, math.radians(th_deg), *r.goal) + "obstacle:\n" + obstacles)
+    env = irsim.make(str(yaml), display=False, disable_all_plot=True, headless=True, log_level="ERROR")
+    steps = round(seconds / 0.01)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step()
+    wall = time.perf_counter() - t0
+    env.end(0) if hasattr(env, "end") else None
+    return seconds / wall
+
+
+def twin_obstacles_rtf(seconds: float, tmp: Path) -> float:
+    sc = replace(scenario.load("gap_passage"), duration_s=seconds, localization="truth")
+    s = run_scenario(sc, tmp / "twin-gap", render=False, progress=False).summary
+    return s["sim_time_s"] / s["loop_wall_s"]
+
+
 def twin_rtf(n: int, seconds: float, tmp: Path) -> float | None:
     if n > MAX_FIRMWARE_ROBOTS:
         return None
@@ -97,6 +140,13 @@ def main() -> None:
         t = "-" if twin is None else f"{twin:.1f}x"
         r = "-" if twin is None else f"{twin / peer:.2f}"
         print(f"| {n} | {peer:.1f}x | {t} | {r} |")
+    with tempfile.TemporaryDirectory() as t:
+        peer = irsim_obstacles_rtf(args.seconds, Path(t))
+        twin = twin_obstacles_rtf(args.seconds, Path(t))
+    print(f"\n{args.seconds:.0f} simulated s, one robot among gap_passage's blocks; real-time factor")
+    print("| world | IR-SIM 2.12 | twin (truth mode) | twin / IR-SIM |")
+    print("| --- | ---: | ---: | ---: |")
+    print(f"| gap_passage | {peer:.1f}x | {twin:.1f}x | {twin / peer:.2f} |")
 
 
 if __name__ == "__main__":
