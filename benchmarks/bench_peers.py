@@ -37,31 +37,12 @@ MAX_FIRMWARE_ROBOTS = 8
 
 
 def irsim_rtf(n: int, seconds: float, tmp: Path) -> float:
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    import irsim
-
     robots = []
     for k in range(n):
         a = 2 * math.pi * k / n
         x, y = RING_M * math.cos(a), RING_M * math.sin(a)
-        robots.append(
-            f"  - kinematics: {{name: 'diff'}}\n    shape: {{name: 'rectangle', length: 0.14, width: 0.13}}\n"
-            f"    state: [{x:.4f}, {y:.4f}, {a + math.pi:.4f}]\n    goal: [{-x:.4f}, {-y:.4f}, 0]\n"
-            f"    behavior: {{name: 'dash'}}\n    vel_min: [-0.3, -2.0]\n    vel_max: [0.3, 2.0]\n"
-            f"    sensors:\n      - {{name: 'lidar2d', range_min: 0.0, range_max: 0.8, "
-            f"angle_range: 3.1416, number: 5}}\n")
-    yaml = tmp / f"ring{n}.yaml"
-    yaml.write_text("world:\n  height: 1.5\n  width: 2.0\n  step_time: 0.01\n  sample_time: 0.01\n"
-                    "  offset: [-1.0, -0.75]\n  collision_mode: 'unobstructed'\n  control_mode: 'auto'\n"
-                    "robot:\n" + "".join(robots))
-    env = irsim.make(str(yaml), display=False, disable_all_plot=True, headless=True, log_level="ERROR")
-    steps = round(seconds / 0.01)
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        env.step()
-    wall = time.perf_counter() - t0
-    env.end(0) if hasattr(env, "end") else None
-    return seconds / wall
+        robots.append(_irsim_robot(x, y, a + math.pi, -x, -y))
+    return _irsim_run(tmp / f"ring{n}.yaml", "robot:\n" + "".join(robots), seconds)
 
 
 def _irsim_robot(x: float, y: float, th: float, gx: float, gy: float) -> str:
@@ -74,19 +55,23 @@ def _irsim_robot(x: float, y: float, th: float, gx: float, gy: float) -> str:
 
 def irsim_obstacles_rtf(seconds: float, tmp: Path) -> float:
     """IR-SIM on gap_passage's floor: its blocks as static rectangles, its robot's start and goal."""
-    os.environ.setdefault("MPLBACKEND", "Agg")
-    import irsim
-
     sc = scenario.load("gap_passage")
     r = sc.robots[0]
     x, y, th_deg = r.start
     obstacles = "".join(f"  - shape: {{name: 'rectangle', length: {o.size[0]:.4f}, width: {o.size[1]:.4f}}}\n"
                         f"    state: [{o.center[0]:.4f}, {o.center[1]:.4f}, {math.radians(o.yaw_deg):.4f}]\n"
                         for o in sc.obstacles)
-    yaml = tmp / "gap.yaml"
+    return _irsim_run(tmp / "gap.yaml", "robot:\n" + _irsim_robot(x, y, math.radians(th_deg), *r.goal)
+                      + "obstacle:\n" + obstacles, seconds)
+
+
+def _irsim_run(yaml: Path, objects: str, seconds: float) -> float:
+    """IR-SIM's real-time factor on a 2 x 1.5 m world (the lab's floor) holding ``objects`` (YAML)."""
+    os.environ.setdefault("MPLBACKEND", "Agg")
+    import irsim
+
     yaml.write_text("world:\n  height: 1.5\n  width: 2.0\n  step_time: 0.01\n  sample_time: 0.01\n"
-                    "  offset: [-1.0, -0.75]\n  collision_mode: 'unobstructed'\n  control_mode: 'auto'\n"
-                    "robot:\n" + _irsim_robot(x, y, math.radians(th_deg), *r.goal) + "obstacle:\n" + obstacles)
+                    "  offset: [-1.0, -0.75]\n  collision_mode: 'unobstructed'\n  control_mode: 'auto'\n" + objects)
     env = irsim.make(str(yaml), display=False, disable_all_plot=True, headless=True, log_level="ERROR")
     steps = round(seconds / 0.01)
     t0 = time.perf_counter()
