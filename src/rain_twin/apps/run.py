@@ -25,7 +25,7 @@ from typing import Any
 from rain_twin.analysis import read_log, summarize_mcap
 from rain_twin.analysis.render import write_mosaic
 from rain_twin.analysis.validation import LayoutResult, layout_result
-from rain_twin.core.errors import UserError
+from rain_twin.core.errors import UserError, exception_text
 from rain_twin.runlog.recorders import MediaRecorder, Twin
 from rain_twin.scenario.schema import Scenario
 
@@ -44,7 +44,6 @@ class RunResult:
 # container runtimes send; SIGHUP what a closed terminal or a dropped SSH session sends).
 STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
 FINISHING = "rain-twin: finishing the log, please wait\n"
-MESSAGE_MAX = 200                 # characters of an exception's text echoed on its one line
 
 
 def signal_name(signum: int) -> str:
@@ -138,11 +137,6 @@ class StopSignals:
 class ObserverFailed(UserError):
     """An observer's hook raised: the run stopped there, its log and summary.json were finished.
     The message is one line naming the observer, the simulated time and the exception."""
-
-
-def _shorten(text: str, limit: int = MESSAGE_MAX) -> str:
-    text = " ".join(str(text).split())
-    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def _failed_observer(exc: BaseException, observers: list) -> object | None:
@@ -279,9 +273,8 @@ class ScenarioRun:
         owner = _failed_observer(exc, self.twin.observers)
         if owner is None:
             return exc
-        what = f"{type(exc).__name__}: {_shorten(exc)}" if str(exc) else type(exc).__name__
         return ObserverFailed(f"observer {type(owner).__qualname__} ({type(owner).__module__}) failed at "
-                              f"{t:.2f} s simulated ({what}); {kept}")
+                              f"{t:.2f} s simulated ({exception_text(exc)}); {kept}")
 
 
 def _summary_from(mcap: Path, path: Path) -> bool:
