@@ -25,8 +25,9 @@ from typing import Any
 from rain_twin.analysis import read_log, summarize_mcap
 from rain_twin.analysis.render import write_mosaic
 from rain_twin.analysis.validation import LayoutResult, layout_result
-from rain_twin.core.errors import UserError, exception_text
+from rain_twin.core.errors import UserError, disk_full, exception_text
 from rain_twin.runlog.recorders import MediaRecorder, Twin
+from rain_twin.runlog.recovery import write_text_replacing
 from rain_twin.scenario.schema import Scenario
 
 
@@ -152,11 +153,6 @@ def _failed_observer(exc: BaseException, observers: list) -> object | None:
     return None
 
 
-def _disk_full(exc: BaseException) -> bool:
-    import errno
-    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
-
-
 class ScenarioRun:
     """A :class:`Twin` logging into a run folder, run to its end: then summary.json from the
     closed log, and the mosaic. ``twin`` is built at construction, so a caller may change a
@@ -233,7 +229,7 @@ class ScenarioRun:
             try:
                 return self._finish(mcap, stop)
             except OSError as exc:
-                if _disk_full(exc):
+                if disk_full(exc):
                     raise UserError(f"{out_dir}: the disk is full ({exc.strerror or 'no space left'}); run.mcap "
                                     "holds the whole run, summary.json or the mosaic could not be written "
                                     f"(`rain-twin replay {mcap}` recomputes the summary)") from None
@@ -244,7 +240,7 @@ class ScenarioRun:
         twin, out_dir = self.twin, self.out_dir
         summary = summarize_mcap(mcap)       # no Log in memory: the file's records folded as they are read
         files = {"mcap": mcap}
-        (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        write_text_replacing(out_dir / "summary.json", json.dumps(summary, indent=2, default=str))
         files["summary"] = out_dir / "summary.json"
         media = next((o for o in twin.observers if isinstance(o, MediaRecorder)), None)
         if media is not None and media.keyframes:
@@ -265,7 +261,7 @@ class ScenarioRun:
         wrote = _summary_from(mcap, self.out_dir / "summary.json")
         kept = (f"run.mcap and summary.json hold the run up to {t:.2f} s simulated" if wrote
                 else f"run.mcap holds the run up to {t:.2f} s simulated")
-        if _disk_full(exc):
+        if disk_full(exc):
             return UserError(f"{self.out_dir}: the disk is full ({exc.strerror or 'no space left'}); {kept} "
                              f"(once there is room, `rain-twin recover {self.out_dir}` completes the folder)")
         if isinstance(exc, UserError):
@@ -281,7 +277,7 @@ def _summary_from(mcap: Path, path: Path) -> bool:
     """summary.json from the log as far as it is readable; False if it could not be written (the
     disk full, the log unreadable): the run's own error is the one to report."""
     try:
-        path.write_text(json.dumps(summarize_mcap(mcap), indent=2, default=str))
+        write_text_replacing(path, json.dumps(summarize_mcap(mcap), indent=2, default=str))
     except Exception:  # noqa: BLE001 -- best effort after a failure
         try:
             path.unlink(missing_ok=True)     # no half-written file: `recover` writes it later

@@ -31,3 +31,11 @@ def exception_text(exc: BaseException) -> str:
     if len(text) > MAX_EXCEPTION_CHARS:
         text = text[:MAX_EXCEPTION_CHARS] + "..."
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
+
+
+def disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` is the OS saying there is no room to write: ENOSPC (the file system is
+    full) or EDQUOT (the user's quota is)."""
+    import errno
+
+    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)

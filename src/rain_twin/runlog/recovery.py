@@ -19,7 +19,6 @@ footerless log in the same way before it analyses it.
 
 from __future__ import annotations
 
-import errno
 import json
 import math
 import os
@@ -32,7 +31,7 @@ import numpy as np
 from mcap.records import Channel, Header, Message, Metadata, Schema
 from mcap.writer import Writer
 
-from rain_twin.core.errors import UserError
+from rain_twin.core.errors import UserError, disk_full
 from rain_twin.runlog.records import NS, Walk, readable_records
 from rain_twin.runlog.writer import (
     CHUNK_SIZE,
@@ -94,13 +93,9 @@ def _needs_recovery(path: Path) -> bool:
     return not walk.footer or bool(walk.damaged)
 
 
-def _no_space(exc: OSError) -> bool:
-    return exc.errno in (errno.ENOSPC, errno.EDQUOT)
-
-
 def _write_error(path: Path, tmp: Path, exc: OSError) -> UserError:
     """The one line for a recovered copy that could not be written: the original is untouched."""
-    if _no_space(exc):
+    if disk_full(exc):
         return UserError(f"{path}: cannot recover it: no space left on the device for the recovered copy "
                          f"beside it ({tmp}); the original is untouched")
     return UserError(f"{tmp}: cannot write the recovered log ({exc.strerror or exc}); the original is untouched")

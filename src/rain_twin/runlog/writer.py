@@ -17,7 +17,6 @@ leaves a file whose chunks up to the last 64 KiB are readable without a footer;
 
 from __future__ import annotations
 
-import errno
 import json as _json
 import math
 import os
@@ -46,7 +45,7 @@ from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
 
 from rain_twin.core import names, units
-from rain_twin.core.errors import UserError
+from rain_twin.core.errors import UserError, disk_full
 from rain_twin.core.protocol import Localization, State
 
 CHUNK_SIZE = 64 * 1024          # small chunks: a killed run loses at most ~64 KiB of tail
@@ -385,7 +384,7 @@ class _FlushingFile:
 
 def _write_failed(path: Path, exc: OSError, good: int) -> UserError:
     """The one line for a run log the disk stopped taking: which disk, and what the file keeps."""
-    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+    if disk_full(exc):
         mount = path.resolve().parent
         while not os.path.ismount(mount) and mount != mount.parent:
             mount = mount.parent
