@@ -53,6 +53,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from rain_twin.core.errors import PluginError, UserError, exception_text
+from rain_twin.core.errors import value_text as _shown
 
 Pose = tuple[float, float, float]          # (x_m, y_m, theta_rad), world frame
 
@@ -167,12 +168,6 @@ def _split(path: str, what: str) -> tuple[str, str]:
                         f"got {problem}")
     mod, _, attr = path.partition(":") if ":" in path else path.rpartition(".")
     return (mod[:-3] if mod.endswith(".py") else mod), attr
-
-
-def _shown(value: Any) -> str:
-    """``value`` as a message shows it: its repr, cut (a file may hold a name of 250,000 characters)."""
-    text = repr(value)
-    return text if len(text) <= 80 else text[:60] + "..."
 
 
 @dataclass(frozen=True)

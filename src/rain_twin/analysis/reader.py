@@ -29,7 +29,7 @@ from rain_twin.core import names
 from rain_twin.core.errors import UserError
 from rain_twin.engine.sensing import CONTACT_PERIOD_S, CONTACT_REPEAT_S
 from rain_twin.engine.task import GOAL_THRESHOLD_M
-from rain_twin.scenario.keys import MAX_SHOWN_CHARS, SHOWN_CHARS
+from rain_twin.scenario.keys import shorten as _shown
 from rain_twin.runlog.records import NS, Walk, readable_records  # noqa: F401  (NS, Walk: re-exported)
 from rain_twin.runlog.writer import (
     FIXES_TOPIC,
@@ -341,11 +341,6 @@ class Log:
 
 
 # --- small helpers ----------------------------------------------------------------------------
-def _shown(text: str) -> str:
-    """A name from the log as a message echoes it: cut as scenario keys cut a long value."""
-    return text if len(text) <= MAX_SHOWN_CHARS else text[:SHOWN_CHARS] + "..."
-
-
 def _f(v: Any) -> float | None:
     """A JSON-safe float (NaN/inf -> None)."""
     if v is None:

@@ -1,6 +1,10 @@
 """The one error type a user can cause (a scenario file, a CLI argument, a log file, a missing
 system package); the CLI prints its message on one line and exits 2, without a traceback."""
 
+from __future__ import annotations
+
+from typing import Any
+
 
 class UserError(Exception):
     """Something the user can fix; the message names the file/key/argument and what was expected."""
@@ -20,6 +24,16 @@ class PluginError(UserError):
 # An exception's text in a one-line message is cut to this many characters (a plug-in's may be
 # a whole traceback or a megabyte of data): the line stays readable.
 MAX_EXCEPTION_CHARS = 200
+
+
+def value_text(value: Any) -> str:
+    """``value``'s repr for a one-line message, cut to 60 characters and ``...`` past 80 (what a
+    plug-in returned may be a megabyte long, and its ``__repr__`` may raise: then its type)."""
+    try:
+        text = repr(value)
+    except Exception:                     # a __repr__ that raises: the type alone
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= 80 else text[:60] + "..."
 
 
 def exception_text(exc: BaseException) -> str:

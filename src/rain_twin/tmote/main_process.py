@@ -46,6 +46,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from rain_twin.core.errors import PluginError, exception_text
+from rain_twin.core.errors import value_text as _shown
 from rain_twin.core.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
 from rain_twin.sim.contiki import Process, Wait
 from rain_twin.tmote.coac import ICOAC, MOTION_STATES
@@ -250,15 +251,6 @@ def _is_plugin(fn: Callable[..., Any]) -> bool:
     """Whether a bound operation belongs to a plug-in: a class defined outside rain_twin."""
     module = getattr(type(getattr(fn, "__self__", fn)), "__module__", "") or ""
     return not (module == "rain_twin" or module.startswith("rain_twin."))
-
-
-def _shown(value: Any) -> str:
-    """``value``'s repr for a message, cut to one short line."""
-    try:
-        text = repr(value)
-    except Exception:
-        text = f"<{type(value).__name__}>"
-    return text if len(text) <= 80 else text[:60] + "..."
 
 
 def _coac_name(fn: Callable[..., Any]) -> str:
