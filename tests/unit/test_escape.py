@@ -166,6 +166,58 @@ def test_pressing_fires_on_a_held_move_that_does_not_move_the_chassis(pose, comm
     assert e.pressing() is pressing
 
 
+def _wheel_run(step, command, wheels=None):
+    """A follow fed WHEEL_WINDOW + the largest lag + 1 cycles: the pose moves by ``step(pose)`` a cycle."""
+    e = E.EdgeFollow(wheels=wheels)
+    pose = (100.0, 100.0, 0.0)
+    for k in range(E.WHEEL_WINDOW + E.WHEEL_STALE_STEPS + E.WHEEL_LAG_WEIGHTS[-1][0] + 1):
+        e.observe(pose, (FAR,) * 5)
+        e.commanded(command(k))
+        pose = step(pose)
+    return e
+
+
+def _straight(cm):
+    return lambda p: (p[0] + cm * math.cos(math.radians(p[2])), p[1] + cm * math.sin(math.radians(p[2])), p[2])
+
+
+def _turn(deg):
+    return lambda p: (p[0], p[1], (p[2] + deg) % 360.0)
+
+
+@pytest.mark.parametrize("step, command, behind", [
+    pytest.param(_straight(2.9), lambda k: State.STRAIGHT, False, id="straight_as_commanded"),
+    # the centre crawls and a face turns the chassis right 10 deg a cycle: the right wheel stands
+    pytest.param(lambda p: _turn(10.0)(_straight(1.0)(p)), lambda k: State.STRAIGHT, True,
+                 id="straight_turned_by_a_face"),
+    # HOLD on A.1.2's table drives the right wheel alone: a left turn of 11 deg a cycle is the move
+    pytest.param(_turn(-11.0), lambda k: State.HOLD, False, id="hold_pivots_as_commanded"),
+    pytest.param(_straight(0.3), lambda k: State.HOLD, True, id="hold_that_does_not_turn"),
+    # the follow's alternation, which the pressing test's held move never sees, the chassis creeping
+    pytest.param(_straight(0.3), lambda k: (State.STRAIGHT, State.HOLD)[k % 2], True,
+                 id="alternating_moves_creeping"),
+    # the same pose again brings no news (two fixes near one frame, then none): the stall test's
+    pytest.param(lambda p: p, lambda k: State.STRAIGHT, False, id="stale_poses_are_skipped"),
+    pytest.param(_straight(0.3), lambda k: State.HALT, False, id="halted"),
+])
+def test_the_wheel_test_fires_where_a_wheel_lags_what_its_commands_drove(step, command, behind):
+    e = _wheel_run(step, command)
+    assert e.wheels_behind() is behind
+    assert e.pressed() is (behind or e.pressing())
+
+
+def test_the_wheel_test_needs_a_full_window_and_reads_the_robots_wheel_table():
+    e = _wheel_run(_straight(0.3), lambda k: State.STRAIGHT)
+    assert e.wheels_behind()
+    while len(e.wheel_track) >= E.WHEEL_WINDOW + E.WHEEL_LAG_WEIGHTS[-1][0]:
+        e.wheel_track.popleft()
+    assert not e.wheels_behind()            # too few cycles to judge
+    from rain_twin.tmote.motor_stub import GRP_RADII_TABLE, WHEEL_TABLE
+    assert E.EdgeFollow().wheels == WHEEL_TABLE
+    rig = Rig(bytes((FAR,) * 5 + (State.STRAIGHT,)), apf_veto=True, apf_escape="follow_edge", wheel_table="grp_radii")
+    assert rig.coac.edge.wheels == GRP_RADII_TABLE
+
+
 # --- in the COAC -------------------------------------------------------------------------------
 class Rig:
     def __init__(self, apf_answer: bytes, **kw):

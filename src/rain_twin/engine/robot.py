@@ -146,6 +146,8 @@ class Robot:
         ck.setdefault("busy_wait_s", BUSY_WAIT_S / self.mclk_factor)   # the nop loop runs on MCLK
         if self.touch_margin_cm:
             ck.setdefault("rs_px", COAC_RS_PX + self.touch_margin_cm * units.PX_PER_CM)
+        if ck.get("apf_escape", "none") != "none":
+            ck.setdefault("wheel_table", wheel_table)     # the follow's wheel test reads the stub's table
         self.coacs = {
             COAC_COMPONENT: CoacStub(self.bus, self.coac_memory, **ck),
             COAC_APF_ONLY: CoacApfOnly(self.bus, self.coac_memory, **ck),

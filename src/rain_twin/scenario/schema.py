@@ -268,8 +268,8 @@ class Policy(Table):
                                profiles=_profiles(False, True))
     apf_escape: str = choice("none", APF_ESCAPES,
                              "with apf_veto: none (the veto's halt stands) or follow_edge (opt-in: the APF's "
-                             "moves checked on an obstacle memory, a block's edge followed round it; "
-                             "docs/design/escape.md)", profiles=_profiles("none", "none"))
+                             "moves checked on an obstacle memory, a block's edge followed round it, the "
+                             "pressing and wheel tests; docs/design/escape.md)", profiles=_profiles("none", "none"))
     rx_driver: str = choice("contiki_2007", RX_DRIVERS,
                             "the CC2420 receive path: Contiki 2.0's cc2420.c (an RX FIFO overflow flushes the "
                             "queue), keep_queued, or isr_table (every frame read into RAM in the FIFOP "

@@ -55,6 +55,7 @@ from rain_twin.core.protocol import (
 from rain_twin.sim.contiki import Process, Wait
 from rain_twin.tmote.crtk import Component, Interface, Runtime
 from rain_twin.tmote.escape import ESCAPES, IR_NOTHING, RIGHT, EdgeFollow, ir_points, sensor_points
+from rain_twin.tmote.motor_stub import WHEEL_TABLES
 
 # ``DECLARE_INTERFACE(icoac, {...})`` (A.1.1, §4.1.3)
 ICOAC = Interface("icoac", (
@@ -327,14 +328,15 @@ class CoacBase(Component, abstract=True):
                  apf_addr: int = I2CAddress.APF, grp_addr: int = I2CAddress.GRP,
                  busy_wait_s: float = BUSY_WAIT_S, rs_px: float = COAC_RS_PX,
                  thresholds: tuple[int, ...] = THRESHOLDS, apf_veto: bool = False,
-                 ir_robot_mask: bool = False, apf_escape: str = "none") -> None:
+                 ir_robot_mask: bool = False, apf_escape: str = "none", wheel_table: str = "thesis") -> None:
         if apf_escape not in ESCAPES:
             raise ValueError(f"apf_escape {apf_escape!r}: expected one of {', '.join(ESCAPES)}")
         self.bus = bus
         self.ir_robot_mask = bool(ir_robot_mask)   # twin, opt-in: the vetoes ignore IR points on robots (DEVIATION)
         self.apf_veto = bool(apf_veto)   # twin, opt-in: decide's APF veto and the stall test (DEVIATION)
         self.apf_escape = apf_escape     # twin, opt-in: the edge follow instead of the veto's halt (DEVIATION)
-        self.edge = EdgeFollow() if apf_escape == "follow_edge" else None
+        # the follow's wheel test reads the Motor stub's table (``wheel_table``, as the robot's stub has it)
+        self.edge = EdgeFollow(wheels=WHEEL_TABLES[wheel_table]) if apf_escape == "follow_edge" else None
         self.grp_pressed: int | None = None      # apf_escape: the GRP move that pressed on something
         self.own_poses: list[tuple[int, int, int, bool]] = []   # (x px, y px, deg, driven) for the stall test
         self.driving = False             # the last command moved the motors
@@ -532,7 +534,7 @@ class CoacBase(Component, abstract=True):
         """With ``apf_escape``: a GRP move under which the stall or the pressing test fires is HALT,
         and stays HALT for as long as the GRP keeps answering that move (DEVIATION). The GRP's moves
         have only A.1.1's HALT thresholds, which a block met in a blind sector never trips."""
-        if command in MOTION_STATES and (self.stalled() or self.edge.pressing()):
+        if command in MOTION_STATES and (self.stalled() or self.edge.pressed()):
             self.grp_pressed = command
         if command == self.grp_pressed:
             return int(State.HALT)
@@ -541,7 +543,7 @@ class CoacBase(Component, abstract=True):
 
     def veto_stall(self, command: int) -> int:
         """With ``apf_veto``, HALT for good once the robot, driven by the APF, is stalled."""
-        pressing = self.edge is not None and self.edge.pressing()     # apf_escape's faster test
+        pressing = self.edge is not None and self.edge.pressed()     # apf_escape's faster tests
         if self.apf_veto and command in MOTION_STATES and (self.stall_latched or self.stalled() or pressing):
             self.stall_latched = True
             command = int(State.HALT)

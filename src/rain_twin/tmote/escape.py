@@ -47,6 +47,9 @@ where it began, or after :data:`HALT_CYCLES` cycles blocked. The **pressing test
 (:meth:`EdgeFollow.pressing`) halts a robot whose pose does not follow a move it has held: a block
 met in a blind sector, rubbed along or ground round, that the stall test (0.7 s without motion)
 catches later or not at all; the COAC applies it to the APF's, the follow's and the GRP's moves.
+The **wheel test** (:meth:`EdgeFollow.wheels_behind`), applied with it, reads each wheel's travel from
+the own poses against what the commands of 4-6 cycles before drove: a chassis sliding along a face it
+touches, or pressed on a corner while the follow alternates its moves, which no held move shows.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ from typing import Callable
 
 from rain_twin.core.protocol import State
 from rain_twin.psoc.psoc_apf import IR_BYTE_MAX, IR_RANGE_CM, SENSOR_FACING_DEG
+from rain_twin.tmote.motor_stub import WHEEL_TABLE
 
 # --- the robot, as the TMote's firmware believes it is (models/rain2.xml) ---------------------
 # Robot frame: f forward, r toward the firmware frame's +90 deg: S1's side, the physical right.
@@ -82,8 +86,7 @@ def _wheel_motion(dx: int, sx: int) -> tuple[float, float]:
     return (vr + vl) / 2, (vl - vr) / (2 * WHEEL_R_CM)
 
 
-MOTION = {State.STRAIGHT: _wheel_motion(80, 80), State.HOLD: _wheel_motion(60, 0),
-          State.ROLL: _wheel_motion(26, 53), State.ROLL2: _wheel_motion(0, 60)}
+MOTION = {State(st): _wheel_motion(dx, sx) for st, (dx, sx) in WHEEL_TABLE.items()}     # A.1.2's
 ESCAPES = ("none", "follow_edge")
 
 # --- the obstacle memory ------------------------------------------------------------------------
@@ -152,6 +155,29 @@ REVERSAL_CYCLES = 2             # a pivot the other way first: the PID takes ~0.
 CORNER_ARC_CM_PER_DEG = 14.1 * math.pi / 180
 LOOP_CM = 15.0
 LOOP_PATH_CM = 60.0
+# The wheel test: each wheel's travel between two own poses (from the pose step: the centre's path
+# along the heading, and the turn times the wheel's 5.75 cm arm) against what the commands of
+# WHEEL_LAG_WEIGHTS cycles before should have made it travel, on the robot's own wheel table. The
+# weights are a least-squares fit of the observed wheel travel to the commands 0-8 cycles back
+# (non-negative; 14 layouts of the six families in truth mode under the lab's timing, 6,184 pose
+# steps without contact, twin profile with the follow: 4-6 cycles back, the pose's 0.26 s age, the
+# PID's 0.1 s sample and the motor's 0.12 s constant; the other weights fit to under 0.01, and the
+# three sum to 0.97). It fires when over the last WHEEL_WINDOW pose steps that bring news one wheel
+# should have travelled at least WHEEL_MIN_CM and travelled under WHEEL_RATIO of it. A step that
+# brings none (the same pose again: under the lab's timing two fixes can come from one frame's
+# neighbourhood, then none for 0.2-0.3 s) is skipped, at most WHEEL_STALE_STEPS of them; a robot
+# that does not move at all is the stall test's. Unlike the pressing test it needs no held move: it
+# catches a chassis rubbing along a face, or pressed on a corner, while the follow alternates its
+# moves, and a STRAIGHT whose chassis a face turns (one wheel held back). The window, the floor and
+# the ratio were chosen on the pose logs of 100 layouts of five families (gap, pocket, across,
+# corridor, clutter; 0-19 each) run without the test: the largest ratio at which it fired in no
+# cycle without a contact in the 0.8 s before (docs/design/escape.md has the other settings tried).
+WHEEL_LAG_WEIGHTS = ((4, 0.27), (5, 0.49), (6, 0.21))
+WHEEL_WINDOW = 3
+WHEEL_STALE_STEPS = 3
+WHEEL_MIN_CM = 6.0
+WHEEL_RATIO = 0.4
+WHEEL_CM_PER_BYTE = 0.298 / 80 * 100 * CYCLE_S      # cm a wheel travels in one cycle per speed byte
 HALT_CYCLES = 20
 REFRESH_CYCLES = 5              # after this many blocked cycles in a row, the memory round the chassis ...
 REFRESH_CM = 25.0               # ... (this far from the centre) is read afresh, at most REFRESHES times
@@ -249,8 +275,11 @@ class Encounter:
 class EdgeFollow:
     """The follow's state on the TMote: the obstacle memory, the pose history, the encounter."""
 
-    def __init__(self, memory_points: int = MEMORY_POINTS) -> None:
+    def __init__(self, memory_points: int = MEMORY_POINTS,
+                 wheels: dict[int, tuple[int, int]] | None = None) -> None:
         self.memory_points = int(memory_points)
+        # the wheel test's speed bytes (DXV, SXV) per state: the robot's Motor stub table (A.1.2's by default)
+        self.wheels = dict(wheels if wheels is not None else WHEEL_TABLE)
         self.points: list[tuple[float, float]] = []
         self.poses: deque[tuple[float, float, float]] = deque(maxlen=POSE_LAG_CYCLES + 1)
         self.last_bytes: tuple[int, ...] | None = None
@@ -260,12 +289,15 @@ class EdgeFollow:
         self.commands: deque[int] = deque(maxlen=len(PREDICT_WEIGHTS))   # newest last
         # entries: [pose, command]
         self.track: deque[list] = deque(maxlen=DEFICIT_CYCLES + DEFICIT_SHIFT + 1 + REVERSAL_CYCLES + 1)
+        # the wheel test's: WHEEL_WINDOW pose steps and the commands up to the largest lag before them
+        self.wheel_track: deque[list] = deque(maxlen=WHEEL_WINDOW + WHEEL_STALE_STEPS + WHEEL_LAG_WEIGHTS[-1][0] + 1)
 
     def reset(self) -> None:
         self.points.clear()
         self.poses.clear()
         self.commands.clear()
         self.track.clear()
+        self.wheel_track.clear()
         self.last_bytes = None
         self.encounter = None
         self.gave_up = False
@@ -277,6 +309,8 @@ class EdgeFollow:
         self.commands.append(int(state))
         if self.track:
             self.track[-1][1] = int(state)
+        if self.wheel_track:
+            self.wheel_track[-1][1] = int(state)
 
     def pressing(self) -> bool:
         """The pressing test (DEFICIT_*): one held move (a run of commands in one of STEADY_GROUPS,
@@ -319,6 +353,40 @@ class EdgeFollow:
                 observed += turned
         return expected >= DEFICIT_MIN_CM and observed < DEFICIT_RATIO * expected
 
+    def pressed(self) -> bool:
+        """The pressing test or the wheel test: the pose does not follow the commands."""
+        return self.pressing() or self.wheels_behind()
+
+    def wheels_behind(self) -> bool:
+        """The wheel test (WHEEL_*): over the last WHEEL_WINDOW own pose steps that bring news, a wheel
+        that the commands WHEEL_LAG_WEIGHTS cycles before each step should have driven at least
+        WHEEL_MIN_CM forward travelled under WHEEL_RATIO of that."""
+        tr = self.wheel_track
+        lag = WHEEL_LAG_WEIGHTS[-1][0]
+        steps: list[int] = []
+        j = len(tr) - 1
+        while len(steps) < WHEEL_WINDOW and j >= len(tr) - WHEEL_WINDOW - WHEEL_STALE_STEPS:
+            if j - lag < 0 or any(tr[q][1] is None for q in range(j - lag, j)):
+                return False
+            if tr[j][0] != tr[j - 1][0]:
+                steps.append(j)
+            j -= 1
+        if len(steps) < WHEEL_WINDOW:
+            return False
+        expected, observed = [0.0, 0.0], [0.0, 0.0]         # right (DX), left (SX)
+        for j in steps:
+            (x0, y0, t0), (x1, y1, t1) = tr[j - 1][0], tr[j][0]
+            h = math.radians(t0)
+            along = (x1 - x0) * math.cos(h) + (y1 - y0) * math.sin(h)
+            arc = math.radians(_wrap(t1 - t0)) * WHEEL_R_CM      # + = a right turn: the left wheel ahead
+            observed[0] += along - arc
+            observed[1] += along + arc
+            for k, w in WHEEL_LAG_WEIGHTS:
+                dx, sx = self.wheels.get(tr[j - k][1], (0, 0))
+                expected[0] += w * dx * WHEEL_CM_PER_BYTE
+                expected[1] += w * sx * WHEEL_CM_PER_BYTE
+        return any(e >= WHEEL_MIN_CM and o < WHEEL_RATIO * e for e, o in zip(expected, observed))
+
     def predict(self, pose: tuple[float, float, float]) -> tuple[float, float, float]:
         """The own pose carried forward by the recent commands (PREDICT_WEIGHTS, oldest first)."""
         x, y, th = pose
@@ -340,6 +408,7 @@ class EdgeFollow:
         """One cycle's own pose and IR bytes: the pose history and the obstacle memory."""
         self.poses.append(pose)
         self.track.append([pose, None])
+        self.wheel_track.append([pose, None])
         changed = tuple(i for i in range(5) if ir[i] < RECORD_MAX
                         and (self.last_bytes is None or ir[i] != self.last_bytes[i]))
         self.last_bytes = tuple(ir)
