@@ -209,8 +209,8 @@ def test_the_wheel_test_fires_where_a_wheel_lags_what_its_commands_drove(step, c
 def test_the_wheel_test_needs_a_full_window_and_reads_the_robots_wheel_table():
     e = _wheel_run(_straight(0.3), lambda k: State.STRAIGHT)
     assert e.wheels_behind()
-    while len(e.wheel_track) >= E.WHEEL_WINDOW + E.WHEEL_LAG_WEIGHTS[-1][0]:
-        e.wheel_track.popleft()
+    while len(e.track) >= E.WHEEL_WINDOW + E.WHEEL_LAG_WEIGHTS[-1][0]:
+        e.track.popleft()
     assert not e.wheels_behind()            # too few cycles to judge
     from rain_twin.tmote.motor_stub import GRP_RADII_TABLE, WHEEL_TABLE
     assert E.EdgeFollow().wheels == WHEEL_TABLE

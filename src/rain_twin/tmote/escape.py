@@ -61,7 +61,7 @@ from typing import Callable
 
 from rain_twin.core.protocol import State
 from rain_twin.psoc.psoc_apf import IR_BYTE_MAX, IR_RANGE_CM, SENSOR_FACING_DEG
-from rain_twin.tmote.motor_stub import WHEEL_TABLE
+from rain_twin.tmote.motor_stub import WHEEL_TABLE, wheel_bytes
 
 # --- the robot, as the TMote's firmware believes it is (models/rain2.xml) ---------------------
 # Robot frame: f forward, r toward the firmware frame's +90 deg: S1's side, the physical right.
@@ -177,7 +177,7 @@ WHEEL_WINDOW = 3
 WHEEL_STALE_STEPS = 3
 WHEEL_MIN_CM = 6.0
 WHEEL_RATIO = 0.4
-WHEEL_CM_PER_BYTE = 0.298 / 80 * 100 * CYCLE_S      # cm a wheel travels in one cycle per speed byte
+WHEEL_CM_PER_BYTE = _wheel_motion(1, 1)[0] * CYCLE_S      # cm a wheel travels in one cycle per speed byte
 HALT_CYCLES = 20
 REFRESH_CYCLES = 5              # after this many blocked cycles in a row, the memory round the chassis ...
 REFRESH_CM = 25.0               # ... (this far from the centre) is read afresh, at most REFRESHES times
@@ -287,17 +287,16 @@ class EdgeFollow:
         self.gave_up = False
         self.gave_up_reason = ""
         self.commands: deque[int] = deque(maxlen=len(PREDICT_WEIGHTS))   # newest last
-        # entries: [pose, command]
-        self.track: deque[list] = deque(maxlen=DEFICIT_CYCLES + DEFICIT_SHIFT + 1 + REVERSAL_CYCLES + 1)
-        # the wheel test's: WHEEL_WINDOW pose steps and the commands up to the largest lag before them
-        self.wheel_track: deque[list] = deque(maxlen=WHEEL_WINDOW + WHEEL_STALE_STEPS + WHEEL_LAG_WEIGHTS[-1][0] + 1)
+        # entries: [pose, command], as long as the pressing test's window (its tail) or the wheel test's
+        # (WHEEL_WINDOW pose steps, WHEEL_STALE_STEPS skipped, the commands up to the largest lag before them)
+        self.track: deque[list] = deque(maxlen=max(DEFICIT_CYCLES + DEFICIT_SHIFT + 1 + REVERSAL_CYCLES + 1,
+                                                   WHEEL_WINDOW + WHEEL_STALE_STEPS + WHEEL_LAG_WEIGHTS[-1][0] + 1))
 
     def reset(self) -> None:
         self.points.clear()
         self.poses.clear()
         self.commands.clear()
         self.track.clear()
-        self.wheel_track.clear()
         self.last_bytes = None
         self.encounter = None
         self.gave_up = False
@@ -309,8 +308,6 @@ class EdgeFollow:
         self.commands.append(int(state))
         if self.track:
             self.track[-1][1] = int(state)
-        if self.wheel_track:
-            self.wheel_track[-1][1] = int(state)
 
     def pressing(self) -> bool:
         """The pressing test (DEFICIT_*): one held move (a run of commands in one of STEADY_GROUPS,
@@ -361,7 +358,7 @@ class EdgeFollow:
         """The wheel test (WHEEL_*): over the last WHEEL_WINDOW own pose steps that bring news, a wheel
         that the commands WHEEL_LAG_WEIGHTS cycles before each step should have driven at least
         WHEEL_MIN_CM forward travelled under WHEEL_RATIO of that."""
-        tr = self.wheel_track
+        tr = self.track
         lag = WHEEL_LAG_WEIGHTS[-1][0]
         steps: list[int] = []
         j = len(tr) - 1
@@ -382,7 +379,7 @@ class EdgeFollow:
             observed[0] += along - arc
             observed[1] += along + arc
             for k, w in WHEEL_LAG_WEIGHTS:
-                dx, sx = self.wheels.get(tr[j - k][1], (0, 0))
+                dx, sx = wheel_bytes(tr[j - k][1], self.wheels)
                 expected[0] += w * dx * WHEEL_CM_PER_BYTE
                 expected[1] += w * sx * WHEEL_CM_PER_BYTE
         return any(e >= WHEEL_MIN_CM and o < WHEEL_RATIO * e for e, o in zip(expected, observed))
@@ -408,7 +405,6 @@ class EdgeFollow:
         """One cycle's own pose and IR bytes: the pose history and the obstacle memory."""
         self.poses.append(pose)
         self.track.append([pose, None])
-        self.wheel_track.append([pose, None])
         changed = tuple(i for i in range(5) if ir[i] < RECORD_MAX
                         and (self.last_bytes is None or ir[i] != self.last_bytes[i]))
         self.last_bytes = tuple(ir)
