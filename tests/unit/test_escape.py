@@ -206,6 +206,15 @@ def test_the_wheel_test_fires_where_a_wheel_lags_what_its_commands_drove(step, c
     assert e.pressed() is (behind or e.pressing())
 
 
+
+def test_the_wheel_test_does_not_judge_a_span_with_the_goal_in_it():
+    """A robot that stopped on its goal and drives again (it coasted out of the goal test) has
+    lagged commands that still count the drive before the stop: that span is not judged."""
+    n = E.WHEEL_WINDOW + E.WHEEL_STALE_STEPS + E.WHEEL_LAG_WEIGHTS[-1][0] + 1
+    assert _wheel_run(_straight(0.3), lambda k: State.STRAIGHT).wheels_behind()
+    goal = _wheel_run(_straight(0.3), lambda k: State.GOAL_REACHED if k == n - 4 else State.STRAIGHT)
+    assert not goal.wheels_behind()
+
 def test_the_wheel_test_needs_a_full_window_and_reads_the_robots_wheel_table():
     e = _wheel_run(_straight(0.3), lambda k: State.STRAIGHT)
     assert e.wheels_behind()
@@ -217,6 +226,37 @@ def test_the_wheel_test_needs_a_full_window_and_reads_the_robots_wheel_table():
     rig = Rig(bytes((FAR,) * 5 + (State.STRAIGHT,)), apf_veto=True, apf_escape="follow_edge", wheel_table="grp_radii")
     assert rig.coac.edge.wheels == GRP_RADII_TABLE
 
+
+
+def _arc_run(wheels, rate):
+    """A follow fed a held HOLD on ``wheels``' table (None: A.1.2's), the chassis moving ``rate`` of
+    that table's HOLD motion: its centre along the heading, its heading turned."""
+    from rain_twin.tmote.motor_stub import GRP_RADII_TABLE
+    v, om = E._wheel_motion(*GRP_RADII_TABLE[State.HOLD])      # the chassis follows grp_radii's arc
+    e = E.EdgeFollow(wheels=wheels)
+    x, y, th = 100.0, 100.0, 0.0
+    for _ in range(E.DEFICIT_CYCLES + E.DEFICIT_SHIFT + 2):
+        e.observe((x, y, th), (FAR,) * 5)
+        e.commanded(State.HOLD)
+        a = math.radians(th)
+        x, y = x + rate * v * E.CYCLE_S * math.cos(a), y + rate * v * E.CYCLE_S * math.sin(a)
+        th = (th + math.degrees(rate * om * E.CYCLE_S)) % 360.0
+    return e
+
+
+@pytest.mark.parametrize("rate, on_pivots, on_arcs", [
+    (1.0, False, False),     # the arc as commanded
+    (0.7, True, False),      # slowed to 70 %: A.1.2's pivot would have turned the chassis 2.6x as far
+    (0.1, True, True),       # hardly moving: pressing on something under either table
+])
+def test_the_pressing_test_reads_the_robots_wheel_table(rate, on_pivots, on_arcs):
+    """grp_radii's HOLD is a 15 cm arc at half the pivot's turn rate, its centre moving: judged on
+    A.1.2's pivot (MOTION) a slowed arc looks pressed; on the robot's own table it does not."""
+    from rain_twin.tmote.motor_stub import GRP_RADII_TABLE
+    assert _arc_run(None, rate).pressing() is on_pivots
+    assert _arc_run(GRP_RADII_TABLE, rate).pressing() is on_arcs
+    assert E.EdgeFollow(wheels=GRP_RADII_TABLE).motion[State.HOLD] != E.MOTION[State.HOLD]
+    assert E.EdgeFollow().motion == E.MOTION
 
 # --- in the COAC -------------------------------------------------------------------------------
 class Rig:
@@ -253,6 +293,55 @@ def test_where_the_veto_halts_the_apf_the_escape_turns_away_and_follows():
     assert rig.coac.follow_state() in ("right", "left")
     assert rig.coac.last.follow == rig.coac.follow_state()
 
+
+
+@pytest.mark.parametrize("away_cm, follows", [
+    (60.0, True),        # another robot's disc centre this far beyond the points: they are a block
+    (30.0, False),       # within the robot's reach widened by both poses' age: it may be that robot
+    (10.0, False),       # on that robot's chassis (on_robot itself)
+])
+def test_the_follow_neither_remembers_nor_starts_on_what_another_robot_may_be(away_cm, follows):
+    """ESCAPE_ROBOT_MARGIN_CM: a point seen within it of another robot's chassis is not remembered,
+    and where it is all the beams see the COAC waits as the veto does instead of following it."""
+    from rain_twin.core import units
+    ir = bytes((FAR, byte(16.0), byte(14.0), byte(16.0), FAR))
+
+    def cycle(**kw):
+        rig = Rig(ir + bytes((State.STRAIGHT,)), apf_veto=True, **kw)
+        pts = E.ir_points(rig.coac.own_pose_cm(), tuple(ir))
+        fx = sum(p[0] for p in pts) / len(pts)
+        fy = sum(p[1] for p in pts) / len(pts)
+        cx, cy = round((fx + away_cm) * units.PX_PER_CM), round(fy * units.PX_PER_CM)     # ahead
+        status = bytes((2, 1)) + b"".join(v.to_bytes(2, "big") for v in (cx, cy, 0, cx, cy))
+        rig.coac.COAC_robPositionInt(2, status, 12)
+        rig.coac.mem.recognized |= 0b11
+        seen = E.ir_points(rig.coac.own_pose_cm(), tuple(ir))
+        if away_cm == 30.0:        # the margin is what tells: no point on the chassis, all within reach
+            assert not any(rig.coac.on_robot(p) for p in seen) and all(rig.coac.maybe_robot(p) for p in seen)
+        if away_cm == 10.0:
+            assert all(rig.coac.on_robot(p) for p in seen)
+        return rig, rig.cycle()
+
+    rig, cmd = cycle(apf_escape="follow_edge")
+    _, vetoed = cycle()
+    if follows:
+        assert cmd in (State.HOLD, State.ROLL2) and rig.coac.follow_state() in ("right", "left")
+        assert rig.coac.edge.points
+    else:
+        assert cmd == vetoed and rig.coac.follow_state() == "off"      # the veto alone's command
+        assert rig.coac.edge.points == []
+
+
+def test_on_its_goal_a_follow_is_over():
+    ir = bytes((FAR, byte(16.0), byte(14.0), byte(16.0), FAR))
+    rig = Rig(ir + bytes((State.STRAIGHT,)), apf_veto=True, apf_escape="follow_edge")
+    rig.cycle()
+    assert rig.coac.follow_state() in ("right", "left")
+    # robot 1 on its goal (pixel 600, 240; Rig's goal): GOAL_REACHED, and the encounter ends with it,
+    # so that a robot which coasts out of the goal test does not drive on along the old edge
+    rig.coac.COAC_robPositionInt(1, bytes.fromhex("01 01 0258 00f0 0000 0258 00a2"), 12)
+    assert rig.cycle() == State.GOAL_REACHED
+    assert rig.coac.follow_state() == "off"
 
 def test_the_escape_needs_the_veto_and_refuses_unknown_names():
     apf = bytes((FAR, byte(16.0), byte(14.0), byte(16.0), FAR, State.STRAIGHT))

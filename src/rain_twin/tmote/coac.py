@@ -460,18 +460,25 @@ class CoacBase(Component, abstract=True):
                 return False
         return True
 
-    def on_robot(self, pt_cm: tuple[float, float]) -> bool:
+    def on_robot(self, pt_cm: tuple[float, float], margin_cm: float = 0.0) -> bool:
         """§2.2 hypothesis 1 (tell an obstacle from a robot) by the localisation: an IR point
         (firmware cm) that may lie on another recognised robot's chassis, within R_C + its
-        circumscribed radius of that robot's disc centre."""
+        circumscribed radius (+ ``margin_cm``) of that robot's disc centre."""
         m = self.mem
         scale = units.PX_PER_CM
+        reach = ROBOT_BODY_PX + margin_cm * scale
         for i in range(m.num_robots):
             if m.recognized & (1 << i) and i != m.robot_ID - 1:
                 cx, cy = m.centre(i + 1)
-                if math.hypot(pt_cm[0] * scale - cx, pt_cm[1] * scale - cy) < ROBOT_BODY_PX:
+                if math.hypot(pt_cm[0] * scale - cx, pt_cm[1] * scale - cy) < reach:
                     return True
         return False
+
+    def maybe_robot(self, pt_cm: tuple[float, float]) -> bool:
+        """With ``apf_escape``: an IR point that another robot may have made, given that both
+        poses are old (:meth:`on_robot` widened by ESCAPE_ROBOT_MARGIN_CM). The edge follow neither
+        remembers it nor starts on it: a remembered robot is a block that has moved away."""
+        return self.on_robot(pt_cm, ESCAPE_ROBOT_MARGIN_CM)
 
     def veto_view(self, apf: ApfReply) -> ApfReply:
         """What the HALT vetoes read (DEVIATION, ``ir_robot_mask``): the APF's reply with every IR
@@ -494,7 +501,7 @@ class CoacBase(Component, abstract=True):
     def observe(self, apf: ApfReply) -> None:
         """With ``apf_escape``: every cycle's own pose and IR bytes into the edge follow's memory."""
         if self.edge is not None:
-            self.edge.observe(self.own_pose_cm(), apf.ir, self.on_robot)
+            self.edge.observe(self.own_pose_cm(), apf.ir, self.maybe_robot)
 
     def follow_state(self) -> str | None:
         """What the edge follow is doing, for the log (None without ``apf_escape``)."""
@@ -524,7 +531,7 @@ class CoacBase(Component, abstract=True):
             if e.move_clear(pose, apf.state, apf.ir):
                 return int(apf.state)    # the APF's own move, checked on the memory instead of the bytes
             now = ir_points(pose, apf.ir)
-            if now and all(self.on_robot(p) for p in now):
+            if now and all(self.maybe_robot(p) for p in now):
                 return command        # only robots in sight: wait for them as the veto does
             e.start(pose, goal, apf.ir)
         cmd = e.step(pose, goal, apf.ir)
@@ -565,6 +572,7 @@ class CoacBase(Component, abstract=True):
         self.last = CoacCycle(State.GOAL_REACHED, True, neighbours=neighbours)
         self.driving = False
         if self.edge is not None:
+            self.edge.encounter = None     # on the goal a follow is over (Bug2 ends there)
             self.edge.commanded(State.GOAL_REACHED)
         return State.GOAL_REACHED
 
@@ -716,6 +724,11 @@ def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[fl
 OBSTACLE_MEMORY_POINTS = 32
 MEMORY_MERGE_CM = 2.0
 ROBOT_BODY_PX = (units.R_C_CM + 9.6) * units.PX_PER_CM   # disc centre -> chassis' far corner
+# apf_escape's margin round another robot's chassis (CoacBase.maybe_robot): where an IR point lands
+# is off by what each robot moves while its pose ages, v L = 0.3 m/s x 0.43 s = 13 cm for the other
+# robot's disc and 13 cm for our own pose (the latency L as in schema.TWIN_TOUCH_MARGIN_CM,
+# docs/design/timing.md): 2 v L = 26 cm.
+ESCAPE_ROBOT_MARGIN_CM = 26.0
 
 
 class CoacGrpObstacle(CoacBase):

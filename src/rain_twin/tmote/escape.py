@@ -280,6 +280,9 @@ class EdgeFollow:
         self.memory_points = int(memory_points)
         # the wheel test's speed bytes (DXV, SXV) per state: the robot's Motor stub table (A.1.2's by default)
         self.wheels = dict(wheels if wheels is not None else WHEEL_TABLE)
+        # each state's nominal motion on that table, for the pressing test and the pose prediction
+        # (MOTION on A.1.2's; grp_radii's HOLD and ROLL2 are 15 cm arcs, not pivots)
+        self.motion = {State(st): _wheel_motion(dx, sx) for st, (dx, sx) in self.wheels.items()}
         self.points: list[tuple[float, float]] = []
         self.poses: deque[tuple[float, float, float]] = deque(maxlen=POSE_LAG_CYCLES + 1)
         self.last_bytes: tuple[int, ...] | None = None
@@ -337,12 +340,12 @@ class EdgeFollow:
         expected = observed = 0.0
         for j in range(len(tr) - DEFICIT_CYCLES, len(tr)):
             state = tr[j - DEFICIT_SHIFT][1]
-            v, om = MOTION[state]
+            v, om = self.motion[state]
             (x0, y0, t0), (x1, y1, t1) = tr[j - 1][0], tr[j][0]
             moved, turned = math.hypot(x1 - x0, y1 - y0), abs(_wrap(t1 - t0)) * CORNER_ARC_CM_PER_DEG
             if state == State.STRAIGHT:          # a slide that turns the chassis is not progress
                 expected, observed = expected + v * CYCLE_S, observed + moved
-            elif state == State.ROLL:
+            elif min(self.wheels[state]) > 0:    # both wheels turn (ROLL; grp_radii's HOLD, ROLL2): an arc
                 expected += v * CYCLE_S + abs(math.degrees(om * CYCLE_S)) * CORNER_ARC_CM_PER_DEG
                 observed += moved + turned
             else:                                # a pivot's centre moves little: its turn is the motion
@@ -363,7 +366,9 @@ class EdgeFollow:
         steps: list[int] = []
         j = len(tr) - 1
         while len(steps) < WHEEL_WINDOW and j >= len(tr) - WHEEL_WINDOW - WHEEL_STALE_STEPS:
-            if j - lag < 0 or any(tr[q][1] is None for q in range(j - lag, j)):
+            # a span with the goal in it is not judged: the lags were fitted on runs that end on their
+            # goal, and a stop there brakes the wheels the lagged commands still count as driving
+            if j - lag < 0 or any(tr[q][1] is None or tr[q][1] == State.GOAL_REACHED for q in range(j - lag, j)):
                 return False
             if tr[j][0] != tr[j - 1][0]:
                 steps.append(j)
@@ -390,7 +395,7 @@ class EdgeFollow:
         a = math.radians(th)
         recent = list(self.commands)[::-1]                 # newest first, as the weights
         for w, state in reversed(list(zip(PREDICT_WEIGHTS, recent))):
-            v, om = MOTION.get(state, (0.0, 0.0))
+            v, om = self.motion.get(state, (0.0, 0.0))
             dt = w * CYCLE_S
             if abs(om) < 1e-9:
                 x, y = x + v * dt * math.cos(a), y + v * dt * math.sin(a)
