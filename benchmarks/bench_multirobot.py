@@ -14,10 +14,12 @@ one seed of the run's generator tree each. Two families:
 * ``wide``: the roundabout on the circle where its N robots' discs, widened by the profile's
   touching margin, start apart (§2.1's Proposition 1 assumes a safe start, Proposition 2 final
   discs that are not dense: on the built-in 0.5 m circle neither holds from 4 or 5 robots on),
-  seen by one webcam hung higher (2.4 m, 60 deg: §6.1's proposal of other cameras) so the
-  whole circle is in view; :func:`wide_radius`. From 5 robots that circle puts disc centres beyond
-  the top edge of the thesis's 640 x 480 pixel frame (the datagram's coordinates, 1.94 x 1.46 m at
-  3.30 px/cm), where the unsigned fields clamp at 0: the family answers for 4 robots only.
+  seen by one webcam hung higher (1.65 m, 60 deg: §6.1's proposal of other cameras) so the
+  whole circle is in view (+-0.95 m across; 1.65 m is the highest at which the calibration rig's
+  4 cm squares are still 10 px wide, vision/rig.py); :func:`wide_radius`. From 5 robots that
+  circle puts disc centres beyond the top edge of the thesis's 640 x 480 pixel frame (the
+  datagram's coordinates, 1.94 x 1.46 m at 3.30 px/cm), where the unsigned fields clamp at 0: the
+  family answers for 4 robots only.
 
 Timings: ``lockstep`` (the exact timing kept for comparison) and the lab model at 0.5x, 1x and 2x
 its spreads (``[timing] jitter_scale``). Per cell: all arrive (runs), runs whose reserved discs
@@ -103,7 +105,7 @@ DURATION_S = 60.0
 # The reference GRP needs up to 73 s for 8 vehicles on the 0.97 m circle (`rain-twin sweep
 # roundabout --reference --param robots=8 --param radius_m=0.973 --seeds 20`: p90 59 s): give it room.
 WIDE_DURATION_S = 120.0
-WIDE_CAMERA = {"name": "wide", "position": [0.0, 0.0], "height_m": 2.4, "fovy_deg": 60.0}
+WIDE_CAMERA = {"name": "wide", "position": [0.0, 0.0], "height_m": 1.65, "fovy_deg": 60.0}
 
 
 def wide_radius(n: int, margin_cm: float) -> float:

@@ -65,10 +65,11 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.zero_reference_brake and sc.clear_counters_on_start and sc.brake_on_zero_remote
     assert sc.reverse_output_brake                              # no reverse drive: no reverse runaway (firmware.md)
     assert sc.apf_veto                                          # in the twin profile (docs/design/firmware.md)
-    assert sc.apf_escape == "none"                              # the escape is opt-in (docs/design/escape.md)
+    assert sc.apf_escape == "follow_edge"                       # the veto's escape (docs/design/escape.md)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
-                                      "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask"}
+                                      "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask",
+                                      "apf_escape"}
     assert (sc.rx_driver, sc.uart_printf) == ("isr_table", False)     # the thesis: "contiki_2007", True
     assert sc.fix_timeout_s == scenario.TWIN_FIX_TIMEOUT_S == 5.0     # the thesis: 0, no watchdog
     # explicit keys override the profile, on either side

@@ -267,9 +267,9 @@ class Policy(Table):
                                       "chassis: robots are the GRP's (docs/design/timing.md)",
                                profiles=_profiles(False, True))
     apf_escape: str = choice("none", APF_ESCAPES,
-                             "with apf_veto: none (the veto's halt stands) or follow_edge (opt-in: the APF's "
-                             "moves checked on an obstacle memory, a block's edge followed round it, the "
-                             "pressing and wheel tests; docs/design/escape.md)", profiles=_profiles("none", "none"))
+                             "with apf_veto: none (the veto's halt stands) or follow_edge (the APF's moves "
+                             "checked on an obstacle memory, a block's edge followed round it, the pressing "
+                             "and wheel tests; docs/design/escape.md)", profiles=_profiles("none", "follow_edge"))
     rx_driver: str = choice("contiki_2007", RX_DRIVERS,
                             "the CC2420 receive path: Contiki 2.0's cc2420.c (an RX FIFO overflow flushes the "
                             "queue), keep_queued, or isr_table (every frame read into RAM in the FIFOP "
