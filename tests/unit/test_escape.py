@@ -83,6 +83,16 @@ def test_memory_keeps_a_changed_byte_from_the_previous_pose_and_not_an_unchanged
     assert len(e.points) == 6
 
 
+
+def test_the_memory_keeps_no_point_inside_the_own_chassis():
+    """A byte the round robin has not measured yet reads 0 (under lockstep the first COAC cycle can
+    read one): its point lies at the sensor's mount, on the chassis, and is no block."""
+    e = E.EdgeFollow()
+    e.observe((100.0, 100.0, 0.0), (FAR, FAR, FAR, FAR, 0))
+    assert e.points == []
+    e.observe((100.0, 100.0, 0.0), (FAR, FAR, FAR, FAR, byte(10.0)))     # S5 measures a block 10 cm off
+    assert len(e.points) == 1
+
 def test_the_prediction_carries_the_pose_forward_by_the_commands_not_yet_seen():
     e = E.EdgeFollow()
     assert e.predict((100.0, 100.0, 0.0)) == (100.0, 100.0, 0.0)

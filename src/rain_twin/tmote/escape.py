@@ -421,6 +421,9 @@ class EdgeFollow:
                 # as a patch across the beam (a slanted face reaches toward the chassis beside the ray)
                 found += _patch(self.poses[0], i, ir[i] / IR_BYTES_PER_CM, PATCH_CM)
         for p in found:
+            f, r = to_robot(self.poses[0], p)
+            if _in_chassis(f, r, 0.0):     # no block inside the own chassis: a byte not yet measured (0)
+                continue
             if on_robot(p) or any(math.hypot(p[0] - q[0], p[1] - q[1]) < MERGE_CM for q in self.points):
                 continue
             self.points.append(p)
