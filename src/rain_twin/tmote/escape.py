@@ -86,7 +86,12 @@ def _wheel_motion(dx: int, sx: int) -> tuple[float, float]:
     return (vr + vl) / 2, (vl - vr) / (2 * WHEEL_R_CM)
 
 
-MOTION = {State(st): _wheel_motion(dx, sx) for st, (dx, sx) in WHEEL_TABLE.items()}     # A.1.2's
+def motion_on(table: dict[int, tuple[int, int]]) -> dict[State, tuple[float, float]]:
+    """Each state's nominal motion (centre cm/s, turn rad/s) on a Motor stub wheel table."""
+    return {State(st): _wheel_motion(dx, sx) for st, (dx, sx) in table.items()}
+
+
+MOTION = motion_on(WHEEL_TABLE)     # A.1.2's
 ESCAPES = ("none", "follow_edge")
 
 # --- the obstacle memory ------------------------------------------------------------------------
@@ -282,7 +287,7 @@ class EdgeFollow:
         self.wheels = dict(wheels if wheels is not None else WHEEL_TABLE)
         # each state's nominal motion on that table, for the pressing test and the pose prediction
         # (MOTION on A.1.2's; grp_radii's HOLD and ROLL2 are 15 cm arcs, not pivots)
-        self.motion = {State(st): _wheel_motion(dx, sx) for st, (dx, sx) in self.wheels.items()}
+        self.motion = motion_on(self.wheels)
         self.points: list[tuple[float, float]] = []
         self.poses: deque[tuple[float, float, float]] = deque(maxlen=POSE_LAG_CYCLES + 1)
         self.last_bytes: tuple[int, ...] | None = None
