@@ -46,6 +46,21 @@ def test_a_pivot_sweeps_the_front_but_not_the_side_it_turns_away_from():
     assert not E.swept(State.HALT, [(8.0, 0.0)])
 
 
+def test_a_turn_on_the_robots_own_table_sweeps_about_its_own_centre():
+    """grp_radii's HOLD is a 15 cm arc to the left, not A.1.2's pivot on the left wheel: the chassis
+    runs forward into a point ahead of its front-left corner, which the pivot does not reach; the
+    pivot sweeps a point beside the left face that the arc leaves (r - = left)."""
+    from rain_twin.tmote.motor_stub import GRP_RADII_TABLE
+    arcs = E.motion_on(GRP_RADII_TABLE)
+    ahead_left, beside_left = (9.0, -9.0), (3.0, -9.0)
+    assert E.swept(State.HOLD, [ahead_left], motion=arcs) and not E.swept(State.HOLD, [ahead_left])
+    assert E.swept(State.HOLD, [beside_left]) and not E.swept(State.HOLD, [beside_left], motion=arcs)
+    # on A.1.2's own table the motion gives the pivots' centres: the same answers as without it
+    for state, pt in ((State.HOLD, (E.HALF_LENGTH_CM + 3.0, 4.0)), (State.ROLL2, (E.HALF_LENGTH_CM + 3.0, -4.0)),
+                      (State.ROLL, (E.HALF_LENGTH_CM + 2.0, 3.0)), (State.HOLD, (0.0, E.HALF_WIDTH_CM + 4.0))):
+        assert E.swept(state, [pt], motion=E.MOTION) is E.swept(state, [pt])
+
+
 def test_to_robot_puts_the_physical_right_at_plus_r_in_the_mirrored_firmware_frame():
     # heading 0 fw = +X; the firmware frame's +Y is down (south), the right of a robot heading east
     assert E.to_robot((100.0, 100.0, 0.0), (110.0, 100.0)) == pytest.approx((10.0, 0.0))
@@ -270,12 +285,12 @@ def test_the_pressing_test_reads_the_robots_wheel_table(rate, on_pivots, on_arcs
 
 # --- in the COAC -------------------------------------------------------------------------------
 class Rig:
-    def __init__(self, apf_answer: bytes, **kw):
+    def __init__(self, apf_answer: bytes, grp_answer: int = State.STRAIGHT, **kw):
         self.clock = ProcessClock()
         self.bus = I2CBus(self.clock)
         self.apf = Recorder(apf_answer)
         self.bus.attach(I2CAddress.APF, self.apf)
-        self.bus.attach(I2CAddress.GRP, Recorder(b"\x01"))
+        self.bus.attach(I2CAddress.GRP, Recorder(bytes((grp_answer,))))
         self.bus.attach(I2CAddress.MOTOR, Recorder(b"\x05\x06\x07"))
         self.coac = CoacStub(self.bus, **kw)
         self.coac.construct(None)
@@ -352,6 +367,30 @@ def test_on_its_goal_a_follow_is_over():
     rig.coac.COAC_robPositionInt(1, bytes.fromhex("01 01 0258 00f0 0000 0258 00a2"), 12)
     assert rig.cycle() == State.GOAL_REACHED
     assert rig.coac.follow_state() == "off"
+
+@pytest.mark.parametrize("remembered, command", [
+    (None, State.HOLD),                                   # nothing remembered: the GRP's HOLD
+    ((E.HALF_LENGTH_CM + 3.0, 4.0), State.HALT),          # a block the pivot's front-right corner swings into
+    ((0.0, E.HALF_WIDTH_CM + 4.0), State.HOLD),           # beside the face the pivot turns away from
+])
+def test_a_grp_move_that_sweeps_a_remembered_block_halts(remembered, command):
+    """The GRP's moves see only A.1.1's byte thresholds: a block the memory holds beside or behind
+    the beams (every byte reads nothing now) halts the GRP's move that would sweep it, for the cycle."""
+    from rain_twin.core import units
+    rig = Rig(bytes((FAR,) * 5 + (State.STRAIGHT,)), grp_answer=State.HOLD, apf_veto=True,
+              apf_escape="follow_edge")
+    # robot 2's disc 40 cm south of robot 1's: a neighbour (the GRP answers), beyond every IR point
+    cx, cy = 200, 162 + round(40 * units.PX_PER_CM)
+    rig.coac.COAC_robPositionInt(2, bytes((2, 1)) + b"".join(v.to_bytes(2, "big") for v in (cx, cy, 0, cx, cy)), 12)
+    if remembered is not None:
+        x, y, th = rig.coac.own_pose_cm()
+        a = math.radians(th)
+        f, r = remembered        # robot frame -> firmware floor (to_robot's inverse)
+        rig.coac.edge.points.append((x + f * math.cos(a) - r * math.sin(a), y + f * math.sin(a) + r * math.cos(a)))
+        assert E.to_robot((x, y, th), rig.coac.edge.points[0]) == pytest.approx(remembered)
+    assert rig.cycle() == command
+    assert rig.coac.last.grp_state == State.HOLD and rig.coac.mem.neighbours
+
 
 def test_the_escape_needs_the_veto_and_refuses_unknown_names():
     apf = bytes((FAR, byte(16.0), byte(14.0), byte(16.0), FAR, State.STRAIGHT))

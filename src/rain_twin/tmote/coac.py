@@ -540,7 +540,11 @@ class CoacBase(Component, abstract=True):
     def veto_grp_press(self, command: int) -> int:
         """With ``apf_escape``: a GRP move under which the stall or the pressing test fires is HALT,
         and stays HALT for as long as the GRP keeps answering that move (DEVIATION). The GRP's moves
-        have only A.1.1's HALT thresholds, which a block met in a blind sector never trips."""
+        have only A.1.1's HALT thresholds, which a block met in a blind sector never trips. A GRP move
+        that sweeps a point of the obstacle memory is HALT for this cycle (the memory holds no robot:
+        the GRP keeps robots apart, the memory guards the blocks beside and behind the beams)."""
+        if command in MOTION_STATES and self.edge.sweeps_memory(self.own_pose_cm(), command):
+            return int(State.HALT)
         if command in MOTION_STATES and (self.stalled() or self.edge.pressed()):
             self.grp_pressed = command
         if command == self.grp_pressed:

@@ -231,12 +231,15 @@ def _in_chassis(f: float, r: float, margin: float) -> bool:
     return abs(f) <= HALF_LENGTH_CM + margin and abs(r) <= HALF_WIDTH_CM + margin
 
 
-def swept(state: int, pts: list[tuple[float, float]], margin: float = SWEEP_MARGIN_CM) -> bool:
+def swept(state: int, pts: list[tuple[float, float]], margin: float = SWEEP_MARGIN_CM,
+          motion: dict[State, tuple[float, float]] | None = None) -> bool:
     """Whether ``state``'s motion from here (the next moments of it) sweeps a robot-frame point.
 
     HOLD pivots on the left wheel (r = -5.75) to the left, ROLL2 on the right one to the right,
     each checked over PIVOT_CHECK_DEG; ROLL turns right on ROLL_RADIUS_CM over ROLL_CHECK_DEG;
-    STRAIGHT moves the front face AHEAD_CM (sides widened by SIDE_MARGIN_CM).
+    STRAIGHT moves the front face AHEAD_CM (sides widened by SIDE_MARGIN_CM). That is A.1.2's
+    table, the follow's; with ``motion`` (a wheel table's, :func:`motion_on`) each turn is about
+    its own centre, v / omega to the side (``grp_radii``'s HOLD and ROLL2 are 15 cm arcs).
     """
     if state == State.STRAIGHT:
         return any(0.0 <= f <= HALF_LENGTH_CM + AHEAD_CM and abs(r) <= HALF_WIDTH_CM + SIDE_MARGIN_CM
@@ -249,6 +252,9 @@ def swept(state: int, pts: list[tuple[float, float]], margin: float = SWEEP_MARG
         centre, sign, span = (0.0, ROLL_RADIUS_CM), 1.0, ROLL_CHECK_DEG
     else:
         return False
+    if motion is not None:
+        v, om = motion[State(state)]
+        centre, sign = (0.0, v / om), math.copysign(1.0, om)
     steps = max(1, int(span // 10))
     for k in range(steps + 1):
         a = math.radians(sign * span * k / steps)       # the chassis turned by a (+: to the right)
@@ -451,6 +457,12 @@ class EdgeFollow:
         pose = self.predict(pose)
         pts = self.local(pose) + [to_robot(pose, p) for p in ir_points(pose, ir)]
         return not swept(State.STRAIGHT, pts)
+
+    def sweeps_memory(self, pose: tuple[float, float, float], state: int) -> bool:
+        """Whether ``state``, on the robot's own wheel table, sweeps a remembered point from the
+        predicted pose: the COAC's check of the GRP's moves (``CoacBase.veto_grp_press``)."""
+        pose = self.predict(pose)
+        return swept(state, self.local(pose), SWEEP_MARGIN_CM, self.motion)
 
     # --- the follow ----------------------------------------------------------------------------
     def move_clear(self, pose: tuple[float, float, float], state: int, ir: tuple[int, ...]) -> bool:
