@@ -240,6 +240,27 @@ def test_the_wheel_test_does_not_judge_a_span_with_the_goal_in_it():
     goal = _wheel_run(_straight(0.3), lambda k: State.GOAL_REACHED if k == n - 4 else State.STRAIGHT)
     assert not goal.wheels_behind()
 
+def test_a_pose_step_no_wheel_drives_is_a_gap_in_the_fixes_not_a_lagging_wheel():
+    """The robot left the camera's view and came back 12 cm behind, turned 49 deg (a 3-robot ring under
+    lockstep): the wheel test, judging that one step against STRAIGHT, read a wheel travelling backwards.
+    The pose history and the track start again from the new pose."""
+    n = E.WHEEL_WINDOW + E.WHEEL_STALE_STEPS + E.WHEEL_LAG_WEIGHTS[-1][0] + 1
+    e = E.EdgeFollow()
+    pose = (100.0, 100.0, 335.0)
+    for _ in range(n):
+        e.observe(pose, (FAR,) * 5)
+        e.commanded(State.STRAIGHT)
+        pose = _straight(2.9)(pose)
+    assert not e.wheels_behind()
+    back = (pose[0] - 12.0, pose[1], 24.0)
+    assert E.pose_gap(pose, back) and not E.pose_gap(pose, _straight(2.9)(pose))
+    assert E.pose_gap(pose, (pose[0], pose[1], pose[2] + E.POSE_GAP_DEG + 1.0))
+    e.observe(back, (FAR,) * 5)
+    assert len(e.track) == 1 and list(e.poses) == [back]
+    e.commanded(State.STRAIGHT)
+    assert not e.wheels_behind() and not e.pressing()
+
+
 def test_the_wheel_test_needs_a_full_window_and_reads_the_robots_wheel_table():
     e = _wheel_run(_straight(0.3), lambda k: State.STRAIGHT)
     assert e.wheels_behind()
@@ -390,6 +411,39 @@ def test_a_grp_move_that_sweeps_a_remembered_block_halts(remembered, command):
         assert E.to_robot((x, y, th), rig.coac.edge.points[0]) == pytest.approx(remembered)
     assert rig.cycle() == command
     assert rig.coac.last.grp_state == State.HOLD and rig.coac.mem.neighbours
+
+
+def test_a_byte_not_yet_measured_is_no_block():
+    """PSoC_APF's first round robin writes a 0 for a sensor not read yet; a COAC cycle that early (lockstep's
+    first) must not place a block at the sensor's mount, nor start a follow round it."""
+    assert E.measured((E.IR_UNMEASURED, byte(10.0), FAR, FAR, FAR)) == (FAR, byte(10.0), FAR, FAR, FAR)
+    unmeasured = bytes((E.IR_UNMEASURED, E.IR_UNMEASURED, E.IR_UNMEASURED, E.IR_UNMEASURED, FAR))
+    rig = Rig(unmeasured + bytes((State.STRAIGHT,)), apf_veto=True, apf_escape="follow_edge")
+    rig.cycle()
+    assert rig.coac.follow_state() == "off" and rig.coac.edge.points == []
+
+
+@pytest.mark.parametrize("other_cm, held", [
+    (40.0, False),       # its disc centre 40 cm off: its chassis may be the one pressing (the GRP's to answer)
+    (80.0, True),        # beyond the reach of both chassis and both poses' age: something else presses
+])
+def test_a_grp_move_pressed_where_another_robot_may_touch_is_not_held_off(other_cm, held, monkeypatch):
+    """CoacBase.robot_may_touch: with a robot whose chassis may touch this one, a GRP move that does not
+    follow its commands is that robot's pressing, which the GRP answers; it is not held off for as long
+    as the GRP answers it, as it is where no robot can be touching."""
+    from rain_twin.core import units
+    from rain_twin.tmote import coac as C
+    rig = Rig(bytes((FAR,) * 5 + (State.STRAIGHT,)), grp_answer=State.HOLD, apf_veto=True,
+              apf_escape="follow_edge", rs_px=300.0)        # a wide neighbourhood: the GRP answers either way
+    x, y, _ = rig.coac.own_pose_cm()
+    cx, cy = round(x * units.PX_PER_CM), round((y + other_cm) * units.PX_PER_CM)
+    rig.coac.COAC_robPositionInt(2, bytes((2, 1)) + b"".join(v.to_bytes(2, "big") for v in (cx, cy, 0, cx, cy)), 12)
+    assert rig.coac.robot_may_touch() is (other_cm * units.PX_PER_CM < C.ROBOT_BODY_PX
+                                          + (C.CHASSIS_REACH_CM + C.ESCAPE_ROBOT_MARGIN_CM) * units.PX_PER_CM)
+    monkeypatch.setattr(rig.coac.edge, "pressed", lambda: True)     # the chassis does not follow the HOLD
+    assert rig.cycle() == (State.HALT if held else State.HOLD)
+    monkeypatch.setattr(rig.coac.edge, "pressed", lambda: False)
+    assert rig.cycle() == (State.HALT if held else State.HOLD)      # held: while the GRP answers HOLD
 
 
 def test_the_escape_needs_the_veto_and_refuses_unknown_names():

@@ -54,7 +54,7 @@ from rain_twin.core.protocol import (
 )
 from rain_twin.sim.contiki import Process, Wait
 from rain_twin.tmote.crtk import Component, Interface, Runtime
-from rain_twin.tmote.escape import ESCAPES, IR_NOTHING, RIGHT, EdgeFollow, ir_points, sensor_points
+from rain_twin.tmote.escape import ESCAPES, IR_NOTHING, RIGHT, EdgeFollow, ir_points, measured, sensor_points
 from rain_twin.tmote.motor_stub import WHEEL_TABLES
 
 # ``DECLARE_INTERFACE(icoac, {...})`` (A.1.1, §4.1.3)
@@ -480,6 +480,14 @@ class CoacBase(Component, abstract=True):
         remembers it nor starts on it: a remembered robot is a block that has moved away."""
         return self.on_robot(pt_cm, ESCAPE_ROBOT_MARGIN_CM)
 
+    def robot_may_touch(self) -> bool:
+        """With ``apf_escape``: another recognised robot's chassis may touch this one's, both poses
+        aged (:meth:`on_robot` of the own centre, widened by the own chassis' reach and
+        ESCAPE_ROBOT_MARGIN_CM). A GRP move that does not follow its commands then may be pressed by
+        that robot, which the GRP keeps apart (§2.1); the move is not held off for it."""
+        x, y, _ = self.own_pose_cm()
+        return self.on_robot((x, y), CHASSIS_REACH_CM + ESCAPE_ROBOT_MARGIN_CM)
+
     def veto_view(self, apf: ApfReply) -> ApfReply:
         """What the HALT vetoes read (DEVIATION, ``ir_robot_mask``): the APF's reply with every IR
         byte whose point lies on another robot (:meth:`on_robot`) read as nothing; the robots are
@@ -501,7 +509,7 @@ class CoacBase(Component, abstract=True):
     def observe(self, apf: ApfReply) -> None:
         """With ``apf_escape``: every cycle's own pose and IR bytes into the edge follow's memory."""
         if self.edge is not None:
-            self.edge.observe(self.own_pose_cm(), apf.ir, self.maybe_robot)
+            self.edge.observe(self.own_pose_cm(), measured(apf.ir), self.maybe_robot)
 
     def follow_state(self) -> str | None:
         """What the edge follow is doing, for the log (None without ``apf_escape``)."""
@@ -524,17 +532,17 @@ class CoacBase(Component, abstract=True):
             return command
         if e.gave_up:
             return int(State.HALT)
-        pose, goal = self.own_pose_cm(), self.goal_cm()
+        pose, goal, ir = self.own_pose_cm(), self.goal_cm(), measured(apf.ir)
         if e.encounter is None:
             if apf.state not in MOTION_STATES or self.stall_latched:
                 return command
-            if e.move_clear(pose, apf.state, apf.ir):
+            if e.move_clear(pose, apf.state, ir):
                 return int(apf.state)    # the APF's own move, checked on the memory instead of the bytes
-            now = ir_points(pose, apf.ir)
+            now = ir_points(pose, ir)
             if now and all(self.maybe_robot(p) for p in now):
                 return command        # only robots in sight: wait for them as the veto does
-            e.start(pose, goal, apf.ir)
-        cmd = e.step(pose, goal, apf.ir)
+            e.start(pose, goal, ir)
+        cmd = e.step(pose, goal, ir)
         return command if cmd is None else cmd
 
     def veto_grp_press(self, command: int) -> int:
@@ -545,7 +553,7 @@ class CoacBase(Component, abstract=True):
         the GRP keeps robots apart, the memory guards the blocks beside and behind the beams)."""
         if command in MOTION_STATES and self.edge.sweeps_memory(self.own_pose_cm(), command):
             return int(State.HALT)
-        if command in MOTION_STATES and (self.stalled() or self.edge.pressed()):
+        if command in MOTION_STATES and (self.stalled() or self.edge.pressed()) and not self.robot_may_touch():
             self.grp_pressed = command
         if command == self.grp_pressed:
             return int(State.HALT)
@@ -727,7 +735,8 @@ def ir_contact_points(status_robot: bytes, ir: tuple[int, ...]) -> list[tuple[fl
 # TMote's 10 KB RAM easily; points closer than MEMORY_MERGE_CM are merged.
 OBSTACLE_MEMORY_POINTS = 32
 MEMORY_MERGE_CM = 2.0
-ROBOT_BODY_PX = (units.R_C_CM + 9.6) * units.PX_PER_CM   # disc centre -> chassis' far corner
+CHASSIS_REACH_CM = 9.6          # centre -> chassis' far corner: hypot(7.0, 6.5) of the 14 x 13 cm chassis
+ROBOT_BODY_PX = (units.R_C_CM + CHASSIS_REACH_CM) * units.PX_PER_CM   # disc centre -> chassis' far corner
 # apf_escape's margin round another robot's chassis (CoacBase.maybe_robot): where an IR point lands
 # is off by what each robot moves while its pose ages, v L = 0.3 m/s x 0.43 s = 13 cm for the other
 # robot's disc and 13 cm for our own pose (the latency L as in schema.TWIN_TOUCH_MARGIN_CM,

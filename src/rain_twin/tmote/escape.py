@@ -75,6 +75,12 @@ ROLL_RADIUS_CM = WHEEL_R_CM * (53 + 26) / (53 - 26)
 SENSOR_MOUNT_CM = ((0.0, 6.5), (7.0, 4.5), (7.0, 0.0), (7.0, -4.5), (0.0, -6.5))
 IR_BYTES_PER_CM = IR_BYTE_MAX / IR_RANGE_CM    # 255 / 50: PSoC_APF maps 0..50 cm onto 0..255
 IR_NOTHING = IR_BYTE_MAX
+# PSoC_APF's first round robin writes each byte from its sensor's reading before that sensor has
+# been read (dist_exp starts at 0; psoc_apf.IR_BYTES_MEASURED_AFTER): 0, "touching". No reading is:
+# the GP2D12's fit never reads under the 8.6 cm of its 9.5 cm peak (byte 43). The escape reads a 0
+# as nothing (:func:`measured`): a COAC cycle before the round robin is done (lockstep's first) would
+# otherwise place a block at the sensor's mount, or see one touching S3, and start a follow round it.
+IR_UNMEASURED = 0
 
 RIGHT, LEFT = 1, -1             # the side of the robot the followed edge is on (physical)
 # Nominal motion of each state on A.1.2's table (the twin profile's): centre speed cm/s, turn
@@ -183,6 +189,12 @@ WHEEL_STALE_STEPS = 3
 WHEEL_MIN_CM = 6.0
 WHEEL_RATIO = 0.4
 WHEEL_CM_PER_BYTE = _wheel_motion(1, 1)[0] * CYCLE_S      # cm a wheel travels in one cycle per speed byte
+# A step of the own pose that no wheel table drives between two fixes (STRAIGHT's 29.8 cm/s and a
+# pivot's 111 deg/s are 3 cm and 11 deg a 0.1 s cycle; this is three cycles of either and more): the
+# fixes stopped in between (the robot was out of the camera's view) or one is off. The pose history
+# and the tests' track start again from it: the step is the localisation's, not the wheels'.
+POSE_GAP_CM = 10.0
+POSE_GAP_DEG = 45.0
 HALT_CYCLES = 20
 REFRESH_CYCLES = 5              # after this many blocked cycles in a row, the memory round the chassis ...
 REFRESH_CM = 25.0               # ... (this far from the centre) is read afresh, at most REFRESHES times
@@ -191,6 +203,11 @@ REFRESHES = 3
 
 def _wrap(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
+
+
+def pose_gap(a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
+    """Whether own pose ``b`` follows ``a`` by more than the wheels drive between two fixes (POSE_GAP_*)."""
+    return math.hypot(b[0] - a[0], b[1] - a[1]) > POSE_GAP_CM or abs(_wrap(b[2] - a[2])) > POSE_GAP_DEG
 
 
 def to_robot(pose: tuple[float, float, float], p: tuple[float, float]) -> tuple[float, float]:
@@ -219,6 +236,11 @@ def ir_points(pose: tuple[float, float, float], ir: tuple[int, ...],
               which: tuple[int, ...] = (0, 1, 2, 3, 4)) -> list[tuple[float, float]]:
     """Floor points (firmware cm) of the sensors in ``which`` that read something in range, from ``pose``."""
     return [beam_point(pose, i, ir[i] / IR_BYTES_PER_CM)[:2] for i in which if ir[i] < IR_NOTHING]
+
+
+def measured(ir: tuple[int, ...]) -> tuple[int, ...]:
+    """The IR bytes as the escape reads them: one not yet measured (IR_UNMEASURED) reads nothing."""
+    return ir if IR_UNMEASURED not in ir else tuple(IR_NOTHING if b == IR_UNMEASURED else b for b in ir)
 
 
 def _patch(pose: tuple[float, float, float], i: int, d: float, half: float) -> list[tuple[float, float]]:
@@ -419,6 +441,9 @@ class EdgeFollow:
     def observe(self, pose: tuple[float, float, float], ir: tuple[int, ...],
                 on_robot: Callable[[tuple[float, float]], bool] = lambda p: False) -> None:
         """One cycle's own pose and IR bytes: the pose history and the obstacle memory."""
+        if self.poses and pose_gap(self.poses[-1], pose):
+            self.poses.clear()        # no byte is placed from, and no test judges, a pose before the gap
+            self.track.clear()
         self.poses.append(pose)
         self.track.append([pose, None])
         changed = tuple(i for i in range(5) if ir[i] < RECORD_MAX
