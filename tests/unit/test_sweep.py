@@ -387,8 +387,11 @@ def test_ctrl_c_stops_the_pool_and_writes_what_finished(tmp_path):
     out = tmp_path / "int"
     script = tmp_path / "go.py"
     script.write_text(
-        "import sys\nfrom pathlib import Path\nfrom rain_twin.apps.sweep import run_sweep\n"
+        "import signal, sys\nfrom pathlib import Path\nfrom rain_twin.apps.sweep import run_sweep\n"
         "if __name__ == '__main__':\n"
+        # as from a terminal: a suite started as a shell's background job hands its children SIGINT
+        # ignored, and Python then installs no KeyboardInterrupt handler
+        "    signal.signal(signal.SIGINT, signal.default_int_handler)\n"
         f"    r = run_sweep('gap_passage', 200, workers=2, out=Path({str(out)!r}), progress=False)\n"
         "    sys.exit(130 if r.interrupted else 0)\n")
     proc = subprocess.Popen([sys.executable, str(script)], env=dict(os.environ, MUJOCO_GL="egl"),
