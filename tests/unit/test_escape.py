@@ -16,7 +16,7 @@ from rain_twin.tmote import escape as E
 from rain_twin.apps.run import run_layout
 from rain_twin.tmote.coac import CoacStub
 from rain_twin.hardware.i2c import I2CBus
-from rain_twin.core.protocol import ApfReply, I2CAddress, State
+from rain_twin.core.protocol import ApfReply, I2CAddress, Localization, MsgType, State
 from rain_twin.sim.contiki import ProcessClock
 
 from fakes import Recorder
@@ -26,6 +26,11 @@ FAR = E.IR_NOTHING
 
 def byte(cm: float) -> int:
     return int(cm * E.IR_BYTES_PER_CM)
+
+
+def robot_at(robot_id: int, cx: int, cy: int) -> bytes:
+    """The visual server's status datagram of a robot at pixel (cx, cy) heading 0, its disc centre there too."""
+    return Localization(robot_id, MsgType.STATUS, cx, cy, 0, cx, cy).encode()
 
 
 # --- geometry ----------------------------------------------------------------------------------
@@ -358,8 +363,7 @@ def test_the_follow_neither_remembers_nor_starts_on_what_another_robot_may_be(aw
         fx = sum(p[0] for p in pts) / len(pts)
         fy = sum(p[1] for p in pts) / len(pts)
         cx, cy = round((fx + away_cm) * units.PX_PER_CM), round(fy * units.PX_PER_CM)     # ahead
-        status = bytes((2, 1)) + b"".join(v.to_bytes(2, "big") for v in (cx, cy, 0, cx, cy))
-        rig.coac.COAC_robPositionInt(2, status, 12)
+        rig.coac.COAC_robPositionInt(2, robot_at(2, cx, cy), 12)
         rig.coac.mem.recognized |= 0b11
         seen = E.ir_points(rig.coac.own_pose_cm(), tuple(ir))
         if away_cm == 30.0:        # the margin is what tells: no point on the chassis, all within reach
@@ -402,7 +406,7 @@ def test_a_grp_move_that_sweeps_a_remembered_block_halts(remembered, command):
               apf_escape="follow_edge")
     # robot 2's disc 40 cm south of robot 1's: a neighbour (the GRP answers), beyond every IR point
     cx, cy = 200, 162 + round(40 * units.PX_PER_CM)
-    rig.coac.COAC_robPositionInt(2, bytes((2, 1)) + b"".join(v.to_bytes(2, "big") for v in (cx, cy, 0, cx, cy)), 12)
+    rig.coac.COAC_robPositionInt(2, robot_at(2, cx, cy), 12)
     if remembered is not None:
         x, y, th = rig.coac.own_pose_cm()
         a = math.radians(th)
@@ -437,7 +441,7 @@ def test_a_grp_move_pressed_where_another_robot_may_touch_is_not_held_off(other_
               apf_escape="follow_edge", rs_px=300.0)        # a wide neighbourhood: the GRP answers either way
     x, y, _ = rig.coac.own_pose_cm()
     cx, cy = round(x * units.PX_PER_CM), round((y + other_cm) * units.PX_PER_CM)
-    rig.coac.COAC_robPositionInt(2, bytes((2, 1)) + b"".join(v.to_bytes(2, "big") for v in (cx, cy, 0, cx, cy)), 12)
+    rig.coac.COAC_robPositionInt(2, robot_at(2, cx, cy), 12)
     assert rig.coac.robot_may_touch() is (other_cm * units.PX_PER_CM < C.ROBOT_BODY_PX
                                           + (C.CHASSIS_REACH_CM + C.ESCAPE_ROBOT_MARGIN_CM) * units.PX_PER_CM)
     monkeypatch.setattr(rig.coac.edge, "pressed", lambda: True)     # the chassis does not follow the HOLD

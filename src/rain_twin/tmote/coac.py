@@ -551,10 +551,11 @@ class CoacBase(Component, abstract=True):
         have only A.1.1's HALT thresholds, which a block met in a blind sector never trips. A GRP move
         that sweeps a point of the obstacle memory is HALT for this cycle (the memory holds no robot:
         the GRP keeps robots apart, the memory guards the blocks beside and behind the beams)."""
-        if command in MOTION_STATES and self.edge.sweeps_memory(self.own_pose_cm(), command):
-            return int(State.HALT)
-        if command in MOTION_STATES and (self.stalled() or self.edge.pressed()) and not self.robot_may_touch():
-            self.grp_pressed = command
+        if command in MOTION_STATES:
+            if self.edge.sweeps_memory(self.own_pose_cm(), command):
+                return int(State.HALT)
+            if (self.stalled() or self.edge.pressed()) and not self.robot_may_touch():
+                self.grp_pressed = command
         if command == self.grp_pressed:
             return int(State.HALT)
         self.grp_pressed = None

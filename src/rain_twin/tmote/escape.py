@@ -458,8 +458,8 @@ class EdgeFollow:
                 found += _patch(self.poses[0], i, ir[i] / IR_BYTES_PER_CM, PATCH_CM)
         for p in found:
             f, r = to_robot(self.poses[0], p)
-            if _in_chassis(f, r, 0.0):     # no block inside the own chassis: a byte not yet measured (0)
-                continue
+            if _in_chassis(f, r, 0.0):     # a point there cannot be a block (the COAC reads a byte not
+                continue                   # yet measured, which would put one at the mount, as nothing)
             if on_robot(p) or any(math.hypot(p[0] - q[0], p[1] - q[1]) < MERGE_CM for q in self.points):
                 continue
             self.points.append(p)
