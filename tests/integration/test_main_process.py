@@ -287,15 +287,17 @@ def test_the_isr_table_driver_keeps_each_robots_newest_datagram_while_busy():
     assert fw.coac.mem.centre(2) == (newer.cx, newer.cy)
 
 
-def _watched(timeout_s: float):
+def _watched(timeout_s: float, hold_s: float = 0.0, holds: list | None = None):
     """A TMote whose main process has the fix watchdog, its etimer on the scheduler."""
     from rain_twin.tmote.main_process import WATCHDOG_PERIOD_S
     sched = _scheduler()
     tmote = TMote(sched)
-    fw = Firmware(1, clock=tmote.time, fix_timeout_s=timeout_s)
+    fw = Firmware(1, clock=tmote.time, fix_timeout_s=timeout_s, blind_hold_s=hold_s)
     tmote.handler = fw.process.on_datagram
     halts = []
     fw.process.on_blind_halt.append(lambda u: halts.append(tmote.time()))
+    if holds is not None:
+        fw.process.on_blind_hold.append(lambda u: holds.append((tmote.time(), u)))
 
     def etimer():
         if fw.process.blind(tmote.time()):
@@ -323,6 +325,71 @@ def test_the_fix_watchdog_halts_a_robot_whose_own_fixes_stop_and_not_one_that_he
     tmote.receive(status(1, 100, 300))             # back in view: the COAC drives again
     sched.run_until(10.2)
     assert fw.process.counters.cycles == 31 and fw.process.last_command != State.HALT
+
+
+def test_the_watchdog_holds_a_blind_robot_before_it_halts_it():
+    """blind_hold_s (a deviation): once the own status is older than the hold, HOLD, the move that
+    keeps the reserved disc still, sent once; the timeout's HALT later; an own status drives again."""
+    from rain_twin.tmote.motor_stub import wheel_bytes
+    holds: list = []
+    sched, tmote, fw, halts = _watched(2.0, 0.5, holds)
+    sched.at(0.0, lambda: tmote.receive(status(1, 500, 300, 0, MsgType.FINAL_STATUS)), name="goal")
+    for k in range(30):                           # facing its goal straight ahead: STRAIGHT, then the fixes stop
+        sched.at(0.01 + 0.1 * k, lambda: tmote.receive(status(1, 100, 300)), name="rx")
+    last_fix = 0.01 + 0.1 * 29
+    sched.run_until(last_fix + 0.49)
+    assert fw.process.last_command == State.STRAIGHT and holds == [] and halts == []
+    sched.run_until(last_fix + 1.5)
+    assert len(holds) == 1 and last_fix + 0.5 < holds[0][0] <= last_fix + 0.5 + 0.125 + 0.01
+    assert holds[0][1] == wheel_bytes(State.HOLD) and fw.process.last_command == State.HOLD
+    assert fw.process.counters.blind_holds == 1 and halts == []
+    sched.run_until(6.0)
+    assert len(holds) == 1 and len(halts) == 1 and last_fix + 2.0 < halts[0] <= last_fix + 2.0 + 0.125 + 0.01
+    assert fw.process.last_command == State.HALT and fw.process.counters.blind_halts == 1
+    tmote.receive(status(1, 100, 300))            # back in view: the COAC drives again
+    sched.run_until(6.2)
+    assert fw.process.counters.cycles == 31 and fw.process.last_command == State.STRAIGHT
+
+
+def test_the_hold_waits_for_its_guard_and_a_robot_with_nobody_in_its_path_drives_on():
+    """blind_guard(command, horizon): the hold only where the guard says the blind drive would carry
+    the disc onto another robot's (engine/robot.py: the COAC's blind_drive_overlaps); asked at every
+    etimer with the last command and the drive from the last own status to BLIND_LOOKAHEAD_S ahead."""
+    from rain_twin.tmote.main_process import BLIND_LOOKAHEAD_S
+    holds: list = []
+    asked: list = []
+    clear = {"path": True}
+    sched, tmote, fw, halts = _watched(2.0, 0.5, holds)
+
+    def guard(command, horizon):
+        asked.append((command, horizon, tmote.time()))
+        return not clear["path"]
+    fw.process.blind_guard = guard
+    sched.at(0.0, lambda: tmote.receive(status(1, 500, 300, 0, MsgType.FINAL_STATUS)), name="goal")
+    sched.at(0.01, lambda: tmote.receive(status(1, 100, 300)), name="rx")
+    sched.run_until(1.5)
+    last = fw.process.last_own_t
+    assert holds == [] and len(asked) >= 6 and {c for c, _, _ in asked} == {State.STRAIGHT}
+    assert all(h == pytest.approx(now - last + BLIND_LOOKAHEAD_S) for _, h, now in asked)
+    assert BLIND_LOOKAHEAD_S == pytest.approx(0.125 + 0.1 + 0.05 / 0.3)
+    clear["path"] = False                          # another robot's disc comes into the path
+    sched.run_until(1.8)
+    assert len(holds) == 1 and fw.process.last_command == State.HOLD
+    sched.run_until(3.0)
+    assert len(halts) == 1                         # the timeout halts it as before
+
+
+def test_a_hold_without_a_timeout_holds_until_a_fix_and_the_stages_are_ordered():
+    holds: list = []
+    sched, tmote, fw, halts = _watched(0.0, 0.5, holds)
+    sched.at(0.0, lambda: tmote.receive(status(1, 500, 300, 0, MsgType.FINAL_STATUS)), name="goal")
+    sched.at(0.01, lambda: tmote.receive(status(1, 100, 300)), name="rx")
+    fw.process.blind_guard = lambda command, horizon: True
+    sched.run_until(20.0)
+    assert len(holds) == 1 and halts == [] and fw.process.last_command == State.HOLD
+    for hold, timeout in ((1.0, 1.0), (2.0, 1.0), (-0.1, 0.0)):
+        with pytest.raises(ValueError, match="blind_hold_s"):
+            Firmware(1, fix_timeout_s=timeout, blind_hold_s=hold)
 
 
 def test_without_a_timeout_the_last_command_stands_as_in_pisa_c():

@@ -613,8 +613,8 @@ def test_summary_names_the_policy_that_ran(tmp_path):
     assert pol["profile"] == "twin" and pol["wheel_table"] == "grp_radii" and pol["touch_margin_cm"] == 30.0
     assert pol["twin_choices"] == sorted(["touch_margin_cm", "coac_cycle_on", "wheel_table", "zero_reference_brake",
                                           "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
-                                          "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask",
-                                          "apf_escape"])
+                                          "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "blind_hold_s",
+                                          "ir_robot_mask", "apf_escape"])
 
 
 @pytest.mark.system

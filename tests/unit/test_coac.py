@@ -543,3 +543,60 @@ def test_ir_robot_mask_lets_the_grp_keep_robots_apart_and_still_halts_at_obstacl
     assert rig.coac.on_robot((px, py)) is robot_there
     assert rig.run(rig.coac.COAC_start()) == expected
     assert rig.coac.last.apf_reply.ir == ir      # the log keeps the bytes the APF sent
+
+
+# --- the watchdog's hold guard (blind_hold_s): where a blind drive carries the disc --------------
+def _blind_coac(*others: tuple[int, int, int]) -> "C.CoacStub":
+    """A COAC whose robot 1 is at pixel (300, 240) heading 0 (+X), with other robots' disc centres."""
+    from rain_twin.core.protocol import Localization, MsgType
+
+    coac = C.CoacStub(I2CBus(ProcessClock()))
+    coac.construct(None)
+    coac.COAC_initParam(1, 8)
+    cx, cy = units.reserved_disc_centre(300, 240, 0.0, units.R_C_CM * units.PX_PER_CM)
+    coac.COAC_robPositionInt(1, Localization(1, MsgType.STATUS, 300, 240, 0, round(cx), round(cy)).encode(), 12)
+    for rid, ox, oy in others:
+        coac.COAC_robPositionInt(rid, Localization(rid, MsgType.STATUS, ox, oy, 0, ox, oy).encode(), 12)
+    return coac
+
+
+def test_on_grp_radii_a_held_disc_stays_put_and_a_roll2_disc_circles_twice_r_c():
+    """disc_path_meets integrates the disc centre along the wheel table's arcs: grp_radii's HOLD turns on
+    the R_C circle about the disc (§2.1), so the disc stays where it is; its ROLL2 turns right on R_C, so
+    the disc circles 2 R_C about the turning centre, R_C to the robot's right."""
+    from rain_twin.tmote.escape import motion_on
+    from rain_twin.tmote.motor_stub import GRP_RADII_TABLE
+    mot = motion_on(GRP_RADII_TABLE)
+    px = units.PX_PER_CM
+    rc = units.R_C_CM * px
+    pose = (300.0, 240.0, 0.0)          # heading +X: the disc at y - R_C, the right turn's centre at y + R_C
+    disc = (300.0, 240.0 - rc)
+    near = [(round(disc[0] + 12 * px), round(disc[1]))]        # 12 cm from the disc
+    assert C.disc_path_meets(pose, mot[State.HOLD], 5.0, near, 13 * px)
+    assert not C.disc_path_meets(pose, mot[State.HOLD], 5.0, near, 11 * px)   # HOLD: within 1 cm of where it was
+    # ROLL2: the disc reaches 4 R_C (60 cm) beyond itself, on the robot's right: a disc centre 55 cm
+    # below it (image +Y) is met within 10 cm; none of the same distance above it (the way it turns from)
+    below, above = (300, round(disc[1] + 55 * px)), (300, round(disc[1] - 55 * px))
+    assert C.disc_path_meets(pose, mot[State.ROLL2], 5.0, [below], 10 * px)
+    assert not C.disc_path_meets(pose, mot[State.ROLL2], 5.0, [above], 10 * px)
+    # STRAIGHT: 0.3 m/s on; a disc 1 m ahead is met in 5 s, not in 2 s
+    ahead = [(round(disc[0] + 100 * px), round(disc[1]))]
+    assert C.disc_path_meets(pose, mot[State.STRAIGHT], 5.0, ahead, 10 * px)
+    assert not C.disc_path_meets(pose, mot[State.STRAIGHT], 2.0, ahead, 10 * px)
+    assert not C.disc_path_meets(pose, mot[State.STRAIGHT], 5.0, [], 10 * px)
+
+
+def test_the_hold_guard_reads_the_own_pose_and_the_other_robots_discs_from_the_memory():
+    from rain_twin.tmote.escape import motion_on
+    from rain_twin.tmote.motor_stub import GRP_RADII_TABLE
+    mot = motion_on(GRP_RADII_TABLE)
+    px = units.PX_PER_CM
+    # another robot's disc 80 cm ahead of this one's: STRAIGHT blind for 5 s (1.5 m) overlaps it
+    # (closer than 2(R_C+R_s) = 50 cm, the thesis's touching distance), HOLD does not
+    disc_y = round(240 - units.R_C_CM * px)
+    coac = _blind_coac((2, round(300 + 80 * px), disc_y))
+    assert coac.blind_drive_overlaps(State.STRAIGHT, 5.0, mot)
+    assert not coac.blind_drive_overlaps(State.HOLD, 5.0, mot)
+    assert not coac.blind_drive_overlaps(State.HALT, 5.0, mot)
+    assert not coac.blind_drive_overlaps(State.STRAIGHT, 1.0, mot)        # 30 cm on: 50 cm short
+    assert not _blind_coac().blind_drive_overlaps(State.STRAIGHT, 5.0, mot)   # nobody recognised

@@ -68,10 +68,11 @@ def test_the_twin_profile_and_keys_on_top(tmp_path):
     assert sc.apf_escape == "follow_edge"                       # the veto's escape (docs/design/escape.md)
     assert set(sc.twin_choices()) == {"touch_margin_cm", "coac_cycle_on", "zero_reference_brake",
                                       "clear_counters_on_start", "brake_on_zero_remote", "reverse_output_brake",
-                                      "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "ir_robot_mask",
-                                      "apf_escape"}
+                                      "apf_veto", "rx_driver", "uart_printf", "fix_timeout_s", "blind_hold_s",
+                                      "ir_robot_mask", "apf_escape"}
     assert (sc.rx_driver, sc.uart_printf) == ("isr_table", False)     # the thesis: "contiki_2007", True
     assert sc.fix_timeout_s == scenario.TWIN_FIX_TIMEOUT_S == 5.0     # the thesis: 0, no watchdog
+    assert sc.blind_hold_s == scenario.TWIN_BLIND_HOLD_S == 0.18      # the thesis: 0, no hold
     # explicit keys override the profile, on either side
     sc = scenario.load(write(tmp_path, GOOD + '\n[policy]\nprofile = "twin"\ntouch_margin_cm = 10\n'
                                               'brake_on_zero_remote = false\nwheel_table = "grp_radii"\n'))
@@ -113,6 +114,11 @@ def test_with_policy_re_resolves_what_the_file_left_to_the_profile():
     assert sc.with_policy(touch_margin_cm=30.0).policy_explicit == ("touch_margin_cm", "wheel_table")
     with pytest.raises(ValueError):
         sc.with_policy(camera_hz=5.0)
+    # the watchdog's stages are checked whichever side set them: a given timeout under the twin's hold
+    short = sc.with_policy(profile="thesis", fix_timeout_s=0.1)
+    with pytest.raises(UserError, match=r"blind_hold_s' = 0.18 \(the twin profile's\)"):
+        short.with_policy(profile="twin")
+    assert short.with_policy(profile="twin", blind_hold_s=0.0).blind_hold_s == 0.0
 
 
 @pytest.mark.parametrize("name", scenario.builtin_names())
@@ -153,7 +159,11 @@ def test_every_builtin_states_its_profile(name):
     (lambda t: t + '\n[policy]\napf_escape = "bug2"\n',
      "key 'policy.apf_escape' = 'bug2': expected one of none, follow_edge"),
     (lambda t: t + '\n[policy]\nbrakes = true\n',
-     "unknown key 'policy.brakes' (known here: apf_escape, apf_veto, brake_on_zero_remote, "),
+     "unknown key 'policy.brakes' (known here: apf_escape, apf_veto, blind_hold_s, brake_on_zero_remote, "),
+    (lambda t: t + '\n[policy]\nprofile = "twin"\nfix_timeout_s = 0.1\n',
+     "key 'policy.blind_hold_s' = 0.18 (the twin profile's): expected 0 or a number below policy.fix_timeout_s "
+     "= 0.1 s (given): the watchdog holds before it halts"),
+    (lambda t: t + '\n[policy]\nblind_hold_s = 2\nfix_timeout_s = 1\n', "key 'policy.blind_hold_s' = 2 (given)"),
     (lambda t: t + '\n[policy]\ntouch_margin_cm = -1\n',
      "key 'policy.touch_margin_cm' = -1.0: expected a number >= 0.0"),
     (lambda t: t + '\n[faults]\nlocalization_dropout = 1.5\n', "key 'faults.localization_dropout' = 1.5"),

@@ -236,6 +236,7 @@ class _Robot:
         self.view_exit: float | None = None       # the first pose of the stretch out of view it ends in
         self.last_fix: float | None = None        # its last own status datagram that reached it
         self.blind_halt: float | None = None      # its last watchdog HALT (fix_timeout_s)
+        self.blind_holds = 0                      # its watchdog HOLDs (blind_hold_s)
         self.clear = np.full(len(fold.obstacles), np.inf) if fold.obstacles else None
         self.first_within: float | None = None
         self.found_within = False
@@ -718,7 +719,10 @@ class SummaryFold:
         elif kind == "grp/guards":
             r.feed_guard(t, row)
         elif kind == "watchdog":
-            r.blind_halt = t
+            if isinstance(row, dict) and row.get("command") == "HOLD":
+                r.blind_holds += 1
+            else:
+                r.blind_halt = t
         elif kind == "localization":
             r.feed_localization(t, row)
         elif kind == "wheels":
@@ -869,7 +873,7 @@ class SummaryFold:
                 goal, thr, oc, path, r.poses.n, clear, closest, r.episodes.counts, r.n_received, r.n_logged,
                 _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.shares.result(t_end),
                 _push_fields(r.pushes()), r.runaway.result() if r.n_wheels else None,
-                blind_exit(r.view_exit if r.poses.n else None, r.last_fix, r.blind_halt))
+                blind_exit(r.view_exit if r.poses.n else None, r.last_fix, r.blind_halt, r.blind_holds))
         if self.rx is None:
             self._rx_start(rx_receivers(log.scenario, self.ids))
         return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),
@@ -920,14 +924,17 @@ def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: i
     }
 
 
-def blind_exit(view_exit_s: float | None, last_fix_s: float | None, blind_halt_s: float | None = None) -> dict:
+def blind_exit(view_exit_s: float | None, last_fix_s: float | None, blind_halt_s: float | None = None,
+               blind_holds: int = 0) -> dict:
     """Where a robot went blind for good: ``out_of_view_from_s``, when it left every camera's view
     for the last time (None if it ends in view), and ``last_fix_s``, its last own status datagram
     that reached it. A robot that ends out of view with no fix after it left drove on blind on its
     last command: nobody can localise it there, and pisa.c runs its COAC only on a datagram (§5.1's
     open loop, docs/design/engine.md). ``blind_halt_s``: when the twin's watchdog
-    (``[policy] fix_timeout_s``) last halted it for want of its own fixes (None: never)."""
-    return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s), "blind_halt_s": _f(blind_halt_s)}
+    (``[policy] fix_timeout_s``) last halted it for want of its own fixes (None: never);
+    ``blind_holds``: how often it told the robot to HOLD for want of them (``[policy] blind_hold_s``)."""
+    return {"out_of_view_from_s": _f(view_exit_s), "last_fix_s": _f(last_fix_s), "blind_halt_s": _f(blind_halt_s),
+            "blind_holds": int(blind_holds)}
 
 
 def run_record(log: Log, robots: dict[str, dict], disc: tuple, sim_time: float | None,

@@ -14,7 +14,8 @@ from typing import Any
 import numpy as np
 
 # every hook of TwinObserver, by name: the Twin keeps one list of callables per hook
-HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_pid", "on_i2c", "on_poses",
+HOOKS = ("on_start", "on_air", "on_datagram", "on_drop", "on_cycle", "on_blind_halt", "on_blind_hold",
+         "on_pid", "on_i2c", "on_poses",
          "on_scene", "on_contact", "on_camera_frame", "on_frame", "on_fix", "on_send", "on_fault", "on_event",
          "on_control", "on_close")
 
@@ -48,6 +49,9 @@ class TwinObserver:
 
     def on_blind_halt(self, twin, robot_id: int) -> None:
         """``fix_timeout_s``: the main process's watchdog halted a robot whose own fixes stopped."""
+
+    def on_blind_hold(self, twin, robot_id: int) -> None:
+        """``blind_hold_s``: the main process's watchdog told a robot whose own fixes stopped to HOLD."""
 
     def on_pid(self, twin, robot_id: int, sample: Any) -> None:
         """A PSoC_MOTOR interrupt (engine/robot.PidSample)."""

@@ -47,7 +47,8 @@ from rain_twin.tmote.coac import (
 )
 from rain_twin.tmote.crtk import BindEvent, Runtime
 from rain_twin.tmote.main_process import COAC_COMPONENT, MOTOR_COMPONENT, WATCHDOG_PERIOD_S, PudpProcess
-from rain_twin.tmote.motor_stub import REMOTE_COMPONENT, MotorStub, RemoteMotorStub
+from rain_twin.tmote.escape import motion_on
+from rain_twin.tmote.motor_stub import REMOTE_COMPONENT, WHEEL_TABLES, MotorStub, RemoteMotorStub
 from rain_twin.plugins import build_coac
 from rain_twin.world.assembly import World
 
@@ -101,7 +102,7 @@ class Robot:
                  wheel_table: str = "thesis", coac_cycle_on: str = "every_status",
                  extra_coacs: Mapping[str, type] | None = None, rx_driver: str = "keep_queued",
                  uart_printf: bool = False, mclk_factor: float = 1.0,
-                 fix_timeout_s: float = 0.0) -> None:
+                 fix_timeout_s: float = 0.0, blind_hold_s: float = 0.0) -> None:
         self.world = world
         self.scheduler = scheduler
         self.robot_id = robot_id
@@ -162,13 +163,16 @@ class Robot:
         self.runtime.register(self.motor_stub, MOTOR_COMPONENT)
         self.remote_stub: RemoteMotorStub | None = None     # remote mode's, made on first use
         self.process = PudpProcess(self.runtime, robot_id, cycle_on=coac_cycle_on, uart=self.uart,
-                                   fix_timeout_s=fix_timeout_s, clock=self.tmote.time)
+                                   fix_timeout_s=fix_timeout_s, clock=self.tmote.time, blind_hold_s=blind_hold_s,
+                                   blind_guard=self._blind_drive_overlaps)
+        self.blind_motion = motion_on(WHEEL_TABLES[wheel_table])    # the hold's guard: this robot's wheel table
         self.tmote.handler = self.process.on_datagram
         self.commands: deque[tuple[float, int]] = deque(maxlen=HISTORY_LEN)   # (time, state sent to the motors)
         self.process.on_cycle.append(lambda cmd, u: self.commands.append((self.tmote.time(), cmd)))
         self.process.on_blind_halt.append(lambda u: self.commands.append((self.tmote.time(), int(State.HALT))))
+        self.process.on_blind_hold.append(lambda u: self.commands.append((self.tmote.time(), int(State.HOLD))))
         self.watchdog_task = None
-        if fix_timeout_s:
+        if fix_timeout_s or blind_hold_s:
             # the watchdog's etimer: the event is posted only when its test holds, so the TMote's
             # timing is the same as without it while the fixes come
             self.watchdog_task = scheduler.every(
@@ -192,6 +196,13 @@ class Robot:
         for hook in self.on_datagram:
             hook(payload)
         self.tmote.receive(payload, seq)
+
+    def _blind_drive_overlaps(self, command: int, horizon_s: float) -> bool:
+        """``blind_hold_s``'s guard: the bound COAC's :meth:`~rain_twin.tmote.coac.CoacBase.blind_drive_overlaps`
+        on this robot's wheel table; a plug-in COAC without it: True (hold)."""
+        coac = self.coacs.get(self.process.rec.bound_to or "")
+        test = getattr(coac, "blind_drive_overlaps", None)
+        return True if test is None else bool(test(command, horizon_s, self.blind_motion))
 
     def _watchdog(self) -> None:
         if self.process.blind(self.tmote.time()):

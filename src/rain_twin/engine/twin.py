@@ -288,6 +288,7 @@ class Twin:
                           extra_coacs=plugin_coacs,
                           latency_s=DEFAULT_LATENCY_S + sc.radio_latency_s, rx_driver=sc.rx_driver,
                           uart_printf=sc.uart_printf, fix_timeout_s=sc.fix_timeout_s,
+                          blind_hold_s=sc.blind_hold_s,
                           mclk_factor=self.timing.mclk[r.robot_id] if self.timing is not None else 1.0)
             self.robots[r.robot_id] = robot
             self._wire(r.robot_id, robot)
@@ -324,6 +325,7 @@ class Twin:
         robot.on_rx_lost.append(lambda p, why, seq: [fn(self, rid, p, why, seq) for fn in self._hooks["on_drop"]])
         robot.process.on_cycle.append(lambda cmd, u: [fn(self, rid, cmd) for fn in self._hooks["on_cycle"]])
         robot.process.on_blind_halt.append(lambda u: [fn(self, rid) for fn in self._hooks["on_blind_halt"]])
+        robot.process.on_blind_hold.append(lambda u: [fn(self, rid) for fn in self._hooks["on_blind_hold"]])
         robot.on_pid.append(lambda s: [fn(self, rid, s) for fn in self._hooks["on_pid"]])
         robot.bus.subscribe(lambda rec: [fn(self, rid, rec) for fn in self._hooks["on_i2c"]])
 

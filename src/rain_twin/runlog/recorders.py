@@ -114,12 +114,21 @@ class McapRecorder(TwinObserver):
 
     def on_blind_halt(self, twin: Twin, rid: int) -> None:
         # fix_timeout_s only: the watchdog's HALT (not a COAC cycle, so no APF or GRP state)
+        self._watchdog(twin, rid, "HALT")
+
+    def on_blind_hold(self, twin: Twin, rid: int) -> None:
+        # blind_hold_s only: the watchdog's HOLD; a row without "command" (older logs) is a HALT
+        self._watchdog(twin, rid, "HOLD")
+
+    def _watchdog(self, twin: Twin, rid: int, state: str) -> None:
         robot = twin.robots[rid]
         last = robot.process.last_own_t
         self.log.json(robot_topic(rid, "coac/state"), twin.now_ns, {
-            "state": "HALT", "apf_state": None, "grp_state": None, "halted": True})
-        self.log.json(robot_topic(rid, "watchdog"), twin.now_ns, {
-            "fix_age_s": round(robot.tmote.time() - (last if last is not None else 0.0), 6)})
+            "state": state, "apf_state": None, "grp_state": None, "halted": state == "HALT"})
+        row: dict = {"fix_age_s": round(robot.tmote.time() - (last if last is not None else 0.0), 6)}
+        if state != "HALT":
+            row["command"] = state
+        self.log.json(robot_topic(rid, "watchdog"), twin.now_ns, row)
 
     def on_pid(self, twin: Twin, rid: int, s: Any) -> None:
         self.log.json(robot_topic(rid, "wheels"), twin.now_ns, {

@@ -121,7 +121,10 @@ ROBOT_SCHEMAS: dict[str, tuple[str, dict]] = {
     }, title="COAC decision on one localisation")),
     "watchdog": ("rain_twin.Watchdog", _obj({
         "fix_age_s": {**_NUM, "description": "time since the robot's last own status datagram"},
-    }, title="the main process's watchdog halted the motors ([policy] fix_timeout_s)")),
+        "command": {"type": "string", "enum": ["HOLD"],
+                    "description": "HOLD ([policy] blind_hold_s); absent: HALT ([policy] fix_timeout_s)"},
+    }, required=["fix_age_s"],
+        title="the main process's watchdog held or halted the motors ([policy] blind_hold_s, fix_timeout_s)")),
     "grp/guards": ("rain_twin.GrpGuards", _obj(
         {**{g: _BOOL for g in GUARD_NAMES}, "touchers": _INT}, title="PSoC_GRP guards")),
     "ir": ("rain_twin.IrBytes", _obj({

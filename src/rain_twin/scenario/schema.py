@@ -225,6 +225,20 @@ TWIN_TOUCH_MARGIN_CM = 30.0
 # two_agents_three_obstacles had a robot halted below the view's edge that came back without it).
 THESIS_FIX_TIMEOUT_S = 0.0
 TWIN_FIX_TIMEOUT_S = 5.0
+# The watchdog's first stage (tmote/main_process.py, blind_hold_s): a robot whose last own fix is
+# older than this, and whose blind drive on its last command would carry its reserved disc onto
+# another robot's (tmote/coac.py, CoacBase.blind_drive_overlaps), is told HOLD, which keeps the disc
+# where the other robots last saw it (HOLD turns on the R_C circle about the disc's centre, §2.1).
+# Driving on blind, a ROLL2 round a parked robot carried a disc onto it unseen (docs/design/timing.md).
+# From the touching margin's budget above: the margin covers a disc's motion for L = 0.43 s after
+# its pose was taken, and a pose is up to 0.25 s old (95th percentile) when its datagram reaches
+# the robot, so a robot may drive 0.43 - 0.25 = 0.18 s on its last own status before its disc can
+# be further from where its neighbours believe it than the margin allows. The etimer's 0.125 s
+# period makes the hold come 0.18-0.31 s after that status. It is above the median gap between a
+# robot's own datagrams in view (0.13 s): a robot in view holds through the longer gaps, which
+# costs it time and keeps its disc still.
+THESIS_BLIND_HOLD_S = 0.0
+TWIN_BLIND_HOLD_S = 0.18
 
 
 def _profiles(thesis: Any, twin: Any) -> dict[str, Any]:
@@ -280,6 +294,11 @@ class Policy(Table):
                                   "a watchdog: HALT after this many s without an own fix (0 = pisa.c: none; "
                                   "docs/design/timing.md)",
                                   profiles=_profiles(THESIS_FIX_TIMEOUT_S, TWIN_FIX_TIMEOUT_S))
+    blind_hold_s: float = number(THESIS_BLIND_HOLD_S, Limit(0.0, MAX_FIX_TIMEOUT_S, "s"),
+                                 "the watchdog's first stage: HOLD after this many s without an own fix where "
+                                 "driving on would carry the reserved disc onto another robot's (0 = pisa.c: "
+                                 "none; below fix_timeout_s; docs/design/timing.md)",
+                                 profiles=_profiles(THESIS_BLIND_HOLD_S, TWIN_BLIND_HOLD_S))
 
 
 class Localization(Table):
@@ -673,6 +692,7 @@ class Scenario:
     rx_driver: str = POLICY_PROFILES["thesis"]["rx_driver"]
     uart_printf: bool = POLICY_PROFILES["thesis"]["uart_printf"]
     fix_timeout_s: float = POLICY_PROFILES["thesis"]["fix_timeout_s"]
+    blind_hold_s: float = POLICY_PROFILES["thesis"]["blind_hold_s"]
     policy_explicit: tuple[str, ...] = ()
     # [timing]: the lab's clocks drawn from the seed tree ("lab"), or exact ("lockstep"); sim/timing.py
     timing: str = _TIMING["model"]
@@ -731,7 +751,8 @@ class Scenario:
         """This scenario with [policy] keys changed as a file would change them.
 
         ``profile`` re-resolves every key the file did not set explicitly; any other key
-        becomes explicit. Values are not checked here (scenario.parse and the sweep do).
+        becomes explicit. Values are not checked here (scenario.parse and the sweep do), but the
+        watchdog's stages are (:func:`check_watchdog`): a profile can change one under a given other.
         """
         unknown = set(changes) - {"profile", *POLICY_KEYS}
         if unknown:
@@ -740,6 +761,7 @@ class Scenario:
         explicit = tuple(k for k in POLICY_KEYS if k in self.policy_explicit or k in changes)
         values = {k: (changes[k] if k in changes else getattr(self, k) if k in self.policy_explicit
                       else POLICY_PROFILES[profile][k]) for k in POLICY_KEYS}
+        check_watchdog(self.source, values, explicit, profile)
         return replace(self, profile=profile, policy_explicit=explicit, **values)
 
     def with_robots(self, n: int) -> "Scenario":
@@ -783,6 +805,18 @@ def arena_limits(arena: str, cameras: tuple = ()) -> tuple[float, float]:
     return ARENA_LIMITS_M[arena]
 
 
+def check_watchdog(source: str, policy: Mapping[str, Any], explicit: tuple[str, ...], profile: str) -> None:
+    """The watchdog's two stages in order: ``blind_hold_s`` below ``fix_timeout_s`` when both are set
+    (tmote/main_process.py refuses the pair too, as a bug, not as the user's word)."""
+    hold, timeout = policy["blind_hold_s"], policy["fix_timeout_s"]
+    if hold and timeout and hold >= timeout:
+        def said(key: str) -> str:
+            return "given" if key in explicit else f"the {profile} profile's"
+        raise UserError(f"{source}: key 'policy.blind_hold_s' = {hold:g} ({said('blind_hold_s')}): expected 0 or "
+                        f"a number below policy.fix_timeout_s = {timeout:g} s ({said('fix_timeout_s')}): the "
+                        f"watchdog holds before it halts")
+
+
 def parse(data: dict[str, Any], source: str, *, trust_plugins: bool = False) -> Scenario:
     """Validate parsed TOML data into a :class:`Scenario`. A plug-in it names (a dotted path) is
     imported only with ``trust_plugins`` (the user's word; the file cannot give it), and only
@@ -800,6 +834,7 @@ def parse(data: dict[str, Any], source: str, *, trust_plugins: bool = False) -> 
     explicit = tuple(k for k in POLICY_KEYS if k in policy.model_fields_set)
     resolved = {k: getattr(policy, k) if k in explicit else POLICY_PROFILES[policy.profile][k] for k in POLICY_KEYS}
     recognizer = loc.recognizer
+    check_watchdog(source, resolved, explicit, policy.profile)
 
     if light.mode == "shadows" and not light.shadows:
         raise fail("lighting.shadows", [], "at least one patch when lighting.mode = 'shadows'")

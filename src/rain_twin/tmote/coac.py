@@ -184,6 +184,40 @@ MOTION_STATES = (State.STRAIGHT, State.HOLD, State.ROLL, State.ROLL2)
 
 STATUS_ROBOT_LEN = 6   # SX SY THETA, 2 bytes each
 
+# The watchdog's hold (DEVIATION, opt-in ``blind_hold_s``; tmote/main_process.py): a robot that stops
+# getting its own fixes holds only where driving on blind could carry its reserved disc onto another
+# robot's. The disc's path is checked every BLIND_PATH_STEP_S of driving (1.5 cm at cruise speed,
+# well inside the 25 cm disc), against 2(R_C+R_s), the thesis's touching distance (§2.1): the
+# overlap itself, not the twin's widened touching margin, which is for robots that can see.
+BLIND_PATH_STEP_S = 0.05
+BLIND_OVERLAP_PX = 2 * units.RESERVED_RADIUS_CM * units.PX_PER_CM
+
+
+def disc_path_meets(pose_px: tuple[float, float, float], motion: tuple[float, float], horizon_s: float,
+                    others_px: list[tuple[int, int]], distance_px: float = BLIND_OVERLAP_PX) -> bool:
+    """Whether the reserved-disc centre of a robot at ``pose_px`` (x px, y px, theta deg: the firmware
+    frame), driven at ``motion`` (cm/s, rad/s, +: a right turn, as escape.motion_on gives a wheel
+    table's) for ``horizon_s`` or one whole turn, comes closer than ``distance_px`` to any of
+    ``others_px`` (disc centres, px)."""
+    if not others_px:
+        return False
+    x, y, th = float(pose_px[0]), float(pose_px[1]), math.radians(pose_px[2])
+    v, om = motion[0] * units.PX_PER_CM, motion[1]
+    rc = units.R_C_CM * units.PX_PER_CM
+    if abs(om) > 1e-9:
+        horizon_s = min(horizon_s, 2 * math.pi / abs(om))
+    d2 = distance_px * distance_px
+    steps = max(1, math.ceil(horizon_s / BLIND_PATH_STEP_S))
+    dt = horizon_s / steps
+    for _ in range(steps + 1):
+        cx, cy = x + rc * math.sin(th), y - rc * math.cos(th)     # units.reserved_disc_centre
+        if any((cx - ox) ** 2 + (cy - oy) ** 2 < d2 for ox, oy in others_px):
+            return True
+        x += v * math.cos(th) * dt
+        y += v * math.sin(th) * dt
+        th += om * dt
+    return False
+
 
 def _u16(buf: bytes | bytearray, i: int) -> int:
     return (buf[i] << 8) | buf[i + 1]
@@ -487,6 +521,18 @@ class CoacBase(Component, abstract=True):
         that robot, which the GRP keeps apart (§2.1); the move is not held off for it."""
         x, y, _ = self.own_pose_cm()
         return self.on_robot((x, y), CHASSIS_REACH_CM + ESCAPE_ROBOT_MARGIN_CM)
+
+    def blind_drive_overlaps(self, command: int, horizon_s: float, motion: dict[State, tuple[float, float]]) -> bool:
+        """The watchdog's hold test (DEVIATION, ``blind_hold_s``): whether ``command``, driven on blind
+        from the last own pose for ``horizon_s`` at ``motion`` (the robot's wheel table,
+        escape.motion_on), would carry its reserved disc onto another recognised robot's last one."""
+        if command not in MOTION_STATES:
+            return False
+        m = self.mem
+        px = m.status_robot_px
+        others = [m.centre(i + 1) for i in range(m.num_robots) if m.recognized & (1 << i) and i != m.robot_ID - 1]
+        pose = (float(_u16(px, 0)), float(_u16(px, 2)), float(_u16(px, 4)))
+        return disc_path_meets(pose, motion[State(command)], horizon_s, others)
 
     def veto_view(self, apf: ApfReply) -> ApfReply:
         """What the HALT vetoes read (DEVIATION, ``ir_robot_mask``): the APF's reply with every IR

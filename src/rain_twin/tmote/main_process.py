@@ -33,6 +33,16 @@ process; if the last own status is older than the timeout and the motors were la
 :meth:`PudpProcess.on_timer` sends HALT through ``commandToMotor`` (counter ``blind_halts``). The
 next own status runs a COAC cycle as before, so a robot that comes back into view goes on.
 
+``blind_hold_s`` (DEVIATION, opt-in; 0 = none) is the watchdog's first stage: once the last own
+status is older than it and the motors were last told to drive (not HOLD), the same etimer sends
+HOLD (counter ``blind_holds``), the GRP's one move that keeps the robot's reserved disc where it is
+(§2.1: HOLD turns on the R_C circle about the disc's centre), if ``blind_guard(command, horizon_s)``
+says that driving on blind would carry the disc onto another robot's (no guard: always). The
+horizon runs from the last own status to BLIND_LOOKAHEAD_S from now, and the test is repeated at
+every etimer: a robot holds when its disc is about to reach another's. A robot with nobody on its
+path drives on, as pisa.c does, and may come back into view. ``fix_timeout_s``, if set, still
+halts the robot later. The next own status runs a COAC cycle as before.
+
 The radio side (the uIP buffer, the CC2420 FIFO, what happens while this process is busy)
 is the TMote CPU model's: :class:`rain_twin.hardware.tmote.TMote`. Deviations are listed in
 docs/design/firmware.md, the TMote side.
@@ -41,10 +51,12 @@ docs/design/firmware.md, the TMote side.
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from rain_twin.core import units
 from rain_twin.core.errors import PluginError, exception_text
 from rain_twin.core.errors import value_text as _shown
 from rain_twin.core.protocol import MAX_ROBOTS, SERVER_IP, Localization, MsgType, ProtocolError, State
@@ -62,6 +74,11 @@ CYCLE_ON = ("every_status", "own_status")   # pisa.c; a listed deviation (see th
 # the watchdog's etimer: CLOCK_SECOND / 8 on the sky (Contiki 2.1 platform/sky/contiki-conf.h:
 # CLOCK_CONF_SECOND 64, so 8 ticks)
 WATCHDOG_PERIOD_S = 8 / 64
+# blind_hold_s: how far ahead of now the hold's guard looks along the blind drive. A HOLD sent at the
+# next etimer reaches the wheels at the next PID sample, and the disc moves about 5 cm more while the
+# robot slows into HOLD (grp_radii, docs/design/firmware.md): 0.125 + 0.1 + 0.05 / 0.3 = 0.39 s.
+HOLD_SLOWING_M = 0.05
+BLIND_LOOKAHEAD_S = WATCHDOG_PERIOD_S + units.PID_PERIOD_S + HOLD_SLOWING_M / units.CRUISE_SPEED_MPS
 
 
 class Printer(Protocol):
@@ -93,6 +110,7 @@ class DatagramCounters:
     cycles: int = 0             # COAC_start + commandToMotor runs
     mask_resets: int = 0        # recognised mask cleared (countMes wrapped)
     blind_halts: int = 0        # fix_timeout_s: HALTs sent because the own fixes stopped
+    blind_holds: int = 0        # blind_hold_s: HOLDs sent because the own fixes stopped
 
 
 class PudpProcess:
@@ -108,16 +126,22 @@ class PudpProcess:
     def __init__(self, crtk: Runtime, robot_id: int, num_robots: int = NUM_ROBOTS,
                  goal_threshold: int = GOAL_THRESHOLD, cycle_on: str = "every_status",
                  uart: Printer | None = None, fix_timeout_s: float = 0.0,
-                 clock: Callable[[], float] | None = None) -> None:
+                 clock: Callable[[], float] | None = None, blind_hold_s: float = 0.0,
+                 blind_guard: Callable[[int, float], bool] | None = None) -> None:
         if not 1 <= robot_id <= MAX_ROBOTS:
             raise ValueError(f"robot id {robot_id} outside 1..{MAX_ROBOTS} (the COAC's bit masks)")
         if cycle_on not in CYCLE_ON:
             raise ValueError(f"cycle_on {cycle_on!r}: expected one of {', '.join(CYCLE_ON)}")
         if fix_timeout_s < 0 or (fix_timeout_s and clock is None):
             raise ValueError(f"fix_timeout_s {fix_timeout_s!r}: expected >= 0 s, and a clock with a timeout")
+        if blind_hold_s < 0 or (blind_hold_s and clock is None) or (fix_timeout_s and blind_hold_s >= fix_timeout_s):
+            raise ValueError(f"blind_hold_s {blind_hold_s!r}: expected >= 0 s, below fix_timeout_s "
+                             f"({fix_timeout_s!r} s) when that is set, and a clock with a hold")
         self.cycle_on = cycle_on
         self.uart = uart
         self.fix_timeout_s = float(fix_timeout_s)
+        self.blind_hold_s = float(blind_hold_s)
+        self.blind_guard = blind_guard
         self.clock = clock
         self.last_own_t: float | None = None     # the TMote's time of the last own status handled
         self.robot_id = robot_id
@@ -131,6 +155,7 @@ class PudpProcess:
         self.last_u: tuple[int, int] | None = None
         self.on_cycle: list[Callable[[int, tuple[int, int]], None]] = []
         self.on_blind_halt: list[Callable[[tuple[int, int]], None]] = []
+        self.on_blind_hold: list[Callable[[tuple[int, int]], None]] = []
         # PROCESS_BEGIN(): connect, initParam, bind UDP 1010
         crtk.connect(COAC_COMPONENT, self.rec)
         crtk.connect(MOTOR_COMPONENT, self.rec1)
@@ -228,22 +253,41 @@ class PudpProcess:
             raise PluginError(f"robot {self.robot_id}: {_coac_name(fn)}: {op} raised {exception_text(exc)}") from exc
 
     def blind(self, now: float) -> bool:
-        """The watchdog's test: a timeout is set, the motors were last told to move, and the last
-        own status is older than the timeout (or none came since the start)."""
-        if not self.fix_timeout_s or self.last_command not in MOTION_STATES:
-            return False
-        return self.last_own_t is None or now - self.last_own_t > self.fix_timeout_s
+        """The watchdog's test: either of its stages is due (:meth:`blind_command`)."""
+        return self.blind_command(now) is not None
+
+    def blind_command(self, now: float) -> State | None:
+        """What the watchdog sends now, if anything: HALT once the last own status is older than
+        ``fix_timeout_s`` (or none came since the start) and the motors were last told to move;
+        before that, HOLD once it is older than ``blind_hold_s``, they were told to drive and
+        ``blind_guard`` (if any) finds another robot's disc on the blind drive's path."""
+        if self.last_command not in MOTION_STATES or not (self.fix_timeout_s or self.blind_hold_s):
+            return None
+        age = math.inf if self.last_own_t is None else now - self.last_own_t
+        if self.fix_timeout_s and age > self.fix_timeout_s:
+            return State.HALT
+        if self.blind_hold_s and age > self.blind_hold_s and self.last_command != State.HOLD and \
+                (self.blind_guard is None or self.blind_guard(self.last_command, age + BLIND_LOOKAHEAD_S)):
+            return State.HOLD
+        return None
 
     def on_timer(self) -> Process[None]:
-        """The etimer event (DEVIATION, ``fix_timeout_s``): HALT the motors of a robot whose own
-        fixes stopped; the test is repeated here, on the TMote's clock, as the process runs."""
-        if self.clock is None or not self.blind(self.clock()):
+        """The etimer event (DEVIATION, ``fix_timeout_s``, ``blind_hold_s``): HOLD, then HALT, the
+        motors of a robot whose own fixes stopped; the test is repeated here, on the TMote's clock,
+        as the process runs."""
+        command = None if self.clock is None else self.blind_command(self.clock())
+        if command is None:
             return
-        u = yield from self.rec1.commandToMotor(int(State.HALT))
-        self.counters.blind_halts += 1
-        self.last_command = int(State.HALT)
+        u = yield from self.rec1.commandToMotor(int(command))
+        self.last_command = int(command)
         self.last_u = u
-        for hook in self.on_blind_halt:
+        if command == State.HALT:
+            self.counters.blind_halts += 1
+            hooks = self.on_blind_halt
+        else:
+            self.counters.blind_holds += 1
+            hooks = self.on_blind_hold
+        for hook in hooks:
             hook(u)
 
 
