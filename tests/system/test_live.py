@@ -316,11 +316,15 @@ def test_a_client_that_never_reads_cannot_hold_the_servers_stop(tmp_path, monkey
     said: list[str] = []
     port = free_port()
     context = foxglove.Context()
-    server = start_server(context, port=port, announce=said.append)
+    listener = live._first_subscriber()
+    server = start_server(context, port=port, listener=listener, announce=said.append)
     channels = [foxglove.Channel(f"/t{k}", message_encoding="json", context=context) for k in range(5)]
     proc = _stalled_client(tmp_path, port)
     try:
         assert proc.stdout.readline().strip() == "stalled"
+        # the client has sent its subscriptions; wait until the server has them, or what is logged
+        # next goes to nobody (on a loaded machine it did: nothing queued, nothing held the stop)
+        assert all(listener.wait_for(ch.id(), 10.0) for ch in channels)
         payload = b'{"a": "' + b"x" * 50_000 + b'"}'
         for i in range(CLIENT_BACKLOG * 3 // 4):         # 200 MB for it, fewer clock ticks than its control queue
             for ch in channels:
@@ -335,6 +339,40 @@ def test_a_client_that_never_reads_cannot_hold_the_servers_stop(tmp_path, monkey
     assert took < 1.5
     assert not stopped and "live: the Foxglove server did not stop within 0.5 s" in " ".join(said)
     assert any(s.startswith("live: client 127.0.0.1:") and "is not keeping up" in s for s in said), said
+
+
+class _Server:
+    """A stand-in for the SDK's server: its stop() returns when ``release`` is set."""
+
+    def __init__(self, release):
+        self.release = release
+
+    def stop(self):
+        self.release.wait(10)
+
+
+@pytest.mark.unit
+def test_stop_server_gives_a_stop_that_does_not_return_its_bound_and_says_so(monkeypatch):
+    import threading
+    import time
+
+    from rain_twin.runlog import live
+
+    monkeypatch.setattr(live, "SERVER_STOP_S", 0.2)
+    release = threading.Event()
+    said: list[str] = []
+    t0 = time.monotonic()
+    try:
+        assert live.stop_server(_Server(release), said.append) is False
+        took = time.monotonic() - t0
+    finally:
+        release.set()
+    assert 0.2 <= took < 2.0
+    assert said == ["live: the Foxglove server did not stop within 0.2 s (a client is not reading); "
+                    "going on without it"]
+    release.set()
+    said.clear()
+    assert live.stop_server(_Server(release), said.append) is True and said == []
 
 
 def test_a_stalled_viewer_does_not_hold_the_run(tmp_path, capsys):
