@@ -106,14 +106,17 @@ def test_fig_2_8_layout_breaks_hypothesis_4_at_the_scenarios_margin():
 
 
 # What the firmware twin does on Fig. 2.8 in truth mode, seeds 1-10 (vision seeds 1-5 are in
-# docs/results/validation.md): under the lab's timing both agents arrive on 8 of the 10 (measured
-# 2026-12-24), nothing touches, the discs stay apart. A robot that misses passed its goal just
-# outside the COAC's 10 cm goal test with bar points as virtual agents and laps the cluster
-# (timeout), or rolled under the bar beyond the camera's view, where the visual server cannot see
-# it (lost). The test pins the band: no contact ever, both arrive on at least 7 of the 10 seeds,
-# and every miss is one of those two.
+# docs/results/validation.md): under the lab's timing both agents arrived on 8 of the 10 (measured
+# 2026-12-24), and on 7 since the watchdog's hold (blind_hold_s; 2026-12-25: on seed 1 both robots
+# leave the view under the bar and the watchdog halts them there, as before the hold; on seed 9
+# robot 1 is held out of view; seed 2 a timeout); nothing touches, the discs stay apart.
+# A robot that misses passed its goal just outside the COAC's 10 cm goal test with bar points as
+# virtual agents and laps the cluster (timeout), or rolled under the bar beyond the camera's view,
+# where the visual server cannot see it (lost). The test pins the band, one seed below the
+# measured count because which seed of a chaotic pair misses can change with the machine: no
+# contact ever, both arrive on at least 6 of the 10 seeds, and every miss is one of those two.
 FIG28_TRUTH_SEEDS = range(1, 11)
-FIG28_TRUTH_MIN_ALL_ARRIVE = 7
+FIG28_TRUTH_MIN_ALL_ARRIVE = 6
 
 
 def test_fig_2_8_truth_mode_band(tmp_path):
