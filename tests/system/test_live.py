@@ -370,7 +370,6 @@ def test_stop_server_gives_a_stop_that_does_not_return_its_bound_and_says_so(mon
     assert 0.2 <= took < 2.0
     assert said == ["live: the Foxglove server did not stop within 0.2 s (a client is not reading); "
                     "going on without it"]
-    release.set()
     said.clear()
     assert live.stop_server(_Server(release), said.append) is True and said == []
 

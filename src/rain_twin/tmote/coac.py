@@ -210,7 +210,7 @@ def disc_path_meets(pose_px: tuple[float, float, float], motion: tuple[float, fl
     steps = max(1, math.ceil(horizon_s / BLIND_PATH_STEP_S))
     dt = horizon_s / steps
     for _ in range(steps + 1):
-        cx, cy = x + rc * math.sin(th), y - rc * math.cos(th)     # units.reserved_disc_centre
+        cx, cy = units.reserved_disc_centre(x, y, th, rc)
         if any((cx - ox) ** 2 + (cy - oy) ** 2 < d2 for ox, oy in others_px):
             return True
         x += v * math.cos(th) * dt
