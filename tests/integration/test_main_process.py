@@ -379,6 +379,20 @@ def test_the_hold_waits_for_its_guard_and_a_robot_with_nobody_in_its_path_drives
     assert len(halts) == 1                         # the timeout halts it as before
 
 
+def test_a_robot_driving_with_no_own_status_yet_holds_without_asking_the_guard():
+    """A plug-in COAC can set its own robot recognised and drive before any own status: there is no
+    own pose to draw a blind path from, so the hold comes unasked (the guard once got an infinite
+    horizon, and a straight drive's path an OverflowError)."""
+    sched, tmote, fw, halts = _watched(0.0, 0.5)
+
+    def guard(command, horizon):
+        raise AssertionError("asked with no own pose")
+    fw.process.blind_guard = guard
+    fw.process.last_command = int(State.STRAIGHT)
+    assert fw.process.last_own_t is None
+    assert fw.process.blind_command(1.0) == State.HOLD
+
+
 def test_a_hold_without_a_timeout_holds_until_a_fix_and_the_stages_are_ordered():
     holds: list = []
     sched, tmote, fw, halts = _watched(0.0, 0.5, holds)

@@ -584,6 +584,11 @@ def test_on_grp_radii_a_held_disc_stays_put_and_a_roll2_disc_circles_twice_r_c()
     assert C.disc_path_meets(pose, mot[State.STRAIGHT], 5.0, ahead, 10 * px)
     assert not C.disc_path_meets(pose, mot[State.STRAIGHT], 2.0, ahead, 10 * px)
     assert not C.disc_path_meets(pose, mot[State.STRAIGHT], 5.0, [], 10 * px)
+    # a horizon without bound (a blind robot with no timeout) is cut at BLIND_PATH_MAX_S: 18 m straight on
+    far = [(round(disc[0] + 1700 * px), round(disc[1]))]
+    farther = [(round(disc[0] + 1900 * px), round(disc[1]))]
+    assert C.disc_path_meets(pose, mot[State.STRAIGHT], math.inf, far, 10 * px)
+    assert not C.disc_path_meets(pose, mot[State.STRAIGHT], math.inf, farther, 10 * px)
 
 
 def test_the_hold_guard_reads_the_own_pose_and_the_other_robots_discs_from_the_memory():

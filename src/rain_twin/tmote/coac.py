@@ -191,6 +191,11 @@ STATUS_ROBOT_LEN = 6   # SX SY THETA, 2 bytes each
 # overlap itself, not the twin's widened touching margin, which is for robots that can see.
 BLIND_PATH_STEP_S = 0.05
 BLIND_OVERLAP_PX = 2 * units.RESERVED_RADIUS_CM * units.PX_PER_CM
+# The longest blind drive the path test integrates. Without fix_timeout_s the horizon grows with the
+# time since the last own fix, without bound; 60 s of straight drive at cruise speed is 18 m, three
+# times across the 6 m open floor, so a disc the drive could meet is met before it (and the test stays
+# a few thousand steps, not one per 50 ms of an hour-long blindness).
+BLIND_PATH_MAX_S = 60.0
 
 
 def disc_path_meets(pose_px: tuple[float, float, float], motion: tuple[float, float], horizon_s: float,
@@ -198,9 +203,10 @@ def disc_path_meets(pose_px: tuple[float, float, float], motion: tuple[float, fl
     """Whether the reserved-disc centre of a robot at ``pose_px`` (x px, y px, theta deg: the firmware
     frame), driven at ``motion`` (cm/s, rad/s, +: a right turn, as escape.motion_on gives a wheel
     table's) for ``horizon_s`` or one whole turn, comes closer than ``distance_px`` to any of
-    ``others_px`` (disc centres, px)."""
+    ``others_px`` (disc centres, px). The drive is cut at BLIND_PATH_MAX_S (an infinite horizon too)."""
     if not others_px:
         return False
+    horizon_s = min(horizon_s, BLIND_PATH_MAX_S)
     x, y, th = float(pose_px[0]), float(pose_px[1]), math.radians(pose_px[2])
     v, om = motion[0] * units.PX_PER_CM, motion[1]
     rc = units.R_C_CM * units.PX_PER_CM

@@ -260,14 +260,17 @@ class PudpProcess:
         """What the watchdog sends now, if anything: HALT once the last own status is older than
         ``fix_timeout_s`` (or none came since the start) and the motors were last told to move;
         before that, HOLD once it is older than ``blind_hold_s``, they were told to drive and
-        ``blind_guard`` (if any) finds another robot's disc on the blind drive's path."""
+        ``blind_guard`` (if any) finds another robot's disc on the blind drive's path. A robot with no
+        own status since the start has no pose to draw that path from, and holds unasked (a plug-in
+        COAC that sets its own robot recognised before any own status can drive so)."""
         if self.last_command not in MOTION_STATES or not (self.fix_timeout_s or self.blind_hold_s):
             return None
         age = math.inf if self.last_own_t is None else now - self.last_own_t
         if self.fix_timeout_s and age > self.fix_timeout_s:
             return State.HALT
         if self.blind_hold_s and age > self.blind_hold_s and self.last_command != State.HOLD and \
-                (self.blind_guard is None or self.blind_guard(self.last_command, age + BLIND_LOOKAHEAD_S)):
+                (self.blind_guard is None or self.last_own_t is None
+                 or self.blind_guard(self.last_command, age + BLIND_LOOKAHEAD_S)):
             return State.HOLD
         return None
 
