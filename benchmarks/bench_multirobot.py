@@ -5,10 +5,17 @@
         [--workers 2] [--out runs/multirobot] [--doc docs/results/validation.md] [--policy KEY=VALUE ...]
 
 Every run is truth mode (the recogniser's measured noise and votes, no rendering), 60 simulated s,
-one seed of the run's generator tree each. Two families:
+one seed of the run's generator tree each. Four families:
 
 * ``roundabout``: the built-in (open floor, a 0.5 m circle, each robot to the antipodal point),
   the file's own keys kept (``wheel_table = "grp_radii"``) and the profile set on top;
+* ``frame``: the built-in on the largest circle the thesis's one camera holds, 0.62 m (a robot's
+  centre at most ``ARENA_LIMITS_M["open_floor"]`` from the floor's centre: the camera's +-0.73 m
+  north-south view less a chassis' reach), everything else the built-in's. §2.1's Proposition 2
+  wants final discs that are not dense: a robot parked on its goal has its disc R_C to its side at
+  whatever heading it stopped, so at the twin profile's 0.80 m touching distance N robots' goals
+  need 2 r sin(pi / N) >= 0.80 m + 2 R_C, r >= 0.635 m for 3 robots; 0.62 m is the nearest the
+  frame allows, the built-in's 0.5 m is further off (:data:`FRAME_RADIUS_M`);
 * ``crossing``: rain_twin.analysis.validation.crossing_layout, a new random layout for every seed: the
   robots on a circle of random radius crossing to its far side among one or two blocks;
 * ``wide``: the roundabout on the circle where its N robots' discs, widened by the profile's
@@ -105,6 +112,9 @@ DURATION_S = 60.0
 # The reference GRP needs up to 73 s for 8 vehicles on the 0.97 m circle (`rain-twin sweep
 # roundabout --reference --param robots=8 --param radius_m=0.973 --seeds 20`: p90 59 s): give it room.
 WIDE_DURATION_S = 120.0
+# The frame family's circle: the largest on which every robot's centre is inside the open floor's
+# bound, the thesis's one camera's view less a chassis' reach (scenario/schema.py, ARENA_LIMITS_M).
+FRAME_RADIUS_M = min(scen.ARENA_LIMITS_M["open_floor"])
 WIDE_CAMERA = {"name": "wide", "position": [0.0, 0.0], "height_m": 1.65, "fovy_deg": 60.0}
 
 
@@ -127,11 +137,14 @@ def scenario_for(family: str, n: int, seed: int, profile: str, timing: str, scal
              "policy": {"wheel_table": "grp_radii"}, "localization": {"mode": "truth"},
              "cameras": [WIDE_CAMERA], "roundabout": {"radius_m": wide_radius(n, margin), "robots": n}}
         sc = scen.parse(d, d["name"])
+    elif family == "frame":
+        data, source = scen.load_data("roundabout")
+        sc = scen.parse(scen.with_overrides(data, {"roundabout.radius_m": FRAME_RADIUS_M}), source).with_robots(n)
     elif family == "crossing":
         d = V.crossing_layout(np.random.default_rng([n, seed]), n, seed)
         sc = scen.parse(d, d["name"])
     else:
-        raise SystemExit(f"unknown family {family!r}: roundabout, crossing, wide")
+        raise SystemExit(f"unknown family {family!r}: roundabout, frame, crossing, wide")
     sc = sc.with_policy(profile=profile, **policy)
     return replace(sc, localization="truth", timing=timing, jitter_scale=scale, seed=seed,
                    duration_s=WIDE_DURATION_S if family == "wide" else DURATION_S)
@@ -276,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
             if key[0] == family:
                 cells.setdefault(key[1:], []).append(rows[i])
         starts = {(n, p): start_disc_distance(scenario_for(family, n, 0, p, "lab", 1.0, policy))
-                  for n in robots for p in profiles} if family in ("roundabout", "wide") else {}
+                  for n in robots for p in profiles} if family in ("roundabout", "frame", "wide") else {}
         command = (f"python benchmarks/bench_multirobot.py --families {family} --robots {args.robots} "
                    f"--profiles {args.profiles} --timings {args.timings} --seeds {args.seeds}"
                    f"{' --first-seed ' + str(args.first_seed) if args.first_seed else ''}"
