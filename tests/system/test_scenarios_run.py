@@ -22,6 +22,7 @@ from rain_twin.scenario import schema as scenario
 from rain_twin.analysis import read_log, summarize
 from rain_twin.apps.cli import main
 from rain_twin.apps.run import ScenarioRun, run_scenario
+from rain_twin.core import units
 
 SHORT_S = 1.5
 
@@ -92,15 +93,24 @@ def truth_run(tmp_path_factory):
 MULTI_SEEDS = range(4)
 
 
-@pytest.mark.parametrize("name, robots, min_all_arrive, max_touching, policy", [
-    ("two_agents_grp_apf", None, 3, 0, {"coac_cycle_on": "own_status"}),
-    ("roundabout", 2, 2, 0, {}), ("roundabout", 3, 2, 1, {})])
-def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots, min_all_arrive, max_touching,
-                                                                    policy, tmp_path):
+@pytest.mark.parametrize("name, robots, radius_m, min_all_arrive, max_touching, policy", [
+    ("two_agents_grp_apf", None, None, 3, 0, {"coac_cycle_on": "own_status"}),
+    ("roundabout", 2, None, 2, 0, {}), ("roundabout", 3, None, 2, 1, {}),
+    # the frame's largest circle (bench_multirobot's `frame` family: 76 of 80 runs all arrive, none
+    # touches, no disc overlaps), where the goals leave Proposition 2's room the built-in's 0.5 m does not
+    ("roundabout", 3, 0.62, 3, 0, {})])
+def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots, radius_m, min_all_arrive,
+                                                                    max_touching, policy, tmp_path):
     """docs/results/validation.md, Several robots: over four seeds at most ``max_touching`` runs touch, and every
     robot arrives on at least ``min_all_arrive`` of them; no TMote under the twin profile loses more
-    than a few datagrams (its receive path reads every frame into RAM)."""
-    sc = replace(scenario.load(name), localization="truth", **policy)
+    than a few datagrams (its receive path reads every frame into RAM). On the 0.62 m circle no two
+    reserved discs come closer than 2(R_C+R_s) either."""
+    if radius_m is None:
+        sc = scenario.load(name)
+    else:
+        data, source = scenario.load_data(name)
+        sc = scenario.parse(scenario.with_overrides(data, {"roundabout.radius_m": radius_m}), source)
+    sc = replace(sc, localization="truth", **policy)
     if robots:
         sc = sc.with_robots(robots)
     all_arrive = touching = 0
@@ -108,6 +118,8 @@ def test_multi_robot_scenarios_arrive_without_contact_in_truth_mode(name, robots
         s = run_scenario(replace(sc, seed=seed), tmp_path / f"s{seed}", render=False, progress=False).summary
         touching += any(r["collisions"] for r in s["robots"].values())
         assert touching <= max_touching, (seed, s["robots"])
+        if radius_m is not None:
+            assert s["min_reserved_disc_distance_m"] >= 2 * units.RESERVED_RADIUS_CM / 100, (seed, s)
         all_arrive += all(r["goal_reached"] for r in s["robots"].values())
         assert all(r["rx_fifo_dropped"] <= 5 for r in s["robots"].values()), (seed, s["robots"])
     assert all_arrive >= min_all_arrive, all_arrive
