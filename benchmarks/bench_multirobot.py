@@ -72,18 +72,6 @@ def mark_start(family: str) -> str:
 
 def mark_end(family: str) -> str:
     return f"<!-- /multi-robot {family} -->"
-Z95 = 1.959964
-
-
-def wilson(k: int, n: int) -> tuple[float, float]:
-    """The Wilson score 95 % interval of k successes in n."""
-    if n == 0:
-        return (math.nan, math.nan)
-    p = k / n
-    d = 1 + Z95 ** 2 / n
-    c = (p + Z95 ** 2 / (2 * n)) / d
-    h = Z95 * math.sqrt(p * (1 - p) / n + Z95 ** 2 / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
 
 
 def mean_ci(values: list[float]) -> tuple[float, float]:
@@ -170,8 +158,8 @@ def cell_rows(rows: list[dict]) -> dict:
     contact = sum(bool(r["collided"]) for r in ok)
     return {
         "runs": n, "failed": len(rows) - n,
-        "arrive": (arrive, wilson(arrive, n)), "overlap": (overlap, wilson(overlap, n)),
-        "contact": (contact, wilson(contact, n)),
+        "arrive": (arrive, V.wilson_interval(arrive, n)), "overlap": (overlap, V.wilson_interval(overlap, n)),
+        "contact": (contact, V.wilson_interval(contact, n)),
         "disc": mean_ci([r["min_reserved_disc_distance_m"] for r in ok]),
         "lost": mean_ci([r["rx_lost_fraction"] for r in ok]),
         "deaf": sum(int(r["rx_all_lost_pairs"] or 0) for r in ok),

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import sys
 from collections import Counter
 from dataclasses import replace
@@ -36,18 +35,6 @@ from rain_twin.analysis.beams import PUSH_LIMIT_S
 
 ROOT = Path(__file__).resolve().parents[1]
 ALL_FAMILIES = (*V.FAMILIES, "random")
-Z95 = 1.959963984540054
-
-
-def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """The Wilson score interval of k successes in n trials (95 % by default)."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    den = 1 + z * z / n
-    mid = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return max(0.0, mid - half), min(1.0, mid + half)
 
 
 def _value(raw: str) -> object:
@@ -144,7 +131,7 @@ def table(rows: list[dict], families: list[str], arms: list[str]) -> str:
         for a in arms:
             s = [r for r in sel if r["arm"] == a]
             k = sum(r["outcome"] == "arrived" for r in s)
-            lo, hi = wilson(k, len(s))
+            lo, hi = V.wilson_interval(k, len(s))
             runs = {r["layout"]: r["pushed"] for r in s}
             cells.append(f"{k}/{len(s)} = {100 * k / max(1, len(s)):.0f} % [{100 * lo:.0f}-{100 * hi:.0f}]")
             cells.append(f"{sum(runs.values())}/{len(runs)}")

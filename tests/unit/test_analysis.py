@@ -652,3 +652,15 @@ def test_obstacle_clearance_in_blocks_is_the_whole_runs_minimum():
     whole = chassis_obstacle_distances(x, y, th, obs).min(axis=1)
     d, name = obstacle_clearance(PoseTrack(t, x, y, th), obs)
     assert d == float(whole.min()) and name == obs[int(np.argmin(whole))]["name"]
+
+
+@pytest.mark.parametrize("k, n, low, high", [
+    (0, 20, 0.0, 0.1611), (20, 20, 0.8389, 1.0), (76, 80, 0.8784, 0.9804), (13, 20, 0.4329, 0.8188)])
+def test_rates_over_seeds_carry_the_wilson_score_interval(k, n, low, high):
+    """validation.wilson_interval, the 95 % interval of every rate the benchmarks write: the Wilson
+    score interval's values by its closed form (z = 1.96), inside [0, 1], and none for no trials."""
+    from rain_twin.analysis.validation import wilson_interval
+    lo, hi = wilson_interval(k, n)
+    assert lo == pytest.approx(low, abs=1e-4) and hi == pytest.approx(high, abs=1e-4)
+    assert 0.0 <= lo <= k / n <= hi <= 1.0
+    assert all(math.isnan(x) for x in wilson_interval(0, 0))

@@ -335,6 +335,18 @@ __all__ = ["Check", "fig_6_1", "fig_6_2", "fig_6_3", "fig_2_8", "slide_time", "s
            "states_of", "state_time_near"]
 
 
+# --- rates over seeds --------------------------------------------------------------------------
+def wilson_interval(successes: int, trials: int) -> tuple[float, float]:
+    """The Wilson score 95 % interval of ``successes`` in ``trials``, the interval every rate over
+    seeds in docs/results/validation.md carries (scipy.stats.binomtest's ``proportion_ci``);
+    (nan, nan) for no trials, which have none."""
+    if trials == 0:
+        return (math.nan, math.nan)
+    from scipy.stats import binomtest        # here, not at import: a run's replay never needs it
+    ci = binomtest(int(successes), int(trials)).proportion_ci(confidence_level=0.95, method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
 # --- layouts nobody tuned ---------------------------------------------------------------------
 RANDOM_BLOCKS = (1, 3)            # blocks per random layout
 RANDOM_BLOCK_SIDE_M = (0.08, 0.40)
