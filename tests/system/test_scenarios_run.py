@@ -303,3 +303,23 @@ def test_a_video_of_the_rendered_frames_gives_the_live_poses(tmp_path):
         assert math.hypot(x - fix["x"], y - fix["y"]) < 0.007          # 2 px of the floor map, mp4 loss
         d = (heading_fw_deg_to_world(loc.orientation) - fix["theta"] + math.pi) % (2 * math.pi) - math.pi
         assert abs(math.degrees(d)) < 2.0
+
+
+@pytest.mark.parametrize("start_x, clamped", [(-1.2, True), (-0.6, False)])
+def test_a_robot_beyond_the_frames_west_edge_is_told_so_in_its_summary(start_x, clamped, tmp_path, capsys):
+    """A camera hung west of the thesis camera's view sees floor the datagram cannot address: its
+    unsigned pixels clamp at 0, so a robot there is sent as on the edge. summary.json counts those
+    datagrams (``localizations_clamped``) and the run's output says what happened; a robot that
+    stays inside the frame has none."""
+    d = {"name": "west_camera", "seed": 1, "duration_s": 6.0, "arena": "open_floor",
+         "localization": {"mode": "truth"},
+         "cameras": [{"name": "middle", "position": [0.0, 0.0], "height_m": 2.0},
+                     {"name": "west", "position": [-1.2, 0.0], "height_m": 1.6}],
+         "robots": [{"id": 1, "start": [start_x, 0.0, 0.0], "goal": [-0.3, 0.0]}]}
+    sc = scenario.parse(d, d["name"])
+    s = run_scenario(sc, tmp_path / "run", render=False, progress=False).summary
+    n = s["robots"]["1"]["localizations_clamped"]
+    assert (n > 0) == clamped, s["robots"]["1"]
+    assert main(["replay", str(tmp_path / "run" / "run.mcap")]) == 0
+    said = "datagrams put it on the frame's west or north edge" in capsys.readouterr().out
+    assert said == clamped

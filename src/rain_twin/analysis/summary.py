@@ -87,7 +87,7 @@ from rain_twin.analysis.rules import (
 )
 from rain_twin.analysis.runaway import RunawayTracker
 from rain_twin.analysis.rx import RADIO_FRAMES_TOPIC, RxMatrix, rx_receivers
-from rain_twin.core import names
+from rain_twin.core import names, units
 from rain_twin.runlog.writer import (
     FAULTS_TOPIC,
     RESERVED_RADIUS_M,
@@ -100,6 +100,9 @@ from rain_twin.runlog.writer import (
 LAG_S = 1.0            # how far behind the newest record a record may be logged (measured: 3 ms)
 TAIL_S = PROGRESS_WINDOW_S + 2.0    # the end of the run kept for the outcome's windows (the longest is 10 s)
 FLUSH = 8192           # records read between two steps of the fold
+# localizations_clamped: an own datagram on the frame's west or north edge (its field 0) while the
+# robot was more than 1 cm beyond it, so the clamp moved it by more than the fixes' mm of noise
+CLAMPED_PX = units.PX_PER_CM
 _KINDS = ("contacts", "coac/state", "grp/guards", "localization", "rx_fifo_drop", "radio_lost",
           "wheels", "watchdog")   # the robot topics it reads
 
@@ -237,6 +240,7 @@ class _Robot:
         self.last_fix: float | None = None        # its last own status datagram that reached it
         self.blind_halt: float | None = None      # its last watchdog HALT (fix_timeout_s)
         self.blind_holds = 0                      # its watchdog HOLDs (blind_hold_s)
+        self.n_clamped = 0                        # own datagrams clamped to the frame's west or north edge
         self.clear = np.full(len(fold.obstacles), np.inf) if fold.obstacles else None
         self.first_within: float | None = None
         self.found_within = False
@@ -448,9 +452,16 @@ class _Robot:
         batch = [self.pending_fixes.popleft() for _ in range(k)]
         t = np.array([b[0] for b in batch])
         x, y, _ = buf.at(t)
-        err = np.hypot(np.array([b[1] for b in batch]) - x, np.array([b[2] for b in batch]) - y)
+        wx, wy = np.array([b[1] for b in batch]), np.array([b[2] for b in batch])
+        err = np.hypot(wx - x, wy - y)
         rec = np.array([b[3] for b in batch], dtype=bool)
         self.errors.frombytes(np.ascontiguousarray(err[rec], dtype=float).tobytes())
+        # the datagram's pixels are unsigned: a robot beyond the frame's west or north edge is sent
+        # as on it (core/protocol.Localization.from_px_pose), and is told it is somewhere else
+        su, sv = units.world_to_px(wx, wy)
+        tu, tv = units.world_to_px(x, y)
+        clamped = ((su < 0.5) & (tu < -CLAMPED_PX)) | ((sv < 0.5) & (tv < -CLAMPED_PX))
+        self.n_clamped += int(np.count_nonzero(clamped & rec))
 
     def _driven(self, q: np.ndarray) -> np.ndarray:
         """state_at(states, q) not in NOT_DRIVEN, from the states kept."""
@@ -873,7 +884,8 @@ class SummaryFold:
                 goal, thr, oc, path, r.poses.n, clear, closest, r.episodes.counts, r.n_received, r.n_logged,
                 _f(errors.mean()) if len(errors) else None, r.n_drops, r.drops_from, r.shares.result(t_end),
                 _push_fields(r.pushes()), r.runaway.result() if r.n_wheels else None,
-                blind_exit(r.view_exit if r.poses.n else None, r.last_fix, r.blind_halt, r.blind_holds))
+                blind_exit(r.view_exit if r.poses.n else None, r.last_fix, r.blind_halt, r.blind_holds),
+                clamped=r.n_clamped)
         if self.rx is None:
             self._rx_start(rx_receivers(log.scenario, self.ids))
         return run_record(log, robots, self._disc_result(), sim_time, dict(sorted(self.faults.items())),
@@ -896,10 +908,11 @@ def _push_fields(pushes: list[Push]) -> dict:
 def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: int, clear: float | None,
                  closest: Any, episodes: dict, n_received: int, n_logged: int, error_mean_m: float | None,
                  n_drops: int, drops_from: Mapping[str, int], share: dict, push_fields: dict,
-                 runaway: dict | None, blind: dict) -> dict:
+                 runaway: dict | None, blind: dict, *, clamped: int = 0) -> dict:
     """One robot's entry of summary.json, key for key: ``oc`` is its outcome keys (its ``outcome``
     is taken out); ``runaway`` PSoC_MOTOR's reverse runaway (analysis/runaway.py) or None;
-    ``blind`` :func:`blind_exit`'s keys."""
+    ``blind`` :func:`blind_exit`'s keys; ``clamped`` its own status datagrams that reached it with
+    a position clamped to the frame's west or north edge (it was beyond it)."""
     return {
         "goal": list(goal) if goal is not None else None,
         "goal_threshold_m": thr,
@@ -915,6 +928,7 @@ def robot_record(goal: Any, thr: float, oc: dict, path_m: float, pose_samples: i
         "localizations_received": int(n_received),
         "localizations_logged": n_logged,
         "localization_error_mean_m": error_mean_m,
+        "localizations_clamped": int(clamped),
         "rx_fifo_dropped": n_drops,
         "rx_fifo_dropped_from": dict(sorted(drops_from.items())),
         "state_share": share,

@@ -270,6 +270,11 @@ def _print_table(summary: dict) -> None:
                   f"{'-' if fix is None else f'{fix:.1f} s'}: it drove on blind on its last command "
                   f"({r.get('last_state') or '-'}), unseen by the visual server (docs/design/timing.md)")
     for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
+        if r.get("localizations_clamped"):
+            print(f"robot {rid}: {r['localizations_clamped']} of its own datagrams put it on the frame's west or "
+                  "north edge while it was beyond it: the datagram's pixels are unsigned and clamp at 0, so it "
+                  "was told it was somewhere else (docs/guide/scenarios.md, Several cameras)")
+    for rid, r in sorted(summary["robots"].items(), key=lambda kv: int(kv[0])):
         vp = r.get("visible_push")
         if vp and (r.get("visible_push_s") or 0) > 1.0:
             print(f"robot {rid} pushed {vp['other']} for {r['visible_push_s']:.1f} s from {vp['start_s']:.1f} s "
