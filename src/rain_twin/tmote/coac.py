@@ -187,10 +187,11 @@ STATUS_ROBOT_LEN = 6   # SX SY THETA, 2 bytes each
 # The watchdog's hold (DEVIATION, opt-in ``blind_hold_s``; tmote/main_process.py): a robot that stops
 # getting its own fixes holds only where driving on blind could carry its reserved disc onto another
 # robot's. The disc's path is checked every BLIND_PATH_STEP_S of driving (1.5 cm at cruise speed,
-# well inside the 25 cm disc), against 2(R_C+R_s), the thesis's touching distance (§2.1): the
-# overlap itself, not the twin's widened touching margin, which is for robots that can see.
+# well inside the 25 cm disc), against 2(R_C+R_s), the thesis's touching distance (§2.1, the COAC's
+# COAC_RS_PX): the overlap itself, not the twin's widened touching margin, which is for robots that
+# can see.
 BLIND_PATH_STEP_S = 0.05
-BLIND_OVERLAP_PX = 2 * units.RESERVED_RADIUS_CM * units.PX_PER_CM
+BLIND_OVERLAP_PX = COAC_RS_PX
 # The longest blind drive the path test integrates. Without fix_timeout_s the horizon grows with the
 # time since the last own fix, without bound; 60 s of straight drive at cruise speed is 18 m, three
 # times across the 6 m open floor, so a disc the drive could meet is met before it (and the test stays
@@ -338,6 +339,16 @@ class CoacMemory:
         k = 2 * (robot_id - 1)
         return self.robot_information[k], self.robot_information[k + 1]
 
+    def own_pose_px(self) -> tuple[int, int, int]:
+        """The own pose as stored: SX, SY (pixels) and THETA (degrees) of ``status_robot_px``."""
+        px = self.status_robot_px
+        return _u16(px, 0), _u16(px, 2), _u16(px, 4)
+
+    def other_centres(self) -> list[tuple[int, int]]:
+        """The disc centres (pixels, as stored) of the other robots recognised."""
+        return [self.centre(i + 1) for i in range(self.num_robots)
+                if self.recognized & (1 << i) and i != self.robot_ID - 1]
+
 
 @dataclass(frozen=True)
 class CoacCycle:
@@ -455,8 +466,7 @@ class CoacBase(Component, abstract=True):
             m.status_robot[4] = m.status_robot_px[4]
             m.status_robot[5] = m.status_robot_px[5]
             if self.apf_veto:
-                px = m.status_robot_px
-                self.own_poses.append((_u16(px, 0), _u16(px, 2), _u16(px, 4), self.driving))
+                self.own_poses.append((*m.own_pose_px(), self.driving))
                 del self.own_poses[:-APF_STALL_POSES]
 
     def COAC_setGoalInt(self, status: bytes, threshold: int, len_: int) -> Process[bool]:
@@ -504,15 +514,10 @@ class CoacBase(Component, abstract=True):
         """§2.2 hypothesis 1 (tell an obstacle from a robot) by the localisation: an IR point
         (firmware cm) that may lie on another recognised robot's chassis, within R_C + its
         circumscribed radius (+ ``margin_cm``) of that robot's disc centre."""
-        m = self.mem
         scale = units.PX_PER_CM
         reach = ROBOT_BODY_PX + margin_cm * scale
-        for i in range(m.num_robots):
-            if m.recognized & (1 << i) and i != m.robot_ID - 1:
-                cx, cy = m.centre(i + 1)
-                if math.hypot(pt_cm[0] * scale - cx, pt_cm[1] * scale - cy) < reach:
-                    return True
-        return False
+        return any(math.hypot(pt_cm[0] * scale - cx, pt_cm[1] * scale - cy) < reach
+                   for cx, cy in self.mem.other_centres())
 
     def maybe_robot(self, pt_cm: tuple[float, float]) -> bool:
         """With ``apf_escape``: an IR point that another robot may have made, given that both
@@ -534,11 +539,9 @@ class CoacBase(Component, abstract=True):
         escape.motion_on), would carry its reserved disc onto another recognised robot's last one."""
         if command not in MOTION_STATES:
             return False
-        m = self.mem
-        px = m.status_robot_px
-        others = [m.centre(i + 1) for i in range(m.num_robots) if m.recognized & (1 << i) and i != m.robot_ID - 1]
-        pose = (float(_u16(px, 0)), float(_u16(px, 2)), float(_u16(px, 4)))
-        return disc_path_meets(pose, motion[State(command)], horizon_s, others)
+        x, y, theta = self.mem.own_pose_px()
+        return disc_path_meets((float(x), float(y), float(theta)), motion[State(command)], horizon_s,
+                               self.mem.other_centres())
 
     def veto_view(self, apf: ApfReply) -> ApfReply:
         """What the HALT vetoes read (DEVIATION, ``ir_robot_mask``): the APF's reply with every IR
@@ -688,9 +691,8 @@ class CoacBase(Component, abstract=True):
         from byte 13 (``add_to_buff(..., 4*j + 13)``), ``0x7E`` at ``4N + 13``.
         """
         m = self.mem
-        px = m.status_robot_px
         cx, cy = m.centre(m.robot_ID)
-        return GrpStatus(_u16(px, 0), _u16(px, 2), _u16(px, 4), cx, cy, tuple(centres)).encode()
+        return GrpStatus(*m.own_pose_px(), cx, cy, tuple(centres)).encode()
 
 
 class CoacStub(CoacBase):
